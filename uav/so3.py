@@ -1,10 +1,17 @@
-"""Batched SO(3) helpers: hat/vee maps, the exponential map and orthonormality error.
+"""SO(3) and quaternions: the one home of rotation conversions in the project.
 
-All functions take arrays with arbitrary leading batch axes (`(..., 3)` vectors,
-`(..., 3, 3)` matrices) and never loop in Python.
+Owns hat/vee maps, the exponential map, orthonormality error and projection, ZYX Euler
+angles and unit quaternions [w, x, y, z]. The batched functions take arrays with arbitrary
+leading batch axes (`(..., 3)` vectors, `(..., 3, 3)` matrices) and never loop in Python;
+the `*_rows` functions are their scalar twins for one attitude at a time (see below).
+Must not: import anything beyond numpy and `uav.errors`.
 """
 
+import math
+
 import numpy as np
+
+from uav.errors import InputError
 
 
 def hat(w: np.ndarray) -> np.ndarray:
@@ -88,3 +95,110 @@ def euler_from_rotation(r: np.ndarray):
     pitch = -np.arcsin(np.clip(r[..., 2, 0], -1.0, 1.0))
     yaw = np.arctan2(r[..., 1, 0], r[..., 0, 0])
     return roll, pitch, yaw
+
+
+# --------------------------------------------------------------------------- quaternions
+# Unit quaternions are [w, x, y, z] (Hamilton, scalar first, as MAVLink's ATTITUDE_QUATERNION
+# q1..q4) and describe the rotation body -> world, the same R as everywhere in this module.
+
+
+def rotation_from_quaternion(q: np.ndarray) -> np.ndarray:
+    """(..., 4) quaternions [w, x, y, z] -> (..., 3, 3) rotations body -> world.
+
+    The quaternion is normalized here; a zero or non-finite one raises InputError.
+    """
+    q = np.asarray(q, dtype=float)
+    if q.shape[-1:] != (4,):
+        raise InputError(f"quaternion must have 4 components [w, x, y, z], got shape {q.shape}")
+    n = np.linalg.norm(q, axis=-1, keepdims=True)
+    if not np.all(np.isfinite(n) & (n > 0.0)):
+        raise InputError("quaternion must be finite and non-zero")
+    w, x, y, z = np.moveaxis(q / n, -1, 0)
+    out = np.empty(q.shape[:-1] + (3, 3))
+    out[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    out[..., 0, 1] = 2 * (x * y - w * z)
+    out[..., 0, 2] = 2 * (x * z + w * y)
+    out[..., 1, 0] = 2 * (x * y + w * z)
+    out[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    out[..., 1, 2] = 2 * (y * z - w * x)
+    out[..., 2, 0] = 2 * (x * z - w * y)
+    out[..., 2, 1] = 2 * (y * z + w * x)
+    out[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return out
+
+
+def quaternion_from_rotation(r: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotations -> (..., 4) unit quaternions [w, x, y, z] with w >= 0.
+
+    Shepperd's method: the branch on the largest of (trace, R_00, R_11, R_22) keeps the
+    square root away from zero, so the result is accurate for every rotation.
+    """
+    r = np.asarray(r, dtype=float)
+    r00, r11, r22 = r[..., 0, 0], r[..., 1, 1], r[..., 2, 2]
+    d21, d02, d10 = r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]
+    s01, s02, s12 = r[..., 0, 1] + r[..., 1, 0], r[..., 0, 2] + r[..., 2, 0], r[..., 1, 2] + r[..., 2, 1]
+    tr = r00 + r11 + r22
+    # The four candidates, each computed from its own square root (clipped where unused).
+    s_w = 2 * np.sqrt(np.maximum(tr + 1.0, 1e-300))
+    s_x = 2 * np.sqrt(np.maximum(1.0 + r00 - r11 - r22, 1e-300))
+    s_y = 2 * np.sqrt(np.maximum(1.0 + r11 - r00 - r22, 1e-300))
+    s_z = 2 * np.sqrt(np.maximum(1.0 + r22 - r00 - r11, 1e-300))
+    cand = np.stack([
+        np.stack([0.25 * s_w, d21 / s_w, d02 / s_w, d10 / s_w], axis=-1),
+        np.stack([d21 / s_x, 0.25 * s_x, s01 / s_x, s02 / s_x], axis=-1),
+        np.stack([d02 / s_y, s01 / s_y, 0.25 * s_y, s12 / s_y], axis=-1),
+        np.stack([d10 / s_z, s02 / s_z, s12 / s_z, 0.25 * s_z], axis=-1),
+    ], axis=-2)  # (..., 4 branches, 4)
+    branch = np.where(tr > 0, 0, np.where((r00 > r11) & (r00 > r22), 1, np.where(r11 > r22, 2, 3)))
+    q = np.take_along_axis(cand, branch[..., None, None], axis=-2)[..., 0, :]
+    return np.where(q[..., :1] < 0, -q, q)
+
+
+# Scalar paths: plain floats and tuples, no numpy call per sample. The flight side (the
+# simulated vehicle and the controller loop) converts one attitude per message, where a
+# numpy call on a 3x3 array costs more than the arithmetic. Same results as the batched
+# functions above (tests/uav/test_so3.py checks them against each other).
+
+
+def quaternion_from_rotation_rows(r) -> list[float]:
+    """One rotation given as 3 rows (nested sequences) -> [w, x, y, z] with w >= 0."""
+    tr = r[0][0] + r[1][1] + r[2][2]
+    if tr > 0:
+        s = math.sqrt(tr + 1.0) * 2
+        q = [0.25 * s, (r[2][1] - r[1][2]) / s, (r[0][2] - r[2][0]) / s, (r[1][0] - r[0][1]) / s]
+    elif r[0][0] > r[1][1] and r[0][0] > r[2][2]:
+        s = math.sqrt(1.0 + r[0][0] - r[1][1] - r[2][2]) * 2
+        q = [(r[2][1] - r[1][2]) / s, 0.25 * s, (r[0][1] + r[1][0]) / s, (r[0][2] + r[2][0]) / s]
+    elif r[1][1] > r[2][2]:
+        s = math.sqrt(1.0 + r[1][1] - r[0][0] - r[2][2]) * 2
+        q = [(r[0][2] - r[2][0]) / s, (r[0][1] + r[1][0]) / s, 0.25 * s, (r[1][2] + r[2][1]) / s]
+    else:
+        s = math.sqrt(1.0 + r[2][2] - r[0][0] - r[1][1]) * 2
+        q = [(r[1][0] - r[0][1]) / s, (r[0][2] + r[2][0]) / s, (r[1][2] + r[2][1]) / s, 0.25 * s]
+    if q[0] < 0:
+        q = [-x for x in q]
+    return [float(x) for x in q]
+
+
+def rotation_rows_from_quaternion(q) -> tuple:
+    """One quaternion [w, x, y, z] (normalized here) -> rotation as a tuple of 3 row tuples.
+    A zero or non-finite quaternion raises InputError."""
+    w, x, y, z = (float(v) for v in q)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not (n > 0.0 and math.isfinite(n)):
+        raise InputError("quaternion must be finite and non-zero")
+    w, x, y, z = w / n, x / n, y / n, z / n
+    return ((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+            (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+            (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
+
+
+def euler_from_rotation_rows(r) -> tuple[float, float, float]:
+    """ZYX (roll, pitch, yaw) [rad] of one rotation given as 3 rows; as euler_from_rotation."""
+    pitch = -math.asin(max(-1.0, min(1.0, r[2][0])))
+    return math.atan2(r[2][1], r[2][2]), pitch, math.atan2(r[1][0], r[0][0])
+
+
+def yaw_from_rotation_rows(r) -> float:
+    """Heading (ZYX yaw) [rad] of one rotation given as 3 rows."""
+    return math.atan2(r[1][0], r[0][0])

@@ -17,7 +17,7 @@ numpy + pymavlink only: never imports torch, train or hwr.
 """
 
 from firmware_sim.sitl.geodesy import Home
-from firmware_sim.sitl.modes import FlightMode, custom_mode, decode_custom_mode
+from uav.px4 import FlightMode, custom_mode, decode_custom_mode
 from firmware_sim.sitl.sensors import SensorNoise
 from firmware_sim.sitl.server import SitlConfig, SitlServer
 from firmware_sim.sitl.vehicle import WindConfig

@@ -28,7 +28,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from firmware_sim.sitl.geodesy import Home
 from firmware_sim.sitl.mission import MissionItem
-from firmware_sim.sitl.modes import FlightMode
+from uav.px4 import FlightMode
 from firmware_sim.sitl.params import ParamStore
 from uav.constants import GRAVITY
 from uav.dynamics import QuadrotorParams

@@ -39,7 +39,7 @@ from firmware_sim.sitl.autopilot import Autopilot, OffboardSetpoint
 from firmware_sim.sitl.geodesy import Home
 from firmware_sim.sitl.mavlink_link import PtyLink, UdpLink
 from firmware_sim.sitl.mission import MissionServer
-from firmware_sim.sitl.modes import MAIN, FlightMode, mode_from_px4
+from uav.px4 import MAIN, FlightMode, mode_from_px4
 from firmware_sim.sitl.params import ParamStore, decode_param_value
 from firmware_sim.sitl.sensors import SensorNoise
 from firmware_sim.sitl.vehicle import MIN_RATE_HZ, Vehicle, WindConfig

@@ -20,7 +20,7 @@ from pymavlink.dialects.v20 import common as M
 
 from firmware_sim.sitl import FlightMode, Home, SitlConfig, SitlServer, custom_mode, decode_custom_mode
 from firmware_sim.sitl.mission import MissionItem, validate_item
-from firmware_sim.sitl.modes import mode_from_px4
+from uav.px4 import mode_from_px4
 from firmware_sim.sitl.params import MAV_PARAM_TYPE_INT32, ParamStore, decode_param_value, encode_param_value
 from firmware_sim.sitl.server import _euler, _quaternion, _rotation_from_quaternion
 from uav.so3 import rotation_from_euler

@@ -2,9 +2,10 @@
 
 PX4 packs its mode into the 32-bit custom_mode as (main_mode << 16) | (sub_mode << 24);
 MAVSDK and QGroundControl decode it that way when HEARTBEAT.autopilot is
-MAV_AUTOPILOT_PX4. Owns `FlightMode` (the modes this vehicle flies) and the encoders;
-must not hold any vehicle state. The controller loop (`edgeflight fly`) imports these to
-set and recognise modes.
+MAV_AUTOPILOT_PX4. Owns `FlightMode` (the modes the simulated vehicle flies) and the
+encoders: the one definition that the simulated vehicle (`firmware_sim.sitl`) and the
+controller loop (`edgeflight fly`) both import to set and recognise modes.
+Must not: hold any vehicle state, or import anything beyond the standard library.
 """
 
 from __future__ import annotations
