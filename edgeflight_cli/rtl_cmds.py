@@ -1,5 +1,10 @@
 """`edgeflight rtl ...`: compile a bundle for the MAC array, simulate it cycle-accurately against
-the golden model, write Verilog, synthesize for ECP5. hdl is imported lazily (no torch ever)."""
+the golden model, write Verilog, synthesize for ECP5.
+
+Owns: the options of the `rtl` commands (the array's options are `hdl.params.ArrayConfig`'s
+fields), reading recorded input files and generating test vectors for `rtl verify`.
+Must not: import hdl or export at module level (they load inside the commands); import torch.
+"""
 
 from __future__ import annotations
 
@@ -8,7 +13,7 @@ from typing import Optional
 
 import typer
 
-from edgeflight_cli.common import emit_json, fail, progress, stderr, user_errors
+from edgeflight_cli.common import InputError, emit_json, fail, input_file, progress, stderr, user_errors
 
 INPUT_KINDS = ("mixed", "random", "extremes", "calib", "recorded")
 
@@ -24,7 +29,7 @@ def _compile(bundle_path: Path, lanes, weight_depth, act_depth, bias_depth, max_
     from export.bundle import read_bundle
     from hdl.compiler import compile_bundle
 
-    bundle = read_bundle(bundle_path)
+    bundle = read_bundle(input_file(bundle_path, "bundle"))
     return bundle, compile_bundle(bundle, _config(lanes, weight_depth, act_depth, bias_depth, max_fan_in))
 
 
@@ -35,19 +40,20 @@ def _load_inputs(bundle, path: Path, count: int) -> dict:
 
     from export.golden import GoldenModel
 
+    input_file(path, "inputs")
     try:
         data = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as exc:
-        raise ValueError(f"cannot read inputs {path}: {exc}") from None
+    except (OSError, ValueError) as exc:  # not an .npy/.npz, or pickled objects
+        raise InputError(f"cannot read inputs {path}: {exc}") from None
     names = [it["name"] for it in bundle.inputs]
     if isinstance(data, np.ndarray):
         if len(names) != 1:
-            raise ValueError(f"bundle has inputs {names}: give an .npz with one array per input")
+            raise InputError(f"bundle has inputs {names}: give an .npz with one array per input")
         arrays = {names[0]: data}
     else:
         missing = [n for n in names if n not in data.files]
         if missing:
-            raise ValueError(f"{path} lacks input(s) {missing} (has {data.files})")
+            raise InputError(f"{path} lacks input(s) {missing} (has {data.files})")
         arrays = {n: data[n] for n in names}
     model = GoldenModel(bundle)
     out = {}
@@ -57,13 +63,13 @@ def _load_inputs(bundle, path: Path, count: int) -> dict:
         if a.shape == shape:
             a = a[None]
         if a.shape[1:] != shape:
-            raise ValueError(f"input {it['name']!r} in {path} must have shape (B, {', '.join(map(str, shape))}), "
+            raise InputError(f"input {it['name']!r} in {path} must have shape (B, {', '.join(map(str, shape))}), "
                              f"got {a.shape}")
         out[it["name"]] = a[:count]
     if all(np.issubdtype(a.dtype, np.integer) for a in out.values()):
         for k, a in out.items():
             if a.size and (a.min() < -32768 or a.max() > 32767):
-                raise ValueError(f"input {k!r} in {path}: integer codes outside int16")
+                raise InputError(f"input {k!r} in {path}: integer codes outside int16")
         return {k: a.astype(np.int16) for k, a in out.items()}
     return model.quantize_inputs({k: a.astype(np.float64) for k, a in out.items()})
 
@@ -98,7 +104,6 @@ FANIN = typer.Option(1 << 15, "--max-fan-in", help="largest supported fan-in (po
 JSON = typer.Option(False, "--json", help="Print one JSON object on stdout.")
 
 
-@user_errors
 def compile_cmd(bundle: Path = typer.Argument(..., help="The .ef16 bundle."), lanes: int = LANES,
                 weight_depth: Optional[int] = WDEPTH, act_depth: Optional[int] = ADEPTH,
                 bias_depth: Optional[int] = BDEPTH, max_fan_in: int = FANIN, json_out: bool = JSON) -> None:
@@ -128,7 +133,6 @@ def _print_layers(report: dict) -> None:
                  f"utilization {100 * report['ideal_cycles'] / report['predicted_cycles']:.1f} %")
 
 
-@user_errors
 def verify_cmd(bundle: Path = typer.Argument(..., help="The .ef16 bundle."), lanes: int = LANES,
                vectors: int = typer.Option(16, "--vectors", "-k", help="Number of input vectors to simulate."),
                inputs: Optional[Path] = typer.Option(None, "--inputs", help="Recorded inputs (.npy, or .npz per input)."),
@@ -144,7 +148,7 @@ def verify_cmd(bundle: Path = typer.Argument(..., help="The .ef16 bundle."), lan
         fail(f"--vectors must be >= 1, got {vectors}")
     if kind not in INPUT_KINDS:
         fail(f"--kind must be one of {', '.join(INPUT_KINDS)}, got {kind!r}")
-    from hdl.sim import verify
+    from hdl.verify import verify
 
     b, prog = _compile(bundle, lanes, weight_depth, act_depth, bias_depth, max_fan_in)
     feeds = _load_inputs(b, inputs, vectors) if inputs else _vectors(b, vectors, kind, seed)
@@ -169,7 +173,6 @@ def verify_cmd(bundle: Path = typer.Argument(..., help="The .ef16 bundle."), lan
         raise typer.Exit(code=1)
 
 
-@user_errors
 def verilog_cmd(bundle: Path = typer.Argument(..., help="The .ef16 bundle."), lanes: int = LANES,
                 out: Path = typer.Option(..., "--out", help="Output folder."),
                 check: bool = typer.Option(True, "--check/--no-check", help="Parse the result with yosys."),
@@ -189,7 +192,6 @@ def verilog_cmd(bundle: Path = typer.Argument(..., help="The .ef16 bundle."), la
         stderr.print(f"wrote {info['verilog']} ({info['lines']} lines) and {info['manifest']}")
 
 
-@user_errors
 def synth_cmd(bundle: Path = typer.Argument(..., help="The .ef16 bundle."), lanes: int = LANES,
               device: str = typer.Option("ecp5-25k", "--device", help="ecp5-25k | ecp5-45k | ecp5-85k."),
               freq: float = typer.Option(100.0, "--freq", help="Target clock for place and route (MHz)."),
@@ -217,7 +219,7 @@ def synth_cmd(bundle: Path = typer.Argument(..., help="The .ef16 bundle."), lane
 
 def register(app: typer.Typer, groups) -> None:
     rtl = groups["rtl"]
-    rtl.command("compile")(compile_cmd)
-    rtl.command("verify")(verify_cmd)
-    rtl.command("verilog")(verilog_cmd)
-    rtl.command("synth")(synth_cmd)
+    rtl.command("compile")(user_errors(compile_cmd))
+    rtl.command("verify")(user_errors(verify_cmd))
+    rtl.command("verilog")(user_errors(verilog_cmd))
+    rtl.command("synth")(user_errors(synth_cmd))

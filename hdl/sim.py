@@ -1,10 +1,11 @@
 """Cycle-accurate simulation of the accelerator with Amaranth's simulator, driven like the ARM
 host drives it: write the input buffer, start, wait for the interrupt, read CYCLES and the
-output buffer. Also the comparison against export's golden model (`verify`).
+output buffer.
 
-Owns: the host-side driver protocol in simulation, cycle counting, simulation speed and the
-verification report (vectors, mismatches, cycles, utilization).
-Must not: import torch; the golden reference is export.golden (numpy).
+Owns: the host-side driver protocol in simulation, cycle counting, simulation speed, and
+`SimResult`, the record every simulator of the array returns (this one and `hdl.verilator`).
+Must not: import torch, or compare with the golden model (that is `hdl.verify`, which sits
+above both simulators).
 """
 
 from __future__ import annotations
@@ -104,68 +105,3 @@ def simulate(program: Program, inputs, vcd: str | None = None, progress=None) ->
     wall = time.perf_counter() - t0
     shaped = {name: v.reshape((batch,) + program.shapes[name]).astype(np.int16) for name, v in outputs.items()}
     return SimResult(shaped, cycles, state["ticks"], wall, state["info"])
-
-
-def golden_reference(bundle):
-    """The reference outputs: export.golden.GoldenModel(bundle).run_codes."""
-    from export.golden import GoldenModel
-
-    model = GoldenModel(bundle)
-    return model.run_codes
-
-
-SIMULATORS = ("amaranth", "verilator")
-
-
-def verify(bundle, program: Program, inputs, reference=None, vcd: str | None = None, progress=None,
-           simulator: str = "amaranth") -> dict:
-    """Simulate `inputs` on the RTL and compare every output code with the reference
-    (default: the golden model). Returns the report `edgeflight rtl verify` prints.
-    simulator: 'amaranth' (Amaranth's Python simulator) or 'verilator' (the generated Verilog)."""
-    if simulator not in SIMULATORS:
-        raise ValueError(f"simulator must be one of {', '.join(SIMULATORS)}, got {simulator!r}")
-    ref = reference or golden_reference(bundle)
-    if simulator == "verilator":
-        if vcd:
-            raise ValueError("--vcd needs the amaranth simulator")
-        from hdl import verilator
-
-        res = verilator.simulate(program, inputs)
-        if progress is not None:
-            progress(len(res.cycles))
-    else:
-        res = simulate(program, inputs, vcd=vcd, progress=progress)
-    want = ref(inputs)
-    mismatches = 0
-    first_bad = None
-    for name in program.outputs:
-        got, exp = np.asarray(res.outputs[name]), np.asarray(want[name])
-        bad = got != exp
-        mismatches += int(np.count_nonzero(bad))
-        if first_bad is None and bad.any():
-            b = int(np.argwhere(bad)[0][0])
-            first_bad = {"output": name, "vector": b, "rtl": got[b].reshape(-1).tolist()[:8],
-                         "golden": exp[b].reshape(-1).tolist()[:8]}
-    cycles = sorted(set(res.cycles))
-    per_inf = res.cycles[0] if len(cycles) == 1 else float(np.mean(res.cycles))
-    batch = len(res.cycles)
-    return {
-        "bundle": program.bundle_name,
-        "lanes": program.lanes,
-        "vectors": batch,
-        "outputs_compared": int(sum(np.asarray(want[n]).size for n in program.outputs)),
-        "mismatches": mismatches,
-        "first_mismatch": first_bad,
-        "cycles_per_inference": per_inf,
-        "cycles_constant": len(cycles) == 1,
-        "predicted_cycles": program.predicted_cycles,
-        "cycles_match_prediction": cycles == [program.predicted_cycles],
-        "ideal_cycles": program.ideal_cycles,
-        "utilization": program.ideal_cycles / per_inf if per_inf else float("nan"),
-        "macs": program.macs,
-        "sim_cycles": res.sim_cycles,
-        "sim_wall_s": res.wall_s,
-        "sim_cycles_per_s": res.sim_cycles_per_s,
-        "simulator": "amaranth-pysim" if simulator == "amaranth" else "verilator",
-        "layers": program.layer_table(),
-    }

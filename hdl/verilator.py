@@ -20,6 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from hdl.compiler import Program, _int16_codes
+from hdl.sim import SimResult
+from hdl.synth import TOP, to_verilog
 from hdl.top import ACT_WINDOW, REG_CTRL, REG_CYCLES
 
 HARNESS = r"""
@@ -73,9 +75,7 @@ def available() -> bool:
 def build(program: Program, cache_dir=None, jobs: int = 2) -> Path:
     """Verilate and compile the accelerator; returns the simulator executable (cached)."""
     if not available():
-        raise ValueError("verilator (Debian package 'verilator') and a C++ compiler are needed for --sim verilator")
-    from hdl.synth import TOP, to_verilog
-
+        raise RuntimeError("verilator (Debian package 'verilator') and a C++ compiler are needed for --sim verilator")
     text = to_verilog(program, TOP)
     digest = hashlib.sha256(text.encode() + HARNESS.encode()).hexdigest()[:16]
     root = Path(cache_dir or os.environ.get("EDGEFLIGHT_VERILATOR_CACHE", Path.home() / ".cache" / "edgeflight"))
@@ -93,14 +93,12 @@ def build(program: Program, cache_dir=None, jobs: int = 2) -> Path:
     proc = subprocess.run(cmd, cwd=work, capture_output=True, text=True)
     (work / "build.log").write_text(proc.stdout + proc.stderr)
     if proc.returncode != 0 or not exe.exists():
-        raise ValueError(f"verilator build failed (see {work / 'build.log'})")
+        raise RuntimeError(f"verilator build failed (see {work / 'build.log'})")
     return exe
 
 
 def simulate(program: Program, inputs, cache_dir=None):
     """Run every vector through the Verilator model; returns hdl.sim.SimResult."""
-    from hdl.sim import SimResult
-
     feeds = _int16_codes(program, inputs)
     batch = next(iter(feeds.values())).shape[0]
     exe = build(program, cache_dir)
@@ -118,7 +116,7 @@ def simulate(program: Program, inputs, cache_dir=None):
     proc = subprocess.run([str(exe), str(fin), str(fout)], capture_output=True, text=True)
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
-        raise ValueError(f"verilator simulation failed with status {proc.returncode}: {proc.stderr.strip()[:200]}")
+        raise RuntimeError(f"verilator simulation failed with status {proc.returncode}: {proc.stderr.strip()[:200]}")
     lines = fout.read_text().splitlines()
     fin.unlink(missing_ok=True)
     fout.unlink(missing_ok=True)

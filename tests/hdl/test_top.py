@@ -11,9 +11,10 @@ from export.fixedpoint import sat16
 from export.golden import GoldenModel
 from hdl.compiler import compile_bundle
 from hdl.params import ArrayConfig
-from hdl.sim import host_read_many, host_write, simulate, verify
+from hdl.sim import host_read_many, host_write, simulate
 from hdl.testbundles import random_codes
 from hdl.top import ACT_WINDOW, REG_CTRL, REG_CYCLES, REG_INFO, REG_PREDICTED, REG_STATUS, Accelerator
+from hdl.verify import verify
 
 
 @pytest.mark.parametrize("lanes", [1, 4, 8])
