@@ -1,66 +1,81 @@
 """Shared CLI plumbing: JSON on stdout, human output and progress bars on stderr, and the
-one-line-error / exit-status-2 rule for bad input (DESIGN.md contracts)."""
+exit-status rule (DESIGN.md contracts).
+
+Owns the exit-status rule of every command: bad input (`uav.errors.InputError`, raised by
+input checks only) ends in one line `error: ...` on stderr and exit status 2 (`user_errors`,
+`fail`); a user's file that is missing, a folder or unreadable is bad input (`input_file`);
+anything else (a tool that failed, a bug) is not caught here: its cause is printed and the
+exit status is 1 (`edgeflight_cli.main.main`).
+Must not: import a stage (torch, train, export, hdl, firmware_sim) or turn any other error
+into exit status 2.
+"""
 
 from __future__ import annotations
 
 import functools
 import json
-import math
 import sys
-from typing import Any, Callable, TypeVar
+from pathlib import Path
+from typing import Any, Callable, NoReturn, TypeVar
 
-import numpy as np
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from uav.errors import InputError
+from uav.plain import to_plain
+
+__all__ = ["InputError", "emit_json", "fail", "input_file", "progress", "stderr", "user_errors"]
 
 stderr = Console(stderr=True)
 
 F = TypeVar("F", bound=Callable[..., Any])
 
 
-class UserError(Exception):
-    """Bad input from the user: reported as one line on stderr, exit status 2."""
-
-
-def _plain(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _plain(obj.tolist())
-    if isinstance(obj, np.generic):
-        return _plain(obj.item())
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None  # JSON has no NaN/inf; null says "not measured / undefined"
-    return obj
-
-
 def emit_json(obj: dict) -> None:
     """Print exactly one JSON object on stdout."""
-    sys.stdout.write(json.dumps(_plain(obj), sort_keys=False) + "\n")
+    sys.stdout.write(json.dumps(to_plain(obj), sort_keys=False) + "\n")
     sys.stdout.flush()
 
 
-def fail(message: str) -> None:
-    """One line on stderr, exit status 2."""
+def fail(message: str) -> NoReturn:
+    """One line on stderr, exit status 2 (bad input)."""
     first = str(message).strip().splitlines()[0] if str(message).strip() else "invalid input"
     stderr.print(f"[bold red]error:[/] {first}", highlight=False, soft_wrap=True)
     raise typer.Exit(code=2)
 
 
 def user_errors(func: F) -> F:
-    """Turn the input errors a stage raises (ValueError, OSError, UserError) into `fail`."""
+    """Wrap a command: the `InputError` it raises becomes `fail` (one line, exit 2); every
+    other exception passes through (a tool failure or a bug is never shown as bad input)."""
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
             return func(*args, **kwargs)
-        except (UserError, ValueError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
+        except InputError as exc:
             fail(str(exc) or type(exc).__name__)
 
+    wrapper.user_errors = True  # type: ignore[attr-defined]  # tests check every command has it
     return wrapper  # type: ignore[return-value]
+
+
+def input_file(path: str | Path, what: str = "file") -> Path:
+    """The user's input file `path`, opened once to check it: InputError (one line) when it is
+    missing, a folder or unreadable, so the stage that reads it never meets those as OSError."""
+    p = Path(path)
+    try:
+        with open(p, "rb"):
+            pass
+    except FileNotFoundError:
+        raise InputError(f"{what} {p}: no such file") from None
+    except IsADirectoryError:
+        raise InputError(f"{what} {p} is a folder, not a file") from None
+    except NotADirectoryError:
+        raise InputError(f"{what} {p}: a part of the path is not a folder") from None
+    except PermissionError:
+        raise InputError(f"{what} {p}: permission denied") from None
+    return p
 
 
 def progress(transient: bool = True) -> Progress:

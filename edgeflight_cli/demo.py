@@ -4,6 +4,10 @@ Runs the stages that exist in order, each writing its files under the output fol
 prints one summary table (and `--json`: one object). A stage reports what it measured, not
 what it expects. Later stages (export -> RTL check -> SITL flight) are appended here as they
 land; stages whose shipped artifacts are missing say so and are skipped.
+
+Owns: the demo's stages, their order and the summary.
+Must not: import torch or a stage at module level; redo a command's work (the export, RTL and
+flight stages run `edgeflight` commands as a user would, and a failed one stops the demo).
 """
 
 from __future__ import annotations
@@ -211,7 +215,7 @@ def demo(
     json_out: bool = typer.Option(False, "--json", help="Print the summary as one JSON object."),
 ) -> None:
     """Run the main job end to end on the shipped artifacts and print a short summary."""
-    user_errors(_demo)(out, json_out)
+    _demo(out, json_out)
 
 
 def _demo(out: Path, json_out: bool) -> None:
@@ -251,4 +255,4 @@ def _fmt(v) -> str:
 
 
 def register(app: typer.Typer, groups: dict) -> None:
-    app.command("demo")(demo)
+    app.command("demo")(user_errors(demo))

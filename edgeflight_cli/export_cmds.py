@@ -1,6 +1,10 @@
 """Commands of the export stage: `edgeflight export` (checkpoint -> int16 bundle, ONNX, C,
 memory images, loss report) and `edgeflight inspect` (a bundle's layer table).
-export/ (and torch, for reading checkpoints) is imported inside the commands."""
+
+Owns: the options of these two commands and their human-readable tables.
+Must not: import export/ (or torch, for reading checkpoints) at module level: they load
+inside the commands; import train.
+"""
 
 from __future__ import annotations
 
@@ -8,7 +12,7 @@ from pathlib import Path
 
 import typer
 
-from edgeflight_cli.common import emit_json, stderr, user_errors
+from edgeflight_cli.common import emit_json, input_file, stderr, user_errors
 
 
 def export(
@@ -25,10 +29,12 @@ def export(
     """Quantize a checkpoint to an int16 .ef16 bundle (+ ONNX, C kernel, $readmemh images) and report what was lost."""
     from export.pipeline import export_checkpoint, parse_formats
 
-    fmts = user_errors(parse_formats)(formats)
-    summary = user_errors(export_checkpoint)(checkpoint, out, calib=calib, formats=fmts, headroom=headroom,
-                                             samples=samples, seed=seed,
-                                             log=None if json_out else (lambda m: stderr.print(m, highlight=False)))
+    fmts = parse_formats(formats)
+    input_file(checkpoint, "checkpoint")
+    if calib is not None:
+        input_file(calib, "calibration file")
+    summary = export_checkpoint(checkpoint, out, calib=calib, formats=fmts, headroom=headroom, samples=samples,
+                                seed=seed, log=None if json_out else (lambda m: stderr.print(m, highlight=False)))
     if json_out:
         summary = dict(summary)
         summary.pop("inspect", None)
@@ -75,7 +81,7 @@ def inspect(
     from export.bundle import read_bundle
     from export.pipeline import inspect_bundle
 
-    info = inspect_bundle(user_errors(read_bundle)(bundle))
+    info = inspect_bundle(read_bundle(input_file(bundle, "bundle")))
     if json_out:
         emit_json(info)
         return
@@ -93,5 +99,5 @@ def inspect(
 
 
 def register(app: typer.Typer, groups: dict) -> None:
-    app.command("export")(export)
-    app.command("inspect")(inspect)
+    app.command("export")(user_errors(export))
+    app.command("inspect")(user_errors(inspect))

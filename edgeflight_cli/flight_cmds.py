@@ -1,23 +1,25 @@
 """Flight-side commands: `edgeflight sitl` (the simulated MAVLink vehicle).
 
-Imports firmware_sim lazily inside the commands; never imports torch.
+Owns: the options of `edgeflight sitl` (they are `firmware_sim.sitl.SitlConfig`'s fields,
+checked by tests/cli) and parsing them into that config.
+Must not: import firmware_sim at module level (it loads inside the command); import torch.
 """
 
 from __future__ import annotations
 
 import typer
 
-from edgeflight_cli.common import emit_json, stderr, user_errors
+from edgeflight_cli.common import InputError, emit_json, stderr, user_errors
 
 
 def _parse_triplet(text: str, what: str) -> tuple[float, float, float]:
     parts = [p.strip() for p in str(text).split(",")]
     if len(parts) != 3:
-        raise ValueError(f"{what} must be three comma-separated numbers, got {text!r}")
+        raise InputError(f"{what} must be three comma-separated numbers, got {text!r}")
     try:
         return tuple(float(p) for p in parts)  # type: ignore[return-value]
-    except ValueError:
-        raise ValueError(f"{what} must be three comma-separated numbers, got {text!r}") from None
+    except ValueError:  # float() of a malformed number
+        raise InputError(f"{what} must be three comma-separated numbers, got {text!r}") from None
 
 
 def _parse_params(items: list[str]) -> dict:
@@ -25,11 +27,11 @@ def _parse_params(items: list[str]) -> dict:
     for item in items or []:
         name, sep, value = str(item).partition("=")
         if not sep or not name.strip():
-            raise ValueError(f"--param needs NAME=VALUE, got {item!r}")
+            raise InputError(f"--param needs NAME=VALUE, got {item!r}")
         try:
             out[name.strip()] = float(value)
-        except ValueError:
-            raise ValueError(f"--param {name.strip()} needs a number, got {value!r}") from None
+        except ValueError:  # float() of a malformed number
+            raise InputError(f"--param {name.strip()} needs a number, got {value!r}") from None
     return out
 
 
@@ -39,7 +41,7 @@ def _size(text: str | None):
         return None
     try:
         return float(text)
-    except ValueError:
+    except ValueError:  # not a number: a name, checked by WindConfig
         return text
 
 
@@ -80,7 +82,7 @@ def sitl(
 
     def build() -> SitlServer:
         if duration < 0:
-            raise ValueError(f"duration must be >= 0 s, got {duration}")
+            raise InputError(f"duration must be >= 0 s, got {duration}")
         cfg = SitlConfig(
             offboard_port=offboard_port, offboard_local_port=offboard_local_port,
             gcs_port=None if no_gcs else gcs_port, gcs_local_port=gcs_local_port,
@@ -94,7 +96,7 @@ def sitl(
             system_id=system_id, params=_parse_params(param))
         return SitlServer(cfg)
 
-    server = user_errors(build)()
+    server = build()
     links = ", ".join(
         f"{link.name}: {link.slave_path} @ {link.baud} baud" if link.kind == "pty"
         else f"{link.name}: 127.0.0.1:{link.local_port} -> 127.0.0.1:{link.remote[1]}"
@@ -118,4 +120,4 @@ def sitl(
 
 
 def register(app: typer.Typer, groups: dict) -> None:
-    app.command("sitl")(sitl)
+    app.command("sitl")(user_errors(sitl))

@@ -1,6 +1,8 @@
 """`edgeflight fly`: the ARM-side controller loop against a MAVLink vehicle.
 
-Imports firmware_sim lazily inside the command; never imports torch.
+Owns: the options of `edgeflight fly` (they are `firmware_sim.controller.fly.FlightConfig`'s
+fields, checked by tests/cli) and the world the flight takes place in (`build_world`).
+Must not: import firmware_sim at module level (it loads inside the command); import torch.
 """
 
 from __future__ import annotations
@@ -9,7 +11,7 @@ from pathlib import Path
 
 import typer
 
-from edgeflight_cli.common import emit_json, stderr, user_errors
+from edgeflight_cli.common import InputError, emit_json, input_file, stderr, user_errors
 
 DEFAULT_PLANNER = Path("artifacts/planner.ef16")
 DEFAULT_TRACKER = Path("artifacts/tracker.ef16")
@@ -19,12 +21,12 @@ def _int_range(text: str, what: str):
     parts = [p.strip() for p in str(text).split(",")]
     try:
         vals = [int(p) for p in parts]
-    except ValueError:
-        raise ValueError(f"{what} must be an integer or LO,HI, got {text!r}") from None
+    except ValueError:  # int() of a malformed number
+        raise InputError(f"{what} must be an integer or LO,HI, got {text!r}") from None
     if len(vals) == 1:
         return vals[0]
     if len(vals) != 2 or vals[0] > vals[1] or vals[0] < 0:
-        raise ValueError(f"{what} must be an integer or LO,HI with 0 <= LO <= HI, got {text!r}")
+        raise InputError(f"{what} must be an integer or LO,HI with 0 <= LO <= HI, got {text!r}")
     return tuple(vals)
 
 
@@ -32,7 +34,7 @@ def build_world(scenario_file: str | None, scenario_index: int, world_seed: int,
                 rooms: bool, min_distance: float, cell_size: float, attempts: int = 200):
     """The (unplaced) WorldFrame of the flight and a description of where it came from.
 
-    A scenario file is used as it is (ValueError when the vehicle cannot climb to its start
+    A scenario file is used as it is (InputError when the vehicle cannot climb to its start
     or land below its target); generated worlds are drawn from the seed until one is
     flyable (free columns below start and target), and the draw's index is reported.
     """
@@ -42,15 +44,15 @@ def build_world(scenario_file: str | None, scenario_index: int, world_seed: int,
     from uav.world import generate_scenarios, load_scenario_file, room_world
 
     if scenario_file:
-        sc = load_scenario_file(scenario_file)
+        sc = load_scenario_file(str(input_file(scenario_file, "scenario file")))
         if not 0 <= scenario_index < len(sc):
-            raise ValueError(f"--scenario-index {scenario_index} outside the file's {len(sc)} scenarios")
+            raise InputError(f"--scenario-index {scenario_index} outside the file's {len(sc)} scenarios")
         world = WorldFrame(sc.occupancy[scenario_index], sc.start[scenario_index], sc.target[scenario_index],
                            cell_size)
         world.check_flyable()
         return world, {"source": str(scenario_file), "index": scenario_index}
     if not 3 <= grid <= 32:
-        raise ValueError(f"--grid must be in 3..32 cells, got {grid}")
+        raise InputError(f"--grid must be in 3..32 cells, got {grid}")
     rng = np.random.default_rng(world_seed)
     count = _int_range(obstacles, "--obstacles")
     for draw in range(attempts):
@@ -62,7 +64,7 @@ def build_world(scenario_file: str | None, scenario_index: int, world_seed: int,
         if not (world.column_blocked(world.start) or world.column_blocked(world.target)):
             return world, {"source": "rooms" if rooms else "random cells", "seed": world_seed, "draw": draw,
                            "obstacles": int(world.occupancy.sum())}
-    raise ValueError(f"no flyable world (free columns below start and target) in {attempts} draws of seed {world_seed}")
+    raise InputError(f"no flyable world (free columns below start and target) in {attempts} draws of seed {world_seed}")
 
 
 def fly(
@@ -112,9 +114,9 @@ def fly(
 
     def build():
         if backend not in BACKENDS:
-            raise ValueError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
+            raise InputError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
         if rtl_sim not in ("verilator", "amaranth"):
-            raise ValueError(f"--rtl-sim must be verilator or amaranth, got {rtl_sim!r}")
+            raise InputError(f"--rtl-sim must be verilator or amaranth, got {rtl_sim!r}")
         from firmware_sim.controller.link import parse_connection
 
         parse_connection(connect)
@@ -124,17 +126,15 @@ def fly(
         if planner is None:
             planner_path = str(DEFAULT_PLANNER) if DEFAULT_PLANNER.is_file() else None
         elif planner != "astar":
-            if not Path(planner).is_file():
-                raise ValueError(f"planner bundle {planner}: no such file")
+            input_file(planner, "planner bundle")
             planner_path = planner
         tracker_path = None
         if backend in ("golden", "rtl") and not setpoints:
             tracker_path = tracker or (DEFAULT_TRACKER if DEFAULT_TRACKER.is_file() else None)
             if tracker_path is None:
-                raise ValueError(f"the {backend} backend needs a tracker bundle: pass --tracker FILE.ef16 "
+                raise InputError(f"the {backend} backend needs a tracker bundle: pass --tracker FILE.ef16 "
                                  f"({DEFAULT_TRACKER} does not exist) or use --backend geometric / pid")
-            if not Path(tracker_path).is_file():
-                raise ValueError(f"tracker bundle {tracker_path}: no such file")
+            input_file(tracker_path, "tracker bundle")
         cfg = FlightConfig(world=world, connect=connect, lockstep=lockstep, lockstep_hz=lockstep_hz, rate_hz=rate_hz,
                            backend=backend, tracker=str(tracker_path) if tracker_path else None, planner=planner_path,
                            setpoints=setpoints, floor_clearance=floor_clearance, settle_s=settle,
@@ -143,8 +143,8 @@ def fly(
                            rtl_lanes=rtl_lanes, rtl_sim=rtl_sim, seed=seed, out_dir=str(out), plots=not no_plots)
         return cfg, origin
 
-    cfg, origin = user_errors(build)()
-    flight = user_errors(prepare)(cfg)
+    cfg, origin = build()
+    flight = prepare(cfg)
     if cfg.planner is None:
         stderr.print("[yellow]planner:[/] no planner bundle, flying the A* fallback (named in the metrics)",
                      highlight=False)
@@ -172,4 +172,4 @@ def _num(v) -> str:
 
 
 def register(app: typer.Typer, groups: dict) -> None:
-    app.command("fly")(fly)
+    app.command("fly")(user_errors(fly))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib
 import platform
 import sys
+import traceback
 from importlib import metadata
 
 import typer
@@ -77,7 +78,9 @@ for _name, _group in _groups.items():
 
 
 def main() -> None:
-    """Console entry point: usage errors become one line on stderr and exit status 2."""
+    """Console entry point: usage errors become one line on stderr and exit status 2 (as the
+    commands' InputError does, `common.user_errors`); anything else that escapes a command (a
+    tool that failed, a bug) prints its cause, the traceback, and gives exit status 1."""
     try:
         code = app(standalone_mode=False)
     except click_exceptions.NoArgsIsHelpError as exc:
@@ -92,6 +95,9 @@ def main() -> None:
     except click_exceptions.ClickException as exc:
         stderr.print(f"[bold red]error:[/] {exc.format_message()}", highlight=False, soft_wrap=True)
         sys.exit(exc.exit_code)
+    except Exception:  # not bad input: never shown as `error:` / exit 2
+        traceback.print_exc()
+        sys.exit(1)
     sys.exit(code if isinstance(code, int) else 0)
 
 

@@ -1,7 +1,9 @@
 """`edgeflight train planner` and `edgeflight eval planner`: the DQN waypoint planner's commands.
 
-torch and train/ are imported lazily inside the commands (DESIGN.md: `edgeflight version` and the
-flight side never import torch).
+Owns: the options of these commands (training options are `train.dqn.DQNConfig`'s fields,
+checked by tests/cli) and the evaluation tables.
+Must not: import torch or train at module level (they load inside the commands; DESIGN.md:
+`edgeflight version` and the flight side never import torch).
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ from typing import Optional
 
 import typer
 
-from edgeflight_cli.common import emit_json, fail, progress, stderr, user_errors
+from edgeflight_cli.common import InputError, emit_json, input_file, progress, stderr, user_errors
 
 DEFAULT_MODEL = Path(__file__).resolve().parent.parent / "artifacts" / "planner.pt"
 
@@ -32,7 +34,6 @@ def train_planner(
 ) -> None:
     """Train the DQN waypoint planner (checkpoints, resumes, writes curves and their plot)."""
 
-    @user_errors
     def run():
         from train.dqn import preset_config, ship_model, train
 
@@ -80,15 +81,18 @@ def eval_planner(
 ) -> None:
     """Evaluate the DQN planner or a classical baseline: success, waypoints, thrust cost, latency."""
 
-    @user_errors
     def run():
         if tier not in ("thesis", "dense"):
-            raise ValueError(f"unknown tier {tier!r}; choose thesis or dense")
+            raise InputError(f"unknown tier {tier!r}; choose thesis or dense")
         from train.eval_planner import evaluate
 
         m = model
         if m is None and planner is None:
             m = DEFAULT_MODEL
+        if m is not None:
+            input_file(m, "model")
+        if scenario_file is not None:
+            input_file(scenario_file, "scenario file")
         return evaluate(model=str(m) if m is not None else None, planner=planner, scenarios=scenarios, seed=seed,
                         tier=tier, scenario_file=str(scenario_file) if scenario_file else None, w_max=w_max,
                         max_failures=max_failures, top_m=top_m)
@@ -119,8 +123,8 @@ def eval_planner(
 
 
 def register(app: typer.Typer, groups) -> None:
-    groups["train"].command("planner")(train_planner)
-    groups["eval"].command("planner")(eval_planner)
+    groups["train"].command("planner")(user_errors(train_planner))
+    groups["eval"].command("planner")(user_errors(eval_planner))
 
 
-__all__ = ["register", "fail"]
+__all__ = ["register"]

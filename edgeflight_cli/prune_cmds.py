@@ -1,6 +1,8 @@
 """`edgeflight prune planner` and `edgeflight prune tracker`: structured pruning (train/prune.py).
 
-torch and train/ are imported lazily inside the commands (DESIGN.md).
+Owns: the options of these commands (the planner's are `train.prune.PruneConfig`'s fields,
+checked by tests/cli) and their summaries.
+Must not: import torch or train at module level (they load inside the commands, DESIGN.md).
 """
 
 from __future__ import annotations
@@ -10,7 +12,7 @@ from typing import Optional
 
 import typer
 
-from edgeflight_cli.common import emit_json, stderr, user_errors
+from edgeflight_cli.common import emit_json, input_file, stderr, user_errors
 
 
 def prune_planner_cmd(
@@ -29,7 +31,6 @@ def prune_planner_cmd(
 ) -> None:
     """ADMM structured pruning of a DQN planner (§5.2.3), masked retraining, physical removal."""
 
-    @user_errors
     def run():
         from train.prune import PruneConfig, parse_ratios, prune_planner
 
@@ -44,7 +45,7 @@ def prune_planner_cmd(
             else:
                 stderr.print(f"retrained: training success {point['retrain']['train_success']}")
 
-        summary = prune_planner(src, out, cfg, on_progress=None if json_out else show)
+        summary = prune_planner(input_file(src, "checkpoint"), out, cfg, on_progress=None if json_out else show)
         if json_out:
             emit_json(summary)
         else:
@@ -64,11 +65,10 @@ def prune_tracker_cmd(
 ) -> None:
     """One-shot structured pruning of the tracker's actor (largest group norms kept; no retraining)."""
 
-    @user_errors
     def run():
         from train.prune import prune_tracker
 
-        summary = prune_tracker(src, out, ratios)
+        summary = prune_tracker(input_file(src, "checkpoint"), out, ratios)
         if json_out:
             emit_json(summary)
         else:
@@ -80,8 +80,8 @@ def prune_tracker_cmd(
 
 
 def register(app: typer.Typer, groups) -> None:
-    groups["prune"].command("planner")(prune_planner_cmd)
-    groups["prune"].command("tracker")(prune_tracker_cmd)
+    groups["prune"].command("planner")(user_errors(prune_planner_cmd))
+    groups["prune"].command("tracker")(user_errors(prune_tracker_cmd))
 
 
 __all__ = ["register"]

@@ -1,6 +1,9 @@
 """Commands of the trajectory tracker: `edgeflight train tracker`, `edgeflight eval tracker`.
 
-torch and the train stage are imported inside the commands (the flight side never needs them).
+Owns: the options of these commands (training options are `train.td3.TrackerConfig`'s fields,
+checked by tests/cli) and the per-shape result table.
+Must not: import torch or train at module level (they load inside the commands; the flight
+side never needs them).
 """
 
 from __future__ import annotations
@@ -10,7 +13,7 @@ from typing import List, Optional
 
 import typer
 
-from edgeflight_cli.common import UserError, emit_json, progress, stderr, user_errors
+from edgeflight_cli.common import InputError, emit_json, input_file, progress, stderr, user_errors
 
 SHAPE_ORDER = ("line", "zshape", "spiral", "circle")
 
@@ -63,17 +66,19 @@ def eval_tracker(
 
     names = list(controller or [])
     if model is None and not names:
-        raise UserError("give --model PATH and/or --controller pid|geometric")
+        raise InputError("give --model PATH and/or --controller pid|geometric")
     if gust is not None and gust not in ("small", "large"):
-        raise UserError(f"--gust must be small or large, got {gust!r}")
+        raise InputError(f"--gust must be small or large, got {gust!r}")
+    if model is not None:
+        input_file(model, "model")
     if reference_file is not None:
-        refs = load_reference_file(str(reference_file))
+        refs = load_reference_file(str(input_file(reference_file, "reference file")))
         if refs.dt <= 0 or not np.allclose(np.diff(refs.t), refs.dt, rtol=1e-6):
-            raise UserError(f"{reference_file}: t must be uniformly sampled (the controller runs at a fixed rate)")
+            raise InputError(f"{reference_file}: t must be uniformly sampled (the controller runs at a fixed rate)")
         refs = refs[np.arange(min(trajectories, len(refs)))]
     else:
         if trajectories % 4 or trajectories > 800:
-            raise UserError(f"--trajectories must be a multiple of 4 and at most 800, got {trajectories}")
+            raise InputError(f"--trajectories must be a multiple of 4 and at most 800, got {trajectories}")
         full = test_set(seed)
         per = trajectories // 4
         refs = full[np.concatenate([np.flatnonzero(full.shape == s)[:per] for s in SHAPE_ORDER])]
@@ -125,11 +130,11 @@ def train_tracker_cmd(
 ) -> None:
     """Train the actor-critic tracker: DAgger pre-training from the geometric controller, then TD3."""
     if state not in ("extended", "basic"):
-        raise UserError(f"--state must be 'extended' or 'basic', got {state!r}")
+        raise InputError(f"--state must be 'extended' or 'basic', got {state!r}")
     if preset not in ("default", "ci"):
-        raise UserError(f"--preset must be 'default' or 'ci', got {preset!r}")
-    if resume is not None and not resume.is_file():
-        raise UserError(f"{resume}: no such checkpoint")
+        raise InputError(f"--preset must be 'default' or 'ci', got {preset!r}")
+    if resume is not None:
+        input_file(resume, "checkpoint")
     from dataclasses import replace
 
     from train.td3 import TrackerConfig, ci_config, strip_checkpoint, train_tracker

@@ -1,4 +1,9 @@
-"""Commands of the domain core: GA gain selection for the trajectory layer, scenario files."""
+"""Commands of the domain core: GA gain selection for the trajectory layer, scenario files.
+
+Owns: the options of `edgeflight gains` and `edgeflight world`, and the voxel picture of a
+scenario (`plot_world`).
+Must not: import torch or a stage (train, export, hdl, firmware_sim); uav loads inside the commands.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +11,7 @@ from pathlib import Path
 
 import typer
 
-from edgeflight_cli.common import emit_json, stderr, user_errors
+from edgeflight_cli.common import InputError, emit_json, stderr, user_errors
 
 
 def gains(
@@ -19,7 +24,7 @@ def gains(
     """Select the trajectory layer's Q, R, S scale factors by the genetic algorithm of §3.4.2."""
     from uav.gains import select_gains
 
-    result = user_errors(select_gains)(seed=seed, population=population, generations=generations)
+    result = select_gains(seed=seed, population=population, generations=generations)
     initial = result.history[0]["best"]
     info = {
         "seed": seed,
@@ -57,8 +62,8 @@ def _range(text: str, name: str):
                 raise ValueError
             return (lo, hi)
         return int(text)
-    except ValueError:
-        raise ValueError(f"--{name} must be an integer or a range LO-HI, got {text!r}") from None
+    except ValueError:  # int() of a malformed number, or LO > HI
+        raise InputError(f"--{name} must be an integer or a range LO-HI, got {text!r}") from None
 
 
 def plot_world(scenarios, index: int, path: Path, title: str = "") -> None:
@@ -99,7 +104,7 @@ def world(
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ) -> None:
     """Generate seeded planning scenarios (occupancy grid, start, target) and their statistics."""
-    user_errors(_world)(scenarios, seed, size, tier, obstacles, boxes, rooms, solvable, out, plot, json_out)
+    _world(scenarios, seed, size, tier, obstacles, boxes, rooms, solvable, out, plot, json_out)
 
 
 def _world(n, seed, size, tier, obstacles, boxes, rooms, solvable, out, plot, json_out):
@@ -144,5 +149,5 @@ def _world(n, seed, size, tier, obstacles, boxes, rooms, solvable, out, plot, js
 
 
 def register(app: typer.Typer, groups: dict) -> None:
-    app.command("gains")(gains)
-    app.command("world")(world)
+    app.command("gains")(user_errors(gains))
+    app.command("world")(user_errors(world))

@@ -1,7 +1,7 @@
 """The `.ef16` bundle: the in-memory `Bundle`, its validation, writer and reader.
 
 Owns: the byte layout, header fields and graph rules of docs/bundle-format.md (sections 1-4):
-`write_bundle`, `read_bundle` (every corruption -> one-line ValueError), `validate` (shape,
+`write_bundle`, `read_bundle` (every corruption -> one-line InputError), `validate` (shape,
 format and shift consistency of the integer program), `encode`/`decode` on bytes.
 Must not: import torch, quantize, or run the model (that is `export.golden`).
 """
@@ -20,6 +20,7 @@ import numpy as np
 
 from export import ndops
 from export.fixedpoint import FRAC_MAX, FRAC_MIN, MAX_SHIFT
+from uav.errors import InputError
 
 MAGIC = b"EF16BNDL"
 VERSION = 1
@@ -71,8 +72,8 @@ class Bundle:
         return int(sum(t.nbytes for t in self.tensors.values()))
 
 
-def _err(msg: str) -> ValueError:
-    return ValueError(msg)
+def _err(msg: str) -> InputError:
+    return InputError(msg)
 
 
 def _int(v, what: str, lo=None, hi=None) -> int:
@@ -99,7 +100,7 @@ def _triple(v, what: str, lo: int) -> tuple:
 def validate(b: Bundle) -> dict:
     """Check the integer program against docs/bundle-format.md section 4.
 
-    Returns the shape of every value. ValueError (one line) naming the first violation.
+    Returns the shape of every value. InputError (one line) naming the first violation.
     """
     values = {}
     if not isinstance(b.values, dict) or not b.values:
@@ -319,11 +320,11 @@ def write_bundle(b: Bundle, path) -> Path:
 
 
 def decode(data: bytes, source: str = "bundle") -> Bundle:
-    """Bytes of a `.ef16` file -> Bundle. ValueError (one line, prefixed by `source`) on any defect."""
+    """Bytes of a `.ef16` file -> Bundle. InputError (one line, prefixed by `source`) on any defect."""
     try:
         return _decode(bytes(data))
-    except ValueError as exc:
-        raise ValueError(f"{source}: {exc}") from None
+    except ValueError as exc:  # the checks' InputError, or numpy refusing the corrupt bytes
+        raise InputError(f"{source}: {exc}") from None
 
 
 def _decode(data: bytes) -> Bundle:
@@ -412,8 +413,12 @@ def _decode(data: bytes) -> Bundle:
 
 
 def read_bundle(path) -> Bundle:
-    """Read and fully validate a `.ef16` file. ValueError (one line) on any defect."""
+    """Read and fully validate a `.ef16` file. InputError (one line) on any defect."""
     path = Path(path)
     if not path.is_file():
-        raise ValueError(f"bundle {path} does not exist or is not a file")
-    return decode(path.read_bytes(), source=str(path))
+        raise InputError(f"bundle {path} does not exist or is not a file")
+    try:
+        data = path.read_bytes()
+    except PermissionError:
+        raise InputError(f"bundle {path}: permission denied") from None
+    return decode(data, source=str(path))

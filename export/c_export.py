@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from export.bundle import Bundle, validate
+from uav.errors import InputError
 
 C_DIR = Path(__file__).resolve().parent / "c"
 OPS = {"dense": "EF16_DENSE", "conv3d": "EF16_CONV3D", "maxpool3d": "EF16_MAXPOOL3D", "flatten": "EF16_FLATTEN",
@@ -71,7 +72,7 @@ def model_header(bundle: Bundle, prefix: str | None = None) -> tuple[str, str]:
         shp = list(shapes[n])
         padded = shp + [1] * (4 - len(shp))
         if len(shp) > 4:
-            raise ValueError(f"value {n!r} has {len(shp)} dimensions; the C kernel supports at most 4")
+            raise InputError(f"value {n!r} has {len(shp)} dimensions; the C kernel supports at most 4")
         vals.append(f"    {{{offsets[n]}, {int(np.prod(shp))}, {len(shp)}, {{{', '.join(map(str, padded))}}}, "
                     f"{int(bundle.values[n]['frac_bits'])}}}, /* {n} */")
     parts.append(f"static const ef16_value {p}_values[{len(names)}] = {{\n" + "\n".join(vals) + "\n};\n")
@@ -79,7 +80,7 @@ def model_header(bundle: Bundle, prefix: str | None = None) -> tuple[str, str]:
     for layer in bundle.layers:
         ins = [index[s] for s in layer["inputs"]]
         if len(ins) > MAX_INPUTS:
-            raise ValueError(f"layer {layer['name']!r} has {len(ins)} inputs; the C kernel supports {MAX_INPUTS}")
+            raise InputError(f"layer {layer['name']!r} has {len(ins)} inputs; the C kernel supports {MAX_INPUTS}")
         op = layer["op"]
         fields = [f".op = {OPS[op]}", f".n_inputs = {len(ins)}", f".inputs = {{{', '.join(map(str, ins))}}}",
                   f".output = {index[layer['output']]}"]

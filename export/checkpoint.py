@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from export.graph import Graph, graph_from_layers
+from uav.errors import InputError
 
 FORMAT = "edgeflight-checkpoint"
 VERSION = 1
@@ -34,30 +35,30 @@ TRACKER_OUTPUT_SLOPE = 0.01  # uav.controllers.OUTPUT_NEGATIVE_SLOPE, when a con
 
 
 def load_checkpoint_file(path) -> dict:
-    """torch.load(path, weights_only=True) -> dict with numpy state dict; ValueError on defects."""
+    """torch.load(path, weights_only=True) -> dict with numpy state dict; InputError on defects."""
     import torch
 
     path = Path(path)
     if not path.is_file():
-        raise ValueError(f"checkpoint {path} does not exist or is not a file")
+        raise InputError(f"checkpoint {path} does not exist or is not a file")
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types for corrupt or unsafe files
-        raise ValueError(f"{path} is not a readable checkpoint ({type(exc).__name__})") from None
+        raise InputError(f"{path} is not a readable checkpoint ({type(exc).__name__})") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:
-        raise ValueError(f"{path} is not an edgeflight checkpoint (missing format tag)")
+        raise InputError(f"{path} is not an edgeflight checkpoint (missing format tag)")
     if data.get("version") != VERSION:
-        raise ValueError(f"{path}: unsupported checkpoint version {data.get('version')!r} (expected {VERSION})")
+        raise InputError(f"{path}: unsupported checkpoint version {data.get('version')!r} (expected {VERSION})")
     for key in ("config", "state_dict"):
         if not isinstance(data.get(key), dict):
-            raise ValueError(f"{path}: checkpoint field {key!r} is missing or not a dict")
+            raise InputError(f"{path}: checkpoint field {key!r} is missing or not a dict")
     state = {}
     for name, t in data["state_dict"].items():
         if not isinstance(t, torch.Tensor):
-            raise ValueError(f"{path}: state_dict entry {name!r} is not a tensor")
+            raise InputError(f"{path}: state_dict entry {name!r} is not a tensor")
         arr = t.detach().cpu().double().numpy() if t.is_floating_point() else t.detach().cpu().numpy()
         if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
-            raise ValueError(f"{path}: state_dict entry {name!r} contains NaN or inf")
+            raise InputError(f"{path}: state_dict entry {name!r} contains NaN or inf")
         state[name] = arr
     extra = data.get("extra") if isinstance(data.get("extra"), dict) else {}
     calib = {}
@@ -74,7 +75,7 @@ def _typed_layers(config: dict, state: dict, prefix: str = "layers", concat_inpu
     out = []
     for i, spec in enumerate(config["layers"]):
         if not isinstance(spec, dict) or "type" not in spec:
-            raise ValueError(f"config layer {i} has no 'type'")
+            raise InputError(f"config layer {i} has no 'type'")
         t = spec["type"]
         param = f"{prefix}.{i}"
         name = spec.get("name", f"{t}{i}")
@@ -98,22 +99,22 @@ def _typed_layers(config: dict, state: dict, prefix: str = "layers", concat_inpu
             out.append({"op": "flatten", "name": name})
         elif t == "concat_state":
             if concat_input is None:
-                raise ValueError("config layer 'concat_state' needs a second input")
+                raise InputError("config layer 'concat_state' needs a second input")
             out.append({"op": "concat", "name": name, "inputs": [out[-1].get("output", out[-1]["name"]), concat_input]})
         elif t in ("dropout", "identity"):
             continue
         else:
-            raise ValueError(f"config layer {i}: unsupported layer type {t!r}")
+            raise InputError(f"config layer {i}: unsupported layer type {t!r}")
     return out
 
 
 def _planner_graph(config: dict, state: dict, meta: dict) -> Graph:
     for key in ("layers", "inputs"):
         if key not in config:
-            raise ValueError(f"planner_dqn config lacks {key!r}")
+            raise InputError(f"planner_dqn config lacks {key!r}")
     inputs = config["inputs"]
     if set(inputs) != {"grid", "state"}:
-        raise ValueError(f"planner_dqn config inputs must be 'grid' and 'state', got {sorted(inputs)}")
+        raise InputError(f"planner_dqn config inputs must be 'grid' and 'state', got {sorted(inputs)}")
     scales = config.get("input_scale", {"grid": 1.0, "state": 1.0})
     pre = [{"op": "mul", "name": "grid_scaled", "input": "grid", "value": float(scales.get("grid", 1.0))},
            {"op": "mul", "name": "state_scaled", "input": "state", "value": float(scales.get("state", 1.0))}]
@@ -130,7 +131,7 @@ def _planner_graph(config: dict, state: dict, meta: dict) -> Graph:
 def _mlp_from_state(state: dict) -> list:
     keys = [k for k, v in state.items() if k.endswith(".weight") and v.ndim == 2]
     if not keys:
-        raise ValueError("tracker_actor state_dict has no 2-D '.weight' tensors")
+        raise InputError("tracker_actor state_dict has no 2-D '.weight' tensors")
     return [k[: -len(".weight")] for k in keys]
 
 
@@ -140,7 +141,7 @@ def _tracker_layers_from_config(config: dict, state: dict, slope: float) -> list
     layers = []
     for i, spec in enumerate(config["layers"]):
         if not isinstance(spec, dict):
-            raise ValueError(f"config layer {i} is not a dict")
+            raise InputError(f"config layer {i} is not a dict")
         if spec.get("type", "linear") != "linear":
             return _typed_layers(config, state, prefix=config.get("param_prefix", "layers"))
         param = spec.get("name", f"layers.{i}")
@@ -152,7 +153,7 @@ def _tracker_layers_from_config(config: dict, state: dict, slope: float) -> list
             layers.append({"op": "leaky_relu", "name": f"h{i + 1}",
                            "slope": float(spec.get("negative_slope", slope))})
         elif act not in ("none", None, "identity"):
-            raise ValueError(f"config layer {i}: unsupported activation {act!r}")
+            raise InputError(f"config layer {i}: unsupported activation {act!r}")
     return layers
 
 
@@ -195,7 +196,7 @@ def _tracker_graph(config: dict, state: dict, meta: dict) -> Graph:
 def _generic_graph(kind: str, config: dict, state: dict, meta: dict) -> Graph:
     spec = config["export_graph"]
     if not isinstance(spec, dict) or "layers" not in spec or "inputs" not in spec:
-        raise ValueError("config export_graph needs 'inputs' and 'layers'")
+        raise InputError("config export_graph needs 'inputs' and 'layers'")
     inputs = {str(k): tuple(v) for k, v in spec["inputs"].items()}
     return graph_from_layers(str(spec.get("name", kind)), kind, inputs, spec["layers"], state,
                              outputs=spec.get("outputs"), meta={"source_config": {}})
@@ -204,12 +205,12 @@ def _generic_graph(kind: str, config: dict, state: dict, meta: dict) -> Graph:
 def graph_from_checkpoint(data: dict, kind: str | None = None) -> Graph:
     """A loaded checkpoint (load_checkpoint_file) -> float Graph, by its kind's adapter.
 
-    kind: if given, the checkpoint must be of that kind. ValueError on unknown kinds or on a
+    kind: if given, the checkpoint must be of that kind. InputError on unknown kinds or on a
     config/state dict the adapter cannot interpret.
     """
     k = data["kind"]
     if kind is not None and k != kind:
-        raise ValueError(f"{data.get('path', 'checkpoint')} holds a {k!r} checkpoint, expected {kind!r}")
+        raise InputError(f"{data.get('path', 'checkpoint')} holds a {k!r} checkpoint, expected {kind!r}")
     config, state, meta = data["config"], data["state_dict"], data.get("meta", {})
     try:
         if isinstance(config.get("export_graph"), dict):
@@ -219,9 +220,9 @@ def graph_from_checkpoint(data: dict, kind: str | None = None) -> Graph:
         elif k == "tracker_actor":
             g = _tracker_graph(config, state, meta)
         else:
-            raise ValueError(f"cannot export a {k!r} checkpoint (known kinds: {', '.join(KINDS)})")
+            raise InputError(f"cannot export a {k!r} checkpoint (known kinds: {', '.join(KINDS)})")
     except (KeyError, TypeError, IndexError) as exc:
-        raise ValueError(f"{data.get('path', 'checkpoint')}: {k} config not understood ({type(exc).__name__}: {exc})") \
+        raise InputError(f"{data.get('path', 'checkpoint')}: {k} config not understood ({type(exc).__name__}: {exc})") \
             from None
     g.meta["checkpoint"] = data.get("path")
     g.meta["checkpoint_meta"] = {kk: v for kk, v in meta.items() if isinstance(v, (int, float, str, bool))}

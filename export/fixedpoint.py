@@ -12,6 +12,8 @@ import math
 
 import numpy as np
 
+from uav.errors import InputError
+
 INT16_MIN = -32768
 INT16_MAX = 32767
 INT32_MIN = -(2**31)
@@ -32,11 +34,11 @@ def rshift(v: np.ndarray, n) -> np.ndarray:
     if isinstance(n, (int, np.integer)):  # the common case: one shift for the whole tensor
         n = int(n)
         if not 0 <= n <= MAX_SHIFT:
-            raise ValueError(f"shift must lie in [0, {MAX_SHIFT}], got {n}")
+            raise InputError(f"shift must lie in [0, {MAX_SHIFT}], got {n}")
         return v.copy() if n == 0 else (v + (1 << (n - 1))) >> n
     n = np.asarray(n, dtype=np.int64)
     if np.any(n < 0) or np.any(n > MAX_SHIFT):
-        raise ValueError(f"shift must lie in [0, {MAX_SHIFT}], got {n.min()}..{n.max()}")
+        raise InputError(f"shift must lie in [0, {MAX_SHIFT}], got {n.min()}..{n.max()}")
     half = np.where(n > 0, np.left_shift(np.int64(1), np.maximum(n - 1, 0)), 0)
     return np.right_shift(v + half, n)
 
@@ -61,11 +63,11 @@ def quantize(x: np.ndarray, frac_bits: int, bits: int = 16) -> tuple[np.ndarray,
     """Reals -> two's-complement codes with `frac_bits`: sat(floor(x * 2^f + 1/2)).
 
     Returns (codes as int16 or int32 per `bits`, number of saturated elements).
-    Raises ValueError on NaN/inf. Multiplying by 2^f is exact in double precision.
+    Raises InputError on NaN/inf. Multiplying by 2^f is exact in double precision.
     """
     x = np.asarray(x, dtype=np.float64)
     if not np.all(np.isfinite(x)):
-        raise ValueError("cannot quantize NaN or infinite values")
+        raise InputError("cannot quantize NaN or infinite values")
     lo, hi = (INT16_MIN, INT16_MAX) if bits == 16 else (INT32_MIN, INT32_MAX)
     scaled = np.floor(np.ldexp(x, int(frac_bits)) + 0.5)
     n_sat = int(np.count_nonzero((scaled < lo) | (scaled > hi)))
@@ -86,7 +88,7 @@ def frac_bits_for(max_abs: float, headroom: float = 1.0, limit: int = INT16_MAX,
     arithmetic needs it (shift >= 0).
     """
     if not math.isfinite(max_abs) or max_abs < 0:
-        raise ValueError(f"range must be a finite non-negative number, got {max_abs}")
+        raise InputError(f"range must be a finite non-negative number, got {max_abs}")
     m = float(max_abs) * float(headroom)
     if m == 0.0:
         return hi

@@ -22,6 +22,7 @@ import numpy as np
 from export import ndops
 from export.bundle import Bundle, read_bundle, validate
 from export.fixedpoint import dequantize, quantize, rshift, sat16, saturation_count
+from uav.errors import InputError
 
 
 def post_process(acc: np.ndarray, shift: int, activation: str, leaky_shift: int = 0) -> tuple[np.ndarray, int]:
@@ -95,7 +96,7 @@ class GoldenModel:
         if not isinstance(inputs, dict):
             seq = list(inputs) if isinstance(inputs, (list, tuple)) else [inputs]
             if len(seq) != len(self.input_names):
-                raise ValueError(f"model takes {len(self.input_names)} inputs {self.input_names}, got {len(seq)}")
+                raise InputError(f"model takes {len(self.input_names)} inputs {self.input_names}, got {len(seq)}")
             inputs = dict(zip(self.input_names, seq))
         return inputs
 
@@ -112,20 +113,20 @@ class GoldenModel:
         batch = None
         for name in self.input_names:
             if name not in inputs:
-                raise ValueError(f"missing input {name!r}")
+                raise InputError(f"missing input {name!r}")
             x = np.asarray(inputs[name])
             shape = self.shapes[name]
             if x.shape[1:] != shape:
                 if x.shape == shape:
                     x = x[None]
                 else:
-                    raise ValueError(f"input {name!r} must have shape (B, {', '.join(map(str, shape))}), got {x.shape}")
+                    raise InputError(f"input {name!r} must have shape (B, {', '.join(map(str, shape))}), got {x.shape}")
             if not np.issubdtype(x.dtype, np.integer):
-                raise ValueError(f"input {name!r} must hold integer codes, got {x.dtype} (use predict for floats)")
+                raise InputError(f"input {name!r} must hold integer codes, got {x.dtype} (use predict for floats)")
             if x.dtype != np.int16 and x.size and (x.min() < -32768 or x.max() > 32767):
-                raise ValueError(f"input {name!r} has codes outside int16")
+                raise InputError(f"input {name!r} has codes outside int16")
             if batch is not None and x.shape[0] != batch:
-                raise ValueError("inputs have different batch sizes")
+                raise InputError("inputs have different batch sizes")
             batch = x.shape[0]
             env[name] = x.astype(np.int16)
         for step in self._steps:
@@ -160,12 +161,12 @@ class GoldenModel:
 
     # --- float boundary --------------------------------------------------------------
     def quantize_inputs(self, inputs, stats: dict | None = None) -> dict:
-        """Real inputs -> int16 codes per section 4.7 (ValueError on NaN/inf)."""
+        """Real inputs -> int16 codes per section 4.7 (InputError on NaN/inf)."""
         inputs = self._feeds(inputs)
         out = {}
         for name in self.input_names:
             if name not in inputs:
-                raise ValueError(f"missing input {name!r}")
+                raise InputError(f"missing input {name!r}")
             x = np.asarray(inputs[name], dtype=np.float64)
             if name in self.element_shift:
                 x = np.ldexp(x, np.broadcast_to(self.element_shift[name], x.shape[-len(self.shapes[name]):]))

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from export import ndops
+from uav.errors import InputError
 
 COMPUTE_OPS = ("dense", "conv3d")
 ACTIVATIONS = ("none", "relu", "leaky_relu")
@@ -78,18 +79,18 @@ class Graph:
 
     # --- shapes ----------------------------------------------------------------------
     def shapes(self) -> dict:
-        """Per-sample shape of every value; ValueError naming the first inconsistency."""
+        """Per-sample shape of every value; InputError naming the first inconsistency."""
         shapes = {k: tuple(int(d) for d in v) for k, v in self.inputs.items()}
         for node in self.nodes:
             for src in node.inputs:
                 if src not in shapes:
-                    raise ValueError(f"layer {node.name!r} reads {src!r}, which no earlier layer writes")
+                    raise InputError(f"layer {node.name!r} reads {src!r}, which no earlier layer writes")
             if node.output in shapes:
-                raise ValueError(f"value {node.output!r} is written twice (layer {node.name!r})")
+                raise InputError(f"value {node.output!r} is written twice (layer {node.name!r})")
             shapes[node.output] = _node_shape(node, [shapes[s] for s in node.inputs])
         for out in self.outputs:
             if out.name not in shapes:
-                raise ValueError(f"graph output {out.name!r} is not a value of the graph")
+                raise InputError(f"graph output {out.name!r} is not a value of the graph")
         return shapes
 
     # --- float forward ---------------------------------------------------------------
@@ -99,10 +100,10 @@ class Graph:
         env = {}
         for name, shape in self.inputs.items():
             if name not in feeds:
-                raise ValueError(f"missing input {name!r}")
+                raise InputError(f"missing input {name!r}")
             x = np.asarray(feeds[name], dtype=np.float64)
             if x.shape[1:] != tuple(shape):
-                raise ValueError(f"input {name!r} must have shape (B, {', '.join(map(str, shape))}), got {x.shape}")
+                raise InputError(f"input {name!r} must have shape (B, {', '.join(map(str, shape))}), got {x.shape}")
             env[name] = x
         for node in self.nodes:
             env[node.output] = _node_forward(node, [env[s] for s in node.inputs])
@@ -147,40 +148,40 @@ def _triple(v, name: str) -> tuple[int, int, int]:
         return (int(v),) * 3
     t = tuple(int(x) for x in v)
     if len(t) != 3:
-        raise ValueError(f"{name} must be an int or three ints, got {v!r}")
+        raise InputError(f"{name} must be an int or three ints, got {v!r}")
     return t
 
 
 def _node_shape(node: Node, in_shapes: list) -> tuple:
     op, a = node.op, node.attrs
     if op not in OPS:
-        raise ValueError(f"layer {node.name!r}: unsupported op {op!r}")
+        raise InputError(f"layer {node.name!r}: unsupported op {op!r}")
     if op == "concat":
         if len(in_shapes) < 2 or any(len(s) != 1 for s in in_shapes):
-            raise ValueError(f"layer {node.name!r}: concat needs two or more 1-D values, got {in_shapes}")
+            raise InputError(f"layer {node.name!r}: concat needs two or more 1-D values, got {in_shapes}")
         return (sum(s[0] for s in in_shapes),)
     if len(in_shapes) != 1:
-        raise ValueError(f"layer {node.name!r}: {op} takes exactly one input")
+        raise InputError(f"layer {node.name!r}: {op} takes exactly one input")
     s = in_shapes[0]
     if op == "dense":
         w = node.arrays["weight"]
         if len(s) != 1 or w.ndim != 2 or w.shape[1] != s[0]:
-            raise ValueError(f"layer {node.name!r}: dense weight {w.shape} does not fit input {s}")
+            raise InputError(f"layer {node.name!r}: dense weight {w.shape} does not fit input {s}")
         return (w.shape[0],)
     if op == "conv3d":
         w = node.arrays["weight"]
         if len(s) != 4 or w.ndim != 5 or w.shape[1] != s[0]:
-            raise ValueError(f"layer {node.name!r}: conv3d weight {w.shape} does not fit input {s}")
+            raise InputError(f"layer {node.name!r}: conv3d weight {w.shape} does not fit input {s}")
         return (w.shape[0],) + ndops.conv3d_out_shape(s[1:], w.shape[2:], a["stride"], a["padding"])
     if op == "maxpool3d":
         if len(s) != 4:
-            raise ValueError(f"layer {node.name!r}: maxpool3d needs a (C, D, H, W) input, got {s}")
+            raise InputError(f"layer {node.name!r}: maxpool3d needs a (C, D, H, W) input, got {s}")
         return (s[0],) + ndops.pool3d_out_shape(s[1:], a["kernel"], a["stride"], a.get("ceil_mode", False))
     if op == "flatten":
         return (int(np.prod(s)),)
     if op == "batchnorm":
         if node.arrays["gamma"].shape != (s[0],):
-            raise ValueError(f"layer {node.name!r}: batchnorm has {node.arrays['gamma'].shape[0]} channels, "
+            raise InputError(f"layer {node.name!r}: batchnorm has {node.arrays['gamma'].shape[0]} channels, "
                              f"input has {s[0]}")
         return s
     return s  # relu, leaky_relu, mul
@@ -222,16 +223,16 @@ def _node_forward(node: Node, xs: list) -> np.ndarray:
         return np.concatenate(xs, axis=1)
     if op == "mul":
         return x * a["value"]
-    raise ValueError(f"unsupported op {op!r}")
+    raise InputError(f"unsupported op {op!r}")
 
 
 # --- building from plain data ------------------------------------------------------------
 def _param(state: dict, key: str, layer: str) -> np.ndarray:
     if key not in state:
-        raise ValueError(f"layer {layer!r}: state_dict has no tensor {key!r}")
+        raise InputError(f"layer {layer!r}: state_dict has no tensor {key!r}")
     arr = np.asarray(state[key], dtype=np.float64)
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"layer {layer!r}: tensor {key!r} contains NaN or inf")
+        raise InputError(f"layer {layer!r}: tensor {key!r} contains NaN or inf")
     return arr
 
 
@@ -240,17 +241,17 @@ def graph_from_layers(name: str, kind: str, inputs: dict, layers: list, state: d
     """Build a Graph from a plain-data layer list (module docstring) and numpy tensors.
 
     inputs: ordered {name: shape}; outputs: list of {"name", "scale", "offset"} (default: the
-    last layer's output, identity scaling). ValueError on anything missing or inconsistent.
+    last layer's output, identity scaling). InputError on anything missing or inconsistent.
     """
     if not isinstance(layers, list) or not layers:
-        raise ValueError("layer list must be a non-empty list")
+        raise InputError("layer list must be a non-empty list")
     if not inputs:
-        raise ValueError("graph needs at least one input")
+        raise InputError("graph needs at least one input")
     nodes: list[Node] = []
     prev = next(iter(inputs))
     for i, spec in enumerate(layers):
         if not isinstance(spec, dict) or "op" not in spec:
-            raise ValueError(f"layer {i} must be a dict with an 'op' field, got {spec!r}")
+            raise InputError(f"layer {i} must be a dict with an 'op' field, got {spec!r}")
         op = spec["op"]
         if op in ("dropout", "identity"):
             continue
@@ -273,7 +274,7 @@ def graph_from_layers(name: str, kind: str, inputs: dict, layers: list, state: d
                          activation="none")
             for k in ("dilation", "groups"):
                 if spec.get(k, 1) not in (1, [1, 1, 1], (1, 1, 1)):
-                    raise ValueError(f"layer {lname!r}: conv3d {k} != 1 is not supported by the bundle format")
+                    raise InputError(f"layer {lname!r}: conv3d {k} != 1 is not supported by the bundle format")
         elif op == "batchnorm":
             arrays.update(gamma=_param(state, f"{pre}.weight", lname), beta=_param(state, f"{pre}.bias", lname),
                           mean=_param(state, f"{pre}.running_mean", lname), var=_param(state, f"{pre}.running_var", lname))
@@ -285,13 +286,13 @@ def graph_from_layers(name: str, kind: str, inputs: dict, layers: list, state: d
             attrs.update(kernel=k, stride=_triple(spec.get("stride", k), "stride"),
                          ceil_mode=bool(spec.get("ceil_mode", False)))
             if spec.get("padding", 0) not in (0, [0, 0, 0], (0, 0, 0)):
-                raise ValueError(f"layer {lname!r}: maxpool3d padding is not supported by the bundle format")
+                raise InputError(f"layer {lname!r}: maxpool3d padding is not supported by the bundle format")
         elif op == "mul":
             attrs["value"] = float(spec["value"])
             if not np.isfinite(attrs["value"]):
-                raise ValueError(f"layer {lname!r}: mul value must be finite")
+                raise InputError(f"layer {lname!r}: mul value must be finite")
         elif op not in ("relu", "flatten", "concat"):
-            raise ValueError(f"layer {lname!r}: unsupported op {op!r}")
+            raise InputError(f"layer {lname!r}: unsupported op {op!r}")
         nodes.append(Node(op, lname, srcs, out, arrays, attrs))
         prev = out
     outs = []
@@ -306,7 +307,7 @@ def graph_from_layers(name: str, kind: str, inputs: dict, layers: list, state: d
         for label in ("scale", "offset"):
             v = getattr(o, label)
             if v is not None and v.size not in (1, n):
-                raise ValueError(f"output {o.name!r}: {label} has {v.size} entries, output has {n}")
+                raise InputError(f"output {o.name!r}: {label} has {v.size} entries, output has {n}")
             if v is not None and v.size == 1:
                 setattr(o, label, np.full(n, float(v.reshape(-1)[0])))
     return g
@@ -319,7 +320,7 @@ def fold_batchnorm(graph: Graph) -> Graph:
     Per output channel g = gamma / sqrt(var + eps): W' = g W, b' = g (b - mean) + beta.
     A BatchNorm behind a max pool folds through it when every scale is >= 0; otherwise it
     stays where it is as an exact per-channel 1x1x1 conv3d (see the comment below).
-    ValueError if a BatchNorm does not directly follow a conv/dense with no activation whose
+    InputError if a BatchNorm does not directly follow a conv/dense with no activation whose
     output nothing else reads (folding would then change the network).
     """
     g = graph.copy()
@@ -337,7 +338,7 @@ def fold_batchnorm(graph: Graph) -> Graph:
             src = producer.get(src.inputs[0])
         if src is None or src.op not in COMPUTE_OPS or src.attrs.get("activation", "none") != "none" \
                 or uses.get(src.output, 0) != 1 or uses.get(node.inputs[0], 0) != 1:
-            raise ValueError(f"batchnorm {node.name!r} does not follow a conv3d/dense layer (directly or "
+            raise InputError(f"batchnorm {node.name!r} does not follow a conv3d/dense layer (directly or "
                              "through max pooling), so it cannot be folded into the preceding layer")
         p = node.arrays
         scale = p["gamma"] / np.sqrt(p["var"] + node.attrs["eps"])
@@ -347,7 +348,7 @@ def fold_batchnorm(graph: Graph) -> Graph:
             # is the diagonal of the per-channel scale (y_c = a_c x_c + b_c), a layer type every
             # backend (golden, C, RTL) already runs; a following ReLU then fuses into it.
             if len(p["gamma"]) != graph_channels(g, node.inputs[0]):
-                raise ValueError(f"batchnorm {node.name!r}: {len(p['gamma'])} features do not match its input")
+                raise InputError(f"batchnorm {node.name!r}: {len(p['gamma'])} features do not match its input")
             k = len(scale)
             node.op = "conv3d"
             node.arrays = {"weight": np.diag(scale).reshape(k, k, 1, 1, 1),
@@ -375,7 +376,7 @@ def graph_channels(graph: Graph, value: str) -> int:
 
 def fuse_activations(graph: Graph) -> Graph:
     """Move each relu/leaky_relu into the conv3d/dense before it (also across a maxpool3d,
-    since max commutes with monotone activations). ValueError where that is impossible."""
+    since max commutes with monotone activations). InputError where that is impossible."""
     g = graph.copy()
     producer = {n.output: n for n in g.nodes}
     uses = g.consumers()
@@ -392,7 +393,7 @@ def fuse_activations(graph: Graph) -> Graph:
         ok = (src is not None and src.op in COMPUTE_OPS and src.attrs.get("activation", "none") == "none"
               and uses.get(src.output, 0) == 1 and uses.get(node.inputs[0], 0) == 1)
         if not ok:
-            raise ValueError(f"{node.op} {node.name!r} does not follow a conv3d/dense layer; the bundle "
+            raise InputError(f"{node.op} {node.name!r} does not follow a conv3d/dense layer; the bundle "
                              "format applies activations inside conv3d/dense only")
         src.attrs["activation"] = node.op
         if node.op == "leaky_relu":
@@ -427,7 +428,7 @@ def fold_scales(graph: Graph) -> Graph:
         c = node.attrs["value"]
         readers = by_input.get(node.output, [])
         if uses.get(node.output, 0) != 1 or len(readers) != 1:
-            raise ValueError(f"mul {node.name!r} must feed exactly one layer to be folded")
+            raise InputError(f"mul {node.name!r} must feed exactly one layer to be folded")
         r = readers[0]
         if r.op in COMPUTE_OPS:
             r.arrays["weight"] = r.arrays["weight"] * c
@@ -442,7 +443,7 @@ def fold_scales(graph: Graph) -> Graph:
                     dense.arrays["weight"][:, start:start + n] *= c
                 start += n
         else:
-            raise ValueError(f"mul {node.name!r} feeds {r.op} {r.name!r}; only conv3d/dense (or a concat read by "
+            raise InputError(f"mul {node.name!r} feeds {r.op} {r.name!r}; only conv3d/dense (or a concat read by "
                              "one dense) can absorb a constant scale")
         r.inputs = [node.inputs[0] if s == node.output else s for s in r.inputs]
     g.nodes = kept

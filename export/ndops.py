@@ -11,21 +11,23 @@ from __future__ import annotations
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
+from uav.errors import InputError
+
 
 def conv3d_out_shape(in_shape, kernel, stride, padding) -> tuple[int, int, int]:
-    """Spatial output size floor((n + 2p - k) / s) + 1 per axis; ValueError if < 1."""
+    """Spatial output size floor((n + 2p - k) / s) + 1 per axis; InputError if < 1."""
     out = []
     for n, k, s, p in zip(in_shape, kernel, stride, padding):
         o = (n + 2 * p - k) // s + 1
         if o < 1:
-            raise ValueError(f"conv3d window {tuple(kernel)} does not fit input {tuple(in_shape)} "
+            raise InputError(f"conv3d window {tuple(kernel)} does not fit input {tuple(in_shape)} "
                              f"with padding {tuple(padding)}")
         out.append(o)
     return tuple(out)
 
 
 def pool3d_out_shape(in_shape, kernel, stride, ceil_mode: bool = False) -> tuple[int, int, int]:
-    """Spatial output size per axis (no padding); ValueError if < 1.
+    """Spatial output size per axis (no padding); InputError if < 1.
 
     floor mode: floor((n - k) / s) + 1. ceil mode: ceil((n - k) / s) + 1, minus one if the
     last window would start at or past the end (torch's rule), so every window starts inside.
@@ -39,7 +41,7 @@ def pool3d_out_shape(in_shape, kernel, stride, ceil_mode: bool = False) -> tuple
         else:
             o = (n - k) // s + 1
         if o < 1 or k > n:
-            raise ValueError(f"maxpool3d window {tuple(kernel)} does not fit input {tuple(in_shape)}")
+            raise InputError(f"maxpool3d window {tuple(kernel)} does not fit input {tuple(in_shape)}")
         out.append(o)
     return tuple(out)
 

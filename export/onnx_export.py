@@ -16,6 +16,7 @@ import numpy as np
 
 from export.bundle import Bundle, validate
 from export.graph import Graph
+from uav.errors import InputError
 
 FLOAT_OPSET = 17
 QDQ_OPSET = 21
@@ -64,7 +65,7 @@ def float_model(graph: Graph):
             inits.append(_init(f"{n.name}.value", np.asarray(a["value"])))
             nodes.append(helper.make_node("Mul", [n.inputs[0], f"{n.name}.value"], [n.output], name=n.name))
         else:  # pragma: no cover - Graph admits only the ops above
-            raise ValueError(f"op {n.op!r} has no ONNX mapping")
+            raise InputError(f"op {n.op!r} has no ONNX mapping")
     inputs = [helper.make_tensor_value_info(k, TensorProto.FLOAT, ["B", *shapes[k]]) for k in graph.inputs]
     outputs = [helper.make_tensor_value_info(o.name, TensorProto.FLOAT, ["B", *shapes[o.name]]) for o in graph.outputs]
     g = helper.make_graph(nodes, graph.name, inputs, outputs, initializer=inits)
@@ -213,6 +214,6 @@ def torch_forward(graph: Graph, feeds: dict, dtype: str = "float32") -> dict:
             elif n.op == "mul":
                 y = x * a["value"]
             else:  # pragma: no cover
-                raise ValueError(f"op {n.op!r} has no torch mapping")
+                raise InputError(f"op {n.op!r} has no torch mapping")
             env[n.output] = y
     return {o.name: env[o.name].double().numpy() for o in graph.outputs}

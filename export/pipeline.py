@@ -22,18 +22,19 @@ from export.bundle import Bundle, read_bundle, write_bundle
 from export.golden import GoldenModel
 from export.graph import Graph
 from export.quantize import DEFAULT_HEADROOM, quantize_graph
+from uav.errors import InputError
 
 FORMATS = ("ef16", "onnx", "qdq", "c", "mem")
 
 
 def parse_formats(text: str | None) -> tuple:
-    """'ef16,onnx' -> ('ef16', 'onnx'); the bundle is always written. ValueError on unknown names."""
+    """'ef16,onnx' -> ('ef16', 'onnx'); the bundle is always written. InputError on unknown names."""
     if not text:
         return FORMATS
     items = tuple(dict.fromkeys(s.strip() for s in text.split(",") if s.strip()))
     bad = [s for s in items if s not in FORMATS]
     if bad:
-        raise ValueError(f"unknown export format(s) {bad}; choose from {', '.join(FORMATS)}")
+        raise InputError(f"unknown export format(s) {bad}; choose from {', '.join(FORMATS)}")
     return tuple(dict.fromkeys(("ef16",) + items))
 
 
@@ -163,14 +164,14 @@ def export_checkpoint(ckpt, out_dir, calib=None, formats=FORMATS, headroom: floa
     """Run the export job; returns the summary (also written to <out>/export_report.json).
 
     ckpt: checkpoint path; out_dir: output folder; calib: optional .npz of recorded states.
-    ValueError (one line) for bad checkpoints, calibration files or formats.
+    InputError (one line) for bad checkpoints, calibration files or formats.
     """
     from export.checkpoint import graph_from_checkpoint, load_checkpoint_file
 
     say = log or (lambda msg: None)
     formats = tuple(formats)
     if Path(out_dir).exists() and not Path(out_dir).is_dir():
-        raise ValueError(f"--out {out_dir} exists and is not a folder")
+        raise InputError(f"--out {out_dir} exists and is not a folder")
     data = load_checkpoint_file(ckpt)
     graph = graph_from_checkpoint(data)
     if calib is not None:

@@ -17,6 +17,7 @@ from export.bundle import Bundle, validate
 from export.fixedpoint import (FRAC_MIN, INT16_MAX, INT32_MAX, MAX_SHIFT, frac_bits_for, quantize,
                                weight_frac_bits)
 from export.graph import COMPUTE_OPS, Graph, prepare
+from uav.errors import InputError
 
 INPUT_FRAC_MAX = 14  # an input whose calibration range is ~0 still gets a usable format
 DEFAULT_HEADROOM = 1.5
@@ -96,9 +97,9 @@ def apply_element_shifts(g: Graph, shifts: dict) -> Graph:
 
 
 def leaky_shift_for(slope: float) -> int:
-    """Nearest k in [1, 15] with 2^-k ~ slope (in log scale); ValueError if slope is not in (0, 1)."""
+    """Nearest k in [1, 15] with 2^-k ~ slope (in log scale); InputError if slope is not in (0, 1)."""
     if not 0.0 < slope < 1.0:
-        raise ValueError(f"LeakyReLU slope {slope} must lie in (0, 1) to become a right shift")
+        raise InputError(f"LeakyReLU slope {slope} must lie in (0, 1) to become a right shift")
     k = int(round(-math.log2(slope)))
     return min(max(k, 1), 15)
 
@@ -108,16 +109,16 @@ def calibration_ranges(graph: Graph, feeds: dict, batch: int = 256) -> dict:
     n = None
     for name in graph.inputs:
         if name not in feeds:
-            raise ValueError(f"calibration data lacks input {name!r} (has {sorted(feeds)})")
+            raise InputError(f"calibration data lacks input {name!r} (has {sorted(feeds)})")
         x = np.asarray(feeds[name], dtype=np.float64)
         if not np.all(np.isfinite(x)):
-            raise ValueError(f"calibration input {name!r} contains NaN or inf")
+            raise InputError(f"calibration input {name!r} contains NaN or inf")
         if n is None:
             n = x.shape[0]
         elif x.shape[0] != n:
-            raise ValueError("calibration inputs have different numbers of samples")
+            raise InputError("calibration inputs have different numbers of samples")
     if not n:
-        raise ValueError("calibration set is empty")
+        raise InputError("calibration set is empty")
     ranges: dict = {}
     for start in range(0, n, batch):
         env = graph.forward({k: np.asarray(feeds[k])[start:start + batch] for k in graph.inputs}, keep_all=True)
@@ -133,11 +134,11 @@ def quantize_graph(graph: Graph, calib: dict, headroom: float = DEFAULT_HEADROOM
     calib: input name -> (B, *shape) recorded real inputs. headroom: >= 1, extra range kept
     above the calibration maximum of every value (1.5 = half a bit). per_element_inputs: give
     1-D inputs that feed a dense layer per-element extra bits (`element_shifts`).
-    ValueError if a tensor cannot be represented (bias beyond int32, slope not a power of two
+    InputError if a tensor cannot be represented (bias beyond int32, slope not a power of two
     within [2^-15, 2^-1], NaN/inf).
     """
     if not headroom >= 1.0:
-        raise ValueError(f"headroom must be >= 1, got {headroom}")
+        raise InputError(f"headroom must be >= 1, got {headroom}")
     g = prepare(graph)
     shapes = g.shapes()
     ranges = calibration_ranges(g, calib)
@@ -167,11 +168,11 @@ def quantize_graph(graph: Graph, calib: dict, headroom: float = DEFAULT_HEADROOM
                 if abs(2.0**-k - slope) > 1e-12 * slope:
                     notes.append(f"{node.name}: LeakyReLU slope {slope:g} -> 2^-{k} = {2.0**-k:g}")
             if shift + k > MAX_SHIFT:
-                raise ValueError(f"layer {node.name!r}: needs a shift of {shift + k} bits, more than {MAX_SHIFT}")
+                raise InputError(f"layer {node.name!r}: needs a shift of {shift + k} bits, more than {MAX_SHIFT}")
             wq, n_w = quantize(w, fw)
             bq, n_b = quantize(b, facc, bits=32)
             if n_w or n_b:
-                raise ValueError(f"layer {node.name!r}: weights or bias overflow their format")
+                raise InputError(f"layer {node.name!r}: weights or bias overflow their format")
             wname, bname = f"{node.name}.weight", f"{node.name}.bias"
             tensors[wname], tensor_frac[wname] = wq, fw
             tensors[bname], tensor_frac[bname] = bq, facc
@@ -192,7 +193,7 @@ def quantize_graph(graph: Graph, calib: dict, headroom: float = DEFAULT_HEADROOM
             layer["shifts"] = [int(f - fy) for f in fx]
             fracs[node.output] = fy
         else:  # prepare() leaves only the ops above
-            raise ValueError(f"layer {node.name!r}: op {node.op!r} cannot be quantized")
+            raise InputError(f"layer {node.name!r}: op {node.op!r} cannot be quantized")
         layers.append(layer)
     values = {k: {"shape": list(shapes[k]), "frac_bits": int(fracs[k])} for k in shapes}
     inputs = [{"name": k, "shape": list(shapes[k]), "frac_bits": int(fracs[k])} for k in g.inputs]

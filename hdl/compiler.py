@@ -3,7 +3,7 @@
 Owns: the data layout of the MAC array (which activation slot holds which element, which
 lane's weight bank holds which weight at which address, where each bias lives), the layer
 program the sequencer runs (one `LayerOp` per hardware pass, each an 8-level loop nest), the
-cycle prediction, the refusals (one-line ValueError naming the limit a bundle exceeds), and
+cycle prediction, the refusals (one-line `InputError` naming the limit a bundle exceeds), and
 `execute`, a numpy model of the compiled program that performs the hardware's exact steps.
 Must not: import amaranth (it runs without building hardware) or torch.
 
@@ -42,6 +42,7 @@ import numpy as np
 from export.bundle import Bundle, read_bundle, validate
 from export.fixedpoint import rshift, sat16
 from hdl.params import LANE_LATENCY, LAYER_SETUP, MEM_LATENCY, POST_LATENCY, ArrayConfig
+from uav.errors import InputError
 
 LEVELS = 8
 CHANNELS = ("e", "wa", "o", "b", "d", "h", "w")
@@ -228,7 +229,7 @@ class _Builder:
 
     def need_fan_in(self, lname, k):
         if k > self.cfg.max_fan_in:
-            raise ValueError(f"layer {lname!r}: fan-in {k} exceeds the supported fan-in {self.cfg.max_fan_in} "
+            raise InputError(f"layer {lname!r}: fan-in {k} exceeds the supported fan-in {self.cfg.max_fan_in} "
                              f"(max_fan_in, accumulator {self.cfg.acc_bits} bits)")
 
     def add_weights(self, stream: np.ndarray) -> int:
@@ -298,7 +299,7 @@ class _Builder:
         n = self.n
         src = self.values[layer["inputs"][0]]
         if src.cs is None:
-            raise ValueError(f"layer {layer['name']!r}: conv3d input {src.name!r} is not a 4-D feature map")
+            raise InputError(f"layer {layer['name']!r}: conv3d input {src.name!r} is not a 4-D feature map")
         w = self.b.tensors[layer["weight"]].astype(np.int64)
         bias = self.b.tensors[layer["bias"]].astype(np.int64)
         m_out, c_in, kd, kh, kw = w.shape
@@ -342,9 +343,9 @@ class _Builder:
         n = self.n
         src = self.values[layer["inputs"][0]]
         if src.cs is None:
-            raise ValueError(f"layer {layer['name']!r}: maxpool3d input {src.name!r} is not a 4-D feature map")
+            raise InputError(f"layer {layer['name']!r}: maxpool3d input {src.name!r} is not a 4-D feature map")
         if src.cs % n:
-            raise ValueError(f"layer {layer['name']!r}: maxpool3d input {src.name!r} has {src.cs} channel slots, "
+            raise InputError(f"layer {layer['name']!r}: maxpool3d input {src.name!r} has {src.cs} channel slots, "
                              f"not a multiple of the {n} lanes (a graph input must be pooled by a conv first)")
         c, d_in, h_in, w_in = src.shape
         kd, kh, kw = layer["kernel"]
@@ -402,7 +403,7 @@ def _allocate(values: dict, n: int) -> int:
 
 
 def compile_bundle(bundle: Bundle, config: ArrayConfig | None = None) -> Program:
-    """Map `bundle` onto `config`; ValueError (one line, naming the limit) if it does not fit."""
+    """Map `bundle` onto `config`; InputError (one line, naming the limit) if it does not fit."""
     config = config or ArrayConfig()
     if not isinstance(bundle, Bundle):
         raise ValueError("compile_bundle needs an export.bundle.Bundle")
@@ -415,31 +416,31 @@ def compile_bundle(bundle: Bundle, config: ArrayConfig | None = None) -> Program
         elif len(shape) == 1:
             lay = bld.identity(it["name"], shape)
         else:
-            raise ValueError(f"input {it['name']!r} has shape {shape}; the array takes 1-D vectors or (C, D, H, W) maps")
+            raise InputError(f"input {it['name']!r} has shape {shape}; the array takes 1-D vectors or (C, D, H, W) maps")
         bld.place(lay)
     for layer in bundle.layers:
         op = layer["op"]
         if op not in SUPPORTED_OPS:
-            raise ValueError(f"layer {layer['name']!r}: op {op!r} is not supported by the MAC array")
+            raise InputError(f"layer {layer['name']!r}: op {op!r} is not supported by the MAC array")
         getattr(bld, op)(layer)
     act_used = _allocate(bld.values, n)
     act_depth = config.act_depth or max(_pow2_ceil(act_used), n)
     if act_depth % n:
-        raise ValueError(f"act_depth {act_depth} is not a multiple of the {n} lanes")
+        raise InputError(f"act_depth {act_depth} is not a multiple of the {n} lanes")
     if act_used > act_depth:
-        raise ValueError(f"activations need {act_used} slots, more than the activation memory depth {act_depth} "
+        raise InputError(f"activations need {act_used} slots, more than the activation memory depth {act_depth} "
                          f"(act_depth)")
     w_used = bld.wbase
     weight_depth = config.weight_depth or _pow2_ceil(max(w_used, 1))
     if w_used > weight_depth:
-        raise ValueError(f"weights need {w_used} words per lane at {n} lanes, more than the weight memory depth "
+        raise InputError(f"weights need {w_used} words per lane at {n} lanes, more than the weight memory depth "
                          f"{weight_depth} (weight_depth)")
     b_used = bld.bbase
     bias_depth = config.bias_depth or max(_pow2_ceil(max(b_used, 1)), n)
     if bias_depth % n:
-        raise ValueError(f"bias_depth {bias_depth} is not a multiple of the {n} lanes")
+        raise InputError(f"bias_depth {bias_depth} is not a multiple of the {n} lanes")
     if b_used > bias_depth:
-        raise ValueError(f"biases need {b_used} slots, more than the bias memory depth {bias_depth} (bias_depth)")
+        raise InputError(f"biases need {b_used} slots, more than the bias memory depth {bias_depth} (bias_depth)")
     weights = np.zeros((n, weight_depth), dtype=np.int16)
     if bld.weight_cols:
         cat = np.concatenate(bld.weight_cols, axis=1)
@@ -477,20 +478,20 @@ def _int16_codes(program: Program, inputs) -> dict:
     if not isinstance(inputs, dict):
         seq = list(inputs) if isinstance(inputs, (list, tuple)) else [inputs]
         if len(seq) != len(program.inputs):
-            raise ValueError(f"the program takes {len(program.inputs)} inputs {program.inputs}, got {len(seq)}")
+            raise InputError(f"the program takes {len(program.inputs)} inputs {program.inputs}, got {len(seq)}")
         inputs = dict(zip(program.inputs, seq))
     out = {}
     for name in program.inputs:
         if name not in inputs:
-            raise ValueError(f"missing input {name!r}")
+            raise InputError(f"missing input {name!r}")
         x = np.asarray(inputs[name])
         shape = program.shapes[name]
         if x.shape == shape:
             x = x[None]
         if x.shape[1:] != shape:
-            raise ValueError(f"input {name!r} must have shape (B, {', '.join(map(str, shape))}), got {x.shape}")
+            raise InputError(f"input {name!r} must have shape (B, {', '.join(map(str, shape))}), got {x.shape}")
         if not np.issubdtype(x.dtype, np.integer) or (x.size and (x.min() < -32768 or x.max() > 32767)):
-            raise ValueError(f"input {name!r} must hold int16 codes")
+            raise InputError(f"input {name!r} must hold int16 codes")
         out[name] = x.astype(np.int64)
     return out
 

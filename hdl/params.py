@@ -11,6 +11,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from uav.errors import InputError
+
 WORD_BITS = 16  # activations and weights: int16 codes
 BIAS_BITS = 32  # biases: int32 at accumulator scale
 HOST_DATA_BITS = 32  # host bus data width
@@ -47,14 +49,14 @@ class ArrayConfig:
 
     def __post_init__(self):
         if not lanes_ok(self.lanes):
-            raise ValueError(f"lanes must be a power of two in 1..64, got {self.lanes}")
+            raise InputError(f"lanes must be a power of two in 1..64, got {self.lanes}")
         if not (isinstance(self.max_fan_in, int) and self.max_fan_in >= 1
                 and self.max_fan_in & (self.max_fan_in - 1) == 0 and self.max_fan_in <= 1 << 24):
-            raise ValueError(f"max_fan_in must be a power of two in 1..2^24, got {self.max_fan_in}")
+            raise InputError(f"max_fan_in must be a power of two in 1..2^24, got {self.max_fan_in}")
         for name in ("weight_depth", "act_depth", "bias_depth"):
             v = getattr(self, name)
             if v is not None and (not isinstance(v, int) or v < 1):
-                raise ValueError(f"{name} must be a positive integer, got {v!r}")
+                raise InputError(f"{name} must be a positive integer, got {v!r}")
 
     @property
     def acc_bits(self) -> int:

@@ -13,6 +13,7 @@ import numpy as np
 from export.bundle import Bundle
 from export.graph import graph_from_layers
 from export.quantize import quantize_graph
+from uav.errors import InputError
 
 ACTOR_SIZES = (36, 64, 128, 128, 4)  # the tracker's actor (42 inputs with the extended state)
 
@@ -95,7 +96,7 @@ def random_codes(bundle: Bundle, count: int, seed: int = 0, kind: str = "random"
         elif kind == "calib":
             q = np.clip(np.round(rng.normal(0, 1, shape) * 2.0 ** (it["frac_bits"])), -32768, 32767)
         else:
-            raise ValueError(f"unknown input kind {kind!r}")
+            raise InputError(f"unknown input kind {kind!r}")
         out[it["name"]] = q.astype(np.int16)
     return out
 
@@ -110,12 +111,12 @@ class _InputsOnly:
 def recorded_tracker_codes(bundle: Bundle, count: int, seed: int = 0) -> dict:
     """int16 codes of tracker observations recorded in closed-loop flight (the geometric
     controller flying seeded references, export.calibration.flown_tracker), quantized per
-    docs/bundle-format.md 4.7. ValueError for bundles whose input is not a 36/42 tracker state."""
+    docs/bundle-format.md 4.7. InputError for bundles whose input is not a 36/42 tracker state."""
     from export.calibration import flown_tracker
     from export.golden import GoldenModel
 
     if len(bundle.inputs) != 1 or tuple(bundle.inputs[0]["shape"]) not in ((36,), (42,)):
-        raise ValueError("recorded flight states exist for tracker bundles (one input of 36 or 42) only")
+        raise InputError("recorded flight states exist for tracker bundles (one input of 36 or 42) only")
     name = bundle.inputs[0]["name"]
     states = flown_tracker(_InputsOnly({"state": tuple(bundle.inputs[0]["shape"])}), count, seed)["state"]
     return GoldenModel(bundle).quantize_inputs({name: states})
