@@ -21,6 +21,7 @@ import numpy as np
 from export import ndops
 from export.fixedpoint import FRAC_MAX, FRAC_MIN, MAX_SHIFT
 from uav.errors import InputError
+from uav.plain import to_plain
 
 MAGIC = b"EF16BNDL"
 VERSION = 1
@@ -260,21 +261,6 @@ def _tensor_order(b: Bundle) -> list:
     return order + [k for k in b.tensors if k not in order]
 
 
-def _plain(obj):
-    """meta -> JSON-able plain data (numpy -> lists/numbers, NaN/inf -> null)."""
-    if isinstance(obj, dict):
-        return {str(k): _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _plain(obj.tolist())
-    if isinstance(obj, np.generic):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
-
-
 def encode(b: Bundle) -> bytes:
     """Bundle -> the bytes of a `.ef16` file (validates first)."""
     validate(b)
@@ -291,7 +277,7 @@ def encode(b: Bundle) -> bytes:
     header = {
         "format": FORMAT, "version": VERSION, "name": b.name, "kind": b.kind, "arithmetic": dict(ARITHMETIC),
         "payload_offset": 0, "inputs": b.inputs, "outputs": b.outputs, "values": b.values,
-        "tensors": entries, "layers": b.layers, "meta": _plain(b.meta),
+        "tensors": entries, "layers": b.layers, "meta": to_plain(b.meta),
     }
     # payload_offset depends on the header length, which depends on payload_offset's digits.
     offset = 0
