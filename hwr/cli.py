@@ -1,10 +1,13 @@
 """The `hwr` command line: synth, train, eval, recognize.
 
 Owns: argument parsing (typer), progress bars and tables on stderr (rich), one JSON object
-on stdout with --json, and turning bad input into a one-line `error: ...` on stderr with
-exit status 2 (never a traceback).
+on stdout with --json, and the exit-status contract: bad input (`hwr.errors.InputError`,
+raised by hwr's input checks) becomes one line `error: ...` on stderr and exit status 2,
+never a traceback; an OSError (an output file that cannot be written) is one line and exit
+status 1; any other exception is a bug and ends with its traceback and exit status 1.
 
-Must not: import any UAV package, or hold recognition logic (it calls hwr's modules).
+Must not: import any UAV package, hold recognition logic (it calls hwr's modules), or turn
+an error other than `InputError` into exit status 2.
 """
 
 from __future__ import annotations
@@ -13,33 +16,36 @@ import functools
 import json
 import sys
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 from rich.console import Console
 from rich.progress import Progress
 from rich.table import Table
 
+from hwr.errors import InputError
+
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Handwritten word recognition: LeNet + recurrent belief propagation over a dictionary trie.")
 err = Console(stderr=True)
 
 
-def _fail(msg: str) -> None:
+def _fail(msg: str, code: int) -> None:
     typer.echo(f"error: {msg}", err=True)
-    raise typer.Exit(2)
+    raise typer.Exit(code)
 
 
 def _guard(fn):
-    """Bad input (ValueError) -> one line on stderr and exit status 2."""
+    """InputError -> one line on stderr, exit status 2; an OSError (an output file that
+    cannot be written) -> one line, exit status 1; anything else propagates (traceback, 1)."""
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
         try:
             return fn(*args, **kwargs)
-        except ValueError as exc:
-            _fail(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
-        except (FileNotFoundError, IsADirectoryError, PermissionError) as exc:
-            _fail(f"{exc.strerror}: {exc.filename}")
+        except InputError as exc:
+            _fail(str(exc).splitlines()[0] if str(exc) else type(exc).__name__, 2)
+        except OSError as exc:
+            _fail(f"{exc.strerror or type(exc).__name__}: {exc.filename or exc}", 1)
     return wrapper
 
 
@@ -55,7 +61,7 @@ def synth(words: Annotated[int, typer.Option("--words", help="number of dictiona
     from hwr.synth import write_dataset
 
     if out.exists() and not out.is_dir():
-        raise ValueError(f"--out exists and is not a folder: {out}")
+        raise InputError(f"--out exists and is not a folder: {out}")
     rows = write_dataset(out, words, seed, images_per_word, split)
     if as_json:
         print(json.dumps({"out": str(out), "images": len(rows), "labels": str(out / "labels.csv")}))
@@ -75,7 +81,7 @@ def train(out: Annotated[Path, typer.Option(help="checkpoint to write")] = Path(
     from hwr.train import TrainConfig, train_recognizer
 
     if epochs <= 0:
-        raise ValueError("--epochs must be positive")
+        raise InputError("--epochs must be positive")
     rec, report = train_recognizer(TrainConfig(epochs=epochs, seed=seed, use_fonts=fonts))
     save_checkpoint(out, rec)
     report["checkpoint"] = str(out)
@@ -98,7 +104,7 @@ def train(out: Annotated[Path, typer.Option(help="checkpoint to write")] = Path(
 def eval_cmd(words: Annotated[int, typer.Option("--words", help="evaluation words")] = 100,
              images_per_word: Annotated[int, typer.Option(help="images per word")] = 1,
              seed: Annotated[int, typer.Option(help="random seed")] = 0,
-             model: Annotated[Optional[Path], typer.Option(help="checkpoint")] = None,
+             model: Annotated[Path | None, typer.Option(help="checkpoint")] = None,
              ablation: Annotated[bool, typer.Option(help="also run the ablation")] = True,
              as_json: Annotated[bool, typer.Option("--json", help="print results as one JSON object")] = False) -> None:
     """Evaluate the full system, the baselines and the ablation on synthetic test-writer words."""
@@ -106,7 +112,7 @@ def eval_cmd(words: Annotated[int, typer.Option("--words", help="evaluation word
     from hwr.recognize import WordRecognizer
 
     if words <= 0 or images_per_word <= 0:
-        raise ValueError("--words and --images-per-word must be positive")
+        raise InputError("--words and --images-per-word must be positive")
     wr = WordRecognizer.load(str(model) if model else None)
     with Progress(console=err, transient=True) as bar:
         task = bar.add_task("hwr eval", total=words * images_per_word)
@@ -128,7 +134,7 @@ def eval_cmd(words: Annotated[int, typer.Option("--words", help="evaluation word
 @_guard
 def recognize(images: Annotated[list[Path], typer.Argument(help="word images (PNG, JPEG, ...)")],
               top: Annotated[int, typer.Option(help="candidates to show")] = 10,
-              model: Annotated[Optional[Path], typer.Option(help="checkpoint")] = None,
+              model: Annotated[Path | None, typer.Option(help="checkpoint")] = None,
               as_json: Annotated[bool, typer.Option("--json", help="print results as one JSON object")] = False,
               ) -> None:
     """Recognize word images: ranked candidate words with scores (Table 2.1)."""
@@ -138,7 +144,7 @@ def recognize(images: Annotated[list[Path], typer.Argument(help="word images (PN
     from hwr.synth import read_word_image
 
     if top <= 0:
-        raise ValueError("--top must be positive")
+        raise InputError("--top must be positive")
     torch.set_num_threads(1)
     inks = [read_word_image(p) for p in images]  # validate every input before loading the model
     wr = WordRecognizer.load(str(model) if model else None)

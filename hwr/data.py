@@ -25,6 +25,7 @@ from PIL import Image, ImageDraw, ImageFont
 from scipy import ndimage
 
 from hwr import ALPHABET
+from hwr.errors import InputError
 
 GLYPH_SIZE = 28  # px, the LeNet input side (§2.3.2)
 GLYPH_BOX = 20  # px, the longer side of the ink box inside the 28 x 28 glyph
@@ -67,18 +68,20 @@ def data_dir() -> Path:
 def load_strokes(path: str | None = None) -> dict[str, list]:
     """Lowercase Chars74K pen strokes: {letter: [55 samples]}, sample = [stroke [[x, y], ...]].
 
-    Coordinates are canvas pixels. Raises ValueError when the file is missing or malformed.
+    Coordinates are canvas pixels. Raises InputError when the file is missing or malformed.
     """
     p = Path(path) if path else data_dir() / "chars74k" / "char74k.json"
     if not p.is_file():
-        raise ValueError(f"Chars74K stroke file not found: {p} (set EDGEFLIGHT_DATA)")
+        raise InputError(f"Chars74K stroke file not found: {p} (set EDGEFLIGHT_DATA)")
     try:
         raw = json.loads(p.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ValueError(f"Chars74K stroke file is not valid JSON: {p}: {exc}") from None
-    missing = [c for c in ALPHABET if c not in raw or len(raw[c]) != SAMPLES_PER_CLASS]
+        raise InputError(f"Chars74K stroke file is not valid JSON: {p}: {exc}") from None
+    if not isinstance(raw, dict):
+        raise InputError(f"Chars74K stroke file is not a JSON object of letters: {p}")
+    missing = [c for c in ALPHABET if not isinstance(raw.get(c), list) or len(raw[c]) != SAMPLES_PER_CLASS]
     if missing:
-        raise ValueError(f"Chars74K stroke file lacks 55 samples for: {''.join(missing)}")
+        raise InputError(f"Chars74K stroke file lacks 55 samples for: {''.join(missing)}")
     return {c: raw[c] for c in ALPHABET}
 
 
@@ -86,7 +89,7 @@ def load_words(path: str | None = None) -> list[str]:
     """The dictionary: Mieliestronk's corncob list, lowercase a-z words only (drops 'cross-bun')."""
     p = Path(path) if path else data_dir() / "words" / "corncob_lowercase.txt"
     if not p.is_file():
-        raise ValueError(f"word list not found: {p} (set EDGEFLIGHT_DATA)")
+        raise InputError(f"word list not found: {p} (set EDGEFLIGHT_DATA)")
     letters = set(ALPHABET)
     words = []
     for line in p.read_text().splitlines():
@@ -94,14 +97,14 @@ def load_words(path: str | None = None) -> list[str]:
         if w and set(w) <= letters:
             words.append(w)
     if not words:
-        raise ValueError(f"word list has no a-z words: {p}")
+        raise InputError(f"word list has no a-z words: {p}")
     return sorted(set(words))
 
 
 def split_indices(split: str) -> range:
     """Sample indices (writers) of a split: 'train' (32), 'val' (10) or 'test' (13)."""
     if split not in SPLITS:
-        raise ValueError(f"unknown split {split!r}; expected one of {sorted(SPLITS)}")
+        raise InputError(f"unknown split {split!r}; expected one of {sorted(SPLITS)}")
     return SPLITS[split]
 
 
@@ -133,7 +136,7 @@ def render_strokes(strokes: list, height: int = WORD_HEIGHT, style: StrokeStyle 
     """
     pts = _transform_points(strokes, style)
     if not pts:
-        raise ValueError("sample has no stroke points")
+        raise InputError("sample has no stroke points")
     allp = np.concatenate(pts)
     lo, hi = allp.min(0), allp.max(0)
     span_y = max(hi[1] - lo[1], 1e-6)
@@ -171,13 +174,13 @@ def normalize_glyph(img: np.ndarray, level: float = 0.05) -> np.ndarray:
 
     Trims to the ink box, resizes the longer side to 20 px (aspect kept), pastes so that the
     centre of mass is at the centre (MNIST convention). Returns (28, 28) float32 in [0, 1].
-    Raises ValueError for a crop with no ink.
+    Raises InputError for a crop with no ink.
     """
     img = np.asarray(img, dtype=np.float32)
     rows = np.flatnonzero(img.max(axis=1) > level)
     cols = np.flatnonzero(img.max(axis=0) > level)
     if rows.size == 0 or cols.size == 0:
-        raise ValueError("crop has no ink")
+        raise InputError("crop has no ink")
     box = img[rows[0]: rows[-1] + 1, cols[0]: cols[-1] + 1]
     h, w = box.shape
     f = GLYPH_BOX / max(h, w)

@@ -23,6 +23,7 @@ import torch
 
 from hwr import synth
 from hwr.baselines import grammar_graph_decode, lexicon_search, with_merged_arcs
+from hwr.errors import InputError
 from hwr.recognize import Stages, WordRecognizer
 
 ABLATION = {
@@ -68,9 +69,9 @@ def evaluate(n_words: int, images_per_word: int, seed: int, recognizer: WordReco
     """
     unknown = set(systems) - set(SYSTEMS)
     if unknown:
-        raise ValueError(f"unknown systems {sorted(unknown)}; expected a subset of {list(SYSTEMS)}")
+        raise InputError(f"unknown systems {sorted(unknown)}; expected a subset of {list(SYSTEMS)}")
     if n_words <= 0 or images_per_word <= 0:
-        raise ValueError("--words and --images-per-word must be positive")
+        raise InputError("--words and --images-per-word must be positive")
     torch.set_num_threads(1)
     wr = recognizer or WordRecognizer.load()
     rng = np.random.default_rng(seed)

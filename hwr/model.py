@@ -18,6 +18,7 @@ import torch
 from torch import nn
 
 from hwr import ALPHABET
+from hwr.errors import InputError
 
 CHECKPOINT_FORMAT = "hwr-lenet/1"
 
@@ -73,7 +74,7 @@ class Recognizer:
         """Softmax letter probabilities (N, 26) for glyphs (N, 28, 28) in [0, 1]."""
         glyphs = np.asarray(glyphs, dtype=np.float32)
         if glyphs.ndim != 3 or glyphs.shape[1:] != (28, 28):
-            raise ValueError(f"glyphs must have shape (N, 28, 28), got {glyphs.shape}")
+            raise InputError(f"glyphs must have shape (N, 28, 28), got {glyphs.shape}")
         if glyphs.shape[0] == 0:
             return np.zeros((0, len(ALPHABET)))
         self.model.eval()
@@ -100,18 +101,22 @@ def load_checkpoint(path: str | Path) -> Recognizer:
     """Read a checkpoint written by save_checkpoint (weights_only=True: no code is unpickled)."""
     p = Path(path)
     if not p.is_file():
-        raise ValueError(f"model file not found: {p} (run `hwr train`)")
+        raise InputError(f"model file not found: {p} (run `hwr train`)")
     try:
         blob = torch.load(str(p), map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises several types for corrupt files
-        raise ValueError(f"model file is not a readable checkpoint: {p}: {type(exc).__name__}") from None
+        raise InputError(f"model file is not a readable checkpoint: {p}: {type(exc).__name__}") from None
     if not isinstance(blob, dict) or blob.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"model file is not an {CHECKPOINT_FORMAT} checkpoint: {p}")
-    model = LeNet(LeNetConfig(**blob["config"]))
-    model.load_state_dict(blob["state_dict"])
+        raise InputError(f"model file is not an {CHECKPOINT_FORMAT} checkpoint: {p}")
+    try:
+        model = LeNet(LeNetConfig(**blob["config"]))
+        model.load_state_dict(blob["state_dict"])
+        rec = Recognizer(model=model, confusion=blob["confusion"].numpy(),
+                         char_width_px=float(blob["char_width_px"]), meta=dict(blob["meta"]))
+    except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as exc:  # fields missing or mis-shaped
+        raise InputError(f"model file does not hold a LeNet recognizer: {p}: {type(exc).__name__}") from None
     model.eval()
-    return Recognizer(model=model, confusion=blob["confusion"].numpy(),
-                      char_width_px=float(blob["char_width_px"]), meta=dict(blob["meta"]))
+    return rec
 
 
 def default_model_path() -> Path:

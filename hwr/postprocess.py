@@ -39,7 +39,7 @@ class LetterStats:
         return {k: (v.tolist() if isinstance(v, np.ndarray) else float(v)) for k, v in self.__dict__.items()}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "LetterStats":
+    def from_dict(cls, d: dict) -> LetterStats:
         """Inverse of to_dict."""
         return cls(**{k: (np.asarray(v, dtype=np.float64) if isinstance(v, list) else float(v))
                       for k, v in d.items()})

@@ -47,6 +47,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hwr.errors import InputError
 from hwr.trie import Trie
 
 
@@ -110,7 +111,7 @@ class BeliefNetwork:
     def __init__(self, trie: Trie, confusion: np.ndarray, params: RBPParams = RBPParams()):
         confusion = np.asarray(confusion, dtype=np.float64)
         if confusion.shape != (26, 26) or not np.all(np.isfinite(confusion)) or np.any(confusion < 0):
-            raise ValueError("confusion must be a finite non-negative (26, 26) matrix")
+            raise InputError("confusion must be a finite non-negative (26, 26) matrix")
         self.trie = trie
         self.confusion = confusion / confusion.sum(axis=0, keepdims=True)
         self.params = params
@@ -134,16 +135,16 @@ class BeliefNetwork:
         p = self.params
         probs = np.asarray(probs, dtype=np.float64)
         if probs.ndim != 2 or probs.shape[1] != 26 or probs.shape[0] == 0:
-            raise ValueError(f"observations must have shape (T>0, 26), got {probs.shape}")
+            raise InputError(f"observations must have shape (T>0, 26), got {probs.shape}")
         if not np.all(np.isfinite(probs)) or np.any(probs < 0):
-            raise ValueError("observation probabilities must be finite and non-negative")
+            raise InputError("observation probabilities must be finite and non-negative")
         u_all = interpretation_excitation(input_excitation(probs, p.top_k), self.confusion,
                                           p.evidence_power)
         u_merge = {}
         for k, mp in (merged_probs or {}).items():
             mp = np.asarray(mp, dtype=np.float64)
             if mp.shape != probs.shape or k not in (2, 3):
-                raise ValueError(f"merged_probs[{k}] must have shape {probs.shape} and k in (2, 3)")
+                raise InputError(f"merged_probs[{k}] must have shape {probs.shape} and k in (2, 3)")
             has = np.all(np.isfinite(mp), axis=1)
             u_merge[k] = np.full_like(mp, np.nan)
             if has.any():

@@ -16,12 +16,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hwr import data as hd
+from hwr.errors import InputError
 from hwr.model import Recognizer, default_model_path, load_checkpoint
 from hwr.postprocess import LetterStats, gmm_log_ratio, length_bounds
 from hwr.rbp import BeliefNetwork, RBPParams
 from hwr.segment import Observation, column_profile, crop_glyphs, observations
 from hwr.trie import Trie, build_trie
-
 
 MERGE_GAP = 0.25  # x T_w: segments at most this far apart may be one split letter
 MERGE_WIDTH = 1.6  # x T_w: ... if together they are at most this wide
@@ -89,11 +89,11 @@ def default_trie(path: str | None = None) -> Trie:
 class WordRecognizer:
     """The full system of §2.2 around a trained recognizer and a dictionary trie."""
 
-    def __init__(self, recognizer: Recognizer, trie: Trie, params: RBPParams = RBPParams(),
+    def __init__(self, recognizer: Recognizer, trie: Trie, params: RBPParams | None = None,
                  post: PostParams = PostParams(), letter_stats: LetterStats | None = None):
         self.recognizer = recognizer
         self.trie = trie
-        self.net = BeliefNetwork(trie, recognizer.confusion, params)
+        self.net = BeliefNetwork(trie, recognizer.confusion, params or RBPParams())
         self.post = post
         if letter_stats is None:
             ls = recognizer.meta.get("letter_stats")
@@ -105,7 +105,7 @@ class WordRecognizer:
         self.letter_stats = letter_stats
 
     @classmethod
-    def load(cls, model_path: str | None = None, words_path: str | None = None, **kw) -> "WordRecognizer":
+    def load(cls, model_path: str | None = None, words_path: str | None = None, **kw) -> WordRecognizer:
         """Shipped model + full dictionary."""
         rec = load_checkpoint(model_path or default_model_path())
         return cls(rec, default_trie(words_path), **kw)
@@ -119,12 +119,12 @@ class WordRecognizer:
         """Segment (or window) an ink image (28, W) and run LeNet on every observation."""
         img = np.asarray(img, dtype=np.float32)
         if img.ndim != 2 or img.shape[0] < 2 or img.shape[1] < 2:
-            raise ValueError(f"word image must be 2-D (H, W) with H, W >= 2, got {img.shape}")
+            raise InputError(f"word image must be 2-D (H, W) with H, W >= 2, got {img.shape}")
         obs = observations(img, self.char_width, segmentation)
         glyphs, kept = crop_glyphs(img, obs)
         obs = [o for o, k in zip(obs, kept) if k]
         if not obs:
-            raise ValueError("image is blank (no ink found)")
+            raise InputError("image is blank (no ink found)")
         probs = self.recognizer.probabilities(glyphs)
         return Observed(obs, probs, column_profile(img), self._merged(img, obs))
 

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hwr.data import normalize_glyph
+from hwr.errors import InputError
 
 DELTA_RATIO = 0.6  # the "0.6 Delta" rule of Algorithm 1
 MIN_SEGMENT_PX = 2  # px, narrower ink blobs are noise
@@ -92,7 +93,7 @@ def local_peak_cuts(img: np.ndarray, blank_threshold: float | None = None,
     """
     img = np.asarray(img, dtype=np.float64)
     if img.ndim != 2:
-        raise ValueError(f"word image must be 2-D (H, W), got shape {img.shape}")
+        raise InputError(f"word image must be 2-D (H, W), got shape {img.shape}")
     s = column_profile(img)
     if blank_threshold is None:
         blank_threshold = BLANK_STROKES * stroke_width(img)
@@ -151,7 +152,7 @@ def crop_glyphs(img: np.ndarray, obs: list[Observation]) -> tuple[np.ndarray, np
         try:
             glyphs.append(normalize_glyph(img[:, o.x0: o.x1]))
             kept.append(True)
-        except ValueError:
+        except InputError:  # no ink in these columns
             kept.append(False)
     arr = np.stack(glyphs) if glyphs else np.zeros((0, 28, 28), np.float32)
     return arr, np.asarray(kept, bool)

@@ -21,6 +21,7 @@ from PIL import Image, UnidentifiedImageError
 
 from hwr import ALPHABET
 from hwr import data as hd
+from hwr.errors import InputError
 
 GAP_RANGE = (-3, 3)  # px, inclusive range of the space between adjacent letters
 MARGIN = 2  # px of blank on the left and right of a word image
@@ -44,7 +45,7 @@ def synth_word(word: str, rng: np.random.Generator, split: str = "test",
                strokes: dict | None = None) -> WordImage:
     """Compose one image of `word` from the writers of `split` (see the module docstring)."""
     if not word or any(c not in ALPHABET for c in word):
-        raise ValueError(f"word must be non-empty lowercase a-z, got {word!r}")
+        raise InputError(f"word must be non-empty lowercase a-z, got {word!r}")
     strokes = strokes or hd.load_strokes()
     pool = np.asarray(list(hd.split_indices(split)))
     writers = rng.choice(pool, size=len(word), replace=len(word) > pool.size)
@@ -75,7 +76,7 @@ def synth_word(word: str, rng: np.random.Generator, split: str = "test",
 def pick_words(words: list[str], n: int, rng: np.random.Generator) -> list[str]:
     """n distinct dictionary words, uniformly at random (with replacement if n > len(words))."""
     if n <= 0:
-        raise ValueError(f"number of words must be positive, got {n}")
+        raise InputError(f"number of words must be positive, got {n}")
     idx = rng.choice(len(words), size=n, replace=n > len(words))
     return [words[int(i)] for i in idx]
 
@@ -89,7 +90,7 @@ def write_dataset(out_dir: str | Path, n_words: int, seed: int, images_per_word:
                   split: str = "test", words: list[str] | None = None) -> list[dict]:
     """Write n_words x images_per_word PNGs and labels.csv (file, word, writers) to out_dir."""
     if images_per_word <= 0:
-        raise ValueError(f"images per word must be positive, got {images_per_word}")
+        raise InputError(f"images per word must be positive, got {images_per_word}")
     rng = np.random.default_rng(seed)
     words = words or hd.load_words()
     strokes = hd.load_strokes()
@@ -114,22 +115,22 @@ def read_word_image(path: str | Path) -> np.ndarray:
 
     Accepts greyscale/colour/palette pictures with dark ink on a light background (or light
     on dark: the polarity follows the border colour), rescales to 28 px height. Raises
-    ValueError (one line) for an unreadable file, an unsupported mode, an enormous image
+    InputError (one line) for an unreadable file, an unsupported mode, an enormous image
     or a blank image.
     """
     p = Path(path)
     if not p.is_file():
-        raise ValueError(f"image not found: {p}")
+        raise InputError(f"image not found: {p}")
     try:
         with Image.open(p) as im:
             w, h = im.size
             if w > MAX_IMAGE_SIDE or h > MAX_IMAGE_HEIGHT or w * h > 4_000_000:
-                raise ValueError(f"image too large: {p} is {w} x {h} px "
+                raise InputError(f"image too large: {p} is {w} x {h} px "
                                  f"(at most {MAX_IMAGE_SIDE} x {MAX_IMAGE_HEIGHT})")
             if im.mode not in ACCEPTED_MODES:
-                raise ValueError(f"unsupported image mode {im.mode!r} in {p}")
+                raise InputError(f"unsupported image mode {im.mode!r} in {p}")
             if w < 2 or h < 2:
-                raise ValueError(f"image too small: {p} is {w} x {h} px")
+                raise InputError(f"image too small: {p} is {w} x {h} px")
             im.load()
             grey = im.convert("LA") if im.mode in ("RGBA", "LA", "P") else None
             if grey is not None:  # composite transparency onto white
@@ -141,29 +142,29 @@ def read_word_image(path: str | Path) -> np.ndarray:
                 g = (g - g.min()) / span if span > 0 else np.ones_like(g)
             else:
                 g = np.asarray(im.convert("L"), dtype=np.float64) / 255.0
-    except ValueError:
+    except InputError:
         raise
-    except (UnidentifiedImageError, OSError, SyntaxError) as exc:
-        raise ValueError(f"unreadable image file: {p} ({type(exc).__name__})") from None
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:  # PIL's ways to fail on a bad file
+        raise InputError(f"unreadable image file: {p} ({type(exc).__name__})") from None
     return ink_image(g, str(p))
 
 
 def ink_image(grey: np.ndarray, name: str = "image") -> np.ndarray:
-    """Grey picture (H, W) in [0, 1] -> ink image 28 px high (ink = 1); ValueError if blank."""
+    """Grey picture (H, W) in [0, 1] -> ink image 28 px high (ink = 1); InputError if blank."""
     g = np.asarray(grey, dtype=np.float64)
     if not np.all(np.isfinite(g)):
-        raise ValueError(f"{name} has non-finite pixels")
+        raise InputError(f"{name} has non-finite pixels")
     border = np.concatenate([g[0], g[-1], g[:, 0], g[:, -1]])
     ink = 1.0 - g if np.median(border) >= 0.5 else g
     ink = np.clip(ink - np.median(border if np.median(border) < 0.5 else 1.0 - border), 0, 1)
     if ink.max() < 0.2 or (ink > 0.2).sum() < 4:
-        raise ValueError(f"{name} is blank (no ink found)")
+        raise InputError(f"{name} is blank (no ink found)")
     rows = np.flatnonzero(ink.max(axis=1) > 0.1)
     ink = ink[rows[0]: rows[-1] + 1]
     h, w = ink.shape
     nw = max(1, int(round(w * hd.WORD_HEIGHT / h)))
     if nw > MAX_IMAGE_SIDE:
-        raise ValueError(f"{name} is too wide for its height ({w} x {h} px)")
+        raise InputError(f"{name} is too wide for its height ({w} x {h} px)")
     out = np.asarray(Image.fromarray(ink.astype(np.float32)).resize((nw, hd.WORD_HEIGHT), Image.BILINEAR),
                      dtype=np.float32)
     return np.clip(out, 0, 1)

@@ -30,7 +30,6 @@ from hwr.postprocess import letter_statistics
 from hwr.synth import GAP_RANGE, MAX_LETTER_WIDTH, synth_word
 
 
-
 @dataclass
 class TrainConfig:
     """Hyperparameters of `hwr train` (defaults trained the shipped artifacts/hwr_lenet.pt)."""
@@ -172,9 +171,12 @@ def observation_confusion(rec: Recognizer, n_words: int, seed: int, split: str =
     return confusion_matrix(np.concatenate(probs), np.asarray(labels))
 
 
-def train_recognizer(cfg: TrainConfig = TrainConfig(), model_config: LeNetConfig = LeNetConfig(),
+def train_recognizer(cfg: TrainConfig | None = None, model_config: LeNetConfig | None = None,
                      progress: bool = True) -> tuple[Recognizer, dict]:
-    """Train LeNet; returns the recognizer and a report (accuracies, timings, config)."""
+    """Train LeNet (defaults: TrainConfig(), LeNetConfig()); returns the recognizer and a report
+    (accuracies, timings, config)."""
+    cfg = cfg if cfg is not None else TrainConfig()
+    model_config = model_config if model_config is not None else LeNetConfig()
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)

@@ -26,6 +26,7 @@ import numpy as np
 from scipy import sparse
 
 from hwr import ALPHABET
+from hwr.errors import InputError
 
 
 @dataclass
@@ -78,12 +79,12 @@ class Trie:
 
 
 def build_trie(words: list[str]) -> Trie:
-    """Build the trie of a word list (duplicates dropped; a-z only, else ValueError)."""
+    """Build the trie of a word list (duplicates dropped; a-z only, else InputError)."""
     words = sorted(set(words))
     if not words:
-        raise ValueError("dictionary is empty")
+        raise InputError("dictionary is empty")
     if "" in words:
-        raise ValueError("dictionary contains an empty word")
+        raise InputError("dictionary contains an empty word")
     lens = np.fromiter((len(w) for w in words), np.int64, len(words))
     max_len = int(lens.max())
     blob = "".join(w.ljust(max_len, "{") for w in words).encode("ascii", errors="replace")
@@ -92,7 +93,7 @@ def build_trie(words: list[str]) -> Trie:
     outside = ((codes < 0) | (codes > 25)) & valid
     if outside.any():
         bad = words[int(np.flatnonzero(outside.any(axis=1))[0])]
-        raise ValueError(f"dictionary word {bad!r} has a character outside a-z")
+        raise InputError(f"dictionary word {bad!r} has a character outside a-z")
     # lcp[i]: length of the common prefix of words i-1 and i (sorted order).
     same = np.cumprod((codes[1:] == codes[:-1]) & valid[1:] & valid[:-1], axis=1)
     lcp = np.concatenate([[0], same.sum(axis=1)])

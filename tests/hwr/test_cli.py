@@ -71,3 +71,35 @@ def test_bad_options(tmp_path):
     assert_bad_input(run("synth", "--words", "1", "--split", "nope", "--out", str(tmp_path)), "split")
     res = run("eval", "--no-such-option")
     assert res.exit_code == 2 and "Traceback" not in res.output
+
+
+def test_only_input_errors_exit_2(tmp_path, monkeypatch):
+    import hwr.synth
+    from hwr.errors import InputError
+
+    assert issubclass(InputError, ValueError)
+
+    def bug(*args, **kwargs):
+        raise ValueError("an internal mistake, not bad input")
+
+    monkeypatch.setattr(hwr.synth, "write_dataset", bug)
+    res = run("synth", "--words", "1", "--out", str(tmp_path / "a"))
+    assert res.exit_code == 1 and isinstance(res.exception, ValueError)
+
+    def disk_full(*args, **kwargs):
+        raise OSError(28, "No space left on device", str(tmp_path / "a"))
+
+    monkeypatch.setattr(hwr.synth, "write_dataset", disk_full)
+    res = run("synth", "--words", "1", "--out", str(tmp_path / "a"))
+    lines = [ln for ln in res.output.strip().splitlines() if ln]
+    assert res.exit_code == 1 and len(lines) == 1 and lines[0].startswith("error: No space left")
+
+
+def test_input_checks_raise_hwr_input_error():
+    """hwr's own input checks raise hwr.errors.InputError, never a bare ValueError."""
+    from pathlib import Path
+
+    import hwr
+
+    for path in sorted(Path(hwr.__file__).parent.glob("*.py")):
+        assert "raise ValueError(" not in path.read_text(), path.name

@@ -45,9 +45,24 @@ def test_reading_back_is_polarity_and_size_invariant(tmp_path):
         ink_image(np.ones((28, 50)))
 
 
+UAV_PACKAGES = ("uav", "train", "export", "hdl", "firmware_sim", "edgeflight_cli")
+
+
 def test_hwr_imports_no_uav_package():
-    code = ("import sys, hwr.cli, hwr.evaluate, hwr.train, hwr.baselines; "
-            "bad = [m for m in ('uav', 'train', 'export', 'hdl', 'firmware_sim') if m in sys.modules]; "
+    code = ("import sys, hwr.cli, hwr.evaluate, hwr.train, hwr.baselines, hwr.errors; "
+            f"bad = [m for m in {UAV_PACKAGES!r} if m in sys.modules]; "
             "print(','.join(bad))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == ""
+
+
+def test_hwr_sources_name_no_uav_package():
+    """Also function-level imports, which a subprocess import alone does not run."""
+    import re
+    from pathlib import Path
+
+    import hwr
+
+    pattern = re.compile(rf"^\s*(from|import)\s+({'|'.join(UAV_PACKAGES)})\b", re.MULTILINE)
+    for path in sorted(Path(hwr.__file__).parent.glob("*.py")):
+        assert not pattern.search(path.read_text()), path.name

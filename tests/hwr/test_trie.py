@@ -50,7 +50,7 @@ def test_children_are_contiguous_and_links_are_conditional_probabilities():
 def test_word_prior_is_uniform():
     t = build_trie(FIFTEEN)
     pred = t.prediction.tocsc()
-    for k, w in enumerate(t.words):
+    for k in range(len(t.words)):
         node, total = t.word_node[k], t.log_end[t.word_node[k]]
         while node > 0:
             total += pred[t.parent[node], node]
