@@ -1,4 +1,10 @@
-"""`edgeflight`: the command line of the toolkit. Commands import their stage lazily."""
+"""`edgeflight`: the command line of the toolkit.
+
+Owns: the typer app, the shared command groups (`train`, `eval`, `prune`, `rtl`), finding the
+command modules of the stages, and the console entry point's exit statuses (0 done, 1 a tool
+failure or a bug with its traceback, 2 bad input or a usage error in one line, 130 interrupted).
+Must not: import a stage or torch (each command imports its stage lazily), or know a stage's options.
+"""
 
 from __future__ import annotations
 
@@ -15,7 +21,7 @@ try:  # typer >= 0.22 vendors click; its exceptions live there
 except ImportError:  # pragma: no cover - older typer on a plain click
     from click import exceptions as click_exceptions
 
-from edgeflight_cli.common import emit_json, stderr
+from edgeflight_cli.common import emit_json, stderr, user_errors
 
 app = typer.Typer(
     name="edgeflight",
@@ -26,7 +32,6 @@ app = typer.Typer(
 )
 
 
-@app.command()
 def version(json_out: bool = typer.Option(False, "--json", help="Print one JSON object.")) -> None:
     """Print the edgeflight version and the versions of the libraries it stands on."""
     info = {"edgeflight": metadata.version("edgeflight"), "python": platform.python_version()}
@@ -40,6 +45,9 @@ def version(json_out: bool = typer.Option(False, "--json", help="Print one JSON 
     else:
         typer.echo(f"edgeflight {info['edgeflight']}")
         stderr.print(", ".join(f"{k} {v}" for k, v in info.items() if k != "edgeflight" and v))
+
+
+app.command("version")(user_errors(version))
 
 
 class Groups(dict):
