@@ -1,5 +1,14 @@
 """Shared helpers for benchmark scripts: machine description, repeat-timing, and writing one
-JSON file plus one markdown table per benchmark into benchmarks/results/."""
+JSON file plus one markdown table per benchmark into the results folder.
+
+Owns: where results go. Full runs write benchmarks/results/ (committed: the numbers the
+README and docs quote). Quick runs (`--quick`, `make bench-quick`) write
+benchmarks/results/quick/, a folder that git ignores, so a smoke run never overwrites a
+committed result. $EDGEFLIGHT_BENCH_RESULTS, when set, names the folder for every script of
+the run (the Makefile sets it for quick runs, so scripts that read `RESULTS` at import time
+follow too).
+Must not: import the project's packages (scripts import what they measure).
+"""
 
 from __future__ import annotations
 
@@ -8,18 +17,49 @@ import os
 import platform
 import subprocess
 import time
-from datetime import datetime, timezone
+from collections.abc import Callable, Sequence
+from datetime import UTC, datetime
 from pathlib import Path
-from typing import Callable, Sequence
 
-RESULTS = Path(__file__).resolve().parent / "results"
+COMMITTED = Path(__file__).resolve().parent / "results"
+"""The committed full results."""
+QUICK = COMMITTED / "quick"
+"""Results of quick (reduced-size) runs; git-ignored."""
+RESULTS = Path(os.environ["EDGEFLIGHT_BENCH_RESULTS"]).resolve() if os.environ.get("EDGEFLIGHT_BENCH_RESULTS") \
+    else COMMITTED
+"""Where this run writes (read at import time by scripts that use the constant)."""
+
+
+def _ignore_quick(folder: Path) -> None:
+    """Make the quick folder ignore itself (no change to the repository's .gitignore needed)."""
+    if folder == QUICK or QUICK in folder.parents:
+        QUICK.mkdir(parents=True, exist_ok=True)
+        marker = QUICK / ".gitignore"
+        if not marker.exists():
+            marker.write_text("# quick benchmark runs: never committed\n*\n")
+
+
+def use_quick() -> Path:
+    """Send this run's results to the quick folder (call before anything is written)."""
+    global RESULTS
+    if RESULTS == COMMITTED:
+        RESULTS = QUICK
+    _ignore_quick(RESULTS)
+    return RESULTS
+
+
+def results_dir() -> Path:
+    """The folder this run writes to (created; a quick folder is git-ignored)."""
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    _ignore_quick(RESULTS)
+    return RESULTS
 
 
 def machine() -> dict:
     """What the numbers were measured on."""
     try:
         commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                                cwd=RESULTS.parent, check=False).stdout.strip() or None
+                                cwd=COMMITTED.parent, check=False).stdout.strip() or None
     except OSError:
         commit = None
     cpu = platform.processor() or platform.machine()
@@ -38,7 +78,7 @@ def machine() -> dict:
         "python": platform.python_version(),
         "numpy": numpy.__version__,
         "commit": commit,
-        "date": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%MZ"),
+        "date": datetime.now(UTC).strftime("%Y-%m-%dT%H:%MZ"),
         # other work on the machine slows the numbers: record the 1-minute load average
         "load_avg_1min": round(os.getloadavg()[0], 2),
     }
@@ -66,11 +106,11 @@ def best_rate(fn: Callable[[], None], work: float, min_time: float = 0.5, repeat
 
 def write(name: str, title: str, rows: Sequence[dict], columns: Sequence[tuple[str, str]], notes: str = "",
           extra: dict | None = None) -> Path:
-    """Write results/<name>.json and results/<name>.md (a table of `columns` = (key, header))."""
-    RESULTS.mkdir(parents=True, exist_ok=True)
+    """Write <results>/<name>.json and <name>.md (a table of `columns` = (key, header))."""
+    out = results_dir()
     meta = machine()
     payload = {"benchmark": name, "machine": meta, "rows": list(rows), **(extra or {})}
-    (RESULTS / f"{name}.json").write_text(json.dumps(payload, indent=2) + "\n")
+    (out / f"{name}.json").write_text(json.dumps(payload, indent=2) + "\n")
     lines = [f"# {title}", "", f"Measured {meta['date']} on {meta['cpu']} ({meta['cores']} cores), "
              f"Python {meta['python']}, numpy {meta['numpy']}, commit {meta['commit']}, "
              f"1-min load average {meta['load_avg_1min']}.", ""]
@@ -91,6 +131,6 @@ def write(name: str, title: str, rows: Sequence[dict], columns: Sequence[tuple[s
         lines.append("| " + " | ".join(cells) + " |")
     if notes:
         lines += ["", notes.strip()]
-    path = RESULTS / f"{name}.md"
+    path = out / f"{name}.md"
     path.write_text("\n".join(lines) + "\n")
     return path

@@ -8,11 +8,13 @@ golden, C kernel vs golden (bit-exact count), golden-model latency at batch 1 an
 With a trained checkpoint (artifacts/planner.pt, artifacts/tracker.pt, or --planner/--tracker)
 it also flies both the float and the int16 model closed loop (tracker: train.eval_tracker on
 test references; planner: train.eval_planner's rollout on tier `thesis`) and reports the
-difference the issue's targets are about. Without one it uses randomly initialised networks
-of the trainers' shapes and says so (closed-loop rows are then skipped: a random actor only
+closed-loop difference between them. Without one it uses randomly initialised networks of
+the trainers' shapes and says so (closed-loop rows are then skipped: a random actor only
 crashes). Writes benchmarks/results/export_summary.{json,md} (+ export_closed_loop.*).
+--quick: 128 calibration samples, 2 flights per shape, 20 planner scenarios, written to
+benchmarks/results/quick/.
 
-    .venv/bin/python benchmarks/bench_export.py [--thesis] [--tracker CKPT] [--planner CKPT]
+    .venv/bin/python benchmarks/bench_export.py [--thesis] [--tracker CKPT] [--planner CKPT] [--quick]
 """
 
 from __future__ import annotations
@@ -28,8 +30,8 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+import _results  # noqa: E402
 from _results import best_rate, write  # noqa: E402
-
 from export.golden import GoldenModel  # noqa: E402
 from export.pipeline import export_checkpoint  # noqa: E402
 from train.checkpoint import save_checkpoint  # noqa: E402
@@ -128,11 +130,11 @@ def trained_label(ckpt: Path) -> str:
 
 
 def closed_loop_tracker(ckpt: Path, bundle_path: Path, per_shape: int, label: str = "tracker") -> list[dict]:
+    from train.checkpoint import load_checkpoint
     from train.eval_tracker import evaluate
     from train.td3 import build_actor, policy_function
-    from train.checkpoint import load_checkpoint
     from uav.controllers import PolicyController, TrackerObservation
-    from uav.references import SHAPES, References, test_set
+    from uav.references import SHAPES, test_set
 
     data = load_checkpoint(ckpt, kind="tracker_actor")
     cfg = data["config"]
@@ -195,7 +197,12 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=512)
     ap.add_argument("--flights-per-shape", type=int, default=25)
     ap.add_argument("--scenarios", type=int, default=300)
+    ap.add_argument("--quick", action="store_true",
+                    help="reduced sizes (128 samples, 2 flights per shape, 20 scenarios) into results/quick/")
     args = ap.parse_args()
+    if args.quick:
+        _results.use_quick()
+        args.samples, args.flights_per_shape, args.scenarios = 128, 2, 20
     torch.set_num_threads(1)
     rows, closed = [], []
     with tempfile.TemporaryDirectory() as tmp:

@@ -7,7 +7,8 @@ Measures, on this machine with one torch thread:
 - the shipped recognizer's per-class top-i character accuracy (from its checkpoint).
 
 Writes benchmarks/results/hwr_bench.json, hwr_bench.md and plots hwr_ablation.png,
-hwr_topk.png, hwr_char_topi.png. Usage: python benchmarks/bench_hwr.py [--words 200] [--seed 0]
+hwr_topk.png, hwr_char_topi.png; with --quick (20 words, one trie build) the same files in
+benchmarks/results/quick/. Usage: python benchmarks/bench_hwr.py [--words 200] [--seed 0] [--quick]
 """
 
 from __future__ import annotations
@@ -25,13 +26,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+import _results  # noqa: E402
 from hwr import ALPHABET  # noqa: E402
 from hwr import data as hd  # noqa: E402
 from hwr.evaluate import ABLATION, evaluate  # noqa: E402
 from hwr.recognize import WordRecognizer  # noqa: E402
 from hwr.trie import build_trie  # noqa: E402
 
-OUT = ROOT / "benchmarks" / "results"
 TARGETS = {"expected_rank": 5.91, "mean_candidates": 39, "ms_per_word": 50, "trie_seconds": 5}
 
 
@@ -102,7 +103,7 @@ def markdown(res: dict) -> str:
     return "\n".join(lines)
 
 
-def plots(res: dict) -> None:
+def plots(res: dict, out: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -119,7 +120,7 @@ def plots(res: dict) -> None:
         ax.set_title(title, fontsize=10)
     fig.suptitle("hwr ablation (cf. Fig. 2.10-2.12)", fontsize=11)
     fig.tight_layout()
-    fig.savefig(OUT / "hwr_ablation.png", dpi=110)
+    fig.savefig(out / "hwr_ablation.png", dpi=110)
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(5, 3.4))
@@ -131,7 +132,7 @@ def plots(res: dict) -> None:
     ax.legend(fontsize=8)
     ax.set_title("full system vs baselines (cf. Fig. 2.13)", fontsize=10)
     fig.tight_layout()
-    fig.savefig(OUT / "hwr_topk.png", dpi=110)
+    fig.savefig(out / "hwr_topk.png", dpi=110)
     plt.close(fig)
 
     per = res["char_topi_per_class"]
@@ -146,7 +147,7 @@ def plots(res: dict) -> None:
     ax.set_title("LeNet per-class test accuracy: true letter within the i highest scores (cf. Fig. 2.9)",
                  fontsize=10)
     fig.tight_layout()
-    fig.savefig(OUT / "hwr_char_topi.png", dpi=110)
+    fig.savefig(out / "hwr_char_topi.png", dpi=110)
     plt.close(fig)
 
 
@@ -155,9 +156,13 @@ def main() -> None:
     ap.add_argument("--words", type=int, default=200)
     ap.add_argument("--images-per-word", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--quick", action="store_true", help="20 words and one trie build, into results/quick/")
     args = ap.parse_args()
-    OUT.mkdir(parents=True, exist_ok=True)
-    t_trie, nodes = trie_seconds()
+    if args.quick:
+        _results.use_quick()
+        args.words = 20
+    out = _results.results_dir()
+    t_trie, nodes = trie_seconds(1 if args.quick else 5)
     wr = WordRecognizer.load()
     t0 = time.perf_counter()
     ev = evaluate(args.words, args.images_per_word, args.seed, wr, ablation=True)
@@ -174,9 +179,9 @@ def main() -> None:
         "train_seconds": wr.recognizer.meta["train_seconds"],
         "ablation_stages": {k: v.__dict__ for k, v in ABLATION.items()},
     }
-    (OUT / "hwr_bench.json").write_text(json.dumps(res, indent=1))
-    (OUT / "hwr_bench.md").write_text(markdown(res))
-    plots(res)
+    (out / "hwr_bench.json").write_text(json.dumps(res, indent=1))
+    (out / "hwr_bench.md").write_text(markdown(res))
+    plots(res, out)
     print(json.dumps({"trie_seconds": t_trie, "rbp": ev["systems"]["rbp"]}))
 
 

@@ -4,10 +4,13 @@ the same lower level and the same thrust cost; plus, with --ablation, reduced-bu
 of the curriculum/refactoring variants.
 
 Writes benchmarks/results/planner_eval.{json,md}, planner_by_distance.png, planner_training.png
-and (with --ablation) planner_ablation.{json,md,png}.
+and (with --ablation) planner_ablation.{json,md,png}. --quick: 50 scenarios (and, with
+--ablation, 60 episodes or 0.5 min per variant, 20 scenarios, trained under runs/ablation_quick/),
+written to benchmarks/results/quick/.
 
     python benchmarks/bench_planner.py [--scenarios 1000] [--seed 2026] [--model artifacts/planner.pt]
-    python benchmarks/bench_planner.py --ablation --ablation-minutes 8 --skip-eval
+    python benchmarks/bench_planner.py --ablation --ablation-minutes 5 --ablation-episodes 3000 --skip-eval
+    python benchmarks/bench_planner.py --quick [--ablation]
 """
 
 from __future__ import annotations
@@ -24,16 +27,31 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from _results import RESULTS, write  # noqa: E402
-
-from train.eval_planner import BINS, SUCCESS, RECOVERED, decision_latency_ms, env_config_of, load_planner, \
-    rollout_dqn, summarize  # noqa: E402
+import _results  # noqa: E402
+from _results import write  # noqa: E402
+from train.eval_planner import (  # noqa: E402
+    BINS,
+    RECOVERED,
+    SUCCESS,
+    decision_latency_ms,
+    env_config_of,
+    load_planner,
+    rollout_dqn,
+    summarize,
+)
 from train.planner_env import COLLISION, TIMEOUT  # noqa: E402
 from train.planning_baselines import PLANNERS, fly_paths, plan_all  # noqa: E402
 from uav.world import tier_scenarios  # noqa: E402
 
+# Table labels; a planner added to PLANNERS without one is shown by its name.
 NAMES = {"dqn": "DQN (shipped)", "astar": "A*", "theta": "Theta*", "maze": "Lee maze", "dstar": "D* Lite",
          "voronoi": "Voronoi"}
+
+
+def _repo_relative(path) -> str:
+    """A path inside the repository as written from its root (results name no machine paths)."""
+    p = Path(path).resolve()
+    return str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else str(path)
 
 
 def run_baselines(scenarios, cache: Path | None = None) -> dict:
@@ -43,7 +61,8 @@ def run_baselines(scenarios, cache: Path | None = None) -> dict:
 
     from train.dqn import single_threaded
 
-    key = hashlib.sha1(scenarios.occupancy.tobytes() + scenarios.start.tobytes() + scenarios.target.tobytes()).hexdigest()[:12]
+    raw = scenarios.occupancy.tobytes() + scenarios.start.tobytes() + scenarios.target.tobytes()
+    key = hashlib.sha1(raw).hexdigest()[:12]
     path = (cache or ROOT / "runs" / "bench_cache") / f"baselines_{key}.json"
     if path.is_file():
         raw = json.loads(path.read_text())
@@ -97,7 +116,7 @@ def compare(per: dict, distance: np.ndarray) -> list[dict]:
                 continue
             wd, wb = d["waypoints"][sel].mean(), b["waypoints"][sel].mean()
             td, tb = d["thrust"][sel].mean(), b["thrust"][sel].mean()
-            rows.append({"baseline": NAMES[name], "bin": "all" if (lo, hi) == (0, 16) else f"({lo},{hi}]",
+            rows.append({"baseline": NAMES.get(name, name), "bin": "all" if (lo, hi) == (0, 16) else f"({lo},{hi}]",
                          "scenarios": int(sel.sum()), "dqn_waypoints": float(wd), "baseline_waypoints": float(wb),
                          "waypoints_diff_pct": float(100 * (wd - wb) / wb), "dqn_thrust": float(td),
                          "baseline_thrust": float(tb), "thrust_diff_pct": float(100 * (td - tb) / tb)})
@@ -116,8 +135,8 @@ def plot_by_distance(summaries: dict, path: Path) -> None:
     for k, name in enumerate(names):
         bins = summaries[name]["by_distance"]
         x = np.arange(len(bins)) + k * width
-        axes[0].bar(x, [b["avg_waypoints"] or 0 for b in bins], width, label=NAMES[name])
-        axes[1].bar(x, [(b["avg_thrust_cost"] or 0) / 1e3 for b in bins], width, label=NAMES[name])
+        axes[0].bar(x, [b["avg_waypoints"] or 0 for b in bins], width, label=NAMES.get(name, name))
+        axes[1].bar(x, [(b["avg_thrust_cost"] or 0) / 1e3 for b in bins], width, label=NAMES.get(name, name))
     for ax, label in zip(axes, ("average waypoints (moves flown)", "average thrust cost (kN, L1 over samples)")):
         ax.set_xticks(np.arange(len(BINS)) + 0.4 - width / 2)
         ax.set_xticklabels([f"({lo},{hi}]" for lo, hi in BINS])
@@ -139,7 +158,8 @@ def bench_eval(args) -> None:
         s = summarize(r["outcome"], r["waypoints"], r["thrust"], sc.distance)
         s.update({k: r[k] for k in ("latency_ms_p50", "plan_ms_p50", "params", "flops")})
         summaries[name] = s
-        rows.append({"planner": NAMES[name], "success_rate": s["success_rate"], "achieve_rate": s["achieve_rate"],
+        rows.append({"planner": NAMES.get(name, name), "success_rate": s["success_rate"],
+                     "achieve_rate": s["achieve_rate"],
                      "collision": s["outcomes"]["collision"], "timeout": s["outcomes"]["timeout"],
                      "avg_waypoints": s["avg_waypoints"], "avg_thrust_cost": s["avg_thrust_cost"],
                      "latency_ms_p50": s["latency_ms_p50"], "plan_ms_p50": s["plan_ms_p50"],
@@ -157,7 +177,7 @@ def bench_eval(args) -> None:
     for name, s in summaries.items():
         cells = [f"{b['avg_waypoints']:.2f} / {b['avg_thrust_cost']:.0f} (n={b['reached']})" if b["avg_waypoints"]
                  else "-" for b in s["by_distance"]]
-        bins_md.append(f"| {NAMES[name]} | " + " | ".join(cells) + " |")
+        bins_md.append(f"| {NAMES.get(name, name)} | " + " | ".join(cells) + " |")
     cmp_md = ["", "DQN vs baseline on the scenarios both reached (negative = DQN uses less):", "",
               "| baseline | bin | n | DQN wp | base wp | wp diff % | DQN thrust | base thrust | thrust diff % |",
               "|---|---|---|---|---|---|---|---|---|"]
@@ -170,27 +190,30 @@ def bench_eval(args) -> None:
         f"{args.scenarios} solvable tier-'thesis' scenarios (10^3, 0-25 obstacle cells), evaluation seed {args.seed} "
         "(np.random.default_rng(seed); training worlds come from a SeedSequence spawn stream no integer seed gives).",
         "Every planner is flown by the same lower level (2 s LQR segment per move, chained states), with the same "
-        "exact collision test and thrust cost (L1 norm of the thrust samples, hover included: 894 N per hover segment). "
+        "exact collision test and thrust cost (L1 norm of the thrust samples, hover included: 894 N per hover "
+        "segment). "
         "Theta*'s any-angle legs are split into sub-moves of at most sqrt(3) m (one segment each).",
         "DQN: greedy over the no-corner-cutting mask, collided or looping moves rejected and replaced by a random "
         "top-3 choice (stochastic action reinitialization), W_max 100, at most 5 collided moves.",
         "latency_ms_p50: DQN = one decision (batch 1, 1 torch thread); baselines = one full plan. "
         "plan_ms_p50: full plan for all (DQN: median decisions x decision latency).",
-        f"Shipped model: {training['episodes']} episodes, {training['updates']} updates, {wall / 60:.1f} min wall on this "
-        f"machine (2 shared cores), training FLOPs ~{(training['training_flops'] or 0):.3g}.",
+        f"Shipped model: {training['episodes']} episodes, {training['updates']} updates, {wall / 60:.1f} min wall on "
+        f"this machine (2 shared cores), training FLOPs ~{(training['training_flops'] or 0):.3g}.",
     ] + bins_md + cmp_md)
-    cols = [("planner", "planner"), ("success_rate", "success"), ("achieve_rate", "achieve"), ("collision", "collision"),
-            ("timeout", "timeout"), ("avg_waypoints", "waypoints"), ("avg_thrust_cost", "thrust cost (N)"),
+    cols = [("planner", "planner"), ("success_rate", "success"), ("achieve_rate", "achieve"),
+            ("collision", "collision"), ("timeout", "timeout"), ("avg_waypoints", "waypoints"),
+            ("avg_thrust_cost", "thrust cost (N)"),
             ("latency_ms_p50", "latency p50 (ms)"), ("plan_ms_p50", "full plan p50 (ms)"), ("params", "params"),
             ("flops", "FLOPs/decision")]
     write("planner_eval", "Waypoint planners on tier 'thesis'", rows, cols, notes=notes,
           extra={"summaries": summaries, "dqn_vs_baselines": cmp_rows, "training": training,
-                 "scenarios": args.scenarios, "seed": args.seed, "model": str(args.model)})
-    plot_by_distance(summaries, RESULTS / "planner_by_distance.png")
+                 "scenarios": args.scenarios, "seed": args.seed, "model": _repo_relative(args.model)})
+    out = _results.results_dir()
+    plot_by_distance(summaries, out / "planner_by_distance.png")
     from train.dqn import plot_curves
 
-    plot_curves(meta.get("curves", []), RESULTS / "planner_training.png", title="Shipped DQN planner: training curves")
-    print((RESULTS / "planner_eval.md").read_text())
+    plot_curves(meta.get("curves", []), out / "planner_training.png", title="Shipped DQN planner: training curves")
+    print((out / "planner_eval.md").read_text())
 
 
 ABLATION = {
@@ -205,7 +228,7 @@ def bench_ablation(args) -> None:
     from train.dqn import preset_config, train
     from train.eval_planner import evaluate_model
 
-    runs_dir = ROOT / "runs" / "ablation"
+    runs_dir = ROOT / "runs" / ("ablation_quick" if args.quick else "ablation")  # resumed: keep them apart
     rows, curves = [], {}
     sc = tier_scenarios("thesis", args.ablation_scenarios, args.seed + 1)
     for name, over in ABLATION.items():
@@ -232,10 +255,11 @@ def bench_ablation(args) -> None:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(RESULTS / "planner_ablation.png", dpi=110)
+    fig.savefig(_results.results_dir() / "planner_ablation.png", dpi=110)
     plt.close(fig)
-    notes = (f"Reduced budget: each variant trains the 'default' preset for at most {args.ablation_episodes} episodes or "
-             f"{args.ablation_minutes} min wall (whichever first; the curriculum is scaled to the episode budget), "
+    notes = (f"Reduced budget: each variant trains the 'default' preset for at most {args.ablation_episodes} "
+             f"episodes or {args.ablation_minutes} min wall (whichever first; the curriculum is scaled to the "
+             "episode budget), "
              f"then is evaluated greedily on {args.ablation_scenarios} tier-'thesis' scenarios (seed {args.seed + 1}). "
              "'episodes_to_80pct': first curve point with training success >= 0.8 (with exploration). "
              "'refactored' = §5.2.2 truncated navigation-gain reward + stochastic action reinitialization in training.")
@@ -244,7 +268,7 @@ def bench_ablation(args) -> None:
             ("avg_waypoints", "waypoints"), ("avg_thrust_cost", "thrust cost (N)")]
     write("planner_ablation", "Planner training ablation (reduced budget)", rows, cols, notes=notes,
           extra={"curves": curves})
-    print((RESULTS / "planner_ablation.md").read_text())
+    print((_results.results_dir() / "planner_ablation.md").read_text())
 
 
 def main() -> None:
@@ -258,7 +282,12 @@ def main() -> None:
     p.add_argument("--ablation-episodes", type=int, default=6000)
     p.add_argument("--ablation-minutes", type=float, default=8.0)
     p.add_argument("--ablation-scenarios", type=int, default=300)
+    p.add_argument("--quick", action="store_true", help="reduced sizes (see the module docstring) into results/quick/")
     args = p.parse_args()
+    if args.quick:
+        _results.use_quick()
+        args.scenarios = 50
+        args.ablation_episodes, args.ablation_minutes, args.ablation_scenarios = 60, 0.5, 20
     if args.baselines_only:
         run_baselines(tier_scenarios("thesis", args.scenarios, args.seed))
         return

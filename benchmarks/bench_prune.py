@@ -11,7 +11,11 @@ Steps (all single-threaded torch):
    at the pretraining's measured FLOPs per episode), success/achieve/waypoints, inference FLOPs
    and measured CPU inference time (batch 1, one thread, median) of pruned vs unpruned.
 
-    .venv/bin/python benchmarks/bench_prune.py [--scenarios 500] [--pretrain-minutes 4]
+--quick: a 0.3-minute early model, 5 episodes per penalty, 10 retraining episodes, 30
+scenarios, trained under runs/prune_quick/ and written to benchmarks/results/quick/ (the full
+run's cached early model under runs/prune/ is neither used nor touched).
+
+    .venv/bin/python benchmarks/bench_prune.py [--scenarios 500] [--pretrain-minutes 4] [--quick]
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import torch  # noqa: E402
 
+import _results  # noqa: E402
 from _results import write  # noqa: E402
 from train.checkpoint import save_checkpoint  # noqa: E402
 from train.dqn import KIND, preset_config, train  # noqa: E402
@@ -40,7 +45,8 @@ RUNS = Path(__file__).resolve().parent.parent / "runs" / "prune"
 RATIO_SETS = ["conv2=0.5,conv3=0.5", "conv2=0.7,conv3=0.82", "conv2=0.5,conv3=0.7,fc1=0.5,fc2=0.5",
               "conv2=0.7,conv3=0.82,fc1=0.7,fc2=0.7"]
 INFERENCE_TITLE = "Pruning: pruned vs unpruned planner (Table 5.5 style)"
-INFERENCE_COLUMNS = [("model", "model"), ("prune_rate", "prune rate (x)"), ("sparsity", "sparsity"), ("params", "params"),
+INFERENCE_COLUMNS = [("model", "model"), ("prune_rate", "prune rate (x)"), ("sparsity", "sparsity"),
+                     ("params", "params"),
                      ("success_rate", "success"), ("achieve_rate", "achieve"), ("avg_waypoints", "waypoints"),
                      ("flops", "inference FLOPs"), ("forward_ms", "forward ms (b=1)"),
                      ("forward_ms_b256", "forward ms (b=256)"), ("decision_ms_p50", "decision ms p50 (eval)")]
@@ -79,10 +85,9 @@ def inference_note(note: str, targets: dict) -> str:
 
 def retime() -> None:
     """Re-measure only the forward times of the saved models and rewrite prune_inference.*."""
-    from _results import RESULTS
-
-    data = json.loads((RESULTS / "prune_sparsity.json").read_text())
-    rows = json.loads((RESULTS / "prune_inference.json").read_text())["rows"]
+    results = _results.results_dir()
+    data = json.loads((results / "prune_sparsity.json").read_text())
+    rows = json.loads((results / "prune_inference.json").read_text())["rows"]
     netp, _ = load_planner_net(RUNS / "pruned.pt")
     netd, _ = load_planner_net(RUNS / "dense" / "checkpoint.pt")
     t1 = interleaved_ms({"unpruned": netd, "pruned": netp})
@@ -96,19 +101,25 @@ def retime() -> None:
     extra = {k: v for k, v in data.items() if k not in ("benchmark", "machine", "rows")}
     write("prune_inference", INFERENCE_TITLE, rows, INFERENCE_COLUMNS, notes=inference_note(data["note"], targets),
           extra=extra)
-    (RESULTS / "prune_sparsity.json").write_text(json.dumps(data, indent=2) + "\n")  # targets updated
+    (results / "prune_sparsity.json").write_text(json.dumps(data, indent=2) + "\n")  # targets updated
     print(json.dumps(targets, indent=1))
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
+    global RUNS
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenarios", type=int, default=500)
     ap.add_argument("--pretrain-minutes", type=float, default=4.0)
     ap.add_argument("--ratios", default="conv2=0.5,conv3=0.7,fc1=0.5,fc2=0.5")
     ap.add_argument("--episodes-per-penalty", type=int, default=60)
     ap.add_argument("--retrain-episodes", type=int, default=200)
     ap.add_argument("--retime", action="store_true", help="only re-measure the forward times of the saved models")
+    ap.add_argument("--quick", action="store_true", help="reduced sizes (see the module docstring) into results/quick/")
     args = ap.parse_args()
+    if args.quick:
+        _results.use_quick()
+        RUNS = RUNS.parent / "prune_quick"
+        args.scenarios, args.pretrain_minutes, args.episodes_per_penalty, args.retrain_episodes = 30, 0.3, 5, 10
     torch.set_num_threads(1)
     if args.retime:
         return retime()
@@ -160,7 +171,8 @@ def main() -> None:
     rows54 = [
         {"run": "full training (25 000 episodes, estimated)", "episodes": FULL_EPISODES, "training_flops": full_est,
          "vs_full": 1.0},
-        {"run": "pretrain (early model)", "episodes": pre_eps, "training_flops": pre_flops, "vs_full": pre_flops / full_est},
+        {"run": "pretrain (early model)", "episodes": pre_eps, "training_flops": pre_flops,
+         "vs_full": pre_flops / full_est},
         {"run": "pretrain + ADMM pruning + retraining", "episodes": pre_eps + summary["pruning_episodes"],
          "training_flops": summary["total_training_flops"], "vs_full": summary["total_training_flops"] / full_est},
         {"run": "pretrain + dense training, same wall time", "episodes": dsum["episodes"],
@@ -175,12 +187,13 @@ def main() -> None:
     rows55 = []
     for name, r, ms, ms256 in (("unpruned (dense, same wall time)", dense, times["unpruned"], times256["unpruned"]),
                                ("ADMM pruned", pruned, times["pruned"], times256["pruned"])):
-        rows55.append({"model": name, "prune_rate": base["params"] / r["params"], "sparsity": 1 - r["params"] / base["params"],
+        rows55.append({"model": name, "prune_rate": base["params"] / r["params"],
+                       "sparsity": 1 - r["params"] / base["params"],
                        "params": r["params"], "success_rate": r["success_rate"], "achieve_rate": r["achieve_rate"],
-                       "avg_waypoints": r["avg_waypoints"], "flops": r["flops"], "forward_ms": ms, "forward_ms_b256": ms256,
-                       "decision_ms_p50": r["latency_ms_p50"]})
-    rows55.append({"model": "early model (before pruning)", "prune_rate": 1.0, "sparsity": 0.0, "params": base["params"],
-                   "success_rate": base["success_rate"], "achieve_rate": base["achieve_rate"],
+                       "avg_waypoints": r["avg_waypoints"], "flops": r["flops"], "forward_ms": ms,
+                       "forward_ms_b256": ms256, "decision_ms_p50": r["latency_ms_p50"]})
+    rows55.append({"model": "early model (before pruning)", "prune_rate": 1.0, "sparsity": 0.0,
+                   "params": base["params"], "success_rate": base["success_rate"], "achieve_rate": base["achieve_rate"],
                    "avg_waypoints": base["avg_waypoints"], "flops": base["flops"], "forward_ms": None,
                    "decision_ms_p50": base["latency_ms_p50"]})
     time_reduction = 1 - times["pruned"] / times["unpruned"]

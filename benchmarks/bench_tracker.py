@@ -3,9 +3,12 @@ side on the same 800 test trajectories, seeds and dynamics; gusts; a user-suppli
 36-dim vs extended state; MACs per decision; the dissertation's targets; Fig. 4.5 / 4.10.
 
 Usage: python benchmarks/bench_tracker.py [--model artifacts/tracker.pt]
-       [--basic-model runs/tracker_basic.pt] [--seed 0] [--trajectories 800]
+       [--basic-model runs/tracker_basic.pt] [--seed 0] [--trajectories 800] [--quick]
 Writes benchmarks/results/tracker.{json,md}, tracker_paths.png (Fig. 4.5-like),
-tracker_gusts.png (Fig. 4.10-like).
+tracker_gusts.png (Fig. 4.10-like). --quick: 40 test trajectories (10 per shape) and 10
+figure eights, written to benchmarks/results/quick/. The 36-dim row needs a basic-state
+actor (`edgeflight train tracker --state basic --out runs/tracker_basic.pt`); without one it
+is left out.
 """
 
 from __future__ import annotations
@@ -19,8 +22,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from _results import RESULTS, write  # noqa: E402
-
+import _results  # noqa: E402
+from _results import write  # noqa: E402
 from train import eval_tracker as ev  # noqa: E402
 from uav.references import SHAPES, from_positions, test_set  # noqa: E402
 
@@ -43,7 +46,7 @@ def figure_eights(n: int, seed: int):
 
 
 def targets(res: dict, gust: dict) -> list[dict]:
-    """The issue's targets, measured."""
+    """The dissertation's targets, measured."""
     a, p, g = res["actor"]["mean"], res["pid"]["mean"], res["geometric"]["mean"]
     rows = []
     for key, want in (("pos_err_l1", 0.58), ("vel_err_l1", 0.80), ("track_time", 0.09), ("power", 0.21)):
@@ -128,7 +131,11 @@ def main() -> None:
     ap.add_argument("--extended-model", default=None, help="extended actor if --model is not it")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--trajectories", type=int, default=800)
+    ap.add_argument("--quick", action="store_true", help="40 trajectories, 10 figure eights, into results/quick/")
     args = ap.parse_args()
+    if args.quick:
+        _results.use_quick()
+        args.trajectories = 40
     import torch
 
     from train.checkpoint import load_checkpoint
@@ -151,7 +158,7 @@ def main() -> None:
         for name, c in ctrls.items():
             gust[size][name], gust_flights[size][name] = ev.evaluate(c, refs, seed=args.seed, gust=size)
             print(f"{size} gust {name}: {gust[size][name]['mean']}", file=sys.stderr)
-    eights = figure_eights(100, args.seed + 99)
+    eights = figure_eights(10 if args.quick else 100, args.seed + 99)
     user = {name: ev.evaluate(c, eights, seed=args.seed)[0]["mean"] for name, c in ctrls.items()}
     variants = {}
     for label, path in (("extended", args.extended_model or args.model), ("basic", args.basic_model)):
@@ -203,7 +210,7 @@ Gusts (`uav.disturbances.GustSchedule`, 10 N / 40 N horizontal for 5 steps, onse
 
 {chr(10).join(gust_lines)}
 
-Targets of the issue (actor vs PID and geometric on the means above; "measured" for the PID
+Targets of the dissertation (actor vs PID and geometric on the means above; "measured" for the PID
 rows is the fraction by which the actor's value is lower than the PID's, negative = higher):
 
 {chr(10).join(target_lines)}
@@ -212,7 +219,7 @@ State variants (the 36-dim state of §4.2.1 has no body rate):
 
 {chr(10).join(var_lines)}
 
-Generalization: 100 random figure eights (not a training shape) given as positions only
+Generalization: {eights.pos.shape[0]} random figure eights (not a training shape) given as positions only
 (`uav.references.from_positions`, what `--reference-file` does):
 
 {chr(10).join(user_lines)}
@@ -227,9 +234,10 @@ Plots: tracker_paths.png (cf. Fig. 4.5), tracker_gusts.png (cf. Fig. 4.10).
           extra={"nominal": res, "gusts": gust, "targets": tg, "state_variants": variants, "figure_eights": user,
                  "macs_per_decision": cfg["macs_per_decision"], "actor_us_per_decision": per_decision_us,
                  "model": args.model, "seed": args.seed, "eval_wall_s": wall})
-    plot_paths(flights, refs, RESULTS / "tracker_paths.png")
-    plot_gusts(gust_flights, RESULTS / "tracker_gusts.png")
-    print((RESULTS / "tracker.md").read_text())
+    out = _results.results_dir()
+    plot_paths(flights, refs, out / "tracker_paths.png")
+    plot_gusts(gust_flights, out / "tracker_gusts.png")
+    print((out / "tracker.md").read_text())
 
 
 if __name__ == "__main__":

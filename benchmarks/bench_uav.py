@@ -1,7 +1,8 @@
 """Benchmark of the domain core: batched dynamics steps/s and trajectory segments/s.
 
-Targets (issue 2): >= 1e6 vehicle-steps/s at batch 4096 and >= 1e5 segments/s batched, on
-the 2-core development machine. Writes benchmarks/results/uav.{json,md}.
+Targets: >= 1e6 vehicle-steps/s at batch 4096 and >= 1e5 segments/s batched, on the 2-core
+development machine. Writes benchmarks/results/uav.{json,md}; with --quick (timing windows
+of 0.05 s instead of 0.5 s) benchmarks/results/quick/uav.{json,md}.
 
     .venv/bin/python benchmarks/bench_uav.py [--quick]
 """
@@ -15,8 +16,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _results  # noqa: E402
 from _results import best_rate, write  # noqa: E402
-
 from uav.dynamics import INTEGRATORS, Quadrotor, QuadState  # noqa: E402
 from uav.trajectory import TrajectoryGenerator, rest_state, thrust_cost  # noqa: E402
 
@@ -35,7 +36,7 @@ def bench_dynamics(batches, min_time):
             torque = 0.01 * rng.standard_normal((b, 3))
             out = state.copy()
 
-            def run():
+            def run(model=model, state=state, thrust=thrust, torque=torque, out=out):
                 model.step(state, thrust, torque, 0.004, out=out)
 
             r = best_rate(run, work=b, min_time=min_time)
@@ -54,7 +55,7 @@ def bench_segments(batches, min_time):
         x0 = rest_state(rng.integers(0, 10, size=(b, 3)).astype(float))
         target = x0[:, :3] + rng.integers(-1, 2, size=(b, 3))
 
-        def run():
+        def run(x0=x0, target=target):
             thrust_cost(gen.generate(x0, target))
 
         r = best_rate(run, work=b, min_time=min_time)
@@ -69,6 +70,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="shorter timing windows (for smoke runs)")
     args = ap.parse_args(argv)
+    if args.quick:
+        _results.use_quick()
     min_time = 0.05 if args.quick else 0.5
     rows = bench_dynamics([1, 64, 4096], min_time) + bench_segments([1, 64, 4096, 65536], min_time)
     for row in rows:
