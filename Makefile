@@ -1,5 +1,6 @@
 # Two commands: `make demo` and `make test`. Each sets up what it needs on a fresh machine:
 # Debian packages (only those missing), a .venv with the pinned Python packages, then runs.
+# `make test` lints (ruff, configured in pyproject.toml) before it runs pytest.
 SHELL := /bin/bash
 .SHELLFLAGS := -eo pipefail -c
 PYTHON ?= python3.11
@@ -13,13 +14,15 @@ APT_PACKAGES ?= verilator gcc gcc-arm-linux-gnueabihf libc6-dev-armhf-cross qemu
 STAMP := $(VENV)/.installed-$(EXTRAS)
 PYTEST_ARGS ?=
 
-.PHONY: setup sysdeps demo test test-slow bench clean help
+.PHONY: setup sysdeps demo lint test test-slow bench bench-quick clean help
 
 help:
-	@echo "make demo       run the main job end to end on the shipped artifacts"
-	@echo "make test       run the test suite (slow checks excluded; make test-slow runs them)"
-	@echo "make bench      run the benchmarks and rewrite benchmarks/results/"
-	@echo "make setup      create $(VENV) and install the pinned packages"
+	@echo "make demo        run the main job end to end on the shipped artifacts"
+	@echo "make test        lint, then run the test suite (slow checks excluded; make test-slow runs them)"
+	@echo "make lint        ruff check over the whole repository"
+	@echo "make bench       run every benchmark at full size and rewrite benchmarks/results/ (hours)"
+	@echo "make bench-quick every benchmark at a reduced size into benchmarks/results/quick/ (git-ignored)"
+	@echo "make setup       create $(VENV) and install the pinned packages"
 
 sysdeps:
 	@missing=""; for p in $(APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
@@ -41,14 +44,44 @@ setup: $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/edgeflight demo
 
-test: $(STAMP)
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+
+test: $(STAMP) lint
 	$(PY) -m pytest $(PYTEST_ARGS)
 
 test-slow: $(STAMP)
 	$(PY) -m pytest -m slow $(PYTEST_ARGS)
 
+# Every benchmark, with the arguments that produced the committed results. SYNTH=1 also reruns
+# ECP5 synthesis (N = 1, 4, 16; otherwise benchmarks/results/rtl_synth.json is reused).
+SYNTH ?=
+RTL_SYNTH_ARGS := $(if $(SYNTH),--synth-lanes 1 4 16,)
+
 bench: $(STAMP)
 	$(PY) benchmarks/bench_uav.py
+	$(PY) benchmarks/bench_export.py --thesis
+	$(PY) benchmarks/bench_tracker.py
+	$(PY) benchmarks/bench_planner.py --ablation --ablation-minutes 5 --ablation-episodes 3000
+	$(PY) benchmarks/bench_prune.py
+	$(PY) benchmarks/bench_rtl.py --vectors 1000 $(RTL_SYNTH_ARGS)
+	$(PY) benchmarks/bench_sitl.py
+	$(PY) benchmarks/bench_fly.py --rtl
+	$(PY) benchmarks/bench_hwr.py --words 200
+
+# The same scripts at reduced sizes (minutes, not hours), a smoke test of every benchmark.
+# Results go to benchmarks/results/quick/, which git ignores: the committed results stay.
+bench-quick: export EDGEFLIGHT_BENCH_RESULTS := $(CURDIR)/benchmarks/results/quick
+bench-quick: $(STAMP)
+	$(PY) benchmarks/bench_uav.py --quick
+	$(PY) benchmarks/bench_export.py --quick
+	$(PY) benchmarks/bench_tracker.py --quick
+	$(PY) benchmarks/bench_planner.py --quick
+	$(PY) benchmarks/bench_prune.py --quick
+	$(PY) benchmarks/bench_rtl.py --quick
+	$(PY) benchmarks/bench_sitl.py --quick
+	$(PY) benchmarks/bench_fly.py --quick
+	$(PY) benchmarks/bench_hwr.py --quick
 
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache demo_out
+	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache demo_out benchmarks/results/quick
