@@ -1,6 +1,6 @@
 """Benchmark of the simulated MAVLink vehicle (`edgeflight sitl`).
 
-Measures (issue 7 targets in brackets):
+Measures (targets in brackets):
 - lockstep speed as a multiple of real time [>= 20x]: the vehicle in lockstep, a separate
   controller process answering every frame with SET_ACTUATOR_CONTROL_TARGET (the way
   `edgeflight fly` does), for both integrators; plus the physics+autopilot loop alone
@@ -120,7 +120,7 @@ def bench_physics_only(integrator: str, sim_seconds: float) -> dict:
         steps = int(sim_seconds * server.vehicle.rate_hz)
         t0, c0 = time.perf_counter(), time.thread_time()
         for _ in range(steps):
-            server._physics_step()
+            server.step()
         wall, cpu = time.perf_counter() - t0, time.thread_time() - c0
     finally:
         server.close()

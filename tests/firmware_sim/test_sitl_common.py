@@ -1,6 +1,6 @@
 """Shared helpers for the SITL tests (free loopback ports, a running vehicle, a pymavlink
 ground station), plus unit tests of the pure pieces: parameter encoding, geodesy, PX4
-mode encoding, attitude conversions, mission item validation."""
+mode encoding, attitude telemetry, mission item validation."""
 
 from __future__ import annotations
 
@@ -18,12 +18,12 @@ import pytest  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as M
 
-from firmware_sim.sitl import FlightMode, Home, SitlConfig, SitlServer, custom_mode, decode_custom_mode
+from firmware_sim.sitl import FlightMode, Home, SensorNoise, SitlConfig, SitlServer, custom_mode, decode_custom_mode
 from firmware_sim.sitl.mission import MissionItem, validate_item
 from uav.px4 import mode_from_px4
 from firmware_sim.sitl.params import MAV_PARAM_TYPE_INT32, ParamStore, decode_param_value, encode_param_value
-from firmware_sim.sitl.server import _euler, _quaternion, _rotation_from_quaternion
-from uav.so3 import rotation_from_euler
+from firmware_sim.sitl.telemetry import build
+from uav.so3 import euler_from_rotation, quaternion_from_rotation, rotation_from_euler
 
 NAN = float("nan")
 
@@ -99,7 +99,7 @@ def step_until(server: SitlServer, predicate, sim_seconds: float) -> bool:
     """Step the vehicle (no thread, no network) until predicate() or sim_seconds pass."""
     end = server.t + sim_seconds
     while server.t < end:
-        server._physics_step()
+        server.step()
         if predicate():
             return True
     return predicate()
@@ -158,14 +158,24 @@ def test_px4_custom_mode_encoding():
     assert mode_from_px4(1, 0) is None  # MANUAL is not flown (no RC)
 
 
-def test_quaternion_and_euler_conversions_agree_with_uav_so3():
-    rng = np.random.default_rng(3)
-    for roll, pitch, yaw in rng.uniform([-1.5, -1.4, -3.1], [1.5, 1.4, 3.1], size=(20, 3)):
-        r = rotation_from_euler(roll, pitch, yaw)
-        rows = tuple(tuple(row) for row in np.asarray(r).reshape(3, 3).tolist())
-        assert _euler(rows) == pytest.approx((roll, pitch, yaw), abs=1e-9)
-        back = np.array(_rotation_from_quaternion(_quaternion(rows)))
-        assert np.allclose(back, np.asarray(r).reshape(3, 3), atol=1e-12)
+def test_attitude_telemetry_agrees_with_uav_so3():
+    """ATTITUDE / ATTITUDE_QUATERNION of a rotated estimate are uav.so3's Euler angles and
+    quaternion of it (the telemetry uses so3's scalar twins)."""
+    server = offline_server(noise=SensorNoise.none())
+    try:
+        rng = np.random.default_rng(3)
+        for roll, pitch, yaw in rng.uniform([-1.5, -1.4, -3.1], [1.5, 1.4, 3.1], size=(20, 3)):
+            r = np.asarray(rotation_from_euler(roll, pitch, yaw)).reshape(3, 3)
+            est = server.vehicle.sensors.estimate
+            server.vehicle.sensors.estimate = type(est)(est.position, est.velocity,
+                                                        tuple(tuple(row) for row in r.tolist()), est.body_rate)
+            att, quat = build("ATTITUDE", server), build("ATTITUDE_QUATERNION", server)
+            assert (att.roll, att.pitch, att.yaw) == pytest.approx(tuple(float(x) for x in euler_from_rotation(r)))
+            assert (att.roll, att.pitch, att.yaw) == pytest.approx((roll, pitch, yaw), abs=1e-9)
+            q = quaternion_from_rotation(r)
+            assert (quat.q1, quat.q2, quat.q3, quat.q4) == pytest.approx(tuple(q.tolist()))
+    finally:
+        server.close()
 
 
 def _item(command=M.MAV_CMD_NAV_WAYPOINT, frame=M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, x=473977420, y=85455940,

@@ -197,10 +197,10 @@ def test_gcs_heartbeat_loss_triggers_the_data_link_failsafe():
         ap = server.autopilot
         ap.arm()
         ap.takeoff()
-        server._on_heartbeat(None, None, M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, 8, 0, 0, 0, 3))
+        server.handle(None, None, M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, 8, 0, 0, 0, 3))
         assert step_until(server, lambda: ap.mode is FlightMode.HOLD, 10.0)
         t_beat = server.t
-        server._on_heartbeat(None, None, M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, 8, 0, 0, 0, 3))
+        server.handle(None, None, M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, 8, 0, 0, 0, 3))
         assert step_until(server, lambda: ap.mode is FlightMode.RTL, 8.0)
         assert server.t - t_beat == pytest.approx(5.0, abs=0.02)
         assert ap.failsafe == "no connection to the ground station"

@@ -70,7 +70,7 @@ def test_thrust_and_torque_are_saturated_to_the_airframe_limits():
         ap.offboard_setpoint(OffboardSetpoint("actuator", server.t, controls=(1.0, -1.0, 1.0, 1.0)))
         assert ap.set_mode(FlightMode.OFFBOARD)[0] == M.MAV_RESULT_ACCEPTED
         assert ap.arm()[0] == M.MAV_RESULT_ACCEPTED
-        server._physics_step()
+        server.step()
         q = server.config.quad
         assert v.last_thrust == q.thrust_max
         assert v.last_torque == pytest.approx((q.torque_max[0], -q.torque_max[1], q.torque_max[2]))
@@ -101,11 +101,11 @@ def test_offboard_position_setpoint_is_flown_and_loss_triggers_failsafe_after_co
     try:
         ap, v = server.autopilot, server.vehicle
         _climb(server)
-        server._on_set_position_target_local_ned(None, None, _setpoint_msg(x=4.0, y=-2.0, z=-5.0))
+        server.handle(None, None, _setpoint_msg(x=4.0, y=-2.0, z=-5.0))
         assert ap.set_mode(FlightMode.OFFBOARD)[0] == M.MAV_RESULT_ACCEPTED
         # keep streaming at 20 Hz for 8 s
         for _ in range(160):
-            server._on_set_position_target_local_ned(None, None, _setpoint_msg(x=4.0, y=-2.0, z=-5.0))
+            server.handle(None, None, _setpoint_msg(x=4.0, y=-2.0, z=-5.0))
             step_until(server, lambda: False, 0.05)
         assert ap.mode is FlightMode.OFFBOARD
         assert v.position == pytest.approx((4.0, -2.0, -5.0), abs=0.3)
@@ -134,9 +134,9 @@ def test_bad_position_setpoints_are_rejected_and_never_applied(fields):
     try:
         ap = server.autopilot
         good = _setpoint_msg(x=1.0, y=1.0, z=-3.0)
-        server._on_set_position_target_local_ned(None, None, good)
+        server.handle(None, None, good)
         before = ap.offboard
-        server._on_set_position_target_local_ned(None, None, _setpoint_msg(**fields))
+        server.handle(None, None, _setpoint_msg(**fields))
         assert server.counters["setpoints_rejected"] == 1
         assert ap.offboard is before
     finally:
@@ -149,10 +149,10 @@ def test_bad_actuator_controls_are_rejected(controls):
     server = offline_server()
     try:
         c = (list(controls) + [0.0] * 8)[:8]
-        server._on_set_actuator_control_target(None, None, M.MAVLink_set_actuator_control_target_message(
+        server.handle(None, None, M.MAVLink_set_actuator_control_target_message(
             0, 0, 1, 1, c))
         assert server.counters["setpoints_rejected"] == 1 and server.autopilot.offboard is None
-        server._on_set_actuator_control_target(None, None, M.MAVLink_set_actuator_control_target_message(
+        server.handle(None, None, M.MAVLink_set_actuator_control_target_message(
             0, 1, 1, 1, [0, 0, 0, 0.5, 0, 0, 0, 0]))  # group 1 is not flight control
         assert server.counters["setpoints_rejected"] == 2 and server.autopilot.offboard is None
     finally:
@@ -167,16 +167,16 @@ def test_attitude_setpoint_tilts_the_vehicle():
         roll = math.radians(10.0)
         q = [math.cos(roll / 2), math.sin(roll / 2), 0.0, 0.0]
         msg = M.MAVLink_set_attitude_target_message(0, 1, 1, 0b0000_0111, q, 0.0, 0.0, 0.0, 0.53)
-        server._on_set_attitude_target(None, None, msg)
+        server.handle(None, None, msg)
         assert ap.set_mode(FlightMode.OFFBOARD)[0] == M.MAV_RESULT_ACCEPTED
         for _ in range(20):
-            server._on_set_attitude_target(None, None, msg)
+            server.handle(None, None, msg)
             step_until(server, lambda: False, 0.05)
         r = v.rotation
         assert math.atan2(r[2][1], r[2][2]) == pytest.approx(roll, abs=math.radians(1.5))
         assert v.velocity[1] > 0.5  # rolling right accelerates towards +east
         bad = M.MAVLink_set_attitude_target_message(0, 1, 1, 0b0000_0111, [2.0, 0, 0, 0], 0, 0, 0, 0.5)
-        server._on_set_attitude_target(None, None, bad)
+        server.handle(None, None, bad)
         assert server.counters["setpoints_rejected"] == 1
     finally:
         server.close()
@@ -188,7 +188,7 @@ def test_imu_at_rest_reads_minus_gravity_with_the_configured_noise():
     try:
         accel, gyro = [], []
         for _ in range(2000):
-            server._physics_step()
+            server.step()
             imu = server.vehicle.sensors.imu
             accel.append(imu.accel)
             gyro.append(imu.gyro)
@@ -223,7 +223,7 @@ def test_gusts_and_turbulence_push_the_vehicle_but_it_recovers():
         peak = 0.0
         end = server.t + 8.0
         while server.t < end:
-            server._physics_step()
+            server.step()
             peak = max(peak, math.hypot(v.position[0], v.position[1]))
         assert peak > 0.3  # a 40 N gust is felt
         assert not server.autopilot.crashed and -7.0 < v.position[2] < -3.0
@@ -242,11 +242,11 @@ def _scripted_flight(seed: int) -> np.ndarray:
             if k == 20:
                 ap.takeoff()
             if k >= 400 and k % 5 == 0:
-                server._on_set_position_target_local_ned(None, None, _setpoint_msg(x=2.0, y=1.0, z=-3.0,
+                server.handle(None, None, _setpoint_msg(x=2.0, y=1.0, z=-3.0,
                                                                                    time_boot_ms=k * 4))
             if k == 400:
                 ap.set_mode(FlightMode.OFFBOARD)
-            server._physics_step()
+            server.step()
             trace.append(server.vehicle.state.to_vector()[0])
         return np.array(trace)
     finally:
