@@ -1,5 +1,5 @@
 """The .ef16 bundle: round trip, byte layout of docs/bundle-format.md, and every corruption
-rejected with a one-line ValueError."""
+rejected with a one-line InputError."""
 
 import json
 import struct
@@ -10,6 +10,7 @@ import pytest
 
 from export.bundle import MAGIC, PREAMBLE, decode, encode, read_bundle, write_bundle
 from export.golden import GoldenModel
+from uav.errors import InputError
 
 from export_testnets import planner_inputs
 
@@ -124,7 +125,7 @@ def test_every_corruption_is_rejected_with_one_line(tracker_bundle, tmp_path):
     data = encode(tracker_bundle)
     seen = 0
     for label, bad, match in _mutations(data):
-        with pytest.raises(ValueError, match=match) as info:
+        with pytest.raises(InputError, match=match) as info:
             decode(bad, source="x.ef16")
         msg = str(info.value)
         assert "\n" not in msg and msg.startswith("x.ef16: "), (label, msg)
@@ -132,9 +133,9 @@ def test_every_corruption_is_rejected_with_one_line(tracker_bundle, tmp_path):
     assert seen >= 25
     p = tmp_path / "t.ef16"
     p.write_bytes(data[:100])
-    with pytest.raises(ValueError, match="truncated"):
+    with pytest.raises(InputError, match="truncated"):
         read_bundle(p)
-    with pytest.raises(ValueError, match="does not exist"):
+    with pytest.raises(InputError, match="does not exist"):
         read_bundle(tmp_path / "missing.ef16")
 
 
@@ -143,7 +144,7 @@ def test_writer_refuses_an_invalid_program(tracker_bundle):
 
     b = copy.deepcopy(tracker_bundle)
     b.layers[0]["shift"] = b.layers[0]["shift"] + 1  # frac_bits no longer adds up
-    with pytest.raises(ValueError, match="frac_bits"):
+    with pytest.raises(InputError, match="frac_bits"):
         encode(b)
 
 
@@ -155,5 +156,5 @@ def test_non_zero_alignment_padding_is_rejected(planner_bundle):
     assert end % 16, "the first planner tensor should need alignment padding"
     bad = bytearray(payload)
     bad[end] = 7
-    with pytest.raises(ValueError, match="non-zero bytes between tensors"):
+    with pytest.raises(InputError, match="non-zero bytes between tensors"):
         decode(_rebuild(json.loads(json.dumps(header)), bytes(bad)))

@@ -8,6 +8,7 @@ from export.calibration import flown_tracker, load_npz, synthetic
 from export.graph import Graph
 from export.golden import GoldenModel
 from export.quantize import quantize_graph
+from uav.errors import InputError
 
 from export_testnets import planner_inputs
 
@@ -53,5 +54,5 @@ def test_calibration_set_does_not_saturate_and_larger_inputs_do(tracker):
     stats = {}
     m.run_codes(m.quantize_inputs({"state": calib["state"] * 8}, stats), stats=stats)
     assert sum(stats.values()) > 0  # out-of-range states are counted, not hidden
-    with pytest.raises(ValueError, match="headroom"):
+    with pytest.raises(InputError, match="headroom"):
         quantize_graph(g, calib, headroom=0.5)

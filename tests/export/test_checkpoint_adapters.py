@@ -9,6 +9,7 @@ from export.checkpoint import graph_from_checkpoint, load_checkpoint_file
 from export.golden import GoldenModel
 from export.quantize import quantize_graph
 from train.checkpoint import save_checkpoint
+from uav.errors import InputError
 
 TOLERANCE_LSB = 8
 
@@ -109,8 +110,8 @@ def test_tracker_checkpoint_matches_actor(tmp_path, extended, with_layers):
 def test_wrong_kind_and_unknown_kind(tmp_path):
     _, _, path = _tracker_ckpt(tmp_path)
     data = load_checkpoint_file(path)
-    with pytest.raises(ValueError, match="expected 'planner_dqn'"):
+    with pytest.raises(InputError, match="expected 'planner_dqn'"):
         graph_from_checkpoint(data, kind="planner_dqn")
     p = save_checkpoint(tmp_path / "c.pt", "critic", {}, {"w": torch.zeros(2, 2)})
-    with pytest.raises(ValueError, match="cannot export a 'critic'"):
+    with pytest.raises(InputError, match="cannot export a 'critic'"):
         graph_from_checkpoint(load_checkpoint_file(p))

@@ -1,13 +1,14 @@
 """The rounding rule and saturation on hand-computed cases and against exact rational math."""
 
-from fractions import Fraction
 import math
+from fractions import Fraction
 
 import numpy as np
 import pytest
 
 from export.fixedpoint import dequantize, frac_bits_for, quantize, rshift, sat16, saturation_count, weight_frac_bits
 from export.golden import post_process
+from uav.errors import InputError
 
 
 @pytest.mark.parametrize("v,n,expect", [
@@ -33,9 +34,9 @@ def test_rshift_equals_exact_round_half_up():
 
 
 def test_rshift_rejects_bad_shift():
-    with pytest.raises(ValueError, match="shift"):
+    with pytest.raises(InputError, match="shift"):
         rshift(np.int64(1), -1)
-    with pytest.raises(ValueError, match="shift"):
+    with pytest.raises(InputError, match="shift"):
         rshift(np.int64(1), 63)
 
 
@@ -50,7 +51,7 @@ def test_quantize_rounds_half_up_and_saturates():
     assert q.tolist() == [1, 0, 2, -1, 0, 32767, -32768]
     assert n == 2
     assert np.array_equal(dequantize(np.array([3, -4]), 2), [0.75, -1.0])
-    with pytest.raises(ValueError, match="NaN"):
+    with pytest.raises(InputError, match="NaN"):
         quantize(np.array([np.nan]), 4)
 
 

@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from export.graph import fold_batchnorm, fold_scales, fuse_activations, graph_from_layers, prepare
+from uav.errors import InputError
 
 from export_testnets import numpy_state, planner_inputs
 
@@ -73,7 +74,7 @@ def test_bn_not_after_a_layer_is_refused():
              "bn.running_var": np.ones(4), "fc.weight": rng.normal(size=(2, 4)), "fc.bias": np.zeros(2)}
     g = graph_from_layers("t", "test", {"x": (4,)}, [{"op": "batchnorm", "param": "bn"},
                                                      {"op": "dense", "param": "fc"}], state)
-    with pytest.raises(ValueError, match="cannot be folded"):
+    with pytest.raises(InputError, match="cannot be folded"):
         fold_batchnorm(g)
 
 
@@ -95,7 +96,7 @@ def test_input_scales_fold_into_conv_and_through_concat():
 
 def test_activation_not_after_a_layer_is_refused():
     g = graph_from_layers("t", "test", {"x": (3,)}, [{"op": "relu"}], {})
-    with pytest.raises(ValueError, match="does not follow"):
+    with pytest.raises(InputError, match="does not follow"):
         fuse_activations(g)
 
 

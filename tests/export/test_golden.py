@@ -8,6 +8,7 @@ import torch
 from export.bundle import Bundle
 from export.fixedpoint import rshift, sat16
 from export.golden import GoldenModel
+from uav.errors import InputError
 
 from export_testnets import planner_inputs, tracker_inputs
 
@@ -144,13 +145,13 @@ def test_concat_requantizes_with_the_rounding_rule():
 
 def test_golden_rejects_bad_inputs(tracker_bundle):
     m = GoldenModel(tracker_bundle)
-    with pytest.raises(ValueError, match="shape"):
+    with pytest.raises(InputError, match="shape"):
         m.run_codes({"state": np.zeros((2, 35), dtype=np.int16)})
-    with pytest.raises(ValueError, match="integer"):
+    with pytest.raises(InputError, match="integer"):
         m.run_codes({"state": np.zeros((2, 36))})
-    with pytest.raises(ValueError, match="outside int16"):
+    with pytest.raises(InputError, match="outside int16"):
         m.run_codes({"state": np.full((1, 36), 40000)})
-    with pytest.raises(ValueError, match="NaN"):
+    with pytest.raises(InputError, match="NaN"):
         m.predict({"state": np.full((1, 36), np.nan)})
 
 

@@ -9,6 +9,7 @@ from export.golden import GoldenModel
 from hdl.compiler import compile_bundle, execute, loop_channels, op_cycles
 from hdl.params import ArrayConfig
 from hdl.testbundles import random_codes, random_mlp_bundle, random_planner_bundle
+from uav.errors import InputError
 
 
 @pytest.mark.parametrize("lanes", [1, 2, 4, 8, 16, 64])
@@ -74,17 +75,17 @@ def test_loop_nest_jumps_reproduce_strides(small_planner):
     (dict(lanes=16, max_fan_in=64), "supported fan-in 64"),
 ])
 def test_refusals_name_the_limit(actor, cfg, needle):
-    with pytest.raises(ValueError, match=needle) as err:
+    with pytest.raises(InputError, match=needle) as err:
         compile_bundle(actor, ArrayConfig(**cfg))
     assert "\n" not in str(err.value)
 
 
 def test_bad_configs_are_refused():
-    with pytest.raises(ValueError, match="power of two"):
+    with pytest.raises(InputError, match="power of two"):
         ArrayConfig(lanes=3)
-    with pytest.raises(ValueError, match="power of two"):
+    with pytest.raises(InputError, match="power of two"):
         ArrayConfig(lanes=128)
-    with pytest.raises(ValueError, match="max_fan_in"):
+    with pytest.raises(InputError, match="max_fan_in"):
         ArrayConfig(max_fan_in=100)
 
 
