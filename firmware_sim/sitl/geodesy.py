@@ -11,6 +11,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from uav.errors import InputError
+
 __all__ = ["Home", "PX4_SITL_HOME"]
 
 _WGS84_A = 6378137.0  # m, semi-major axis
@@ -28,11 +30,11 @@ class Home:
 
     def __post_init__(self):
         if not (math.isfinite(self.latitude_deg) and -89.0 <= self.latitude_deg <= 89.0):
-            raise ValueError(f"home latitude must be in [-89, 89] deg, got {self.latitude_deg!r}")
+            raise InputError(f"home latitude must be in [-89, 89] deg, got {self.latitude_deg!r}")
         if not (math.isfinite(self.longitude_deg) and -180.0 <= self.longitude_deg <= 180.0):
-            raise ValueError(f"home longitude must be in [-180, 180] deg, got {self.longitude_deg!r}")
+            raise InputError(f"home longitude must be in [-180, 180] deg, got {self.longitude_deg!r}")
         if not (math.isfinite(self.altitude_m) and -500.0 <= self.altitude_m <= 9000.0):
-            raise ValueError(f"home altitude must be in [-500, 9000] m AMSL, got {self.altitude_m!r}")
+            raise InputError(f"home altitude must be in [-500, 9000] m AMSL, got {self.altitude_m!r}")
         phi = math.radians(self.latitude_deg)
         s2 = 1.0 - _WGS84_E2 * math.sin(phi) ** 2
         meridian = _WGS84_A * (1.0 - _WGS84_E2) / s2**1.5  # m per rad of latitude
@@ -42,14 +44,14 @@ class Home:
 
     @classmethod
     def parse(cls, text: str) -> "Home":
-        """'lat,lon,alt' (degrees, degrees, metres AMSL) -> Home; ValueError if malformed."""
+        """'lat,lon,alt' (degrees, degrees, metres AMSL) -> Home; InputError if malformed."""
         parts = [p.strip() for p in str(text).split(",")]
         if len(parts) != 3:
-            raise ValueError(f"home must be 'lat,lon,alt', got {text!r}")
+            raise InputError(f"home must be 'lat,lon,alt', got {text!r}")
         try:
             lat, lon, alt = (float(p) for p in parts)
         except ValueError:
-            raise ValueError(f"home must be three numbers 'lat,lon,alt', got {text!r}") from None
+            raise InputError(f"home must be three numbers 'lat,lon,alt', got {text!r}") from None
         return cls(lat, lon, alt)
 
     def to_geodetic(self, north: float, east: float, down: float) -> tuple[float, float, float]:

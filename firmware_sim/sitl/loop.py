@@ -159,6 +159,7 @@ def run_lockstep(s, duration) -> None:
             s.publish()
         waited_from = time.monotonic()
         resend_at = waited_from + _RESEND_S
+        timed_out = False
         while not frame.answered and not s.stopping.is_set():
             now = time.monotonic()
             if now >= resend_at:
@@ -168,15 +169,19 @@ def run_lockstep(s, duration) -> None:
                     s.publish()
                 resend_at = now + _RESEND_S
             if timeout and now - waited_from >= timeout:
-                with s.lock:
-                    s.counters["lockstep_timeouts"] += 1
+                timed_out = True
                 break
             poll(s, min(_MAX_WAIT_S, max(0.0, resend_at - now)))
             with s.lock:
                 housekeeping(s)
         if s.stopping.is_set():
+            if timed_out:
+                with s.lock:
+                    s.counters["lockstep_timeouts"] += 1
             break
-        with s.lock:
+        with s.lock:  # the frame advances as one: no reader sees it half done
+            if timed_out:
+                s.counters["lockstep_timeouts"] += 1
             s.counters["lockstep_frames"] += 1
             for _ in range(frame.steps):
                 physics_step(s)

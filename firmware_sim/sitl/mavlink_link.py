@@ -10,7 +10,8 @@ guide allows); unsigned and wrongly signed messages are dropped and counted.
 
 Network rule: UDP links bind to and send to 127.0.0.1 only (PX4 SITL convention: the
 vehicle sends to port 14540 for an offboard API and 14550 for a ground station, and
-learns the address of whoever talks to it). Any other address raises ValueError.
+learns the address of whoever talks to it). Any other address raises InputError
+(so do a bad port, a busy port, a bad baud rate or signing key).
 Must not: interpret messages (that is `server.py`).
 """
 
@@ -24,6 +25,8 @@ import time
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
+
+from uav.errors import InputError
 
 __all__ = ["UdpLink", "PtyLink", "LinkCounters", "signing_key_from_text", "LOOPBACK"]
 
@@ -39,7 +42,7 @@ def signing_key_from_text(text: str) -> bytes:
     hashed with SHA-256 (as MAVProxy's `signing setup` does)."""
     text = str(text)
     if not text:
-        raise ValueError("signing key must not be empty")
+        raise InputError("signing key must not be empty")
     if len(text) == 64:
         try:
             return bytes.fromhex(text)
@@ -84,7 +87,7 @@ class _Link:
         self.signing = signing_key is not None
         if signing_key is not None:
             if len(signing_key) != 32:
-                raise ValueError("signing key must be 32 bytes")
+                raise InputError("signing key must be 32 bytes")
             sg = self.mav.signing
             sg.secret_key = signing_key
             sg.sign_outgoing = True
@@ -146,10 +149,10 @@ class UdpLink(_Link):
     def __init__(self, name: str, local_port: int, remote_port: int, system_id: int, component_id: int,
                  signing_key: bytes | None = None, link_id: int = 0, host: str = LOOPBACK):
         if host != LOOPBACK:
-            raise ValueError(f"the simulated vehicle only uses loopback ({LOOPBACK}), not {host!r}")
+            raise InputError(f"the simulated vehicle only uses loopback ({LOOPBACK}), not {host!r}")
         for label, port in (("local", local_port), ("remote", remote_port)):
             if not (isinstance(port, int) and 0 <= port <= 65535):
-                raise ValueError(f"{label} UDP port must be in 0..65535, got {port!r}")
+                raise InputError(f"{label} UDP port must be in 0..65535, got {port!r}")
         super().__init__(name, system_id, component_id, signing_key, link_id)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
@@ -157,7 +160,7 @@ class UdpLink(_Link):
             self.sock.bind((LOOPBACK, local_port))
         except OSError as exc:
             self.sock.close()
-            raise ValueError(f"cannot bind UDP {LOOPBACK}:{local_port} for the {name} link: {exc.strerror}") from None
+            raise InputError(f"cannot bind UDP {LOOPBACK}:{local_port} for the {name} link: {exc.strerror}") from None
         self.sock.setblocking(False)
         self.local_port = self.sock.getsockname()[1]
         self.remote = (LOOPBACK, remote_port) if remote_port else None
@@ -250,7 +253,7 @@ class PtyLink(_Link):
     def __init__(self, name: str, baud: int, system_id: int, component_id: int,
                  signing_key: bytes | None = None, link_id: int = 0, clock=time.monotonic):
         if baud not in self._BAUDS:
-            raise ValueError(f"unsupported baud rate {baud!r}; choose one of {self._BAUDS}")
+            raise InputError(f"unsupported baud rate {baud!r}; choose one of {self._BAUDS}")
         super().__init__(name, system_id, component_id, signing_key, link_id)
         import termios
         import tty

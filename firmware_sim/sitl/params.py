@@ -20,6 +20,8 @@ import math
 import struct
 from dataclasses import dataclass
 
+from uav.errors import InputError
+
 __all__ = ["ParamSpec", "PARAM_SPECS", "ParamStore", "MAV_PARAM_TYPE_INT32", "MAV_PARAM_TYPE_REAL32",
            "encode_param_value", "decode_param_value"]
 
@@ -156,7 +158,7 @@ class ParamStore:
     """The live parameter values, in the fixed order of PARAM_SPECS (index = wire index).
 
     `set` validates: known name, finite, within [minimum, maximum], integral for INT32;
-    anything else raises ValueError and leaves the value unchanged.
+    anything else raises InputError and leaves the value unchanged.
     """
 
     def __init__(self, overrides: dict | None = None):
@@ -173,7 +175,7 @@ class ParamStore:
 
     def spec(self, name: str) -> ParamSpec:
         if name not in _SPECS_BY_NAME:
-            raise ValueError(f"unknown parameter {name!r}")
+            raise InputError(f"unknown parameter {name!r}")
         return _SPECS_BY_NAME[name]
 
     def index_of(self, name: str) -> int:
@@ -181,19 +183,19 @@ class ParamStore:
         return self.specs.index(spec)
 
     def set(self, name: str, value):
-        """Set a parameter (ValueError if unknown, NaN/inf, out of range, non-integral INT32)."""
+        """Set a parameter (InputError if unknown, NaN/inf, out of range, non-integral INT32)."""
         spec = self.spec(name)
         try:
             number = float(value)
         except (TypeError, ValueError):
-            raise ValueError(f"parameter {name} needs a number, got {value!r}") from None
+            raise InputError(f"parameter {name} needs a number, got {value!r}") from None
         if not math.isfinite(number):
-            raise ValueError(f"parameter {name} must be finite, got {value!r}")
+            raise InputError(f"parameter {name} must be finite, got {value!r}")
         if not (spec.minimum <= number <= spec.maximum):
-            raise ValueError(f"parameter {name}={number:g} is outside [{spec.minimum:g}, {spec.maximum:g}]")
+            raise InputError(f"parameter {name}={number:g} is outside [{spec.minimum:g}, {spec.maximum:g}]")
         if spec.kind == "INT32":
             if number != int(number):
-                raise ValueError(f"parameter {name} is an integer, got {value!r}")
+                raise InputError(f"parameter {name} is an integer, got {value!r}")
             self.values[name] = int(number)
         else:
             # Round through float32 so that what is stored is what goes on the wire.

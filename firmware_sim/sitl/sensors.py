@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from uav.constants import GRAVITY
+from uav.errors import InputError
 
 __all__ = ["SensorNoise", "Sensors", "ImuSample", "GpsSample", "Estimate", "EARTH_FIELD_NED", "isa_pressure_hpa"]
 
@@ -73,9 +74,9 @@ class SensorNoise:
         for name in self.__dataclass_fields__:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise ValueError(f"sensor noise {name} must be a finite number >= 0, got {value!r}")
+                raise InputError(f"sensor noise {name} must be a finite number >= 0, got {value!r}")
         if self.gps_tau <= 0 or self.estimate_tau <= 0:
-            raise ValueError("gps_tau and estimate_tau must be > 0 s")
+            raise InputError("gps_tau and estimate_tau must be > 0 s")
 
     @classmethod
     def none(cls) -> "SensorNoise":
@@ -85,7 +86,7 @@ class SensorNoise:
     def scaled(self, factor: float) -> "SensorNoise":
         """Every standard deviation times `factor` (correlation times unchanged)."""
         if not (math.isfinite(factor) and factor >= 0):
-            raise ValueError(f"noise scale must be a finite number >= 0, got {factor!r}")
+            raise InputError(f"noise scale must be a finite number >= 0, got {factor!r}")
         return SensorNoise(**{name: (getattr(self, name) if name.endswith("tau") else getattr(self, name) * factor)
                               for name in self.__dataclass_fields__})
 
@@ -162,9 +163,9 @@ class Sensors:
     def __init__(self, dt: float, seed: int, noise: SensorNoise | None = None, home_altitude: float = 488.0,
                  gps_rate_hz: float = 10.0):
         if not (math.isfinite(dt) and dt > 0):
-            raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+            raise InputError(f"dt must be a positive number of seconds, got {dt!r}")
         if not (math.isfinite(gps_rate_hz) and 0 < gps_rate_hz <= 1.0 / dt):
-            raise ValueError(f"gps rate must be in (0, {1.0 / dt:g}] Hz, got {gps_rate_hz!r}")
+            raise InputError(f"gps rate must be in (0, {1.0 / dt:g}] Hz, got {gps_rate_hz!r}")
         self.dt = float(dt)
         self.noise = noise or SensorNoise()
         self.home_altitude = float(home_altitude)

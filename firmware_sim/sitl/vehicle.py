@@ -23,7 +23,9 @@ from firmware_sim.sitl.sensors import SensorNoise, Sensors
 from uav.constants import GRAVITY
 from uav.disturbances import DrydenTurbulence, GustSchedule, LinearDrag, GUST_MAGNITUDES, TURBULENCE_W20
 from uav.dynamics import INTEGRATORS, Quadrotor, QuadrotorParams, QuadState
+from uav.errors import InputError
 from uav.power import rotor_power
+from uav.so3 import yaw_from_rotation_rows
 
 __all__ = ["Vehicle", "WindConfig", "Battery", "MIN_RATE_HZ"]
 
@@ -49,17 +51,17 @@ class WindConfig:
     def __post_init__(self):
         w = np.asarray(self.mean_wind, dtype=float)
         if w.shape != (3,) or not np.isfinite(w).all() or np.abs(w).max() > 30.0:
-            raise ValueError(f"mean wind must be three finite components within 30 m/s, got {self.mean_wind!r}")
+            raise InputError(f"mean wind must be three finite components within 30 m/s, got {self.mean_wind!r}")
         if isinstance(self.turbulence, str) and self.turbulence not in TURBULENCE_W20:
-            raise ValueError(f"unknown turbulence {self.turbulence!r}; choose {sorted(TURBULENCE_W20)} or m/s")
+            raise InputError(f"unknown turbulence {self.turbulence!r}; choose {sorted(TURBULENCE_W20)} or m/s")
         if isinstance(self.gusts, str) and self.gusts not in GUST_MAGNITUDES:
-            raise ValueError(f"unknown gust size {self.gusts!r}; choose {sorted(GUST_MAGNITUDES)} or newtons")
+            raise InputError(f"unknown gust size {self.gusts!r}; choose {sorted(GUST_MAGNITUDES)} or newtons")
         for name in ("turbulence", "gusts"):
             v = getattr(self, name)
             if v is not None and not isinstance(v, str) and not (math.isfinite(float(v)) and float(v) >= 0):
-                raise ValueError(f"{name} must be a name or a finite number >= 0, got {v!r}")
+                raise InputError(f"{name} must be a name or a finite number >= 0, got {v!r}")
         if not (self.gust_period_s > 0 and 0 < self.gust_duration_s <= self.gust_period_s):
-            raise ValueError("need 0 < gust_duration_s <= gust_period_s")
+            raise InputError("need 0 < gust_duration_s <= gust_period_s")
 
 
 class Battery:
@@ -105,13 +107,13 @@ class Vehicle:
                  integrator: str = "rkmk4", seed: int = 0, wind: WindConfig | None = None,
                  noise: SensorNoise | None = None, home_altitude: float = 488.0, crash_speed: float = 3.0):
         if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and rate_hz >= MIN_RATE_HZ):
-            raise ValueError(f"physics rate must be >= {MIN_RATE_HZ:g} Hz, got {rate_hz!r}")
+            raise InputError(f"physics rate must be >= {MIN_RATE_HZ:g} Hz, got {rate_hz!r}")
         if rate_hz > 5000:
-            raise ValueError(f"physics rate must be <= 5000 Hz, got {rate_hz!r}")
+            raise InputError(f"physics rate must be <= 5000 Hz, got {rate_hz!r}")
         if integrator not in INTEGRATORS:
-            raise ValueError(f"unknown integrator {integrator!r}; choose one of {INTEGRATORS}")
+            raise InputError(f"unknown integrator {integrator!r}; choose one of {INTEGRATORS}")
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-            raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+            raise InputError(f"seed must be an integer >= 0, got {seed!r}")
         self.quad = quad or QuadrotorParams()
         self.params = params or ParamStore()
         self.rate_hz = float(rate_hz)
@@ -227,7 +229,7 @@ class Vehicle:
             # Resting on the landing gear: static friction holds it, the gear levels it.
             s.velocity[0] = 0.0
             s.body_rate[0] = 0.0
-            yaw = math.atan2(s.rotation[0, 1, 0], s.rotation[0, 0, 0])
+            yaw = yaw_from_rotation_rows(s.rotation[0])
             c, sn = math.cos(yaw), math.sin(yaw)
             s.rotation[0] = ((c, -sn, 0.0), (sn, c, 0.0), (0.0, 0.0, 1.0))
 
