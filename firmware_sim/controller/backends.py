@@ -25,6 +25,7 @@ import numpy as np
 
 from uav.controllers import CascadedPID, GeometricController, TrackerObservation, command_from_output
 from uav.dynamics import QuadrotorParams
+from uav.errors import InputError
 
 __all__ = ["TrackerBackend", "ControllerBackend", "ActorBackend", "BACKENDS", "make_backend", "normalized_controls",
            "load_tracker_model"]
@@ -79,20 +80,20 @@ class ControllerBackend(TrackerBackend):
 
 
 def load_tracker_model(path):
-    """The golden model of a tracker actor bundle (ValueError if the file is not one)."""
+    """The golden model of a tracker actor bundle (InputError if the file is not one)."""
     from export.golden import GoldenModel
 
     model = GoldenModel.load(path)
     if model.bundle.kind != "tracker_actor":
-        raise ValueError(f"{path}: a {model.bundle.kind!r} bundle, not a tracker (tracker_actor)")
+        raise InputError(f"{path}: a {model.bundle.kind!r} bundle, not a tracker (tracker_actor)")
     if len(model.input_names) != 1:
-        raise ValueError(f"{path}: a tracker bundle takes one input, got {model.input_names}")
+        raise InputError(f"{path}: a tracker bundle takes one input, got {model.input_names}")
     shape = tuple(model.shapes[model.input_names[0]])
     if shape not in ((36,), (42,)):
-        raise ValueError(f"{path}: tracker input must be the 36- or 42-dim observation, got {shape}")
+        raise InputError(f"{path}: tracker input must be the 36- or 42-dim observation, got {shape}")
     out = model.output_names[0]
     if tuple(model.shapes[out]) != (4,):
-        raise ValueError(f"{path}: tracker output must be 4 values (thrust, 3 torques), got {model.shapes[out]}")
+        raise InputError(f"{path}: tracker output must be 4 values (thrust, 3 torques), got {model.shapes[out]}")
     return model
 
 
@@ -123,13 +124,13 @@ class ActorBackend(TrackerBackend):
         from hdl.params import ArrayConfig
 
         if simulator not in ("amaranth", "verilator"):
-            raise ValueError(f"RTL simulator must be amaranth or verilator, got {simulator!r}")
+            raise InputError(f"RTL simulator must be amaranth or verilator, got {simulator!r}")
         program = compile_bundle(self.model.bundle, ArrayConfig(lanes=int(lanes)))
         if simulator == "verilator":
             from hdl import verilator
 
-            if not verilator.available():
-                raise ValueError("the rtl backend with --rtl-sim verilator needs verilator and a C++ compiler "
+            if not verilator.available():  # a missing tool, not bad input
+                raise RuntimeError("the rtl backend with --rtl-sim verilator needs verilator and a C++ compiler "
                                  "(Debian package 'verilator'); use --rtl-sim amaranth")
             run = _VerilatorRunner(program)
         else:
@@ -227,8 +228,8 @@ def make_backend(name: str, tracker_path=None, params: QuadrotorParams | None = 
         return ControllerBackend(CascadedPID(params, dt=dt), params)
     if name in ("golden", "rtl"):
         if tracker_path is None:
-            raise ValueError(f"the {name} backend needs a tracker bundle (--tracker FILE.ef16)")
+            raise InputError(f"the {name} backend needs a tracker bundle (--tracker FILE.ef16)")
         model = load_tracker_model(tracker_path)
         rtl = {"lanes": rtl_lanes, "simulator": rtl_sim} if name == "rtl" else None
         return ActorBackend(model, rtl=rtl, params=params, dt=dt)
-    raise ValueError(f"unknown backend {name!r}; choose one of {', '.join(BACKENDS)}")
+    raise InputError(f"unknown backend {name!r}; choose one of {', '.join(BACKENDS)}")

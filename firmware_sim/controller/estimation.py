@@ -4,7 +4,9 @@ vehicle's position report, with filterpy.
 Owns `NavigationFilter`, a Kalman filter over x = [p (3) m, v (3) m/s] in the local NED frame
 (z down) and `world_acceleration`, the accelerometer's specific force turned into the world
 acceleration that drives it.
-Must not: talk MAVLink, know about missions or controllers, import torch.
+Must not: talk MAVLink, know about missions or controllers, import torch. The attitude comes
+in as a rotation matrix (`uav.so3` converts the vehicle's quaternion). Non-finite input
+raises `uav.errors.InputError` before it reaches the state.
 
 Model
 -----
@@ -35,22 +37,11 @@ from filterpy.kalman import predict as kf_predict
 from filterpy.kalman import update as kf_update
 
 from uav.constants import GRAVITY
+from uav.errors import InputError
 
-__all__ = ["NavigationFilter", "world_acceleration", "rotation_from_quaternion"]
+__all__ = ["NavigationFilter", "world_acceleration"]
 
 _E3G = np.array([0.0, 0.0, GRAVITY])
-
-
-def rotation_from_quaternion(q) -> np.ndarray:
-    """(3, 3) rotation body -> world of a quaternion [w, x, y, z] (normalized here)."""
-    w, x, y, z = (float(v) for v in q)
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    if not (n > 0.0 and math.isfinite(n)):
-        raise ValueError("quaternion must be finite and non-zero")
-    w, x, y, z = w / n, x / n, y / n, z / n
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
 
 
 def world_acceleration(rotation: np.ndarray, specific_force) -> np.ndarray:
@@ -58,7 +49,7 @@ def world_acceleration(rotation: np.ndarray, specific_force) -> np.ndarray:
     f = np.asarray(specific_force, dtype=float)
     r = np.asarray(rotation, dtype=float)
     if f.shape != (3,) or r.shape != (3, 3) or not (np.all(np.isfinite(f)) and np.all(np.isfinite(r))):
-        raise ValueError("IMU sample or attitude is not finite")
+        raise InputError("IMU sample or attitude is not finite")
     return r @ f + _E3G
 
 
@@ -77,7 +68,7 @@ class NavigationFilter:
         for name, v in (("accel_std", accel_std), ("position_std", position_std), ("velocity_std", velocity_std),
                         ("max_dt", max_dt), ("reset_after", reset_after)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a positive finite number, got {v!r}")
+                raise InputError(f"{name} must be a positive finite number, got {v!r}")
         self.accel_std = float(accel_std)
         self.position_std = float(position_std)
         self.velocity_std = float(velocity_std)
@@ -157,7 +148,7 @@ class NavigationFilter:
         v = None if velocity is None else np.asarray(velocity, dtype=float)
         if p.shape != (3,) or not np.all(np.isfinite(p)) or (v is not None and (v.shape != (3,)
                                                                               or not np.all(np.isfinite(v)))):
-            raise ValueError("position report must be finite 3-vectors")
+            raise InputError("position report must be finite 3-vectors")
         if not self.initialized or (self.t is not None and (t - self.t > self.reset_after or t < self.t - 1.0)):
             self.x = np.concatenate([p, np.zeros(3) if v is None else v])
             self.P = np.diag([self.position_std**2] * 3 + [max(self.velocity_std, 0.5)**2] * 3)

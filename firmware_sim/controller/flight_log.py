@@ -14,9 +14,11 @@ import math
 
 import numpy as np
 
+from firmware_sim.controller.phases import TRACKING
+
 __all__ = ["FlightRecord", "TRACKING_PHASES", "TIMING_COLUMNS", "flight_metrics", "write_csv", "write_plots"]
 
-TRACKING_PHASES = ("takeoff", "mission", "settle", "hold")
+TRACKING_PHASES = tuple(p.value for p in TRACKING)  # the names in the record's phase column
 COLUMNS = ("t", "phase", "x", "y", "z", "vx", "vy", "vz", "truth_x", "truth_y", "truth_z", "ref_x", "ref_y",
            "ref_z", "ref_vx", "ref_vy", "ref_vz", "ref_ax", "ref_ay", "ref_az", "thrust_n", "torque_x", "torque_y",
            "torque_z", "u_roll", "u_pitch", "u_yaw", "u_thrust", "latency_ms", "cpu_ms")

@@ -24,6 +24,8 @@ os.environ.setdefault("MAVLINK20", "1")  # pymavlink speaks MAVLink 2 only with 
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from uav.errors import InputError  # noqa: E402
+
 __all__ = ["parse_connection", "VehicleLink", "TlogWriter", "mavlink"]
 
 MAV_COMP_ID_ONBOARD_COMPUTER = 191
@@ -31,7 +33,7 @@ _URL = re.compile(r"^(udpin|udpout|udp|tcp|tcpin|serial)://(.*)$")
 
 
 def parse_connection(url: str) -> tuple[str, int]:
-    """A connection URL -> (pymavlink device string, baud rate). ValueError on anything else.
+    """A connection URL -> (pymavlink device string, baud rate). InputError on anything else.
 
     udpin://host:port (listen; MAVSDK's udp:// and udpin:// mean the same), udpout://host:port
     (send to), tcp://host:port, tcpin://host:port, serial:///dev/X[:baud] (default 57600),
@@ -39,7 +41,7 @@ def parse_connection(url: str) -> tuple[str, int]:
     """
     text = str(url).strip()
     if not text:
-        raise ValueError("--connect needs a connection URL, e.g. udpin://0.0.0.0:14540")
+        raise InputError("--connect needs a connection URL, e.g. udpin://0.0.0.0:14540")
     m = _URL.match(text)
     if m:
         scheme, rest = m.group(1), m.group(2)
@@ -55,20 +57,20 @@ def parse_connection(url: str) -> tuple[str, int]:
             return f"{'udpin' if prefix == 'udp:' else prefix[:-1]}:{host or '0.0.0.0'}:{port}", 57600
     if text.startswith("/dev/") or text.startswith("COM"):
         return _serial(text, text)
-    raise ValueError(f"cannot read connection {text!r}: use udpin://HOST:PORT, udpout://HOST:PORT, tcp://HOST:PORT "
+    raise InputError(f"cannot read connection {text!r}: use udpin://HOST:PORT, udpout://HOST:PORT, tcp://HOST:PORT "
                      f"or serial:///dev/DEVICE:BAUD")
 
 
 def _host_port(rest: str, text: str) -> tuple[str, int]:
     host, sep, port = rest.rpartition(":")
     if not sep:
-        raise ValueError(f"connection {text!r} needs HOST:PORT")
+        raise InputError(f"connection {text!r} needs HOST:PORT")
     try:
         p = int(port)
     except ValueError:
-        raise ValueError(f"connection {text!r}: port {port!r} is not a number") from None
+        raise InputError(f"connection {text!r}: port {port!r} is not a number") from None
     if not 1 <= p <= 65535:
-        raise ValueError(f"connection {text!r}: port {p} outside 1..65535")
+        raise InputError(f"connection {text!r}: port {p} outside 1..65535")
     return host, p
 
 
@@ -78,7 +80,7 @@ def _serial(rest: str, text: str) -> tuple[str, int]:
     if sep and tail.isdigit():
         device, baud = head, int(tail)
     if not device or baud <= 0:
-        raise ValueError(f"serial connection {text!r} needs a device (and a positive baud rate)")
+        raise InputError(f"serial connection {text!r} needs a device (and a positive baud rate)")
     return device, baud
 
 
@@ -121,9 +123,9 @@ class VehicleLink:
                                                    source_component=source_component, dialect="common",
                                                    autoreconnect=device.startswith("tcp:"), udp_timeout=5)
         except OSError as exc:
-            raise ValueError(f"cannot open {url}: {exc.strerror or exc}") from None
+            raise InputError(f"cannot open {url}: {exc.strerror or exc}") from None
         except Exception as exc:  # pymavlink raises assorted errors for bad devices
-            raise ValueError(f"cannot open {url}: {exc}") from None
+            raise InputError(f"cannot open {url}: {exc}") from None
         self.mav = self.conn.mav
         self.tlog = TlogWriter(tlog) if tlog else None
         self.target_system: int | None = None
