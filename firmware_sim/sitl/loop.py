@@ -118,17 +118,19 @@ def run_realtime(s, duration) -> None:
     speed = s.config.speed
     v = s.vehicle
     dt = v.dt
+    end = duration - 1e-9 if duration is not None else float("inf")
     t0 = time.monotonic() - v.t / speed
     load_window = time.monotonic()
     busy = 0.0
     while not s.stopping.is_set():
-        if duration is not None and v.t >= duration - 1e-9:
+        if v.t >= end:
             break
         tick = time.monotonic()
         with s.lock:
             target = (tick - t0) * speed
             n = 0
-            while s.vehicle.t + dt <= target + 1e-9 and n < _BATCH:
+            # (a late pass catches up, but never beyond `duration`: a timed run ends on time)
+            while s.vehicle.t + dt <= target + 1e-9 and n < _BATCH and s.vehicle.t < end:
                 physics_step(s)
                 n += 1
             v = s.vehicle

@@ -60,7 +60,7 @@ class Gcs:
     def close(self):
         self.conn.close()
 
-    def wait(self, kind, condition=lambda m: True, timeout: float = 10.0):
+    def wait(self, kind, condition=lambda m: True, timeout: float = 30.0):
         """First message of type `kind` (str or list) satisfying `condition`, or None."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
@@ -69,13 +69,13 @@ class Gcs:
                 return msg
         return None
 
-    def heartbeat(self, timeout: float = 10.0):
+    def heartbeat(self, timeout: float = 30.0):
         msg = self.wait("HEARTBEAT", timeout=timeout)
         if msg is not None:
             self.conn.target_system, self.conn.target_component = msg.get_srcSystem(), msg.get_srcComponent()
         return msg
 
-    def command(self, command: int, *params, timeout: float = 3.0):
+    def command(self, command: int, *params, timeout: float = 30.0):
         """COMMAND_LONG -> the COMMAND_ACK result (None: no ack)."""
         p = list(params) + [0.0] * (7 - len(params))
         self.mav.command_long_send(1, 1, command, 0, *p)

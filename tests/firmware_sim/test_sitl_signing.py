@@ -1,5 +1,7 @@
 """MAVLink 2 message signing (--signing-key): the vehicle signs what it sends and obeys only
-correctly signed messages; unsigned and wrongly signed ones are ignored and counted."""
+correctly signed messages; unsigned and wrongly signed ones are ignored and counted. The
+tests wait until the vehicle has read (and counted) what was sent before asserting that
+nothing came of it."""
 
 from __future__ import annotations
 
@@ -39,15 +41,17 @@ def test_signed_commands_work_unsigned_and_wrongly_signed_are_ignored_and_counte
                 for _ in range(3):
                     intruder.mav.command_long_send(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
                     intruder.mav.set_actuator_control_target_send(0, 0, 1, 1, [0, 0, 0, 1.0, 0, 0, 0, 0])
-                ack = None
-                for _ in range(10):
-                    ack = intruder.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.1) or ack
-                assert ack is None  # ignored: not even refused
+                # all six read and dropped by the vehicle ...
+                assert server.wait_for(lambda: getattr(counters, counter) >= 6)
+                with server.lock:  # ... and not one handled: no ack was ever sent (not even a refusal)
+                    assert server.counters["commands"] == 0 and server.counters["setpoints"] == 0
+                ack = intruder.recv_match(type="COMMAND_ACK", blocking=False)
+                assert ack is None
             finally:
                 intruder.close()
-            assert getattr(counters, counter) >= 6
-        assert not server.autopilot.armed and server.autopilot.offboard is None
-        assert server.counters["commands"] == 0 and server.counters["setpoints"] == 0
+        with server.lock:
+            assert not server.autopilot.armed and server.autopilot.offboard is None
+            assert server.counters["commands"] == 0 and server.counters["setpoints"] == 0
         # the owner of the key is obeyed
         assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0) == M.MAV_RESULT_ACCEPTED
         assert server.autopilot.armed
@@ -65,7 +69,9 @@ def test_an_unsigned_ground_station_cannot_even_read_commands_through():
         gcs = Gcs(port)
         try:
             assert gcs.heartbeat() is not None  # it hears the (signed) telemetry
-            assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, timeout=1.0) is None
-            assert server.offboard_link.counters.rx_unsigned_rejected >= 1
+            gcs.mav.command_long_send(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1.0, 0, 0, 0, 0, 0, 0)
+            assert server.wait_for(lambda: server.offboard_link.counters.rx_unsigned_rejected >= 1)
+            with server.lock:  # read, dropped, never handled: no ack will come
+                assert server.counters["commands"] == 0 and not server.autopilot.armed
         finally:
             gcs.close()
