@@ -13,7 +13,7 @@ from typing import Optional
 
 import typer
 
-from edgeflight_cli.common import InputError, emit_json, fail, input_file, progress, stderr, user_errors
+from edgeflight_cli.common import InputError, emit_json, input_file, progress, stderr, user_errors
 
 INPUT_KINDS = ("mixed", "random", "extremes", "calib", "recorded")
 
@@ -145,9 +145,9 @@ def verify_cmd(bundle: Path = typer.Argument(..., help="The .ef16 bundle."), lan
                bias_depth: Optional[int] = BDEPTH, max_fan_in: int = FANIN, json_out: bool = JSON) -> None:
     """Simulate the RTL cycle by cycle (Amaranth) and compare every output with the golden model."""
     if vectors < 1:
-        fail(f"--vectors must be >= 1, got {vectors}")
+        raise InputError(f"--vectors must be >= 1, got {vectors}")
     if kind not in INPUT_KINDS:
-        fail(f"--kind must be one of {', '.join(INPUT_KINDS)}, got {kind!r}")
+        raise InputError(f"--kind must be one of {', '.join(INPUT_KINDS)}, got {kind!r}")
     from hdl.verify import verify
 
     b, prog = _compile(bundle, lanes, weight_depth, act_depth, bias_depth, max_fan_in)
@@ -203,7 +203,7 @@ def synth_cmd(bundle: Path = typer.Argument(..., help="The .ef16 bundle."), lane
     from hdl.synth import DEVICES, synthesize
 
     if device not in DEVICES:
-        fail(f"unknown device {device!r}; choose one of {', '.join(DEVICES)}")
+        raise InputError(f"unknown device {device!r}; choose one of {', '.join(DEVICES)}")
     _, prog = _compile(bundle, lanes, weight_depth, act_depth, bias_depth, max_fan_in)
     stderr.print(f"synthesizing {prog.lanes} lanes for {device} (minutes)...")
     res = synthesize(prog, device=device, work_dir=work_dir, freq_mhz=freq, seed=seed)
