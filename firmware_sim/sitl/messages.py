@@ -20,7 +20,7 @@ import math
 
 from pymavlink.dialects.v20 import common as M
 
-from firmware_sim.sitl import commands
+from firmware_sim.sitl.commands import run as run_command, set_mode
 from firmware_sim.sitl.params import decode_param_value
 from firmware_sim.sitl.setpoints import stamp_us, validate
 from firmware_sim.sitl.telemetry import build, param_value
@@ -121,7 +121,7 @@ def _command_long(s, link, addr, msg) -> None:
         s.counters["not_for_us"] += 1
         return
     params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
-    commands.run(s, link, addr, msg, msg.command, params, M.MAV_FRAME_GLOBAL)
+    run_command(s, link, addr, msg, msg.command, params, M.MAV_FRAME_GLOBAL)
 
 
 def _command_int(s, link, addr, msg) -> None:
@@ -132,13 +132,13 @@ def _command_int(s, link, addr, msg) -> None:
     x = msg.x * scale if msg.x != 0x7FFFFFFF else math.nan
     y = msg.y * scale if msg.y != 0x7FFFFFFF else math.nan
     params = (msg.param1, msg.param2, msg.param3, msg.param4, x, y, msg.z)
-    commands.run(s, link, addr, msg, msg.command, params, msg.frame)
+    run_command(s, link, addr, msg, msg.command, params, msg.frame)
 
 
 def _set_mode(s, link, addr, msg) -> None:
     """Legacy SET_MODE message (no ack in the protocol; answered with COMMAND_ACK as PX4 does)."""
     main, sub = decode_custom_mode(msg.custom_mode)
-    result, text = commands.set_mode(s, float(msg.base_mode), float(main), float(sub))
+    result, text = set_mode(s, float(msg.base_mode), float(main), float(sub))
     s.ack(link, addr, msg, M.MAV_CMD_DO_SET_MODE, result, text)
 
 

@@ -27,9 +27,9 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as M
 
-from firmware_sim.sitl import loop
 from firmware_sim.sitl.autopilot import Autopilot
 from firmware_sim.sitl.config import SitlConfig
+from firmware_sim.sitl.loop import LockstepFrame, physics_step, run_lockstep, run_realtime
 from firmware_sim.sitl.mavlink_link import PtyLink, UdpLink
 from firmware_sim.sitl.messages import dispatch
 from firmware_sim.sitl.mission import MissionServer
@@ -92,7 +92,7 @@ class SitlServer:
         self.streams = Streams(self.links, self.offboard_link, cfg.lockstep)
         self.missions = MissionServer(self.system_id, self.component_id, self.home, self._mission_reply,
                                       self._mission_commit, lambda: self.params["MIS_DIST_WPS"])
-        self.frame = loop.LockstepFrame(cfg.rate_hz, cfg.lockstep_hz)
+        self.frame = LockstepFrame(cfg.rate_hz, cfg.lockstep_hz)
         self.stopping = threading.Event()
         self._thread: threading.Thread | None = None
         self._running = False
@@ -161,9 +161,9 @@ class SitlServer:
             self._running = True
         try:
             if self.config.lockstep:
-                loop.run_lockstep(self, duration)
+                run_lockstep(self, duration)
             else:
-                loop.run_realtime(self, duration)
+                run_realtime(self, duration)
             self.wall_elapsed = time.monotonic() - self._mono_start
         finally:
             self.cpu_time_s += time.thread_time() - cpu0
@@ -199,7 +199,7 @@ class SitlServer:
     def step(self) -> None:
         """One physics step of a vehicle that is not running (tests, benchmarks)."""
         with self.lock:
-            loop.physics_step(self)
+            physics_step(self)
             self.publish()
 
     def handle(self, link, addr, msg) -> None:

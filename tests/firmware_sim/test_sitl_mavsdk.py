@@ -2,7 +2,10 @@
 connect, health, telemetry, parameters, arm, takeoff, offboard position control, mission
 upload and start with progress, land. The unmarked test runs at 2x real time (~15 s);
 the slow one repeats the job through the asyncio API in real time, with a mission
-download and a return to launch."""
+download and a return to launch. MAVSDK's telemetry is polled until it shows what is
+expected (its state lives in MAVSDK's threads); the vehicle's own state is waited for with
+`SitlServer.wait_for` and read under its lock. Timeouts only bound how long a failure
+takes to show, so they are generous (a busy machine runs the vehicle late)."""
 
 from __future__ import annotations
 
@@ -25,7 +28,8 @@ NAN = float("nan")
 
 
 def _until(predicate, timeout: float, poll: float = 0.05) -> bool:
-    deadline = time.monotonic() + timeout
+    """Poll MAVSDK's view until `predicate()` (timeout x 4: see the module docstring)."""
+    deadline = time.monotonic() + 4 * timeout
     while time.monotonic() < deadline:
         if predicate():
             return True
@@ -47,7 +51,7 @@ def test_mavsdk_connect_telemetry_arm_takeoff_offboard_mission_land():
         sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
         try:
             sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
-            system = sdk.first_autopilot(10.0)
+            system = sdk.first_autopilot(60.0)
             assert system is not None and system.is_connected()
             telemetry, action, offboard, mission, param = (Telemetry(system), Action(system), Offboard(system),
                                                            Mission(system), Param(system))
@@ -59,7 +63,7 @@ def test_mavsdk_connect_telemetry_arm_takeoff_offboard_mission_land():
             assert telemetry.home().absolute_altitude_m == pytest.approx(server.home.altitude_m, abs=0.01)
             # parameters (PX4 names, bytewise ints)
             assert param.get_param_float("MIS_TAKEOFF_ALT") == pytest.approx(2.5)
-            param.set_param_float("MIS_TAKEOFF_ALT", 3.0)
+            param.set_param_float("MIS_TAKEOFF_ALT", 3.0)  # returns on the vehicle's PARAM_VALUE echo
             assert server.params["MIS_TAKEOFF_ALT"] == pytest.approx(3.0)
             assert param.get_param_int("COM_OBL_RC_ACT") == 0
             assert action.get_takeoff_altitude() == pytest.approx(3.0)
@@ -93,13 +97,15 @@ def test_mavsdk_connect_telemetry_arm_takeoff_offboard_mission_land():
             assert _until(mission.is_mission_finished, 30.0)
             assert mission.mission_progress().current == mission.mission_progress().total == 2
             assert _until(lambda: (2, 2) in seen, 2.0), seen
-            p = server.vehicle.position
+            with server.lock:
+                p = server.vehicle.position
             assert math.dist(p, (8.0, 4.0, -5.0)) < 2.5
             # land
             action.land()
             assert _until(lambda: not telemetry.in_air(), 25.0)
             assert _until(lambda: not telemetry.armed(), 10.0)
-            assert server.counters["setpoints_rejected"] == 0 and not server.autopilot.crashed
+            with server.lock:
+                assert server.counters["setpoints_rejected"] == 0 and not server.autopilot.crashed
         finally:
             sdk.destroy()
 
@@ -114,7 +120,7 @@ def test_mavsdk_asyncio_full_job_in_real_time():
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
     async def until(coro_fn, timeout):
-        deadline = time.monotonic() + timeout
+        deadline = time.monotonic() + 4 * timeout
         while time.monotonic() < deadline:
             if await coro_fn():
                 return True
@@ -124,7 +130,7 @@ def test_mavsdk_asyncio_full_job_in_real_time():
     async def job(server, port):
         async with AMavsdk(AConfiguration.create_with_component_type(AComponentType.GROUND_STATION)) as sdk:
             await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
-            system = await sdk.first_autopilot(timeout_s=10.0)
+            system = await sdk.first_autopilot(timeout_s=60.0)
             assert system is not None
             telemetry, action, mission = TelemetryAsync(system), ActionAsync(system), MissionAsync(system)
             assert await until(telemetry.health_all_ok, 10)
@@ -150,9 +156,10 @@ def test_mavsdk_asyncio_full_job_in_real_time():
         return not await fn()
 
     with running_sitl(params={"RTL_RETURN_ALT": 8.0, "RTL_DESCEND_ALT": 5.0}) as (server, port):
-        asyncio.run(asyncio.wait_for(job(server, port), 150))
-        p = server.vehicle.position
-        assert math.hypot(p[0], p[1]) < 2.0 and not server.autopilot.crashed
+        asyncio.run(asyncio.wait_for(job(server, port), 600))
+        with server.lock:
+            p = server.vehicle.position
+            assert math.hypot(p[0], p[1]) < 2.0 and not server.autopilot.crashed
 
 
 def test_mavsdk_offboard_velocity_attitude_and_actuator_control():
@@ -162,7 +169,7 @@ def test_mavsdk_offboard_velocity_attitude_and_actuator_control():
         sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
         try:
             sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
-            system = sdk.first_autopilot(10.0)
+            system = sdk.first_autopilot(60.0)
             telemetry, action, offboard = Telemetry(system), Action(system), Offboard(system)
             assert _until(telemetry.health_all_ok, 10.0)
             action.arm()
@@ -178,14 +185,16 @@ def test_mavsdk_offboard_velocity_attitude_and_actuator_control():
             assert _until(moving, 8.0)
             offboard.set_attitude(Attitude(6.0, 0.0, 0.0, 0.52))  # roll 6 deg, thrust 52 % (hover 50 %)
             assert _until(lambda: abs(telemetry.attitude_euler().roll_deg - 6.0) < 1.0, 5.0)
-            assert server.autopilot.offboard.kind == "attitude"
+            assert server.autopilot.offboard.kind == "attitude"  # MAVSDK keeps streaming it
             # the tracker actor's interface: normalized torques + thrust in group 0
             offboard.set_actuator_control(ActuatorControl([ActuatorControlGroup([0.0, 0.0, 0.0, 0.5, 0, 0, 0, 0])]))
-            assert _until(lambda: server.autopilot.offboard.kind == "actuator", 3.0)
-            assert server.autopilot.offboard.controls == (0.0, 0.0, 0.0, 0.5)
+            assert server.wait_for(lambda: server.autopilot.offboard.kind == "actuator")
+            with server.lock:
+                assert server.autopilot.offboard.controls == (0.0, 0.0, 0.0, 0.5)
             offboard.stop()
             action.land()
             assert _until(lambda: not telemetry.in_air(), 25.0)
-            assert server.counters["setpoints_rejected"] == 0 and not server.autopilot.crashed
+            with server.lock:
+                assert server.counters["setpoints_rejected"] == 0 and not server.autopilot.crashed
         finally:
             sdk.destroy()
