@@ -8,13 +8,16 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import select
 import socket
+import time
 from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
+from pymavlink.dialects.v20 import common as M  # noqa: E402
 from scipy.sparse import lil_matrix  # noqa: E402
 from scipy.sparse.csgraph import dijkstra  # noqa: E402
 
@@ -62,6 +65,31 @@ def lockstep_vehicle(port: int | None = None, **overrides):
     finally:
         server.stop()
         assert server.error is None, server.error
+
+
+def vehicle_drained(server: SitlServer, timeout_s: float = 60.0) -> dict:
+    """The vehicle's status once it has handled every datagram sent to it before this call.
+
+    A PING (to all systems) goes to the vehicle's offboard port; the vehicle reads that
+    socket in arrival order and answers the PING after everything queued before it, so
+    its counters then include every setpoint of a flight that has already ended.
+    `timeout_s` only guards against a vehicle that never answers."""
+    port = server.status()["links"]["offboard"]["port"]
+    mav = M.MAVLink(None, srcSystem=250, srcComponent=190)
+    parser = M.MAVLink(None)
+    parser.robust_parsing = True
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        sock.sendto(M.MAVLink_ping_message(0, 4242, 0, 0).pack(mav), ("127.0.0.1", port))
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            ready, _, _ = select.select([sock], [], [], 0.5)
+            if not ready:
+                continue
+            for msg in parser.parse_buffer(sock.recv(65535)) or []:
+                if msg.get_type() == "PING" and msg.seq == 4242 and msg.target_system == 250:
+                    return server.status()
+    raise AssertionError(f"the vehicle did not answer a PING within {timeout_s:g} s")
 
 
 def column_world() -> WorldFrame:

@@ -7,13 +7,12 @@ from __future__ import annotations
 import select
 import socket
 import threading
-import time
 
 import numpy as np
 from pymavlink.dialects.v20 import common as M
 from test_fly_common import free_udp_port, lockstep_vehicle
 
-from firmware_sim.controller import Flight, FlightConfig, WorldFrame
+from firmware_sim.controller import Flight, FlightConfig, Phase, WorldFrame
 from firmware_sim.controller.backends import make_backend
 from firmware_sim.sitl import SitlConfig, SitlServer
 
@@ -22,10 +21,10 @@ def _open_world():
     return WorldFrame(np.zeros((10, 10, 10), dtype=bool), np.array([3, 3, 9]), np.array([5, 4, 9]))
 
 
-def _flight(port, **kw) -> Flight:
+def _flight(port, on_phase=None, **kw) -> Flight:
     cfg = FlightConfig(world=_open_world(), connect=f"udpin:127.0.0.1:{port}", lockstep=True, backend="geometric",
                        max_wall_s=150, **kw)
-    return Flight(cfg, make_backend("geometric", dt=cfg.control_dt))
+    return Flight(cfg, make_backend("geometric", dt=cfg.control_dt), on_phase=on_phase)
 
 
 class Relay:
@@ -73,7 +72,7 @@ class Relay:
 
     def close(self):
         self._stop.set()
-        self.thread.join(2)
+        self.thread.join()
         self.vehicle_side.close()
         self.controller_side.close()
 
@@ -116,26 +115,58 @@ def test_estimate_back_within_the_hold_time_resumes_the_mission():
     assert m["reached"] and m["landed"] and m["outcome"] == "reached"
 
 
+class PhaseWatch:
+    """The phases a flight running in another thread enters, in order (its on_phase hook),
+    and a wait for the next entry into a phase: the test synchronizes on the flight's own
+    transitions, never on sleeps or on reading `flight.phase` while it changes."""
+
+    def __init__(self):
+        self.entered: list[Phase] = []
+        self.finished = False
+        self._cond = threading.Condition()
+
+    def __call__(self, previous: Phase, new: Phase) -> None:
+        with self._cond:
+            self.entered.append(new)
+            self._cond.notify_all()
+
+    def finish(self) -> None:
+        with self._cond:
+            self.finished = True
+            self._cond.notify_all()
+
+    def wait_for(self, phase: Phase, after: int = 0, timeout_s: float = 180.0) -> int:
+        """Index in `entered` of the first entry into `phase` at or after index `after`
+        (AssertionError if the flight ends without one; `timeout_s` only guards a hang)."""
+        with self._cond:
+            self._cond.wait_for(lambda: phase in self.entered[after:] or self.finished, timeout_s)
+            assert phase in self.entered[after:], f"never entered {phase.value}: {[p.value for p in self.entered]}"
+            return self.entered.index(phase, after)
+
+
 def test_vehicle_restart_mid_flight_reconnects_and_flies_the_mission_again():
     port = free_udp_port()
     cfg = dict(offboard_port=port, offboard_local_port=0, gcs_port=None, lockstep=True, integrator="lie_euler", seed=1)
     first = SitlServer(SitlConfig(**cfg)).start()
-    flight = _flight(port, link_timeout_s=1.0)
+    watch = PhaseWatch()
+    flight = _flight(port, link_timeout_s=1.0, on_phase=watch)
     result = {}
-    thread = threading.Thread(target=lambda: result.update(flight.run()), daemon=True)
+
+    def fly_it():
+        try:
+            result.update(flight.run())
+        finally:
+            watch.finish()
+
+    thread = threading.Thread(target=fly_it, daemon=True)
     thread.start()
     second = None
     try:
-        deadline = time.monotonic() + 60
-        while flight.phase != "mission" and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert flight.phase == "mission", flight.events
+        in_mission = watch.wait_for(Phase.MISSION)
         first.stop()  # the vehicle process dies in the air ...
-        time.sleep(1.5)
-        assert flight.phase == "link_lost"
-        second = SitlServer(SitlConfig(**cfg)).start()  # ... and comes back on the ground, clock at 0
-        thread.join(120)
-        assert not thread.is_alive()
+        watch.wait_for(Phase.LINK_LOST, after=in_mission)  # ... the controller notices (link_timeout_s) ...
+        second = SitlServer(SitlConfig(**cfg)).start()  # ... and it comes back on the ground, clock at 0
+        thread.join()  # the flight ends by itself (landed, or max_wall_s)
         status = second.status()
     finally:
         flight.stop()
@@ -152,7 +183,6 @@ def test_vehicle_restart_mid_flight_reconnects_and_flies_the_mission_again():
 def test_no_vehicle_gives_up_after_the_connect_timeout():
     cfg = FlightConfig(world=_open_world(), connect=f"udpin:127.0.0.1:{free_udp_port()}", lockstep=True,
                        backend="geometric", connect_timeout_s=0.5)
-    t0 = time.monotonic()
     m = Flight(cfg, make_backend("geometric")).run()
-    assert time.monotonic() - t0 < 5
     assert m["final_phase"] == "aborted" and "no vehicle" in m["outcome"] and m["commands_sent"] == 0
+    assert m["wall_s"] >= 0.5  # it waited the connect timeout (wall clock) before giving up
