@@ -1,6 +1,6 @@
 """Benchmark of the ARM-side controller loop (`edgeflight fly`).
 
-Measures (issue 7 target in brackets):
+Measures (the target in brackets):
 - loop latency, state in -> command out (the frame's last message parsed -> the setpoint
   sent), p50 / p99 / max over every tracking step of a full lockstep SITL mission, per
   backend [golden: p99 <= 2 ms]. The vehicle (`edgeflight sitl --lockstep`) runs in its own

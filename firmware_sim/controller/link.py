@@ -4,7 +4,7 @@ Owns `parse_connection` (MAVSDK-style URLs such as `udpin://0.0.0.0:14540`,
 `udpout://127.0.0.1:14580`, `tcp://host:5760`, `serial:///dev/ttyUSB0:57600`, and pymavlink's
 own `udpin:host:port` / device paths), `VehicleLink` (receive without blocking the control
 loop, send, write every message in both directions to a `.tlog`) and `TlogWriter`.
-Must not: decide anything about the flight (that is `firmware_sim.controller.fly`), import torch.
+Must not: decide anything about the flight (that is `fly` and `phase_machine`), import torch.
 
 The .tlog is the format QGroundControl and MAVProxy write and `pymavlink.mavutil` reads back:
 for each message a big-endian uint64 of the wall-clock time in microseconds since the Unix
