@@ -394,3 +394,30 @@ def test_mission_trajectory_climbs_then_follows_the_plan_continuously():
     assert not placed.obstacle_cells_entered(traj.positions(8)).size
     ref = traj.reference(3.0)
     assert ref.rotation.shape == (1, 3, 3) and ref.yaw[0] == 0.2
+
+
+# ---------------------------------------------------------------------- vehicle state, phases
+def test_vehicle_state_reads_modes_and_attitude_with_the_shared_rules():
+    from firmware_sim.controller.phase_machine import PhaseMachine
+    from firmware_sim.controller.phases import Phase
+    from firmware_sim.controller.vehicle_state import VehicleState
+    from uav.px4 import MAIN, SUB, custom_mode
+
+    clock, notes = [], []
+    v = VehicleState(on_clock=clock.append, on_note=notes.append)
+    hb = M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, M.MAV_MODE_FLAG_SAFETY_ARMED,
+                                     custom_mode(MAIN.AUTO, SUB.LAND), M.MAV_STATE_ACTIVE, 3)
+    assert v.read_heartbeat(hb) == (True, False) and v.in_mode(MAIN.AUTO, SUB.LAND) and not v.in_mode(MAIN.OFFBOARD)
+    q = np.array([0.9, 0.1, -0.3, 0.2])
+    att = M.MAVLink_attitude_quaternion_message(1500, *q, 0.1, 0.2, 0.3)
+    assert v.read("ATTITUDE_QUATERNION", att) is False and clock == [1.5] and v.vt == 1.5
+    assert np.abs(v.rotation - rotation_from_quaternion(q / np.linalg.norm(q))).max() < 1e-15
+    assert v.yaw() == math.atan2(v.rotation[1, 0], v.rotation[0, 0])
+    with pytest.raises(ValueError):  # malformed content is never applied
+        v.read("ATTITUDE_QUATERNION", M.MAVLink_attitude_quaternion_message(1600, 0, 0, 0, 0, 0, 0, 0))
+    assert v.vt == 1.5 and clock == [1.5]
+    imu = M.MAVLink_highres_imu_message(1_508_000, 0.0, 0.0, -GRAVITY, *[0.0] * 10, 0)
+    assert v.read("HIGHRES_IMU", imu) is True and v.frame_us == 1_508_000
+    v.reset()
+    assert v.vt is None and v.rotation is None and not v.armed
+    assert set(PhaseMachine._HANDLERS) == set(Phase)  # one table entry per phase
