@@ -1,4 +1,4 @@
-"""Shared helpers for benchmark scripts: machine description, repeat-timing, and writing one
+"""What every benchmark script shares: machine description, repeat-timing, and writing one
 JSON file plus one markdown table per benchmark into the results folder.
 
 Owns: where results go. Full runs write benchmarks/results/ (committed: the numbers the

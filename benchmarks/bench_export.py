@@ -6,8 +6,8 @@ output error against the float network (real units and LSB), greedy-action agree
 (planner) and applied-command error (tracker), saturation counts, ONNX vs torch, QDQ vs
 golden, C kernel vs golden (bit-exact count), golden-model latency at batch 1 and throughput.
 With a trained checkpoint (artifacts/planner.pt, artifacts/tracker.pt, or --planner/--tracker)
-it also flies both the float and the int16 model closed loop (tracker: train.eval_tracker on
-test references; planner: train.eval_planner's rollout on tier `thesis`) and reports the
+it also flies both the float and the int16 model closed loop (tracker: `uav.rollout` on test
+references; planner: train.eval_planner's rollout on tier `thesis`) and reports the
 closed-loop difference between them. Without one it uses randomly initialised networks of
 the trainers' shapes and says so (closed-loop rows are then skipped: a random actor only
 crashes). Writes benchmarks/results/export_summary.{json,md} (+ export_closed_loop.*).
@@ -131,10 +131,10 @@ def trained_label(ckpt: Path) -> str:
 
 def closed_loop_tracker(ckpt: Path, bundle_path: Path, per_shape: int, label: str = "tracker") -> list[dict]:
     from train.checkpoint import load_checkpoint
-    from train.eval_tracker import evaluate
     from train.td3 import build_actor, policy_function
     from uav.controllers import PolicyController, TrackerObservation
     from uav.references import SHAPES, test_set
+    from uav.rollout import evaluate
 
     data = load_checkpoint(ckpt, kind="tracker_actor")
     cfg = data["config"]

@@ -25,7 +25,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import _results  # noqa: E402
 from _results import write  # noqa: E402
 from train import eval_tracker as ev  # noqa: E402
+from uav.metrics import TRACK_THRESHOLD, relative_change  # noqa: E402
 from uav.references import SHAPES, from_positions, test_set  # noqa: E402
+from uav.rollout import INITIAL_OFFSET, evaluate  # noqa: E402
 
 METRIC_COLS = ("pos_err_l1", "vel_err_l1", "steady_pos_err_l1", "steady_vel_err_l1", "track_time", "power", "crashed")
 
@@ -50,11 +52,11 @@ def targets(res: dict, gust: dict) -> list[dict]:
     a, p, g = res["actor"]["mean"], res["pid"]["mean"], res["geometric"]["mean"]
     rows = []
     for key, want in (("pos_err_l1", 0.58), ("vel_err_l1", 0.80), ("track_time", 0.09), ("power", 0.21)):
-        got = ev.relative_change(a[key], p[key])
+        got = relative_change(a[key], p[key])
         rows.append({"target": f"actor vs PID: {key} at least {want:.0%} lower", "measured": f"{got:+.1%}",
                      "met": bool(got >= want)})
     for key in ("steady_pos_err_l1", "steady_vel_err_l1"):  # not a target: tracking once joined
-        got = ev.relative_change(a[key], p[key])
+        got = relative_change(a[key], p[key])
         rows.append({"target": f"(extra) actor vs PID: {key} lower", "measured": f"{got:+.1%}", "met": bool(got > 0)})
     ratio = a["pos_err_l1"] / g["pos_err_l1"]
     rows.append({"target": "actor pos_err_l1 within 1.2x of geometric", "measured": f"{ratio:.3f}x",
@@ -149,23 +151,23 @@ def main() -> None:
     res, flights, wall = {}, {}, {}
     for name, c in ctrls.items():
         t0 = time.time()
-        res[name], flights[name] = ev.evaluate(c, refs, seed=args.seed, record=True)
+        res[name], flights[name] = evaluate(c, refs, seed=args.seed, record=True)
         wall[name] = time.time() - t0
         print(f"{name}: {res[name]['mean']}", file=sys.stderr)
     gust, gust_flights = {}, {}
     for size in ("small", "large"):
         gust[size], gust_flights[size] = {}, {}
         for name, c in ctrls.items():
-            gust[size][name], gust_flights[size][name] = ev.evaluate(c, refs, seed=args.seed, gust=size)
+            gust[size][name], gust_flights[size][name] = evaluate(c, refs, seed=args.seed, gust=size)
             print(f"{size} gust {name}: {gust[size][name]['mean']}", file=sys.stderr)
     eights = figure_eights(10 if args.quick else 100, args.seed + 99)
-    user = {name: ev.evaluate(c, eights, seed=args.seed)[0]["mean"] for name, c in ctrls.items()}
+    user = {name: evaluate(c, eights, seed=args.seed)[0]["mean"] for name, c in ctrls.items()}
     variants = {}
     for label, path in (("extended", args.extended_model or args.model), ("basic", args.basic_model)):
         if path and Path(path).is_file():
             c = ev.make_controller(model=path)
             variants[label] = {"model": path, "input_dim": load_checkpoint(path)["config"]["input_dim"],
-                               **ev.evaluate(c, refs, seed=args.seed)[0]["mean"]}
+                               **evaluate(c, refs, seed=args.seed)[0]["mean"]}
             print(f"variant {label}: {variants[label]}", file=sys.stderr)
     cfg = load_checkpoint(args.model)["config"]
     actor = ctrls["actor"]
@@ -199,9 +201,9 @@ def main() -> None:
         f"{v['crashed']:.3f} |" for k, v in user.items()]
     notes = f"""
 Protocol: {len(refs)} test trajectories (`uav.references.test_set({args.seed})`, {per} per shape, 10 s at
-100 Hz), each flight starting at rest {ev.INITIAL_OFFSET} m from p_d(0) (seeded direction), RKMK4
+100 Hz), each flight starting at rest {INITIAL_OFFSET} m from p_d(0) (seeded direction), RKMK4
 dynamics, the same seeds for every controller. pos/vel errors are time means of L1 norms; track_time is
-the time until |p - p_d| stays below {ev.TRACK_THRESHOLD} m; power is momentum-theory rotor power
+the time until |p - p_d| stays below {TRACK_THRESHOLD} m; power is momentum-theory rotor power
 (`uav.power`). Actor: `{args.model}`, {cfg['input_dim']}-dim input, {cfg['macs_per_decision']:,} MACs
 per decision (weights; {sum(l['out'] for l in cfg['layers'])} bias adds), {per_decision_us:.0f} us per
 decision in torch on one core (batch 1).
