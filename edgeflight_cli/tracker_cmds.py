@@ -62,6 +62,7 @@ def eval_tracker(
     import numpy as np
 
     from train import eval_tracker as ev
+    from uav import metrics, rollout
     from uav.references import load_reference_file, test_set
 
     names = list(controller or [])
@@ -92,11 +93,11 @@ def eval_tracker(
         task = bar.add_task("flying", total=len(controllers))
         for ctrl in controllers:
             label = ctrl.name if ctrl.name not in results else f"{ctrl.name}#{len(results)}"
-            results[label], _ = ev.evaluate(ctrl, refs, seed=seed, gust=gust)
+            results[label], _ = rollout.evaluate(ctrl, refs, seed=seed, gust=gust)
             bar.advance(task)
     info = {"trajectories": len(refs), "seed": seed, "gust": gust, "samples": int(refs.t.size), "dt": refs.dt,
             "reference_file": str(reference_file) if reference_file else None,
-            "track_threshold_m": ev.TRACK_THRESHOLD, "initial_offset_m": ev.INITIAL_OFFSET}
+            "track_threshold_m": metrics.TRACK_THRESHOLD, "initial_offset_m": rollout.INITIAL_OFFSET}
     if len(results) == 1:
         (label, res), = results.items()
         payload = {"controller": label, **info, **res}
@@ -105,7 +106,7 @@ def eval_tracker(
         if "pid" in results:
             base = results["pid"]["mean"]
             payload["reduction_vs_pid"] = {
-                name: {k: ev.relative_change(res["mean"][k], base[k]) for k in
+                name: {k: metrics.relative_change(res["mean"][k], base[k]) for k in
                        ("pos_err_l1", "vel_err_l1", "track_time", "power")}
                 for name, res in results.items() if name != "pid"}
     if json_out:

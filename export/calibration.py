@@ -7,7 +7,7 @@ planner's grid may be (B, N, N, N) or (B, 1, N, N, N)), the checkpoint's
 states recorded by flying `uav.controllers.GeometricController` (the model-based controller
 the actor is pre-trained to imitate) along seeded `uav.references` trajectories; for the
 planner, seeded `uav.world` scenarios with the §3.2.1 encoding and a plausible 9-vector.
-The export report says which source was used.
+The export report says which source was used. Input checks raise `uav.errors.InputError`.
 Must not: import torch or train.
 """
 
@@ -18,33 +18,34 @@ from pathlib import Path
 import numpy as np
 
 from export.graph import Graph
+from uav.errors import InputError
 
 
 def _fit(name: str, arr: np.ndarray, shape: tuple) -> np.ndarray:
     arr = np.asarray(arr, dtype=np.float64)
     if arr.ndim < 1 or arr.shape[0] == 0:
-        raise ValueError(f"calibration array {name!r} is empty")
+        raise InputError(f"calibration array {name!r} is empty")
     if arr.shape[1:] != shape:
         if int(np.prod(arr.shape[1:])) == int(np.prod(shape)):
             arr = arr.reshape((arr.shape[0], *shape))
         else:
-            raise ValueError(f"calibration array {name!r} has shape {arr.shape}, expected (B, {', '.join(map(str, shape))})")
+            raise InputError(f"calibration array {name!r} has shape {arr.shape}, expected (B, {', '.join(map(str, shape))})")
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"calibration array {name!r} contains NaN or inf")
+        raise InputError(f"calibration array {name!r} contains NaN or inf")
     return arr
 
 
 def check_feeds(graph: Graph, feeds: dict, source: str) -> dict:
-    """Select and reshape the arrays of `feeds` that `graph` needs; ValueError naming gaps."""
+    """Select and reshape the arrays of `feeds` that `graph` needs; InputError naming gaps."""
     out = {}
     for name, shape in graph.inputs.items():
         if name not in feeds:
-            raise ValueError(f"{source} has no array {name!r} (has {sorted(feeds)}); the model's inputs are "
+            raise InputError(f"{source} has no array {name!r} (has {sorted(feeds)}); the model's inputs are "
                              f"{list(graph.inputs)}")
         out[name] = _fit(name, feeds[name], tuple(shape))
     sizes = {v.shape[0] for v in out.values()}
     if len(sizes) != 1:
-        raise ValueError(f"{source}: inputs have different numbers of samples {sorted(sizes)}")
+        raise InputError(f"{source}: inputs have different numbers of samples {sorted(sizes)}")
     return out
 
 
@@ -52,12 +53,12 @@ def load_npz(path, graph: Graph) -> dict:
     """Calibration states from an .npz file (arrays named after the graph inputs)."""
     path = Path(path)
     if not path.is_file():
-        raise ValueError(f"calibration file {path} does not exist")
+        raise InputError(f"calibration file {path} does not exist")
     try:
         with np.load(path, allow_pickle=False) as data:
             feeds = {k: data[k] for k in data.files}
     except Exception as exc:  # noqa: BLE001 - numpy raises many types for bad files
-        raise ValueError(f"{path} is not a readable .npz file ({type(exc).__name__})") from None
+        raise InputError(f"{path} is not a readable .npz file ({type(exc).__name__})") from None
     return check_feeds(graph, feeds, str(path))
 
 
@@ -108,10 +109,12 @@ def flown_tracker(graph: Graph, n: int, seed: int, per_shape: int = 6, steps: in
     """Tracker observations recorded in closed loop: the geometric controller flies
     `per_shape` seeded references of each shape from `start_offset` m off the start, and the
     `TrackerObservation` (36 or 42 entries, as the graph's input) of every step is kept;
-    `n` of them are drawn (seeded). Numpy only (uav.dynamics, uav.references, uav.controllers)."""
+    `n` of them are drawn (seeded). Numpy only: the start states and control periods of
+    `uav.rollout` (without its crash rules: no vehicle is frozen, non-finite rows are dropped)."""
     from uav.controllers import GeometricController, ReferenceSample, TrackerObservation
-    from uav.dynamics import Quadrotor, QuadState
+    from uav.dynamics import Quadrotor
     from uav.references import SHAPES, References, sample_family
+    from uav.rollout import control_step, initial_state
 
     dim = int(graph.inputs["state"][0])
     if dim not in (36, 42):
@@ -121,10 +124,7 @@ def flown_tracker(graph: Graph, n: int, seed: int, per_shape: int = 6, steps: in
     steps = min(steps, refs.pos.shape[1])
     k = len(refs)
     rng = np.random.default_rng(seed)
-    d = rng.normal(size=(k, 3))
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    state = QuadState.hover(k, refs.pos[:, 0] + start_offset * d)
-    state.rotation[:] = refs.rotation[:, 0]
+    state = initial_state(refs, rng, start_offset)  # draws the start directions from rng
     ctrl = GeometricController(dt=refs.dt)
     obs_fn = TrackerObservation(extended=dim == 42, dt=refs.dt)
     quad = Quadrotor(ctrl.params)
@@ -133,8 +133,7 @@ def flown_tracker(graph: Graph, n: int, seed: int, per_shape: int = 6, steps: in
     for t in range(steps):
         ref = ReferenceSample.at(refs, t)
         obs[t] = obs_fn(state, ref)
-        thrust, torque = ctrl.update(t * refs.dt, state, ref)
-        state = quad.step(state, *quad.saturate(thrust, torque)[:2], refs.dt)
+        state, _, _ = control_step(ctrl, quad, t, refs.dt, state, ref)
     flat = obs.reshape(-1, dim)
     flat = flat[np.all(np.isfinite(flat), axis=1)]
     pick = rng.choice(flat.shape[0], size=min(n, flat.shape[0]), replace=False)

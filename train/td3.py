@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import copy
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from typing import Callable
 
 import numpy as np
@@ -51,7 +51,10 @@ from train.tracker_env import EnvConfig, TrackerEnv
 from uav.controllers import (OBSERVATION_LAYOUT, OUTPUT_NEGATIVE_SLOPE, GeometricController, PolicyController,
                              TrackerObservation, output_scaling)
 from uav.dynamics import QuadrotorParams
+from uav.errors import InputError
+from uav.metrics import finite_mean, flight_metrics
 from uav.references import SHAPES, References, training_set
+from uav.rollout import fly
 
 KIND = "tracker_actor"
 
@@ -242,9 +245,9 @@ def load_actor_controller(path, params: QuadrotorParams | None = None) -> Policy
         net = build_actor(cfg, data["state_dict"])
         obs = TrackerObservation(extended=cfg["input"]["extended"], dt=cfg["input"]["dt"])
     except (KeyError, RuntimeError, TypeError) as exc:
-        raise ValueError(f"{path}: tracker checkpoint config/state do not match ({type(exc).__name__})") from None
+        raise InputError(f"{path}: tracker checkpoint config/state do not match ({type(exc).__name__})") from None
     if obs.size != cfg["input_dim"]:
-        raise ValueError(f"{path}: input_dim {cfg['input_dim']} does not match the observation size {obs.size}")
+        raise InputError(f"{path}: input_dim {cfg['input_dim']} does not match the observation size {obs.size}")
     name = "actor-extended" if obs.extended else "actor-36"
     return PolicyController(policy_function(net), obs, params=params, name=name)
 
@@ -260,14 +263,12 @@ def split_references(seed: int, val_per_shape: int, n_samples: int = 1000) -> tu
 
 
 def validate(actor: Actor, refs: References, seed: int, params: QuadrotorParams) -> dict:
-    """Evaluation-protocol flights (train/eval_tracker.py) on validation references."""
-    from train.eval_tracker import flight_metrics, fly, _mean
-
+    """Evaluation-protocol flights (`uav.rollout`) on validation references."""
     ctrl = PolicyController(policy_function(actor.eval()), TrackerObservation(extended=actor.obs_dim > 36),
                             params=params)
     m = flight_metrics(fly(ctrl, refs, seed=seed + 12345))
     actor.train()
-    return {k: _mean(m[k]) for k in ("pos_err_l1", "vel_err_l1", "track_time", "power")} | {
+    return {k: finite_mean(m[k]) for k in ("pos_err_l1", "vel_err_l1", "track_time", "power")} | {
         "crashed": float(m["crashed"].mean())}
 
 
@@ -289,7 +290,7 @@ def train_tracker(cfg: TrackerConfig, out_path=None, resume: str | None = None,
         data = load_checkpoint(resume, kind=KIND)
         ts = data.get("extra", {}).get("train_state")
         if not ts:
-            raise ValueError(f"{resume} has no training state to resume from (a shipped artifact?)")
+            raise InputError(f"{resume} has no training state to resume from (a shipped artifact?)")
         saved = {k: tuple(v) if isinstance(v, list) else v for k, v in data["meta"]["config"].items()}
         # the run's own hyperparameters; only the budget and the step count may be extended
         cfg = TrackerConfig(**{**saved, "time_budget_s": cfg.time_budget_s, "td3_steps": cfg.td3_steps})

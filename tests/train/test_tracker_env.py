@@ -1,12 +1,13 @@
-"""Tests of train/tracker_env.py (reward eq. 4.1, batched episodes) and the evaluation metrics."""
+"""Tests of train/tracker_env.py (reward eq. 4.1, batched episodes); the evaluation metrics are
+tested in tests/uav/test_rollout.py."""
 
 import numpy as np
 import pytest
 
-from train.eval_tracker import TRACK_THRESHOLD, Flight, flight_metrics, relative_change, summarize
 from train.tracker_env import REWARD_PEAK, EnvConfig, TrackerEnv, tracking_delta, tracking_reward
 from uav.controllers import GeometricController, ReferenceSample, output_from_command
 from uav.dynamics import QuadState
+from uav.errors import InputError
 from uav.references import sample_family
 
 
@@ -68,33 +69,6 @@ def test_env_crash_terminates_and_restarts(refs):
     assert np.all(r[term] == 0.0)
     assert np.all(env.age[term] == 0)  # restarted in the same step
     assert not np.allclose(obs[term], info["final_obs"][term])
-    with pytest.raises(ValueError, match="actions"):
+    with pytest.raises(InputError, match="actions"):
         env.step(np.zeros((3, 4)))
 
-
-def _flight(distance, onset=None):
-    k, t = distance.shape
-    z = np.zeros((k, t))
-    return Flight(pos_err_l1=distance, vel_err_l1=z, distance=distance, power=z + 300.0,
-                  crashed=np.zeros(k, bool), crash_step=np.full(k, t), dt=0.01,
-                  gust_onset=None if onset is None else np.asarray(onset))
-
-
-def test_track_time_peak_and_recovery_on_known_traces():
-    t = 1000
-    d = np.full((3, t), 0.01)
-    d[0, :50] = 0.5  # joins after 50 steps
-    d[1, :] = 0.5  # never tracks
-    d[2, :20] = 0.5
-    d[2, 600:640] = 0.2  # a gust at 600 pushes it out for 40 steps
-    d[2, 640:700] = 0.015  # inside e_pre + 1 cm from 640 on
-    m = flight_metrics(_flight(d, onset=[400, 400, 600]))
-    np.testing.assert_allclose(m["track_time"], [0.5, 10.0, 6.4])
-    np.testing.assert_allclose(m["tracked"], [1.0, 0.0, 1.0])
-    np.testing.assert_allclose(m["peak_deviation"][2], 0.2)
-    np.testing.assert_allclose(m["recovery_time"][2], 0.4)
-    assert TRACK_THRESHOLD == 0.1
-    s = summarize(m, np.array(["line", "line", "circle"]))
-    assert s["line"]["flights"] == 2 and s["mean"]["flights"] == 3
-    assert s["mean"]["power"] == pytest.approx(300.0)
-    assert relative_change(0.42, 1.0) == pytest.approx(0.58)

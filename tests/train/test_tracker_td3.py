@@ -87,8 +87,8 @@ def test_checkpoint_contract_and_controller(short_run):
     data = load_checkpoint(path, kind=KIND)
     assert sorted(data["state_dict"]) == [f"net.{i}.{p}" for i in (0, 2, 4, 6) for p in ("bias", "weight")]
     ctrl = load_actor_controller(path)
-    from train.eval_tracker import fly
     from uav.references import sample_family
+    from uav.rollout import fly
 
     refs = sample_family("line", 4, seed=9, n_samples=300)
     flight = fly(ctrl, refs, seed=0)

@@ -16,6 +16,7 @@ from uav.controllers import (
     output_scaling,
 )
 from uav.dynamics import Quadrotor, QuadrotorParams, QuadState
+from uav.errors import InputError
 from uav.power import hover_power, rotor_power
 from uav.references import sample_family
 from uav.so3 import rotation_from_euler
@@ -80,7 +81,7 @@ def test_interface_shapes_limits_and_errors(controller):
     assert np.isfinite(thrust).all() and np.isfinite(torque).all()
     assert (thrust >= PARAMS.thrust_min).all() and (thrust <= PARAMS.thrust_max).all()
     assert (np.abs(torque) <= np.asarray(PARAMS.torque_max) + 1e-12).all()
-    with pytest.raises(ValueError, match="batch"):
+    with pytest.raises(InputError, match="batch"):
         controller.update(0.0, state, ReferenceSample.hover(b + 1))
     with pytest.raises(ValueError, match="QuadState"):
         controller.update(0.0, state.to_vector(), ref)
@@ -209,7 +210,7 @@ def test_policy_controller_uses_the_observation_and_scaling():
     np.testing.assert_allclose(seen["obs"][:, 0:3], [[1.0, 0.0, 0.0]] * 3)
     np.testing.assert_allclose(f, 0.6 * PARAMS.thrust_max)
     np.testing.assert_allclose(tau, [[0.0, 0.5 * PARAMS.torque_max[1], -0.5 * PARAMS.torque_max[2]]] * 3)
-    with pytest.raises(ValueError, match="policy must return"):
+    with pytest.raises(InputError, match="policy must return"):
         PolicyController(lambda o: o[:, :3], TrackerObservation()).update(0.0, QuadState.hover(2),
                                                                           ReferenceSample.hover(2))
 
@@ -229,9 +230,9 @@ def test_torque_costs_power_at_constant_thrust():
     assert p[0] < p[1] and p[0] < p[2] < p[3]
     # a rotor cannot push: thrusts below zero are dropped, never negative power
     assert rotor_power(np.array([1.0]), np.array([[6.0, 0, 0]]))[0] > 0
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         rotor_power(np.array([1.0, np.nan]), np.zeros((2, 3)))
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         rotor_power(np.ones(3), np.zeros((2, 3)))
 
 
@@ -246,7 +247,7 @@ def test_controllers_and_evaluation_import_without_torch():
     import subprocess
     import sys
 
-    code = ("import sys, uav.controllers, uav.power, train.eval_tracker; "
+    code = ("import sys, uav.controllers, uav.power, uav.rollout, uav.metrics, train.eval_tracker; "
             "assert 'torch' not in sys.modules, 'torch imported'")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr

@@ -1,0 +1,118 @@
+"""Closed-loop flights of trajectory trackers on the quadrotor: the evaluation protocol of §4.3.
+
+Owns the protocol (start offset, crash rules, gust timing), `initial_state` (the protocol's
+start states), `control_step` (one control period: command, saturation, one dynamics step),
+`fly` (batched flights of any `uav.controllers.Controller` over K references, optional
+gusts) and `evaluate` (fly + `uav.metrics`). Input checks raise `uav.errors.InputError`.
+Must not: define metrics (`uav.metrics`), load networks, import torch or anything beyond
+numpy, scipy and `uav`.
+
+Protocol (the same for every controller, trajectory and seed):
+- Dynamics `uav.dynamics.Quadrotor` (RKMK4) stepped at the reference sampling dt (0.01 s),
+  the command held constant over each step.
+- Start: at rest, attitude R_d(0), at p_d(0) + an offset of INITIAL_OFFSET m in a random
+  direction (seeded per flight): every flight begins by joining its trajectory, which is
+  what `track_time` measures.
+- Crash: distance to the reference > CRASH_DISTANCE, below the ground (z > 0), upside
+  down (b3 pointing up) or a non-finite state. A crashed vehicle is frozen; its flight
+  counts in `crashed` and is left out of the error/power/time means.
+- Gusts (`gust="small"|"large"` or a force in N, `uav.disturbances.GustSchedule`, 5 steps,
+  horizontal, onset uniform in [GUST_EARLIEST, T - 100]); the metrics they feed are in
+  `uav.metrics`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from uav.controllers import Controller, ReferenceSample
+from uav.disturbances import GustSchedule
+from uav.dynamics import Quadrotor, QuadrotorParams, QuadState
+from uav.errors import InputError
+from uav.metrics import Flight, flight_metrics, summarize
+from uav.power import rotor_power
+from uav.references import References
+
+__all__ = ["INITIAL_OFFSET", "CRASH_DISTANCE", "GUST_EARLIEST", "initial_state", "control_step", "fly", "evaluate"]
+
+INITIAL_OFFSET = 0.5  # m, distance of the start from p_d(0)
+CRASH_DISTANCE = 3.0  # m, farther than this from the reference counts as a crash
+GUST_EARLIEST = 300  # step (3 s): gusts hit after the joining transient
+
+
+def initial_state(refs: References, seed: int | np.random.Generator,
+                  offset: float = INITIAL_OFFSET) -> QuadState:
+    """Start states of the protocol: at rest, R_d(0), p_d(0) + `offset` m in a seeded random
+    direction (one draw per trajectory from np.random.default_rng(seed); a Generator passed
+    as `seed` is drawn from and goes on from there)."""
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=(len(refs), 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    state = QuadState.hover(len(refs), refs.pos[:, 0] + offset * d)
+    state.rotation[:] = refs.rotation[:, 0]
+    return state
+
+
+def control_step(controller: Controller, quad: Quadrotor, n: int, dt: float, state: QuadState,
+                 ref: ReferenceSample, force: np.ndarray | None = None) -> tuple[QuadState, np.ndarray, np.ndarray]:
+    """One control period at t = n dt: the controller's command for `state` and `ref`,
+    saturated to the vehicle's limits and held over one dynamics step of dt (external
+    `force` in N, world frame, optional). Returns (next state, thrust (B,) N, torque (B, 3)
+    N m), the command as applied."""
+    thrust, torque = controller.update(n * dt, state, ref)
+    thrust, torque, _ = quad.saturate(thrust, torque)
+    return quad.step(state, thrust, torque, dt, force=force), thrust, torque
+
+
+def fly(controller: Controller, refs: References, seed: int = 0, gust: str | float | None = None,
+        offset: float = INITIAL_OFFSET, record: bool = False, params: QuadrotorParams | None = None) -> Flight:
+    """Fly `controller` along all K references at once (see the module docstring)."""
+    params = params or controller.params
+    quad = Quadrotor(params)
+    k, t_len = refs.pos.shape[:2]
+    dt = refs.dt
+    if abs(dt - controller.dt) > 1e-12:
+        raise InputError(f"reference dt {dt} s differs from the controller period {controller.dt} s")
+    state = initial_state(refs, seed, offset)
+    schedule = None
+    if gust is not None:
+        if t_len < GUST_EARLIEST + 100:
+            raise InputError(f"gust evaluation needs references of at least {GUST_EARLIEST + 100} samples")
+        schedule = GustSchedule.sample(k, t_len - 100 + 5, gust, np.random.default_rng([seed, 7]),
+                                       earliest=GUST_EARLIEST)
+    out = {name: np.zeros((k, t_len)) for name in ("pos_err_l1", "vel_err_l1", "distance", "power")}
+    positions = np.zeros((k, t_len, 3)) if record else None
+    alive = np.ones(k, dtype=bool)
+    crash_step = np.full(k, t_len)
+    controller.reset(k)
+    for n in range(t_len):
+        ref = ReferenceSample.at(refs, n)
+        dp = state.position - ref.pos
+        out["pos_err_l1"][:, n] = np.abs(dp).sum(axis=1)
+        out["vel_err_l1"][:, n] = np.abs(state.velocity - ref.vel).sum(axis=1)
+        out["distance"][:, n] = np.linalg.norm(dp, axis=1)
+        if record:
+            positions[:, n] = state.position
+        bad = (~state.is_finite()) | (out["distance"][:, n] > CRASH_DISTANCE) | (state.position[:, 2] > 0.0) \
+            | (state.rotation[:, 2, 2] < 0.0)
+        newly = bad & alive
+        crash_step[newly] = n
+        alive &= ~bad
+        if newly.any():  # freeze crashed vehicles at a harmless state so numbers stay finite
+            state.position[newly] = ref.pos[newly]
+            state.velocity[newly] = ref.vel[newly]
+            state.rotation[newly] = ref.rotation[newly]
+            state.body_rate[newly] = ref.body_rate[newly]
+        force = schedule.force_at(n) if schedule is not None else None
+        state, thrust, torque = control_step(controller, quad, n, dt, state, ref, force=force)
+        out["power"][:, n] = rotor_power(thrust, torque, params)
+    return Flight(**out, crashed=~alive, crash_step=crash_step, dt=dt, positions=positions,
+                  gust_onset=None if schedule is None else schedule.onset_steps,
+                  gust_force=None if schedule is None else schedule.forces)
+
+
+def evaluate(controller: Controller, refs: References, seed: int = 0, gust: str | float | None = None,
+             record: bool = False) -> tuple[dict, Flight]:
+    """Fly and summarize: (summary dict per shape + mean, the Flight)."""
+    flight = fly(controller, refs, seed=seed, gust=gust, record=record)
+    return summarize(flight_metrics(flight), np.asarray(refs.shape)), flight
