@@ -16,7 +16,8 @@ code objects::
 
 `export` reads these files with torch alone (it never imports `train`), so `config` must
 spell out the architecture (layer sizes, activations, output scaling) in plain data; see
-docs/checkpoint-format.md.
+docs/checkpoint-format.md. `load_checkpoint` raises `uav.errors.InputError` (one line) on a
+file that is missing, unreadable or breaks the contract.
 """
 
 from __future__ import annotations
@@ -28,6 +29,8 @@ from pathlib import Path
 from typing import Any
 
 import torch
+
+from uav.errors import InputError
 
 FORMAT = "edgeflight-checkpoint"
 VERSION = 1
@@ -68,26 +71,26 @@ def save_checkpoint(path: str | os.PathLike, kind: str, config: dict, state_dict
 
 
 def load_checkpoint(path: str | os.PathLike, kind: str | None = None) -> dict:
-    """Load and validate a checkpoint; ValueError (one line) on anything wrong."""
+    """Load and validate a checkpoint; InputError (one line) on anything wrong."""
     path = Path(path)
     if not path.is_file():
-        raise ValueError(f"checkpoint {path} does not exist or is not a file")
+        raise InputError(f"checkpoint {path} does not exist or is not a file")
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types for corrupt files
-        raise ValueError(f"{path} is not a readable checkpoint ({type(exc).__name__})") from None
+        raise InputError(f"{path} is not a readable checkpoint ({type(exc).__name__})") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:
-        raise ValueError(f"{path} is not an edgeflight checkpoint (missing format tag)")
+        raise InputError(f"{path} is not an edgeflight checkpoint (missing format tag)")
     if data.get("version") != VERSION:
-        raise ValueError(f"{path}: unsupported checkpoint version {data.get('version')!r} (expected {VERSION})")
+        raise InputError(f"{path}: unsupported checkpoint version {data.get('version')!r} (expected {VERSION})")
     if kind is not None and data.get("kind") != kind:
-        raise ValueError(f"{path} holds a {data.get('kind')!r} checkpoint, expected {kind!r}")
+        raise InputError(f"{path} holds a {data.get('kind')!r} checkpoint, expected {kind!r}")
     for key in ("config", "state_dict", "meta"):
         if not isinstance(data.get(key), dict):
-            raise ValueError(f"{path}: checkpoint field {key!r} is missing or not a dict")
+            raise InputError(f"{path}: checkpoint field {key!r} is missing or not a dict")
     for name, tensor in data["state_dict"].items():
         if not isinstance(tensor, torch.Tensor):
-            raise ValueError(f"{path}: state_dict entry {name!r} is not a tensor")
+            raise InputError(f"{path}: state_dict entry {name!r} is not a tensor")
         if tensor.is_floating_point() and not torch.isfinite(tensor).all():
-            raise ValueError(f"{path}: state_dict entry {name!r} contains NaN or inf")
+            raise InputError(f"{path}: state_dict entry {name!r} contains NaN or inf")
     return data

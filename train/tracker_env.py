@@ -4,7 +4,8 @@ Owns `TrackerEnv`, a gymnasium `VectorEnv` of N vehicles that each follow one of
 training references, and `tracking_reward` (eq. 4.1). Observations are those of
 `uav.controllers.TrackerObservation` (36-dim state of §4.2.1, or 42-dim with body rates);
 actions are the actor's outputs y (N, 4), turned into saturated thrust/torque by
-`uav.controllers.command_from_output`. Must not: define networks or learning (train/td3.py).
+`uav.controllers.command_from_output`. Input checks raise `uav.errors.InputError`.
+Must not: define networks or learning (train/td3.py).
 
 Episodes: each vehicle starts at a random time of a random training reference, near the
 reference state (position within `start_offset` m, velocity within `start_velocity` m/s,
@@ -27,6 +28,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 
 from uav.controllers import Controller, ReferenceSample, TrackerObservation, command_from_output, output_from_command
 from uav.dynamics import Quadrotor, QuadrotorParams, QuadState
+from uav.errors import InputError
 from uav.references import References
 from uav.so3 import expm_so3
 
@@ -151,7 +153,7 @@ class TrackerEnv(VectorEnv):
     def step(self, actions):
         y = np.asarray(actions, dtype=float)
         if y.shape != (self.num_envs, 4) or not np.isfinite(y).all():
-            raise ValueError(f"actions must be a finite ({self.num_envs}, 4) array of actor outputs, got {y.shape}")
+            raise InputError(f"actions must be a finite ({self.num_envs}, 4) array of actor outputs, got {y.shape}")
         thrust, torque = command_from_output(y, self.params)
         self.state = self.quad.step(self.state, thrust, torque, self.dt)
         self.steps += 1

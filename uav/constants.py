@@ -1,4 +1,7 @@
-"""Physical constants shared by the domain core (SI units, z axis pointing down)."""
+"""Physical constants shared by the domain core (SI units, z axis pointing down).
+
+Owns `GRAVITY` and the third axis `E3`. Must not: import anything beyond numpy.
+"""
 
 import numpy as np
 

@@ -14,8 +14,9 @@ Owns:
   state of §4.2.1 or the extended 42-dim one with body rates) and output scaling, so that
   any policy function (the torch actor in train/, the int16 golden model of export/, the
   RTL) flies as a controller without this module knowing about it.
+Input checks (shapes, NaN, out-of-range gains and periods) raise `uav.errors.InputError`.
 Must not: import torch or any stage package (train, export, hdl, firmware_sim); step the
-dynamics (the caller does: command -> `Quadrotor.step`).
+dynamics (the caller does: command -> `Quadrotor.step`, or `uav.rollout`).
 
 Frames and units: world z down (gravity +g e3), R body -> world, SI units throughout
 (m, m/s, m/s^2, rad, rad/s, N, N m). A controller runs once per control period `dt` [s]
@@ -31,6 +32,7 @@ import numpy as np
 
 from uav.constants import E3, GRAVITY
 from uav.dynamics import QuadrotorParams, QuadState
+from uav.errors import InputError
 from uav.references import References, differential_flatness
 from uav.so3 import hat, vee
 
@@ -90,7 +92,7 @@ class ReferenceSample:
         rows = np.arange(k) if rows is None else np.asarray(rows, dtype=int)
         step = np.minimum(np.broadcast_to(np.asarray(step, dtype=int), rows.shape), n - 1)
         if rows.ndim != 1 or np.any(step < 0):
-            raise ValueError("rows must be a 1-D index array and steps must be >= 0")
+            raise InputError("rows must be a 1-D index array and steps must be >= 0")
         take = {name: getattr(refs, name)[rows, step] for name in
                 ("pos", "vel", "acc", "jerk", "snap", "yaw", "yaw_rate", "yaw_acc", "rotation",
                  "body_rate", "body_acc", "thrust")}
@@ -124,7 +126,7 @@ class Controller:
 
     def __init__(self, params: QuadrotorParams | None = None, dt: float = DEFAULT_DT):
         if not (np.isfinite(dt) and dt > 0):
-            raise ValueError(f"dt must be a positive control period in seconds, got {dt!r}")
+            raise InputError(f"dt must be a positive control period in seconds, got {dt!r}")
         self.params = params or QuadrotorParams()
         self.dt = float(dt)
         self._batch: int | None = None
@@ -142,7 +144,7 @@ class Controller:
         if not isinstance(ref, ReferenceSample):
             raise ValueError(f"ref must be a ReferenceSample, got {type(ref).__name__}")
         if ref.batch_size != state.batch_size:
-            raise ValueError(f"ref has batch {ref.batch_size} but state has batch {state.batch_size}")
+            raise InputError(f"ref has batch {ref.batch_size} but state has batch {state.batch_size}")
         if self._batch != state.batch_size:
             self.reset(state.batch_size)
         thrust, torque = self._control(float(t), state, ref)
@@ -214,7 +216,7 @@ class GeometricController(Controller):
         self.min_vertical_acc = float(min_vertical_acc)  # m/s^2
         for name in ("kx", "kv", "kr", "kw", "max_feedback_acc", "min_vertical_acc"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0):
-                raise ValueError(f"{name} must be a positive finite number, got {getattr(self, name)}")
+                raise InputError(f"{name} must be a positive finite number, got {getattr(self, name)}")
 
     def _control(self, t, state, ref):
         m = self.params.mass
@@ -335,7 +337,7 @@ class CascadedPID(Controller):
         for f in fields(PIDGains):
             v = np.asarray(getattr(g, f.name), dtype=float)
             if not np.all(np.isfinite(v)) or np.any(v < 0):
-                raise ValueError(f"PID gain {f.name} must be finite and >= 0, got {getattr(g, f.name)}")
+                raise InputError(f"PID gain {f.name} must be finite and >= 0, got {getattr(g, f.name)}")
 
         def xyz(pair):
             return np.array([pair[0], pair[0], pair[1]], dtype=float)
@@ -550,7 +552,7 @@ class PolicyController(Controller):
     def _control(self, t, state, ref):
         y = np.asarray(self.policy(self.observation(state, ref)), dtype=float)
         if y.shape != (state.batch_size, 4):
-            raise ValueError(f"policy must return shape ({state.batch_size}, 4), got {y.shape}")
+            raise InputError(f"policy must return shape ({state.batch_size}, 4), got {y.shape}")
         return command_from_output(y, self.params)
 
 

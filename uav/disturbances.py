@@ -10,8 +10,9 @@ Owns three things, all batched over B vehicles and seeded:
 - `LinearDrag`: a linear aerodynamic drag model turning the air-relative velocity into a
   force, so that wind acts on `uav.dynamics.Quadrotor.step` through its `force=` input.
 
-Everything is in the world frame (z down) and SI units. This module must not step the
-dynamics itself or import torch; it only produces forces and wind velocities.
+Everything is in the world frame (z down) and SI units. Input checks raise
+`uav.errors.InputError`. This module must not step the dynamics itself or import torch; it
+only produces forces and wind velocities.
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import expm, solve_continuous_lyapunov
+
+from uav.errors import InputError
 
 __all__ = [
     "GUST_MAGNITUDES",
@@ -56,12 +59,12 @@ def _generator(rng) -> np.random.Generator:
         return rng
     if isinstance(rng, (int, np.integer)) and not isinstance(rng, bool):
         return np.random.default_rng(int(rng))
-    raise ValueError(f"rng must be a numpy Generator or an integer seed, got {type(rng).__name__}")
+    raise InputError(f"rng must be a numpy Generator or an integer seed, got {type(rng).__name__}")
 
 
 def _positive_int(name: str, value, minimum: int = 1) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+        raise InputError(f"{name} must be an integer >= {minimum}, got {value!r}")
     return int(value)
 
 
@@ -86,9 +89,9 @@ class GustSchedule:
         onset = np.asarray(self.onset_steps)
         forces = np.asarray(self.forces, dtype=float)
         if onset.ndim != 1 or not np.issubdtype(onset.dtype, np.integer):
-            raise ValueError(f"onset_steps must be a (B,) integer array, got {onset.dtype} {onset.shape}")
+            raise InputError(f"onset_steps must be a (B,) integer array, got {onset.dtype} {onset.shape}")
         if forces.shape != (onset.shape[0], 3) or not np.isfinite(forces).all():
-            raise ValueError(f"forces must be a finite ({onset.shape[0]}, 3) array, got {forces.shape}")
+            raise InputError(f"forces must be a finite ({onset.shape[0]}, 3) array, got {forces.shape}")
         _positive_int("duration", self.duration)
 
     @property
@@ -119,19 +122,19 @@ class GustSchedule:
         n_steps = _positive_int("n_steps", n_steps, minimum=duration)
         earliest = _positive_int("earliest", earliest, minimum=0)
         if earliest > n_steps - duration:
-            raise ValueError(
+            raise InputError(
                 f"earliest={earliest} leaves no room for a {duration}-step gust in {n_steps} steps"
             )
         if isinstance(magnitude, str):
             if magnitude not in GUST_MAGNITUDES:
-                raise ValueError(
+                raise InputError(
                     f"unknown gust magnitude {magnitude!r}; choose {sorted(GUST_MAGNITUDES)} or newtons"
                 )
             newtons = GUST_MAGNITUDES[magnitude]
         else:
             newtons = float(magnitude)
             if not (np.isfinite(newtons) and newtons >= 0):
-                raise ValueError(f"gust magnitude must be a finite force >= 0 N, got {magnitude!r}")
+                raise InputError(f"gust magnitude must be a finite force >= 0 N, got {magnitude!r}")
         gen = _generator(rng)
         onset = gen.integers(earliest, n_steps - duration + 1, size=batch)
         if horizontal:
@@ -164,9 +167,9 @@ def dryden_scales(altitude: float, wind_speed_20ft: float) -> tuple[np.ndarray, 
         sigma_w = 0.1 W20,  sigma_u = sigma_v = sigma_w / (0.177 + 0.000823 h)^0.4
     """
     if not (np.isfinite(altitude) and 0.0 < altitude <= 1000.0 * _FT):
-        raise ValueError(f"altitude must be in (0, 304.8] m for the low-altitude model, got {altitude!r}")
+        raise InputError(f"altitude must be in (0, 304.8] m for the low-altitude model, got {altitude!r}")
     if not (np.isfinite(wind_speed_20ft) and wind_speed_20ft >= 0.0):
-        raise ValueError(f"wind_speed_20ft must be a finite speed >= 0 m/s, got {wind_speed_20ft!r}")
+        raise InputError(f"wind_speed_20ft must be a finite speed >= 0 m/s, got {wind_speed_20ft!r}")
     h_ft = max(altitude / _FT, 10.0)
     k = 0.177 + 0.000823 * h_ft
     length_u = h_ft / k**1.2 * _FT
@@ -218,12 +221,12 @@ class DrydenTurbulence:
     ):
         self.batch = _positive_int("batch", batch)
         if not (np.isfinite(dt) and dt > 0):
-            raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
+            raise InputError(f"dt must be a positive finite number of seconds, got {dt!r}")
         if not (np.isfinite(airspeed) and airspeed > 0):
-            raise ValueError(f"airspeed must be a positive finite speed in m/s, got {airspeed!r}")
+            raise InputError(f"airspeed must be a positive finite speed in m/s, got {airspeed!r}")
         if isinstance(intensity, str):
             if intensity not in TURBULENCE_W20:
-                raise ValueError(
+                raise InputError(
                     f"unknown intensity {intensity!r}; choose {sorted(TURBULENCE_W20)} or a W20 in m/s"
                 )
             w20 = TURBULENCE_W20[intensity]
@@ -231,7 +234,7 @@ class DrydenTurbulence:
             w20 = float(intensity)
         self.mean_wind = np.asarray(mean_wind, dtype=float)
         if self.mean_wind.shape != (3,) or not np.isfinite(self.mean_wind).all():
-            raise ValueError(f"mean_wind must be a finite (3,) vector in m/s, got {mean_wind!r}")
+            raise InputError(f"mean_wind must be a finite (3,) vector in m/s, got {mean_wind!r}")
         self.dt = float(dt)
         self.airspeed = float(airspeed)
         self.sigma, self.length_scale = dryden_scales(float(altitude), w20)
@@ -320,7 +323,7 @@ class LinearDrag:
     def __post_init__(self):
         d = np.asarray(self.coefficients, dtype=float)
         if d.shape != (3,) or not np.isfinite(d).all() or (d < 0).any():
-            raise ValueError(
+            raise InputError(
                 f"drag coefficients must be three finite values >= 0 N s/m, got {self.coefficients}"
             )
 
@@ -329,18 +332,18 @@ class LinearDrag:
         (B, 3) or (3,) [m/s], with attitude rotation (B, 3, 3) body -> world (or None)."""
         v = np.asarray(velocity, dtype=float)
         if v.ndim != 2 or v.shape[1] != 3:
-            raise ValueError(f"velocity must have shape (B, 3), got {v.shape}")
+            raise InputError(f"velocity must have shape (B, 3), got {v.shape}")
         w = np.asarray(wind, dtype=float)
         if w.shape not in ((3,), v.shape):
-            raise ValueError(f"wind must have shape (3,) or {v.shape}, got {w.shape}")
+            raise InputError(f"wind must have shape (3,) or {v.shape}, got {w.shape}")
         relative = v - w
         if not np.isfinite(relative).all():
-            raise ValueError("velocity or wind contains NaN or inf")
+            raise InputError("velocity or wind contains NaN or inf")
         d = np.asarray(self.coefficients, dtype=float)
         if rotation is None:
             return -d * relative
         r = np.asarray(rotation, dtype=float)
         if r.shape != (v.shape[0], 3, 3):
-            raise ValueError(f"rotation must have shape ({v.shape[0]}, 3, 3), got {r.shape}")
+            raise InputError(f"rotation must have shape ({v.shape[0]}, 3, 3), got {r.shape}")
         body = np.einsum("bji,bj->bi", r, relative)  # R^T (v - w)
         return -np.einsum("bij,bj->bi", r, d * body)

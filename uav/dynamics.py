@@ -31,6 +31,7 @@ orthonormality error ||R^T R - I||_F grows at most linearly, <= n * 1e-15 after 
 (in practice like a random walk, ~1e-13 after 1e5 steps); `tests/uav/test_dynamics.py`
 checks 1e5 steps stay below 1e-10.
 
+Input checks (shapes, NaN/inf, out-of-range parameters) raise `uav.errors.InputError`.
 This module must not import torch or any package outside numpy; it does no I/O and holds
 no controller logic.
 """
@@ -42,6 +43,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from uav.constants import GRAVITY
+from uav.errors import InputError
 
 __all__ = ["QuadrotorParams", "QuadState", "Quadrotor", "INTEGRATORS", "STATE_VECTOR_SIZE"]
 
@@ -92,19 +94,19 @@ class QuadrotorParams:
         j = np.asarray(self.inertia, dtype=float)
         t = np.asarray(self.torque_max, dtype=float)
         if not (np.isfinite(self.mass) and self.mass > 0):
-            raise ValueError(f"mass must be a positive finite number, got {self.mass}")
+            raise InputError(f"mass must be a positive finite number, got {self.mass}")
         if j.shape != (3,) or not np.all(np.isfinite(j)) or np.any(j <= 0):
-            raise ValueError(f"inertia must be three positive finite moments, got {self.inertia}")
+            raise InputError(f"inertia must be three positive finite moments, got {self.inertia}")
         if not (0.0 <= self.thrust_min < self.thrust_max < np.inf):
-            raise ValueError(
+            raise InputError(
                 f"need 0 <= thrust_min < thrust_max < inf, got {self.thrust_min}, {self.thrust_max}"
             )
         if t.shape != (3,) or not np.all(np.isfinite(t)) or np.any(t <= 0):
-            raise ValueError(f"torque_max must be three positive finite limits, got {self.torque_max}")
+            raise InputError(f"torque_max must be three positive finite limits, got {self.torque_max}")
         for name in ("arm_length", "drag_torque_ratio", "rotor_thrust_coeff", "rotor_radius"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a positive finite number, got {value}")
+                raise InputError(f"{name} must be a positive finite number, got {value}")
 
     @property
     def hover_thrust(self) -> float:
@@ -170,7 +172,7 @@ class QuadState:
                 arr = np.asarray(arr, dtype=np.float64)
                 setattr(self, name, arr)
             if arr.shape != shape:
-                raise ValueError(f"QuadState.{name} must have shape {shape} (B, ...), got {arr.shape}")
+                raise InputError(f"QuadState.{name} must have shape {shape} (B, ...), got {arr.shape}")
 
     @property
     def batch_size(self) -> int:
@@ -181,15 +183,15 @@ class QuadState:
     def hover(cls, batch: int, position=None) -> "QuadState":
         """B vehicles at rest, level (R = I), at `position` (3,) or (B, 3) [m] (default origin)."""
         if int(batch) != batch or batch < 1:
-            raise ValueError(f"batch must be a positive integer, got {batch}")
+            raise InputError(f"batch must be a positive integer, got {batch}")
         batch = int(batch)
         pos = np.zeros((batch, 3))
         if position is not None:
             p = np.asarray(position, dtype=float)
             if p.shape not in ((3,), (batch, 3)):
-                raise ValueError(f"position must have shape (3,) or ({batch}, 3), got {p.shape}")
+                raise InputError(f"position must have shape (3,) or ({batch}, 3), got {p.shape}")
             if not np.all(np.isfinite(p)):
-                raise ValueError("position contains NaN or inf")
+                raise InputError("position contains NaN or inf")
             pos[:] = p
         rot = np.zeros((batch, 3, 3))
         rot[:, 0, 0] = rot[:, 1, 1] = rot[:, 2, 2] = 1.0
@@ -213,9 +215,9 @@ class QuadState:
         """Inverse of `to_vector`: (B, 18) -> QuadState (arrays are copies). Checks finiteness."""
         x = np.asarray(vector, dtype=float)
         if x.ndim != 2 or x.shape[1] != STATE_VECTOR_SIZE:
-            raise ValueError(f"state vector must have shape (B, {STATE_VECTOR_SIZE}), got {x.shape}")
+            raise InputError(f"state vector must have shape (B, {STATE_VECTOR_SIZE}), got {x.shape}")
         if not np.all(np.isfinite(x)):
-            raise ValueError("state vector contains NaN or inf")
+            raise InputError("state vector contains NaN or inf")
         b = x.shape[0]
         return cls(
             x[:, 0:3].copy(), x[:, 3:6].copy(), x[:, 6:15].reshape(b, 3, 3).copy(), x[:, 15:18].copy()
@@ -323,7 +325,7 @@ class Quadrotor:
 
     def __post_init__(self):
         if self.integrator not in INTEGRATORS:
-            raise ValueError(f"unknown integrator {self.integrator!r}; choose one of {INTEGRATORS}")
+            raise InputError(f"unknown integrator {self.integrator!r}; choose one of {INTEGRATORS}")
         p = self.params
         jx, jy, jz = (float(v) for v in p.inertia)
         self._inv_j = np.array([1.0 / jx, 1.0 / jy, 1.0 / jz])
@@ -371,9 +373,9 @@ class Quadrotor:
         arr = np.asarray(value, dtype=float)
         if arr.shape not in shape_ok:
             want = " or ".join(str(s) for s in shape_ok)
-            raise ValueError(f"{name} must have shape {want} for batch {b}, got {arr.shape}")
+            raise InputError(f"{name} must have shape {want} for batch {b}, got {arr.shape}")
         if not np.isfinite(arr).all():
-            raise ValueError(f"{name} contains NaN or inf")
+            raise InputError(f"{name} contains NaN or inf")
         return arr
 
     # ------------------------------------------------------------------ step
@@ -397,13 +399,13 @@ class Quadrotor:
         out: optional QuadState of batch B to write into (may be `state` itself for an
         in-place step); it is returned. The state itself is not checked for finiteness
         (see `QuadState.is_finite`).
-        Raises ValueError on wrong shapes, non-finite inputs or dt <= 0.
+        Raises InputError on wrong shapes, non-finite inputs or dt <= 0.
         """
         if not isinstance(state, QuadState):
             raise ValueError(f"state must be a QuadState, got {type(state).__name__}")
         b = state.batch_size
         if not (isinstance(dt, (int, float, np.floating, np.integer)) and np.isfinite(dt) and dt > 0):
-            raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
+            raise InputError(f"dt must be a positive finite number of seconds, got {dt!r}")
         dt = float(dt)
         vec_shapes = ((b, 3), (3,))
         thrust = np.broadcast_to(self._check("thrust", thrust, ((b,), ()), b), (b,))

@@ -4,7 +4,8 @@ Owns the search for three scale factors (c_Q, c_R, c_S) applied to base weights
 Q = c_Q Q0, R = c_R R0, S = c_S S0 of `uav.trajectory.TrajectoryGenerator`, using deap
 (population 10, 10 generations, one-point crossover, uniform mutation, tournament
 selection, as in the dissertation). It must not generate trajectories itself beyond
-calling `uav.trajectory`, and it is the only `uav` module allowed to import deap.
+calling `uav.trajectory`, and it is the only `uav` module allowed to import deap. Input
+checks raise `uav.errors.InputError`.
 
 Genes are log10 scale factors in [LOG_SCALE_LOW, LOG_SCALE_HIGH]; uniform mutation
 redraws a gene uniformly within those bounds.
@@ -38,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 from deap import algorithms, base, tools
 
+from uav.errors import InputError
 from uav.trajectory import (
     DEFAULT_Q,
     DEFAULT_R,
@@ -100,7 +102,7 @@ def sample_moves(rng: np.random.Generator, n_chains: int = 8, moves_per_chain: i
     default generator left at the end of the previous one, as in the planner.
     """
     if n_chains < 1 or moves_per_chain < 1:
-        raise ValueError("n_chains and moves_per_chain must be positive")
+        raise InputError("n_chains and moves_per_chain must be positive")
     generator = generator or TrajectoryGenerator()
     dirs = np.array([d for d in itertools.product((-1, 0, 1), repeat=3) if any(d)], dtype=float)
     x = rest_state(np.zeros((n_chains, 3)))
@@ -152,12 +154,12 @@ def select_gains(seed: int = 0, population: int = 10, generations: int = 10,
     else `sample_moves` drawn from numpy's Generator seeded with `seed`.
     """
     if population < 2 or generations < 1:
-        raise ValueError("population must be >= 2 and generations >= 1")
+        raise InputError("population must be >= 2 and generations >= 1")
     for name, p in (("cx_prob", cx_prob), ("mut_prob", mut_prob), ("gene_mut_prob", gene_mut_prob)):
         if not 0.0 <= p <= 1.0:
-            raise ValueError(f"{name} must be a probability in [0, 1], got {p}")
+            raise InputError(f"{name} must be a probability in [0, 1], got {p}")
     if not (tol > 0 and penalty >= 0 and np.isfinite(tol) and np.isfinite(penalty)):
-        raise ValueError("tol must be positive and penalty non-negative, both finite")
+        raise InputError("tol must be positive and penalty non-negative, both finite")
     kwargs = {k: v for k, v in (("h", h), ("horizon", horizon)) if v is not None}
     local = random.Random(seed)
     if moves is None:

@@ -2,7 +2,8 @@
 
 Owns `rotor_power` (and its constants): the power [W] the four rotors draw to produce a
 total thrust f and body torque tau. The tracker evaluation reports its mean over a flight.
-Must not: simulate the vehicle or import anything but numpy.
+Input checks raise `uav.errors.InputError`.
+Must not: simulate the vehicle or import anything but numpy and `uav`.
 
 Model (ideal momentum theory with a figure of merit, hover-like inflow for every rotor):
     f_i   = per-rotor thrust from the mixer inverse, [f1..f4] = A^-1 [f, tau]   (N)
@@ -26,6 +27,7 @@ from __future__ import annotations
 import numpy as np
 
 from uav.dynamics import QuadrotorParams
+from uav.errors import InputError
 
 __all__ = ["AIR_DENSITY", "FIGURE_OF_MERIT", "rotor_power", "hover_power"]
 
@@ -38,17 +40,17 @@ def rotor_power(thrust, torque, params: QuadrotorParams | None = None, air_densi
     """Power [W] of commands thrust (B,) [N] and torque (B, 3) [N m]; returns (B,).
 
     Commands are used as given (pass the saturated command that the vehicle applies).
-    Raises ValueError on mismatched shapes, NaN/inf, or non-positive air density / FM.
+    Raises InputError on mismatched shapes, NaN/inf, or non-positive air density / FM.
     """
     params = params or QuadrotorParams()
     thrust = np.atleast_1d(np.asarray(thrust, dtype=float))
     torque = np.asarray(torque, dtype=float)
     if thrust.ndim != 1 or torque.shape != (thrust.shape[0], 3):
-        raise ValueError(f"need thrust (B,) and torque (B, 3), got {thrust.shape} and {torque.shape}")
+        raise InputError(f"need thrust (B,) and torque (B, 3), got {thrust.shape} and {torque.shape}")
     if not (np.isfinite(thrust).all() and np.isfinite(torque).all()):
-        raise ValueError("thrust or torque contains NaN or inf")
+        raise InputError("thrust or torque contains NaN or inf")
     if not (air_density > 0 and 0 < figure_of_merit <= 1):
-        raise ValueError(f"need air_density > 0 and 0 < figure_of_merit <= 1, got {air_density}, {figure_of_merit}")
+        raise InputError(f"need air_density > 0 and 0 < figure_of_merit <= 1, got {air_density}, {figure_of_merit}")
     per_rotor = np.maximum(params.rotor_thrusts(thrust, torque), 0.0)  # (B, 4) N
     disk = np.pi * params.rotor_radius**2  # m^2
     return (per_rotor**1.5).sum(axis=1) / (figure_of_merit * np.sqrt(2.0 * air_density * disk))

@@ -5,8 +5,9 @@ functions of time, seeded random families of them (the training and test sets), 
 built from user-supplied positions (`from_positions`, `load_reference_file`), and the
 differential-flatness map from (acceleration, jerk, snap, yaw and its rates) to desired
 rotation, thrust, body rate and body angular acceleration.
-Must not: simulate the vehicle or control it (`uav.dynamics`, the controllers in `train/`),
-or import anything but numpy/scipy.
+Input checks (user positions and files included) raise `uav.errors.InputError`.
+Must not: simulate the vehicle or control it (`uav.dynamics`, `uav.controllers`), or import
+anything but numpy/scipy and `uav`.
 
 Conventions
 -----------
@@ -55,6 +56,7 @@ import numpy as np
 from scipy.interpolate import make_interp_spline
 
 from uav.constants import E3, GRAVITY
+from uav.errors import InputError
 from uav.so3 import vee
 
 SHAPES = ("line", "zshape", "spiral", "circle")
@@ -126,7 +128,7 @@ class References:
         t, mass = parts[0].t, parts[0].mass
         for p in parts[1:]:
             if p.t.shape != t.shape or not np.array_equal(p.t, t) or p.mass != mass:
-                raise ValueError("references to concatenate must share the time grid and mass")
+                raise InputError("references to concatenate must share the time grid and mass")
         return References(t, **{k: np.concatenate([getattr(p, k) for p in parts])
                                 for k in References._PER_TRAJECTORY}, mass=mass)
 
@@ -162,14 +164,14 @@ def differential_flatness(acc, jerk, snap, yaw, yaw_rate=0.0, yaw_acc=0.0,
     b2 = b3 x b1, R = [b1 b2 b3]. The time derivatives of R follow from those of t
     (-jerk, -snap) and of y_c; then hat(Omega) = R^T dR/dt and
     dOmega/dt = vee(R^T d2R/dt2) (the symmetric part -hat(Omega)^2 drops out).
-    Raises ValueError where |t| vanishes (free fall: thrust 0, attitude undefined) or
+    Raises InputError where |t| vanishes (free fall: thrust 0, attitude undefined) or
     b3 is horizontal (yaw undefined).
     """
     acc, jerk, snap = (np.asarray(x, dtype=float) for x in (acc, jerk, snap))
     yaw, yaw_rate, yaw_acc = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (yaw, yaw_rate, yaw_acc)))
     w = GRAVITY * E3 - acc
     if np.any(np.linalg.norm(w, axis=-1) < 1e-6):
-        raise ValueError("desired acceleration reaches free fall (g e3 - acc = 0): thrust and attitude undefined")
+        raise InputError("desired acceleration reaches free fall (g e3 - acc = 0): thrust and attitude undefined")
     b3, b3d, b3dd = _unit_with_derivatives(w, -jerk, -snap)
     c, s = np.cos(yaw), np.sin(yaw)
     zero = np.zeros_like(c)
@@ -179,7 +181,7 @@ def differential_flatness(acc, jerk, snap, yaw, yaw_rate=0.0, yaw_acc=0.0,
     y_cdd = -yaw_acc[..., None] * x_c + (yaw_rate**2)[..., None] * np.stack([s, -c, zero], axis=-1)
     v = np.cross(y_c, b3)
     if np.any(np.linalg.norm(v, axis=-1) < 1e-6):
-        raise ValueError("desired thrust direction is horizontal along the yaw axis: yaw undefined")
+        raise InputError("desired thrust direction is horizontal along the yaw axis: yaw undefined")
     v1 = np.cross(y_cd, b3) + np.cross(y_c, b3d)
     v2 = np.cross(y_cdd, b3) + 2.0 * np.cross(y_cd, b3d) + np.cross(y_c, b3dd)
     b1, b1d, b1dd = _unit_with_derivatives(v, v1, v2)
@@ -295,7 +297,7 @@ def _draw(shape, rng, n):
         p["a"] = a
         p["c"] = np.cos(beta)[:, None] * side + np.sin(beta)[:, None] * E3
     else:
-        raise ValueError(f"unknown shape {shape!r}; choose one of {SHAPES}")
+        raise InputError(f"unknown shape {shape!r}; choose one of {SHAPES}")
     return p
 
 
@@ -357,9 +359,9 @@ def _valid(shape, p, derivs):
 
 def _time_grid(n_samples, dt):
     if int(n_samples) != n_samples or n_samples < 2:
-        raise ValueError(f"n_samples must be an integer >= 2, got {n_samples}")
+        raise InputError(f"n_samples must be an integer >= 2, got {n_samples}")
     if not (np.isfinite(dt) and dt > 0):
-        raise ValueError(f"dt must be a positive number of seconds, got {dt}")
+        raise InputError(f"dt must be a positive number of seconds, got {dt}")
     return np.arange(int(n_samples)) * float(dt)
 
 
@@ -381,9 +383,9 @@ def sample_family(shape: str, n: int, seed, n_samples: int = DEFAULT_SAMPLES, dt
     Returns `References` with K = n, T = n_samples, sampled every dt seconds.
     """
     if shape not in SHAPES:
-        raise ValueError(f"unknown shape {shape!r}; choose one of {SHAPES}")
+        raise InputError(f"unknown shape {shape!r}; choose one of {SHAPES}")
     if int(n) != n or n < 0:
-        raise ValueError(f"n must be a non-negative integer, got {n}")
+        raise InputError(f"n must be a non-negative integer, got {n}")
     t = _time_grid(n_samples, dt)
     rng = np.random.default_rng(seed)
     got_d, got_y, have = [], [], 0
@@ -399,7 +401,7 @@ def sample_family(shape: str, n: int, seed, n_samples: int = DEFAULT_SAMPLES, dt
         got_y.append(yaw[:, keep])
         have += keep.size
     if have < n:
-        raise ValueError(f"could not draw {n} {shape} references within MAX_ACCEL (dt or n_samples unusual?)")
+        raise InputError(f"could not draw {n} {shape} references within MAX_ACCEL (dt or n_samples unusual?)")
     derivs = np.concatenate(got_d, axis=1)
     yaw = np.concatenate(got_y, axis=1)
     # keep every point at least MIN_ALTITUDE above the ground z = 0 (z down): lift if needed
@@ -445,44 +447,44 @@ def from_positions(t, pd, yaw=None, mass: float = DEFAULT_MASS, shape: str = "us
     from an interpolating quintic B-spline per coordinate (scipy make_interp_spline, k = 5,
     not-a-knot ends), which is C^4 like the generated shapes. It reproduces smooth data
     closely (errors grow with the derivative order and near the two ends) but amplifies
-    noise: filter noisy positions first. Raises ValueError on bad shapes, NaN/inf, a
+    noise: filter noisy positions first. Raises InputError on bad shapes, NaN/inf, a
     non-increasing t, or an acceleration that reaches free fall.
     """
     t = np.asarray(t)
     pd = np.asarray(pd)
     if t.ndim != 1:
-        raise ValueError(f"t must be a 1-D array of times, got shape {t.shape}")
+        raise InputError(f"t must be a 1-D array of times, got shape {t.shape}")
     if t.dtype.kind not in "iuf" or pd.dtype.kind not in "iuf":
-        raise ValueError("t and pd must be numeric arrays")
+        raise InputError("t and pd must be numeric arrays")
     t = t.astype(float)
     pd = pd.astype(float)
     if t.size < 6:
-        raise ValueError(f"need at least 6 samples for a quintic spline, got {t.size}")
+        raise InputError(f"need at least 6 samples for a quintic spline, got {t.size}")
     if not np.all(np.isfinite(t)):
-        raise ValueError("t contains NaN or inf")
+        raise InputError("t contains NaN or inf")
     if np.any(np.diff(t) <= 0):
-        raise ValueError("t must be strictly increasing")
+        raise InputError("t must be strictly increasing")
     if pd.ndim == 2:
         pd = pd[None]
     if pd.ndim != 3 or pd.shape[1:] != (t.size, 3):
-        raise ValueError(f"pd must have shape (K, {t.size}, 3) or ({t.size}, 3), got {np.shape(pd)}")
+        raise InputError(f"pd must have shape (K, {t.size}, 3) or ({t.size}, 3), got {np.shape(pd)}")
     if pd.shape[0] == 0:
-        raise ValueError("pd holds no trajectory (K = 0)")
+        raise InputError("pd holds no trajectory (K = 0)")
     if not np.all(np.isfinite(pd)):
-        raise ValueError("pd contains NaN or inf")
+        raise InputError("pd contains NaN or inf")
     k = pd.shape[0]
     if yaw is None:
         yaw = np.zeros((k, t.size))
     else:
         yaw = np.asarray(yaw, dtype=float)
         if not np.all(np.isfinite(yaw)):
-            raise ValueError("yaw contains NaN or inf")
+            raise InputError("yaw contains NaN or inf")
         if yaw.ndim == 0:
             yaw = np.full((k, t.size), float(yaw))
         elif yaw.shape == (t.size,):
             yaw = np.broadcast_to(yaw, (k, t.size))
         elif yaw.shape != (k, t.size):
-            raise ValueError(f"yaw must be a number or have shape ({t.size},) or ({k}, {t.size}), got {yaw.shape}")
+            raise InputError(f"yaw must be a number or have shape ({t.size},) or ({k}, {t.size}), got {yaw.shape}")
     yaw = np.unwrap(yaw, axis=1)
     spline = make_interp_spline(t, pd, k=5, axis=1)
     derivs = np.stack([pd] + [spline.derivative(j)(t) for j in range(1, 5)])
@@ -497,25 +499,25 @@ def from_positions(t, pd, yaw=None, mass: float = DEFAULT_MASS, shape: str = "us
 def load_reference_file(path, mass: float = DEFAULT_MASS) -> References:
     """References from an .npz with arrays `t` (T,) s and `pd` (K, T, 3) m (optional `yaw`).
 
-    Errors (unreadable file, missing array, bad content) raise ValueError with one line
+    Errors (unreadable file, missing array, bad content) raise InputError with one line
     naming the file.
     """
     if not os.path.isfile(path):
-        raise ValueError(f"{path}: no such file")
+        raise InputError(f"{path}: no such file")
     try:
         data = np.load(path, allow_pickle=False)
     except Exception as exc:
-        raise ValueError(f"{path}: not a readable .npz file ({type(exc).__name__})") from None
+        raise InputError(f"{path}: not a readable .npz file ({type(exc).__name__})") from None
     if not hasattr(data, "files"):
-        raise ValueError(f"{path}: expected an .npz archive with arrays t and pd")
+        raise InputError(f"{path}: expected an .npz archive with arrays t and pd")
     for key in ("t", "pd"):
         if key not in data.files:
-            raise ValueError(f"{path}: missing array '{key}' (need t (T,) and pd (K, T, 3))")
+            raise InputError(f"{path}: missing array '{key}' (need t (T,) and pd (K, T, 3))")
     try:
         arrays = {key: data[key] for key in ("t", "pd", "yaw") if key in data.files}
     except Exception as exc:
-        raise ValueError(f"{path}: cannot read arrays ({exc})") from None
+        raise InputError(f"{path}: cannot read arrays ({exc})") from None
     try:
         return from_positions(arrays["t"], arrays["pd"], arrays.get("yaw"), mass=mass, shape="user")
     except ValueError as exc:
-        raise ValueError(f"{path}: {exc}") from None
+        raise InputError(f"{path}: {exc}") from None

@@ -4,7 +4,8 @@ Owns the triple-integrator model of the vehicle's translational motion, its exac
 discretization, the solution of Problem 2 (eq. 3.14-3.17) by the backward Riccati /
 co-state recursion (the time-varying affine control of eq. 3.19), the thrust that a
 trajectory needs (eq. 3.21), the segment thrust cost used by the planner's reward, and
-the exact in-step positions used for collision checking. It must not know about grids,
+the exact in-step positions used for collision checking (input checks raise
+`uav.errors.InputError`). It must not know about grids,
 obstacles, rewards or rigid-body attitude (those live in `uav.world`, `train/` and
 `uav.dynamics`), and it never loops in Python over segments.
 
@@ -74,6 +75,7 @@ from functools import cached_property
 import numpy as np
 
 from uav.constants import GRAVITY
+from uav.errors import InputError
 
 __all__ = [
     "DEFAULT_HORIZON",
@@ -103,7 +105,7 @@ def diagonal_weights(position: float, velocity: float, acceleration: float) -> n
     """9x9 diagonal weight diag(position I3, velocity I3, acceleration I3) for Q or S."""
     w = np.array([position, velocity, acceleration], dtype=float)
     if w.shape != (3,) or not np.all(np.isfinite(w)) or np.any(w < 0):
-        raise ValueError("diagonal weights must be three finite non-negative numbers")
+        raise InputError("diagonal weights must be three finite non-negative numbers")
     return np.diag(np.repeat(w, 3))
 
 
@@ -129,7 +131,7 @@ def continuous_model() -> tuple[np.ndarray, np.ndarray]:
 def _check_step(h) -> float:
     h = float(h)
     if not np.isfinite(h) or h <= 0:
-        raise ValueError(f"step h must be a positive finite number of seconds, got {h}")
+        raise InputError(f"step h must be a positive finite number of seconds, got {h}")
     return h
 
 
@@ -151,7 +153,7 @@ def rest_state(positions: np.ndarray) -> np.ndarray:
     """States (B, 9) at rest (v = a = 0) at the given positions (B, 3) in m."""
     p = np.asarray(positions, dtype=float)
     if p.ndim != 2 or p.shape[1] != 3:
-        raise ValueError(f"positions must have shape (B, 3), got {p.shape}")
+        raise InputError(f"positions must have shape (B, 3), got {p.shape}")
     return np.concatenate([p, np.zeros((p.shape[0], 6))], axis=1)
 
 
@@ -162,10 +164,10 @@ def thrust(acc: np.ndarray, mass: float = DEFAULT_MASS) -> np.ndarray:
     """
     acc = np.asarray(acc, dtype=float)
     if acc.ndim < 1 or acc.shape[-1] != 3:
-        raise ValueError(f"accelerations must have shape (..., 3), got {acc.shape}")
+        raise InputError(f"accelerations must have shape (..., 3), got {acc.shape}")
     mass = float(mass)
     if not np.isfinite(mass) or mass <= 0:
-        raise ValueError(f"mass must be a positive finite number of kg, got {mass}")
+        raise InputError(f"mass must be a positive finite number of kg, got {mass}")
     d = acc.copy()
     d[..., 2] -= GRAVITY
     return mass * np.sqrt(np.einsum("...i,...i->...", d, d))
@@ -231,7 +233,7 @@ def dense_positions(segment: Segment, substeps: int) -> np.ndarray:
     u_i tau^3/6 for tau = j h / substeps, j = 0..substeps-1; the last sample is b_H.
     """
     if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
-        raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
+        raise InputError(f"substeps must be a positive integer, got {substeps!r}")
     tau = segment.h * np.arange(substeps) / substeps
     powers = np.stack([np.ones_like(tau), tau, tau ** 2 / 2.0, tau ** 3 / 6.0], axis=1)  # (s, 4)
     s = segment.states[:, :-1, :]
@@ -261,17 +263,17 @@ class RiccatiSolution:
 def _check_weight(name: str, m, shape, definite: bool) -> np.ndarray:
     m = np.asarray(m, dtype=float)
     if m.shape != shape:
-        raise ValueError(f"{name} must have shape {shape}, got {m.shape}")
+        raise InputError(f"{name} must have shape {shape}, got {m.shape}")
     if not np.all(np.isfinite(m)):
-        raise ValueError(f"{name} must be finite")
+        raise InputError(f"{name} must be finite")
     scale = max(1.0, float(np.max(np.abs(m))))
     if not np.allclose(m, m.T, rtol=0.0, atol=1e-12 * scale):
-        raise ValueError(f"{name} must be symmetric")
+        raise InputError(f"{name} must be symmetric")
     low = float(np.min(np.linalg.eigvalsh(m)))
     if definite and low <= 0:
-        raise ValueError(f"{name} must be positive definite")
+        raise InputError(f"{name} must be positive definite")
     if low < -1e-12 * scale:
-        raise ValueError(f"{name} must be positive semidefinite")
+        raise InputError(f"{name} must be positive semidefinite")
     return 0.5 * (m + m.T)
 
 
@@ -288,14 +290,14 @@ class TrajectoryGenerator:
                  Q=DEFAULT_Q, R=DEFAULT_R, S=DEFAULT_S, mass: float = DEFAULT_MASS):
         self.h = _check_step(h)
         if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
-            raise ValueError(f"horizon must be a positive integer number of steps, got {horizon!r}")
+            raise InputError(f"horizon must be a positive integer number of steps, got {horizon!r}")
         self.horizon = int(horizon)
         self.Q = _check_weight("Q", Q, (9, 9), definite=False)
         self.R = _check_weight("R", R, (3, 3), definite=True)
         self.S = _check_weight("S", S, (9, 9), definite=False)
         mass = float(mass)
         if not np.isfinite(mass) or mass <= 0:
-            raise ValueError(f"mass must be a positive finite number of kg, got {mass}")
+            raise InputError(f"mass must be a positive finite number of kg, got {mass}")
         self.mass = mass
         self.A_d, self.B_d = discretize(self.h)
         self._solutions: dict[tuple, RiccatiSolution] = {}
@@ -306,9 +308,9 @@ class TrajectoryGenerator:
     def _check_steps(self, steps) -> tuple:
         arr = np.asarray(steps)
         if arr.ndim != 1 or arr.size == 0 or not np.issubdtype(arr.dtype, np.integer):
-            raise ValueError("waypoint steps must be a non-empty 1-D integer array")
+            raise InputError("waypoint steps must be a non-empty 1-D integer array")
         if np.any(np.diff(arr) <= 0) or arr[0] < 1 or arr[-1] > self.horizon:
-            raise ValueError(f"waypoint steps must increase strictly within [1, {self.horizon}]")
+            raise InputError(f"waypoint steps must increase strictly within [1, {self.horizon}]")
         return tuple(int(t) for t in arr)
 
     def solution(self, steps) -> RiccatiSolution:
@@ -374,16 +376,16 @@ class TrajectoryGenerator:
     def _check_x0(self, x0) -> np.ndarray:
         x0 = np.asarray(x0, dtype=float)
         if x0.ndim != 2 or x0.shape[1] != STATE_DIM:
-            raise ValueError(f"x0 must have shape (B, 9) = [b, v, a], got {x0.shape}")
+            raise InputError(f"x0 must have shape (B, 9) = [b, v, a], got {x0.shape}")
         if not np.all(np.isfinite(x0)):
-            raise ValueError("x0 must be finite")
+            raise InputError("x0 must be finite")
         return x0
 
     def generate(self, x0, target) -> Segment:
         """Optimal segments from states x0 (B, 9) to terminal positions target (B, 3) m at step H."""
         target = np.asarray(target, dtype=float)
         if target.ndim != 2 or target.shape[1] != 3:
-            raise ValueError(f"target must have shape (B, 3), got {target.shape}")
+            raise InputError(f"target must have shape (B, 3), got {target.shape}")
         return self.generate_through(x0, target[:, None, :], (self.horizon,))
 
     def generate_through(self, x0, waypoints, steps) -> Segment:
@@ -395,10 +397,10 @@ class TrajectoryGenerator:
         sol = self.solution(steps)
         w = np.asarray(waypoints, dtype=float)
         if w.shape != (x0.shape[0], len(sol.steps), 3):
-            raise ValueError(f"waypoints must have shape (B, K, 3) = {(x0.shape[0], len(sol.steps), 3)}, "
+            raise InputError(f"waypoints must have shape (B, K, 3) = {(x0.shape[0], len(sol.steps), 3)}, "
                              f"got {w.shape}")
         if not np.all(np.isfinite(w)):
-            raise ValueError("waypoints must be finite")
+            raise InputError("waypoints must be finite")
         n, H = x0.shape[0], self.horizon
         z = np.concatenate([x0, w.reshape(n, -1)], axis=1)
         out = z @ sol.transfer

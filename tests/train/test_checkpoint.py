@@ -2,6 +2,7 @@ import pytest
 import torch
 
 from train.checkpoint import load_checkpoint, save_checkpoint
+from uav.errors import InputError
 
 
 def test_round_trip_loads_with_weights_only(tmp_path):
@@ -17,16 +18,16 @@ def test_round_trip_loads_with_weights_only(tmp_path):
 
 def test_rejects_wrong_kind_corrupt_and_nan(tmp_path):
     path = save_checkpoint(tmp_path / "m.pt", "toy", {}, {"w": torch.zeros(2)})
-    with pytest.raises(ValueError, match="expected 'other'"):
+    with pytest.raises(InputError, match="expected 'other'"):
         load_checkpoint(path, kind="other")
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a checkpoint")
-    with pytest.raises(ValueError, match="not a readable checkpoint"):
+    with pytest.raises(InputError, match="not a readable checkpoint"):
         load_checkpoint(bad)
     nan = save_checkpoint(tmp_path / "nan.pt", "toy", {}, {"w": torch.tensor([float("nan")])})
-    with pytest.raises(ValueError, match="NaN"):
+    with pytest.raises(InputError, match="NaN"):
         load_checkpoint(nan)
     with pytest.raises(ValueError, match="JSON-able"):
         save_checkpoint(tmp_path / "x.pt", "toy", {"f": object()}, {})
-    with pytest.raises(ValueError, match="does not exist"):
+    with pytest.raises(InputError, match="does not exist"):
         load_checkpoint(tmp_path / "missing.pt")

@@ -12,6 +12,7 @@ from uav.disturbances import (
     dryden_scales,
 )
 from uav.dynamics import Quadrotor, QuadrotorParams, QuadState
+from uav.errors import InputError
 from uav.so3 import rotation_from_euler
 
 
@@ -95,7 +96,7 @@ def test_gust_pushes_hovering_vehicle_off_its_path_only_after_onset():
 )
 def test_gust_bad_inputs_raise(kwargs):
     kwargs.setdefault("rng", 0)
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         GustSchedule.sample(**kwargs)
 
 
@@ -177,7 +178,7 @@ def test_dryden_reproducible_per_seed():
 )
 def test_dryden_bad_inputs_raise(kwargs):
     args = {"batch": 2, "dt": 0.01, "rng": 0} | kwargs
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         DrydenTurbulence(**args)
 
 
@@ -220,13 +221,13 @@ def test_wind_acts_through_force_input():
 
 def test_drag_bad_inputs_raise():
     drag = LinearDrag()
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         drag.force(np.zeros(3), np.zeros(3))
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         drag.force(np.zeros((2, 3)), np.zeros((3, 3)))
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         drag.force(np.full((1, 3), np.nan), np.zeros(3))
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         drag.force(np.zeros((2, 3)), np.zeros(3), np.zeros((3, 3, 3)))
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         LinearDrag((1.0, -1.0, 1.0))

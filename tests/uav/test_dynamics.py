@@ -6,6 +6,7 @@ from scipy.integrate import solve_ivp
 
 from uav.constants import E3, GRAVITY
 from uav.dynamics import INTEGRATORS, Quadrotor, QuadrotorParams, QuadState
+from uav.errors import InputError
 from uav.so3 import expm_so3, hat, orthonormality_error, rotation_from_euler
 
 PARAMS = QuadrotorParams()
@@ -48,7 +49,7 @@ def test_params_defaults_and_hover_thrust():
     ],
 )
 def test_params_reject_bad_values(kwargs):
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         QuadrotorParams(**kwargs)
 
 
@@ -83,15 +84,15 @@ def test_state_vector_round_trip_and_layout():
 
 
 def test_state_rejects_bad_shapes_and_values():
-    with pytest.raises(ValueError, match="rotation"):
+    with pytest.raises(InputError, match="rotation"):
         QuadState(np.zeros((2, 3)), np.zeros((2, 3)), np.zeros((3, 3, 3)), np.zeros((2, 3)))
-    with pytest.raises(ValueError, match="shape"):
+    with pytest.raises(InputError, match="shape"):
         QuadState.from_vector(np.zeros((2, 17)))
-    with pytest.raises(ValueError, match="NaN"):
+    with pytest.raises(InputError, match="NaN"):
         QuadState.from_vector(np.full((1, 18), np.nan))
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         QuadState.hover(0)
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         QuadState.hover(2, position=np.zeros((3, 3)))
 
 
@@ -334,5 +335,5 @@ def test_bad_inputs_raise_value_error(thrust, torque, dt, kwargs, match):
 
 
 def test_unknown_integrator_rejected():
-    with pytest.raises(ValueError, match="integrator"):
+    with pytest.raises(InputError, match="integrator"):
         Quadrotor(PARAMS, integrator="rk45")

@@ -5,6 +5,7 @@ import random
 import numpy as np
 import pytest
 
+from uav.errors import InputError
 from uav.gains import fitness, sample_moves, select_gains
 from uav.trajectory import DEFAULT_Q, DEFAULT_R, DEFAULT_S, REACH_TOLERANCE, TrajectoryGenerator, thrust_cost
 
@@ -71,5 +72,5 @@ def test_sample_moves_are_one_cell_moves_from_previous_end_states():
 @pytest.mark.parametrize("kwargs", [{"population": 1}, {"generations": 0}, {"cx_prob": 1.5},
                                     {"tol": 0.0}, {"penalty": -1.0}])
 def test_bad_arguments_raise_value_error(kwargs):
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         select_gains(**kwargs)

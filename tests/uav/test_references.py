@@ -5,6 +5,7 @@ import pytest
 
 from uav import references as refs
 from uav.constants import E3, GRAVITY
+from uav.errors import InputError
 from uav.so3 import euler_from_rotation, orthonormality_error, vee
 
 DT = refs.DEFAULT_DT
@@ -104,7 +105,7 @@ def test_flatness_closed_forms():
     omega_world = np.einsum("nij,nj->ni", flat.rotation, flat.body_rate)
     assert np.allclose(np.linalg.norm(np.cross(omega_world, flat.rotation[:, :, 2]), axis=-1),
                        w * np.sin(tilt))
-    with pytest.raises(ValueError, match="free fall"):
+    with pytest.raises(InputError, match="free fall"):
         refs.differential_flatness(GRAVITY * E3, np.zeros(3), np.zeros(3), 0.0)
 
 
@@ -115,7 +116,7 @@ def test_families_are_reproducible_and_seeds_differ():
     c = refs.sample_family("spiral", 5, seed=2)
     assert np.array_equal(a.pos, b.pos) and np.array_equal(a.rotation, b.rotation)
     assert not np.allclose(a.pos, c.pos)
-    with pytest.raises(ValueError, match="unknown shape"):
+    with pytest.raises(InputError, match="unknown shape"):
         refs.sample_family("square", 3, seed=0)
 
 
@@ -249,7 +250,7 @@ def test_from_positions_recovers_a_generated_reference(families):
     ],
 )
 def test_from_positions_rejects_bad_input(t, pd, yaw, fragment):
-    with pytest.raises(ValueError, match=fragment):
+    with pytest.raises(InputError, match=fragment):
         refs.from_positions(t, pd, yaw=yaw)
 
 
@@ -262,13 +263,13 @@ def test_load_reference_file(tmp_path):
     assert len(r) == 1 and np.allclose(r.pos[0], pos)
     missing = tmp_path / "missing.npz"
     np.savez(missing, t=t)
-    with pytest.raises(ValueError, match="missing array 'pd'"):
+    with pytest.raises(InputError, match="missing array 'pd'"):
         refs.load_reference_file(missing)
     backwards = tmp_path / "backwards.npz"
     np.savez(backwards, t=t[::-1], pd=pos[None])
-    with pytest.raises(ValueError, match="backwards.npz: t must be strictly increasing"):
+    with pytest.raises(InputError, match="backwards.npz: t must be strictly increasing"):
         refs.load_reference_file(backwards)
     junk = tmp_path / "junk.npz"
     junk.write_bytes(b"\x00\x01 not an archive")
-    with pytest.raises(ValueError, match="readable"):
+    with pytest.raises(InputError, match="readable"):
         refs.load_reference_file(junk)

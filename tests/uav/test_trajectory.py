@@ -7,6 +7,7 @@ import pytest
 from scipy.linalg import expm, sqrtm
 
 from uav.constants import GRAVITY
+from uav.errors import InputError
 from uav.trajectory import (
     DEFAULT_MASS,
     REACH_TOLERANCE,
@@ -260,7 +261,7 @@ def test_dense_positions_match_steps_and_continuous_flow():
 ])
 def test_bad_input_raises_value_error(call):
     gen = TrajectoryGenerator()
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         call(gen)
 
 
