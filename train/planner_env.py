@@ -2,11 +2,14 @@
 
 Owns the upper level's Markov decision process: the state (the §3.2.1 grid encoding plus the
 9-vector [b, v, a] of the vehicle; by default b is given relative to the target cell's centre,
-which the grid shows too, so the network need not locate the target to know where it lies), the 26 neighbour-cell actions, the lower level that turns
-each action into an optimal 2 s trajectory segment (`uav.trajectory`), the collision test
-(`uav.world.trajectory_collides`), the rewards (eq. 3.4 and the truncated navigation gain of
-§5.2.2), termination, and the curriculum knobs (obstacle count, W_max) that the trainer turns.
-Must not: know about networks, torch or training schedules (train/dqn.py owns them); plan.
+which the grid shows too, so the network need not locate the target to know where it lies),
+the 26 neighbour-cell actions with the legal-move mask of `uav.moves` that the info reports,
+the lower level that turns each action into an optimal 2 s trajectory segment
+(`uav.trajectory`), the collision test (`uav.world.trajectory_collides`), the rewards (eq. 3.4
+and the truncated navigation gain of §5.2.2), termination, and the curriculum knobs (obstacle
+count, W_max) that the trainer turns. Input checks raise `uav.errors.InputError`.
+Must not: know about networks, torch or training schedules (train/dqn.py owns them); plan;
+keep its own copy of a legal-move rule (`uav.moves` is their one home).
 
 Batched and single form
 -----------------------
@@ -64,12 +67,13 @@ from typing import Callable
 import numpy as np
 
 from uav.constants import GRAVITY
+from uav.errors import InputError
+from uav.moves import N_ACTIONS, action_mask, safe_action_mask
 from uav.trajectory import TrajectoryGenerator, dense_positions, rest_state, thrust_cost
 from uav.world import (
-    ACTIONS, DEFAULT_SIZE, Scenarios, action_mask, component_labels, encode, generate_scenarios, trajectory_collides,
+    ACTIONS, DEFAULT_SIZE, Scenarios, component_labels, encode, generate_scenarios, trajectory_collides,
 )
 
-N_ACTIONS = len(ACTIONS)  # 26
 STATE_DIM = 9  # [b (m), v (m/s), a (m/s^2)]
 STATE_BOUND = 1e3  # declared bound of the state's entries in the gymnasium space (never reached)
 
@@ -125,15 +129,15 @@ class PlannerEnvConfig:
 
     def __post_init__(self):
         if self.reward not in REWARDS:
-            raise ValueError(f"reward must be one of {REWARDS}, got {self.reward!r}")
+            raise InputError(f"reward must be one of {REWARDS}, got {self.reward!r}")
         if self.on_collision not in ("terminate", "stay"):
-            raise ValueError(f"on_collision must be 'terminate' or 'stay', got {self.on_collision!r}")
+            raise InputError(f"on_collision must be 'terminate' or 'stay', got {self.on_collision!r}")
         if self.mask not in ("safe", "cells"):
-            raise ValueError(f"mask must be 'safe' or 'cells', got {self.mask!r}")
+            raise InputError(f"mask must be 'safe' or 'cells', got {self.mask!r}")
         if self.state_frame not in ("target", "world"):
-            raise ValueError(f"state_frame must be 'target' or 'world', got {self.state_frame!r}")
+            raise InputError(f"state_frame must be 'target' or 'world', got {self.state_frame!r}")
         if int(self.w_max) < 1:
-            raise ValueError(f"w_max must be >= 1, got {self.w_max}")
+            raise InputError(f"w_max must be >= 1, got {self.w_max}")
         if not np.isscalar(self.obstacles):
             self.obstacles = tuple(int(v) for v in self.obstacles)
 
@@ -141,43 +145,6 @@ class PlannerEnvConfig:
         d = asdict(self)
         d["obstacles"] = list(self.obstacles) if not np.isscalar(self.obstacles) else int(self.obstacles)
         return d
-
-
-def _box_offsets() -> tuple[np.ndarray, np.ndarray]:
-    """For each action a: the offsets b != 0 with every b_i between 0 and a_i (the cells of the
-    move's bounding box); returns (owner action (K,), offsets (K, 3))."""
-    owner, offs = [], []
-    for i, a in enumerate(ACTIONS):
-        ranges = [sorted({0, int(v)}) for v in a]
-        for bx in ranges[0]:
-            for by in ranges[1]:
-                for bz in ranges[2]:
-                    if (bx, by, bz) != (0, 0, 0):
-                        owner.append(i)
-                        offs.append((bx, by, bz))
-    return np.array(owner), np.array(offs, dtype=np.int64)
-
-
-_BOX_OWNER, _BOX_OFFSETS = _box_offsets()
-
-
-def safe_action_mask(occupancy: np.ndarray, cell: np.ndarray) -> np.ndarray:
-    """(B, 26) bool: moves whose whole bounding box (the destination and, for diagonal moves,
-    every cell the diagonal's corners touch) lies in the grid and is free: no corner cutting.
-
-    This is the legality rule of the DQN's action mask and of the classical baselines' graph,
-    so both levels agree that a diagonal never squeezes between obstacles.
-    """
-    occ = np.asarray(occupancy, dtype=bool)
-    b, n = occ.shape[0], occ.shape[1]
-    cell = np.asarray(cell, dtype=np.int64)
-    pts = cell[:, None, :] + _BOX_OFFSETS[None]  # (B, K, 3)
-    inside = np.all((pts >= 0) & (pts < n), axis=-1)
-    c = np.clip(pts, 0, n - 1)
-    ok = inside & ~occ[np.arange(b)[:, None], c[..., 0], c[..., 1], c[..., 2]]
-    bad = np.zeros((b, N_ACTIONS), dtype=bool)
-    np.logical_or.at(bad, (np.repeat(np.arange(b), len(_BOX_OWNER)), np.tile(_BOX_OWNER, b)), ~ok.reshape(-1))
-    return ~bad
 
 
 def heading_error(cells: np.ndarray, targets: np.ndarray) -> np.ndarray:
@@ -238,7 +205,7 @@ class BatchedPlannerEnv:
                  generator: TrajectoryGenerator | None = None,
                  scenario_source: Callable[[int, np.random.Generator], Scenarios] | None = None):
         if int(num_envs) < 1:
-            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+            raise InputError(f"num_envs must be >= 1, got {num_envs}")
         self.num_envs = int(num_envs)
         self.config = config or PlannerEnvConfig()
         self.generator = generator or TrajectoryGenerator()
@@ -281,9 +248,9 @@ class BatchedPlannerEnv:
             return
         sc = scenarios if scenarios is not None else self._draw(index.size)
         if len(sc) != index.size:
-            raise ValueError(f"need {index.size} scenarios, got {len(sc)}")
+            raise InputError(f"need {index.size} scenarios, got {len(sc)}")
         if sc.size != self.config.size:
-            raise ValueError(f"scenarios are {sc.size}^3 grids, the env is configured for {self.config.size}^3")
+            raise InputError(f"scenarios are {sc.size}^3 grids, the env is configured for {self.config.size}^3")
         self.occupancy[index] = sc.occupancy
         self.start[index] = sc.start
         self.target[index] = sc.target
@@ -301,7 +268,7 @@ class BatchedPlannerEnv:
             self.config.obstacles = obstacles if np.isscalar(obstacles) else tuple(int(v) for v in obstacles)
         if w_max is not None:
             if int(w_max) < 1:
-                raise ValueError(f"w_max must be >= 1, got {w_max}")
+                raise InputError(f"w_max must be >= 1, got {w_max}")
             self.config.w_max = int(w_max)
 
     # -- observation ----------------------------------------------------------------
@@ -314,8 +281,8 @@ class BatchedPlannerEnv:
         return {"grid": encode(self.occupancy, self.target, self.cell), "state": state.astype(np.float32)}
 
     def action_mask(self) -> np.ndarray:
-        """(B, 26) bool legal moves: `safe_action_mask` (config.mask = 'safe', no corner
-        cutting) or `uav.world.action_mask` ('cells': destination in the grid and free)."""
+        """(B, 26) bool legal moves: `uav.moves.safe_action_mask` (config.mask = 'safe', no
+        corner cutting) or `uav.moves.action_mask` ('cells': destination in the grid and free)."""
         if self.config.mask == "safe":
             return safe_action_mask(self.occupancy, self.cell)
         return action_mask(self.occupancy, self.cell)
@@ -364,9 +331,9 @@ class BatchedPlannerEnv:
         c = self.config
         a = np.asarray(actions)
         if a.shape != (self.num_envs,) or not np.issubdtype(a.dtype, np.integer):
-            raise ValueError(f"actions must be {self.num_envs} integers, got shape {a.shape} dtype {a.dtype}")
+            raise InputError(f"actions must be {self.num_envs} integers, got shape {a.shape} dtype {a.dtype}")
         if np.any((a < 0) | (a >= N_ACTIONS)):
-            raise ValueError(f"actions must lie in [0, {N_ACTIONS})")
+            raise InputError(f"actions must lie in [0, {N_ACTIONS})")
         b = self.num_envs
         live = np.flatnonzero(~self.done)
         reward = np.zeros(b)

@@ -10,7 +10,7 @@ Must not: know about networks or torch; change the lower level.
 Conventions
 -----------
 - A move joins 26-neighbour free cells without corner cutting (every cell of the move's
-  bounding box free, the rule of the DQN's action mask `train.planner_env.safe_action_mask`);
+  bounding box free: `uav.moves`' safe rule, the rule of the DQN's action mask);
   its length is the Euclidean cell distance (1, sqrt 2, sqrt 3).
 - Paths are lists of cells (k, 3) from start to target inclusive. A planner returns None when
   the target is unreachable. `plan` falls back to the corner-cutting graph (all free
@@ -42,7 +42,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from train.planner_env import _BOX_OFFSETS, _BOX_OWNER
+from uav.errors import InputError
+from uav.moves import legal_moves
 from uav.trajectory import TrajectoryGenerator, dense_positions, rest_state, thrust_cost
 from uav.world import ACTIONS, Scenarios, cells_visited, trajectory_collides
 
@@ -56,36 +57,18 @@ def _free(occ: np.ndarray, c) -> bool:
     return all(0 <= v < n for v in c) and not occ[c[0], c[1], c[2]]
 
 
-_BOXES = [[tuple(int(v) for v in o) for o, w in zip(_BOX_OFFSETS, _BOX_OWNER) if w == i]
-          for i in range(len(ACTIONS))]
+_STEP = tuple(float(d) for d in STEP_LEN)
 
 
 def _neighbours(occ: np.ndarray, c):
     """(cell, length) of the 26-neighbours reachable without corner cutting (the move's whole
-    bounding box free and inside the grid: `train.planner_env.safe_action_mask`'s rule)."""
-    n = occ.shape[0]
-    out = []
-    for a, d, box in zip(ACTIONS, STEP_LEN, _BOXES):
-        ok = True
-        for o in box:
-            x, y, z = c[0] + o[0], c[1] + o[1], c[2] + o[2]
-            if not (0 <= x < n and 0 <= y < n and 0 <= z < n) or occ[x, y, z]:
-                ok = False
-                break
-        if ok:
-            out.append(((int(c[0] + a[0]), int(c[1] + a[1]), int(c[2] + a[2])), float(d)))
-    return out
+    bounding box free and inside the grid: `uav.moves`' safe rule, `legal_moves`)."""
+    return [(nb, _STEP[a]) for a, nb in legal_moves(occ, c)]
 
 
 def _neighbours_cut(occ: np.ndarray, c):
     """(cell, length) of all free 26-neighbours (corner cutting allowed: the fallback graph)."""
-    n = occ.shape[0]
-    out = []
-    for a, d in zip(ACTIONS, STEP_LEN):
-        x, y, z = c[0] + a[0], c[1] + a[1], c[2] + a[2]
-        if 0 <= x < n and 0 <= y < n and 0 <= z < n and not occ[x, y, z]:
-            out.append(((int(x), int(y), int(z)), float(d)))
-    return out
+    return [(nb, _STEP[a]) for a, nb in legal_moves(occ, c, corner_cutting=True)]
 
 
 def _nbrs(corner_cutting: bool):
@@ -99,11 +82,11 @@ def _dist(a, b) -> float:
 def _check(occ, start, target):
     occ = np.asarray(occ, dtype=bool)
     if occ.ndim != 3 or len(set(occ.shape)) != 1:
-        raise ValueError(f"occupancy must be one (N, N, N) grid, got shape {occ.shape}")
+        raise InputError(f"occupancy must be one (N, N, N) grid, got shape {occ.shape}")
     s, t = tuple(int(v) for v in start), tuple(int(v) for v in target)
     for name, c in (("start", s), ("target", t)):
         if len(c) != 3 or not _free(occ, c):
-            raise ValueError(f"{name} {list(c)} is outside the grid or in an obstacle")
+            raise InputError(f"{name} {list(c)} is outside the grid or in an obstacle")
     return occ, s, t
 
 
@@ -127,7 +110,7 @@ def astar(occupancy, start, target, backend: str = "own", corner_cutting: bool =
     if backend == "pathfinding3d":
         return _pf3d(occ, s, t, theta=False)
     if backend != "own":
-        raise ValueError(f"unknown backend {backend!r}; choose 'own' or 'pathfinding3d'")
+        raise InputError(f"unknown backend {backend!r}; choose 'own' or 'pathfinding3d'")
     g = {s: 0.0}
     parent = {s: None}
     heap = [(_dist(s, t), 0.0, 0, s)]
@@ -168,7 +151,7 @@ def theta_star(occupancy, start, target, backend: str = "own", corner_cutting: b
     if backend == "pathfinding3d":
         return _pf3d(occ, s, t, theta=True)
     if backend != "own":
-        raise ValueError(f"unknown backend {backend!r}; choose 'own' or 'pathfinding3d'")
+        raise InputError(f"unknown backend {backend!r}; choose 'own' or 'pathfinding3d'")
     g = {s: 0.0}
     parent = {s: None}
     heap = [(_dist(s, t), 0.0, 0, s)]
@@ -407,7 +390,7 @@ def plan(name: str, occupancy, start, target, fallback: bool = True):
     again with corner cutting allowed (some room worlds connect only through a diagonal gap);
     the lower level then decides whether the cut is flyable."""
     if name not in _PLANNER_FUNCS:
-        raise ValueError(f"unknown planner {name!r}; choose one of {', '.join(PLANNERS)}")
+        raise InputError(f"unknown planner {name!r}; choose one of {', '.join(PLANNERS)}")
     path = _PLANNER_FUNCS[name](occupancy, start, target)
     if path is None and fallback:
         path = _PLANNER_FUNCS[name](occupancy, start, target, corner_cutting=True)

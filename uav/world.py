@@ -1,11 +1,13 @@
 """Occupancy-grid worlds of the waypoint planner (§3.2.1) and the trajectory collision test.
 
-Owns: the N x N x N grid convention, the state encoding of §3.2.1, the 26 neighbour actions,
-seeded scenario generators (random cells, boxes, a 'dense' tier, rooms with doorways), the
+Owns: the N x N x N grid convention, the state encoding of §3.2.1, the 26 neighbour actions
+(which of them are legal moves is `uav.moves`), the grid and cell input checks, seeded
+scenario generators (random cells, boxes, a 'dense' tier, rooms with doorways), the
 26-connected solvability check, the user scenario file format (.npz) and the test of which
 cells a generated trajectory passes through (G(W_i, W_j) in eq. 3.3).
+Input checks raise `uav.errors.InputError`.
 Must not: plan, generate trajectories (that is `uav.trajectory`) or import anything but
-numpy/scipy.
+numpy, scipy and `uav.errors`.
 
 Grid convention
 ---------------
@@ -26,6 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
+
+from uav.errors import InputError
 
 # --- state encoding of §3.2.1 ----------------------------------------------------------
 OBSTACLE = -10.0  # value of an obstacle cell in the encoded grid
@@ -71,10 +75,10 @@ class Scenarios:
         self.target = np.asarray(self.target, dtype=np.int64)
         occ = self.occupancy
         if occ.ndim != 4 or not (occ.shape[1] == occ.shape[2] == occ.shape[3]):
-            raise ValueError(f"occupancy must have shape (B, N, N, N), got {occ.shape}")
+            raise InputError(f"occupancy must have shape (B, N, N, N), got {occ.shape}")
         for name, arr in (("start", self.start), ("target", self.target)):
             if arr.shape != (occ.shape[0], 3):
-                raise ValueError(f"{name} must have shape ({occ.shape[0]}, 3), got {arr.shape}")
+                raise InputError(f"{name} must have shape ({occ.shape[0]}, 3), got {arr.shape}")
 
     @property
     def size(self) -> int:
@@ -109,21 +113,23 @@ class Scenarios:
         )
 
 
-def _check_cells(name: str, cells: np.ndarray, batch: int, size: int) -> np.ndarray:
+def check_cells(name: str, cells: np.ndarray, batch: int, size: int) -> np.ndarray:
+    """`cells` as (batch, 3) int64 cell indices inside the size^3 grid (InputError otherwise)."""
     cells = np.asarray(cells)
     if cells.shape != (batch, 3):
-        raise ValueError(f"{name} must have shape ({batch}, 3), got {cells.shape}")
+        raise InputError(f"{name} must have shape ({batch}, 3), got {cells.shape}")
     if not np.issubdtype(cells.dtype, np.integer):
-        raise ValueError(f"{name} must be integer cell indices, got dtype {cells.dtype}")
+        raise InputError(f"{name} must be integer cell indices, got dtype {cells.dtype}")
     if np.any(cells < 0) or np.any(cells >= size):
-        raise ValueError(f"{name} has cells outside the {size}^3 grid")
+        raise InputError(f"{name} has cells outside the {size}^3 grid")
     return cells.astype(np.int64)
 
 
-def _check_occupancy(occupancy: np.ndarray) -> np.ndarray:
+def check_occupancy(occupancy: np.ndarray) -> np.ndarray:
+    """`occupancy` as a (B, N, N, N) bool array (InputError for another shape)."""
     occ = np.asarray(occupancy)
     if occ.ndim != 4 or not (occ.shape[1] == occ.shape[2] == occ.shape[3]):
-        raise ValueError(f"occupancy must have shape (B, N, N, N), got {occ.shape}")
+        raise InputError(f"occupancy must have shape (B, N, N, N), got {occ.shape}")
     return occ.astype(bool, copy=False)
 
 
@@ -134,39 +140,15 @@ def encode(occupancy: np.ndarray, target: np.ndarray, uav_cell: np.ndarray) -> n
     float32. Written in the order obstacles, target, UAV, so a UAV standing on the target
     shows as 1 (the episode has ended there anyway).
     """
-    occ = _check_occupancy(occupancy)
+    occ = check_occupancy(occupancy)
     b, n = occ.shape[0], occ.shape[1]
-    target = _check_cells("target", target, b, n)
-    uav_cell = _check_cells("uav_cell", uav_cell, b, n)
+    target = check_cells("target", target, b, n)
+    uav_cell = check_cells("uav_cell", uav_cell, b, n)
     out = np.where(occ, np.float32(OBSTACLE), np.float32(FREE)).astype(np.float32)
     rows = np.arange(b)
     out[rows, target[:, 0], target[:, 1], target[:, 2]] = TARGET
     out[rows, uav_cell[:, 0], uav_cell[:, 1], uav_cell[:, 2]] = UAV
     return out
-
-
-def free_neighbours(occupancy: np.ndarray, cell: np.ndarray):
-    """The 26 neighbour cells of `cell` and which of them are legal moves.
-
-    occupancy (B, N, N, N) bool, cell (B, 3) int -> (neighbours (B, 26, 3) int,
-    mask (B, 26) bool). A move is legal when the neighbour lies in the grid and is not an
-    obstacle cell. Corner cutting between diagonal neighbours is NOT checked here; the
-    trajectory collision test (`trajectory_collides`) decides that.
-    """
-    occ = _check_occupancy(occupancy)
-    b, n = occ.shape[0], occ.shape[1]
-    cell = _check_cells("cell", cell, b, n)
-    nb = cell[:, None, :] + ACTIONS[None, :, :]
-    inside = np.all((nb >= 0) & (nb < n), axis=-1)
-    c = np.clip(nb, 0, n - 1)
-    rows = np.arange(b)[:, None]
-    mask = inside & ~occ[rows, c[..., 0], c[..., 1], c[..., 2]]
-    return nb, mask
-
-
-def action_mask(occupancy: np.ndarray, cell: np.ndarray) -> np.ndarray:
-    """(B, 26) bool: True where ACTIONS[a] keeps the UAV in the grid and out of obstacles."""
-    return free_neighbours(occupancy, cell)[1]
 
 
 def component_labels(occupancy: np.ndarray) -> np.ndarray:
@@ -175,7 +157,7 @@ def component_labels(occupancy: np.ndarray) -> np.ndarray:
     Labels are unique across the whole batch (one scipy.ndimage.label call with a structure
     that connects cells only inside one world).
     """
-    occ = _check_occupancy(occupancy)
+    occ = check_occupancy(occupancy)
     structure = np.zeros((3, 3, 3, 3), dtype=bool)
     structure[1] = CONNECTIVITY_26  # no connection along the batch axis
     labels, _ = ndimage.label(~occ, structure=structure)
@@ -184,10 +166,10 @@ def component_labels(occupancy: np.ndarray) -> np.ndarray:
 
 def is_solvable(occupancy: np.ndarray, start: np.ndarray, target: np.ndarray) -> np.ndarray:
     """(B,) bool: start and target are free and in the same 26-connected free component."""
-    occ = _check_occupancy(occupancy)
+    occ = check_occupancy(occupancy)
     b, n = occ.shape[0], occ.shape[1]
-    start = _check_cells("start", start, b, n)
-    target = _check_cells("target", target, b, n)
+    start = check_cells("start", start, b, n)
+    target = check_cells("target", target, b, n)
     labels = component_labels(occ)
     rows = np.arange(b)
     ls = labels[rows, start[:, 0], start[:, 1], start[:, 2]]
@@ -202,11 +184,11 @@ def _draw_range(rng, spec, batch: int, name: str, integer: bool = True) -> np.nd
         vals = np.full(batch, spec)
     else:
         if len(spec) != 2 or spec[0] > spec[1]:
-            raise ValueError(f"{name} must be a number or a (lo, hi) range with lo <= hi, got {spec}")
+            raise InputError(f"{name} must be a number or a (lo, hi) range with lo <= hi, got {spec}")
         lo, hi = spec
         vals = rng.integers(lo, hi, size=batch, endpoint=True) if integer else rng.uniform(lo, hi, size=batch)
     if np.any(vals < 0):
-        raise ValueError(f"{name} must be >= 0, got {spec}")
+        raise InputError(f"{name} must be >= 0, got {spec}")
     return vals.astype(np.int64) if integer else vals.astype(float)
 
 
@@ -215,7 +197,7 @@ def _random_cells(rng, counts: np.ndarray, size: int) -> np.ndarray:
     n3 = size**3
     counts = np.asarray(counts, dtype=np.int64)
     if np.any(counts > n3):
-        raise ValueError(f"cannot place {counts.max()} obstacle cells in a {size}^3 grid")
+        raise InputError(f"cannot place {counts.max()} obstacle cells in a {size}^3 grid")
     keys = rng.random((counts.size, n3))
     kmax = int(counts.max()) if counts.size else 0
     if kmax == 0:
@@ -235,7 +217,7 @@ def _random_boxes(rng, counts: np.ndarray, size: int, box_size) -> np.ndarray:
         return occ
     lo, hi = (box_size, box_size) if np.ndim(box_size) == 0 else box_size
     if not (1 <= lo <= hi <= size):
-        raise ValueError(f"box_size must lie in [1, {size}], got {box_size}")
+        raise InputError(f"box_size must lie in [1, {size}], got {box_size}")
     sides = rng.integers(lo, hi, size=(b, m, 3), endpoint=True)
     corner = np.floor(rng.random((b, m, 3)) * (size - sides + 1)).astype(np.int64)
     idx = np.arange(size)
@@ -263,11 +245,11 @@ def _place_endpoints(rng, make_occupancy, batch: int, size: int, guarantee_path:
     such pair in `pair_tries` draws is replaced by a fresh one.
     """
     if batch < 0:
-        raise ValueError(f"batch must be >= 0, got {batch}")
+        raise InputError(f"batch must be >= 0, got {batch}")
     if min_distance < 1:
-        raise ValueError(f"min_distance must be >= 1 cell (start != target), got {min_distance}")
+        raise InputError(f"min_distance must be >= 1 cell (start != target), got {min_distance}")
     if min_distance > np.sqrt(3) * (size - 1):
-        raise ValueError(f"min_distance {min_distance} exceeds the {size}^3 grid's diagonal")
+        raise InputError(f"min_distance {min_distance} exceeds the {size}^3 grid's diagonal")
     n3 = size**3
     coords = np.stack(np.unravel_index(np.arange(n3), (size,) * 3), axis=-1)  # (N^3, 3)
     axis_idx = np.arange(size)
@@ -307,7 +289,7 @@ def _place_endpoints(rng, make_occupancy, batch: int, size: int, guarantee_path:
         target[dest] = coords[t_idx[ok]]
         pending = pending[~ok]
     if pending.size:
-        raise ValueError(
+        raise InputError(
             f"could not place start/target in {pending.size} of {batch} worlds "
             f"(too many obstacles or min_distance too large)"
         )
@@ -333,12 +315,12 @@ def generate_scenarios(batch: int, seed, size: int = DEFAULT_SIZE, obstacles=(0,
     Returns `Scenarios`.
     """
     if size < 2:
-        raise ValueError(f"size must be >= 2, got {size}")
+        raise InputError(f"size must be >= 2, got {size}")
     rng = np.random.default_rng(seed)
     if density is not None and np.any(np.asarray(obstacles) != 0):
-        raise ValueError("give either obstacles or density, not both (set obstacles=0)")
+        raise InputError("give either obstacles or density, not both (set obstacles=0)")
     if density is not None and np.any((np.asarray(density) < 0) | (np.asarray(density) > 1)):
-        raise ValueError(f"density must lie in [0, 1], got {density}")
+        raise InputError(f"density must lie in [0, 1], got {density}")
 
     def make(rng, n):
         if density is not None:
@@ -361,7 +343,7 @@ TIERS = {
 def tier_scenarios(tier: str, batch: int, seed, size: int = DEFAULT_SIZE) -> Scenarios:
     """Solvable scenarios of a named evaluation tier ('thesis' or 'dense', see TIERS)."""
     if tier not in TIERS:
-        raise ValueError(f"unknown tier {tier!r}; choose one of {sorted(TIERS)}")
+        raise InputError(f"unknown tier {tier!r}; choose one of {sorted(TIERS)}")
     return generate_scenarios(batch, seed, size=size, guarantee_path=True, **TIERS[tier])
 
 
@@ -379,7 +361,7 @@ def room_world(batch: int, seed, size: int = DEFAULT_SIZE, walls=(1, 3), doors_p
     target are still connected.
     """
     if size < 4:
-        raise ValueError(f"room worlds need size >= 4, got {size}")
+        raise InputError(f"room worlds need size >= 4, got {size}")
     rng = np.random.default_rng(seed)
     idx = np.arange(size)
 
@@ -427,10 +409,10 @@ def _file_int_array(arrays: dict, key: str, path) -> np.ndarray:
     arr = arrays[key]
     if arr.dtype.kind == "f":
         if np.isnan(arr).any():
-            raise ValueError(f"{path}: '{key}' contains NaN")
-        raise ValueError(f"{path}: '{key}' must be an integer array, got {arr.dtype}")
+            raise InputError(f"{path}: '{key}' contains NaN")
+        raise InputError(f"{path}: '{key}' must be an integer array, got {arr.dtype}")
     if arr.dtype.kind not in "iub":
-        raise ValueError(f"{path}: '{key}' must be an integer array, got {arr.dtype}")
+        raise InputError(f"{path}: '{key}' must be an integer array, got {arr.dtype}")
     return arr
 
 
@@ -440,40 +422,40 @@ def load_scenario_file(path) -> Scenarios:
 
     Any integer dtype is accepted for the arrays; every problem (unreadable file, missing
     key, float/object dtype, NaN, wrong shape, grid values other than 0/1, start or target
-    outside the grid, inside an obstacle, or start == target) raises ValueError with one line
+    outside the grid, inside an obstacle, or start == target) raises InputError with one line
     naming the file and what is wrong. Unsolvable scenarios are allowed (see `is_solvable`).
     """
     if not os.path.isfile(path):
-        raise ValueError(f"{path}: no such file")
+        raise InputError(f"{path}: no such file")
     try:
         data = np.load(path, allow_pickle=False)
     except Exception as exc:  # corrupt zip, pickled objects, not an npz at all
-        raise ValueError(f"{path}: not a readable .npz file ({type(exc).__name__})") from None
+        raise InputError(f"{path}: not a readable .npz file ({type(exc).__name__})") from None
     if not hasattr(data, "files"):
-        raise ValueError(f"{path}: expected an .npz archive with grids, starts, targets")
+        raise InputError(f"{path}: expected an .npz archive with grids, starts, targets")
     for key in ("grids", "starts", "targets"):
         if key not in data.files:
-            raise ValueError(f"{path}: missing array '{key}' (need grids, starts, targets)")
+            raise InputError(f"{path}: missing array '{key}' (need grids, starts, targets)")
     try:
         arrays = {key: data[key] for key in ("grids", "starts", "targets")}
     except Exception as exc:  # e.g. object arrays refused without pickle
-        raise ValueError(f"{path}: cannot read arrays ({exc})") from None
+        raise InputError(f"{path}: cannot read arrays ({exc})") from None
     grids = _file_int_array(arrays, "grids", path)
     starts = _file_int_array(arrays, "starts", path)
     targets = _file_int_array(arrays, "targets", path)
     if grids.ndim != 4 or not (grids.shape[1] == grids.shape[2] == grids.shape[3]) or grids.shape[0] == 0:
-        raise ValueError(f"{path}: 'grids' must have shape (K, N, N, N) with K >= 1, got {grids.shape}")
+        raise InputError(f"{path}: 'grids' must have shape (K, N, N, N) with K >= 1, got {grids.shape}")
     k, n = grids.shape[0], grids.shape[1]
     if n < 2:
-        raise ValueError(f"{path}: grids must be at least 2 cells per axis, got {n}")
+        raise InputError(f"{path}: grids must be at least 2 cells per axis, got {n}")
     if not np.isin(grids, (0, 1)).all():
-        raise ValueError(f"{path}: 'grids' values must be 0 (free) or 1 (obstacle)")
+        raise InputError(f"{path}: 'grids' values must be 0 (free) or 1 (obstacle)")
     for key, arr in (("starts", starts), ("targets", targets)):
         if arr.shape != (k, 3):
-            raise ValueError(f"{path}: '{key}' must have shape ({k}, 3), got {arr.shape}")
+            raise InputError(f"{path}: '{key}' must have shape ({k}, 3), got {arr.shape}")
         bad = np.flatnonzero(np.any((arr < 0) | (arr >= n), axis=1))
         if bad.size:
-            raise ValueError(f"{path}: '{key}' of scenario {bad[0]} is outside the {n}^3 grid: {arr[bad[0]].tolist()}")
+            raise InputError(f"{path}: '{key}' of scenario {bad[0]} is outside the {n}^3 grid: {arr[bad[0]].tolist()}")
     occ = grids.astype(bool)
     starts = starts.astype(np.int64)
     targets = targets.astype(np.int64)
@@ -481,10 +463,10 @@ def load_scenario_file(path) -> Scenarios:
     for key, arr in (("starts", starts), ("targets", targets)):
         bad = np.flatnonzero(occ[rows, arr[:, 0], arr[:, 1], arr[:, 2]])
         if bad.size:
-            raise ValueError(f"{path}: '{key}' of scenario {bad[0]} lies in an obstacle cell {arr[bad[0]].tolist()}")
+            raise InputError(f"{path}: '{key}' of scenario {bad[0]} lies in an obstacle cell {arr[bad[0]].tolist()}")
     same = np.flatnonzero(np.all(starts == targets, axis=1))
     if same.size:
-        raise ValueError(f"{path}: start equals target in scenario {same[0]}")
+        raise InputError(f"{path}: start equals target in scenario {same[0]}")
     return Scenarios(occ, starts, targets)
 
 
@@ -543,9 +525,9 @@ def _segment_cells(p0: np.ndarray, p1: np.ndarray, n_planes: int, touching: bool
 
 def _to_cell_units(positions: np.ndarray, cell_size: float) -> np.ndarray:
     if not cell_size > 0:
-        raise ValueError(f"cell_size must be > 0, got {cell_size}")
+        raise InputError(f"cell_size must be > 0, got {cell_size}")
     if not np.all(np.isfinite(positions)):
-        raise ValueError("positions contain NaN or inf")
+        raise InputError("positions contain NaN or inf")
     return positions / cell_size + 0.5
 
 
@@ -563,7 +545,7 @@ def cells_visited(positions: np.ndarray, cell_size: float = 1.0, touching: bool 
     """
     p = np.asarray(positions, dtype=float)
     if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] < 1:
-        raise ValueError(f"positions must have shape (T, 3) with T >= 1, got {p.shape}")
+        raise InputError(f"positions must have shape (T, 3) with T >= 1, got {p.shape}")
     u = _to_cell_units(p, cell_size)
     if u.shape[0] == 1:
         u = np.concatenate([u, u])
@@ -588,11 +570,11 @@ def trajectory_collides(occupancy: np.ndarray, positions: np.ndarray, cell_size:
     Batched over all segments at once: segments are grouped by their number of plane
     crossings (a few groups, not a loop over segments).
     """
-    occ = _check_occupancy(occupancy)
+    occ = check_occupancy(occupancy)
     b, n = occ.shape[0], occ.shape[1]
     pos = np.asarray(positions, dtype=float)
     if pos.ndim != 3 or pos.shape[0] != b or pos.shape[2] != 3 or pos.shape[1] < 1:
-        raise ValueError(f"positions must have shape ({b}, T, 3) with T >= 1, got {pos.shape}")
+        raise InputError(f"positions must have shape ({b}, T, 3) with T >= 1, got {pos.shape}")
     u = _to_cell_units(pos, cell_size)
     if u.shape[1] == 1:
         u = np.concatenate([u, u], axis=1)

@@ -8,11 +8,12 @@ import pytest
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import shortest_path
 
-from train.planner_env import safe_action_mask
 from train.planning_baselines import (
     PLANNERS, astar, densify, dstar_lite, fly_paths, line_of_sight, maze_route, path_length, plan,
     theta_star, voronoi_cells, voronoi_roadmap,
 )
+from uav.errors import InputError
+from uav.moves import safe_action_mask
 from uav.world import ACTIONS, generate_scenarios
 
 N = 5
@@ -157,9 +158,9 @@ def test_every_planner_flies_thesis_worlds_without_collision(name):
 def test_bad_input():
     occ = np.zeros((N, N, N), dtype=bool)
     occ[1, 1, 1] = True
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         astar(occ, (1, 1, 1), (0, 0, 0))
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         plan("nope", occ, (0, 0, 0), (2, 2, 2))
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         astar(occ[0], (0, 0, 0), (2, 2, 2))

@@ -9,6 +9,7 @@ from train.planner_env import (
     heading_error, truncated_gaussian_heading, variance_minimizing_gain,
 )
 from uav.constants import GRAVITY
+from uav.errors import InputError
 from uav.trajectory import TrajectoryGenerator, rest_state, thrust_cost
 from uav.world import ACTIONS, Scenarios, generate_scenarios
 
@@ -183,13 +184,13 @@ def test_gymnasium_env_checker_passes():
     assert info["action_mask"].shape == (26,)
 
 
-def test_bad_input_raises_value_error():
+def test_bad_input_raises_input_error():
     env = make_env(one((2, 2, 2), (5, 5, 5)))
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         env.step(np.array([26]))
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         env.step(np.array([0, 1]))
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         PlannerEnvConfig(reward="bogus")
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         env.reset(scenarios=generate_scenarios(1, seed=0, size=4))

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from uav import world
+from uav.errors import InputError
 from uav.world import ACTIONS, Scenarios
 
 
@@ -77,7 +78,7 @@ def test_obstacle_counts_and_density():
     sc = world.generate_scenarios(100, seed=0, obstacles=0, density=(0.10, 0.20))
     counts = sc.occupancy.sum(axis=(1, 2, 3))
     assert counts.min() >= 100 and counts.max() <= 200
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         world.generate_scenarios(5, seed=0, obstacles=3, density=0.1)
 
 
@@ -140,7 +141,7 @@ def test_encoding_values():
     assert enc[1, 0, 0, 0] == -10 and enc[1, 1, 1, 1] == 10 and enc[1, 2, 1, 0] == 1
     assert np.count_nonzero(enc) == 6
     assert set(np.unique(enc)) == {-10.0, 0.0, 1.0, 10.0}
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         world.encode(occ, np.array([[4, 0, 0], [0, 0, 0]]), uav_cell)
 
 
@@ -150,24 +151,6 @@ def test_actions_are_the_26_neighbour_offsets_in_lexicographic_order():
     assert len({tuple(a) for a in ACTIONS}) == 26
     assert not np.any(np.all(ACTIONS == 0, axis=1))
     assert [tuple(a) for a in ACTIONS] == sorted(tuple(a) for a in ACTIONS)
-
-
-def test_action_mask_matches_brute_force():
-    sc = world.generate_scenarios(30, seed=9, obstacles=(20, 200), guarantee_path=False)
-    rng = np.random.default_rng(0)
-    cells = rng.integers(0, 10, size=(30, 3))
-    cells[0] = (0, 0, 0)
-    cells[1] = (9, 9, 9)
-    mask = world.action_mask(sc.occupancy, cells)
-    nb, mask2 = world.free_neighbours(sc.occupancy, cells)
-    assert np.array_equal(mask, mask2)
-    for b in range(30):
-        for a, off in enumerate(ACTIONS):
-            c = cells[b] + off
-            expected = bool(np.all((c >= 0) & (c < 10)) and not sc.occupancy[b, c[0], c[1], c[2]])
-            assert mask[b, a] == expected
-            assert np.array_equal(nb[b, a], c)
-    assert mask[0].sum() <= 7  # a corner cell has 7 neighbours inside the grid
 
 
 def test_is_solvable_matches_bfs():
@@ -220,7 +203,7 @@ def test_scenario_file_rejects_bad_content(tmp_path, mutate, fragment):
     mutate(arrays)
     bad = tmp_path / "bad.npz"
     np.savez(bad, **arrays)
-    with pytest.raises(ValueError, match=fragment) as info:
+    with pytest.raises(InputError, match=fragment) as info:
         world.load_scenario_file(bad)
     assert "\n" not in str(info.value)
 
@@ -228,18 +211,18 @@ def test_scenario_file_rejects_bad_content(tmp_path, mutate, fragment):
 def test_scenario_file_rejects_unreadable_files(tmp_path):
     junk = tmp_path / "junk.npz"
     junk.write_bytes(b"not a zip archive at all")
-    with pytest.raises(ValueError, match="readable"):
+    with pytest.raises(InputError, match="readable"):
         world.load_scenario_file(junk)
-    with pytest.raises(ValueError, match="no such file"):
+    with pytest.raises(InputError, match="no such file"):
         world.load_scenario_file(tmp_path / "missing.npz")
     objects = tmp_path / "objects.npz"
     np.savez(objects, grids=np.array([None, 1], dtype=object), starts=np.zeros((1, 3), int),
              targets=np.ones((1, 3), int))
-    with pytest.raises(ValueError, match="objects.npz: cannot read"):
+    with pytest.raises(InputError, match="objects.npz: cannot read"):
         world.load_scenario_file(objects)
     plain = tmp_path / "plain.npy"
     np.save(plain, np.zeros(3))
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         world.load_scenario_file(plain)
 
 
@@ -334,9 +317,9 @@ def test_collision_batched_equals_one_at_a_time_and_sampling():
 
 def test_collision_rejects_bad_input():
     occ = np.zeros((2, 10, 10, 10), dtype=bool)
-    with pytest.raises(ValueError, match="shape"):
+    with pytest.raises(InputError, match="shape"):
         world.trajectory_collides(occ, np.zeros((3, 5, 3)))
     bad = np.zeros((2, 5, 3))
     bad[1, 2, 0] = np.nan
-    with pytest.raises(ValueError, match="NaN"):
+    with pytest.raises(InputError, match="NaN"):
         world.trajectory_collides(occ, bad)
