@@ -1,11 +1,11 @@
-"""DQN waypoint planner (§3.2.2-3.2.4, §5.2.2), CleanRL style: network, replay, loop, one file.
+"""DQN waypoint planner (§3.2.2-3.2.4, §5.2.2), CleanRL style: replay, TD update, loop.
 
-Owns the Q-network (Conv3d + batch norm + pooling, the 9-vector joined before the FC layers,
-26 Q outputs), its plain-data architecture description (the checkpoint `config`, rebuilt by
-`build_network` without any other train code, so export/ can do the same with torch alone),
-the replay buffer, epsilon-greedy with action masking, the target network, the curriculum
-(progressive learning: W_max x1.5 per stage; controlled environment: +5 obstacles per stage),
-the stochastic action reinitialization of §5.2.2, checkpoint/resume and the training curves.
+Owns the training of the Q-network (`train.planner_net` owns the network and its plain-data
+description): the replay buffer, the TD loss (`td_loss`, which pruning uses too),
+epsilon-greedy acting with action masking, the target network, the curriculum (progressive
+learning: W_max x1.5 per stage; controlled environment: +5 obstacles per stage), the
+stochastic action reinitialization of §5.2.2 (the decision rule of `uav.planner_policy`),
+checkpoint/resume and the training curves. Input checks raise `uav.errors.InputError`.
 Must not: define the MDP (train/planner_env.py) or evaluate (train/eval_planner.py).
 
 Choices (and why)
@@ -16,9 +16,9 @@ Choices (and why)
 - Double DQN targets (default): with 26 actions the plain max over noisy Q estimates
   overestimates, and on 10^3 worlds plain DQN did not learn (750 episodes, targets within 5
   cells: greedy training success 0.4-3 % for plain DQN with either reward, 70 % with Double DQN).
-- Acting and targets use the legal-move mask of `uav.world.action_mask` (moves that stay in
-  the grid and do not end in an obstacle cell; the map is part of the state). Collisions can
-  still happen: a diagonal move may cut an obstacle's corner, and the trajectory may bulge.
+- Acting and targets use the environment's legal-move mask (`uav.moves.safe_action_mask` by
+  default: the move's whole bounding box in the grid and free, no corner cutting; the map is
+  part of the state). Collisions can still happen: the trajectory may bulge.
 - Target network: a hard copy every `target_update` updates of the whole state dict,
   parameters AND batch-norm running statistics (the target net runs in eval mode, so its
   running mean/var are what it computes with).
@@ -54,6 +54,9 @@ import torch.nn.functional as F
 
 from train.checkpoint import load_checkpoint, save_checkpoint
 from train.planner_env import N_ACTIONS, STATE_DIM, BatchedPlannerEnv, PlannerEnvConfig
+from train.planner_net import QNetwork, count_flops, count_params, network_config
+from uav.errors import InputError
+from uav.planner_policy import NEG, ReinitPolicy, masked_argmax, random_legal
 
 KIND = "planner_dqn"
 TRAIN_STREAM = 0x7EA1_D9A0  # spawn key that separates training worlds from evaluation seeds
@@ -142,142 +145,11 @@ class DQNConfig:
     threads: int = 1
     """torch threads (the machine's 2 cores are shared)."""
 
-
-BN_EPS = 1e-3  # batch-norm epsilon: bounds the gain on features that are nearly constant
-BN_MOMENTUM = 0.01  # running-statistics momentum: smooth statistics, slowly moving Q targets
-BN_GAMMA_INIT = 0.1  # initial BN scale (see QNetwork)
-
-
-def network_config(preset: str, size: int) -> dict:
-    """Plain-data architecture of the Q-network for a preset and grid size N.
-
-    Layers run in order on the grid tensor (B, 1, N, N, N); 'concat_state' flattens nothing
-    itself: it joins the scaled 9-vector to the flattened features (B, C) -> (B, C + 9).
-    The first conv is unpadded; the second is padded only when the map left after pooling is
-    smaller than its kernel; the third conv's kernel covers the whole remaining map (2^3 for
-    N = 10, as Table 5.1), so the features are (B, C3, 1, 1, 1).
-    """
-    if preset == "default":
-        c1, c2, c3, fc = 16, 32, 64, (128, 128)
-    elif preset == "thesis":
-        c1, c2, c3, fc = 128, 256, 256, (512,)
-    else:
-        raise ValueError(f"unknown preset {preset!r}; choose 'default' or 'thesis'")
-    if size < 3:
-        raise ValueError(f"the Q-network needs grids of at least 3 cells per axis, got {size}")
-    layers = []
-    s = size - 2  # conv1 3^3, no padding
-    layers.append(dict(type="conv3d", in_channels=1, out_channels=c1, kernel=3, stride=1, padding=0))
-    if s >= 2:  # pool before batch norm: the same features, 8x cheaper BN on CPU
-        layers.append(dict(type="maxpool3d", kernel=2, stride=2, ceil_mode=True))
-        s = math.ceil(s / 2)
-    layers += [dict(type="batchnorm3d", features=c1, eps=BN_EPS, momentum=BN_MOMENTUM), dict(type="relu")]
-    pad2 = 0 if s >= 3 else 1
-    s = s + 2 * pad2 - 2
-    layers += [dict(type="conv3d", in_channels=c1, out_channels=c2, kernel=3, stride=1, padding=pad2),
-               dict(type="batchnorm3d", features=c2, eps=BN_EPS, momentum=BN_MOMENTUM), dict(type="relu")]
-    layers += [dict(type="conv3d", in_channels=c2, out_channels=c3, kernel=s, stride=1, padding=0),
-               dict(type="batchnorm3d", features=c3, eps=BN_EPS, momentum=BN_MOMENTUM), dict(type="relu")]
-    layers += [dict(type="flatten"), dict(type="concat_state", features=STATE_DIM)]
-    width = c3 + STATE_DIM
-    for hidden in fc:
-        layers += [dict(type="linear", in_features=width, out_features=hidden), dict(type="relu")]
-        width = hidden
-    layers.append(dict(type="linear", in_features=width, out_features=N_ACTIONS))
-    return {
-        "preset": preset,
-        "grid_size": size,
-        "inputs": {"grid": [1, size, size, size], "state": [STATE_DIM]},
-        "input_scale": {"grid": 0.1, "state": 1.0},
-        "layers": layers,
-        "outputs": N_ACTIONS,
-        "output": "Q values of the 26 actions (uav.world.ACTIONS order)",
-    }
-
-
-class QNetwork(nn.Module):
-    """Q-network rebuilt from `network_config` data; state-dict keys 'layers.<i>.<param>'."""
-
-    def __init__(self, config: dict):
-        super().__init__()
-        self.config = config
-        self.grid_scale = float(config["input_scale"]["grid"])
-        self.state_scale = float(config["input_scale"]["state"])
-        mods = []
-        for spec in config["layers"]:
-            t = spec["type"]
-            if t == "conv3d":
-                mods.append(nn.Conv3d(spec["in_channels"], spec["out_channels"], spec["kernel"], spec["stride"],
-                                      spec["padding"]))
-            elif t == "batchnorm3d":
-                mods.append(nn.BatchNorm3d(spec["features"], eps=spec["eps"], momentum=spec.get("momentum", 0.1)))
-            elif t == "relu":
-                mods.append(nn.ReLU())
-            elif t == "maxpool3d":
-                mods.append(nn.MaxPool3d(spec["kernel"], spec["stride"], ceil_mode=spec["ceil_mode"]))
-            elif t == "flatten":
-                mods.append(nn.Flatten())
-            elif t == "concat_state":
-                mods.append(nn.Identity())
-            elif t == "linear":
-                mods.append(nn.Linear(spec["in_features"], spec["out_features"]))
-            else:
-                raise ValueError(f"unknown layer type {t!r} in the network config")
-        self.layers = nn.ModuleList(mods)
-        self.kinds = [spec["type"] for spec in config["layers"]]
-        for m in self.modules():  # normal weight init (He-scaled), zero biases
-            if isinstance(m, (nn.Conv3d, nn.Linear)):
-                nn.init.kaiming_normal_(m.weight, nonlinearity="relu")
-                nn.init.zeros_(m.bias)
-            elif isinstance(m, nn.BatchNorm3d):
-                # small BN gain: grid features start small next to the 9-vector, as without BN
-                nn.init.constant_(m.weight, BN_GAMMA_INIT)
-
-    def forward(self, grid: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
-        """grid (B, N, N, N) §3.2.1 encoding, state (B, 9) -> Q (B, 26)."""
-        x = grid.unsqueeze(1) * self.grid_scale
-        for kind, layer in zip(self.kinds, self.layers):
-            x = torch.cat([x, state * self.state_scale], dim=1) if kind == "concat_state" else layer(x)
-        return x
-
-
-def build_network(config: dict) -> QNetwork:
-    return QNetwork(config)
-
-
-def count_params(config: dict) -> int:
-    return sum(p.numel() for p in QNetwork(config).parameters())
-
-
-def count_flops(config: dict) -> int:
-    """FLOPs of one forward pass (batch 1): 2 per multiply-accumulate, 1 per bias add, 2 per
-    batch-norm output (scale and shift, folded at inference), 1 per ReLU output and
-    kernel^3 - 1 comparisons per max-pool output. The input scaling is not counted."""
-    s = config["grid_size"]
-    ch, elems, flops = 1, config["grid_size"] ** 3, 0
-    for spec in config["layers"]:
-        t = spec["type"]
-        if t == "conv3d":
-            k, p = spec["kernel"], spec["padding"]
-            s = (s + 2 * p - k) // spec["stride"] + 1
-            ch = spec["out_channels"]
-            elems = ch * s ** 3
-            flops += 2 * elems * spec["in_channels"] * k ** 3 + elems
-        elif t == "batchnorm3d":
-            flops += 2 * elems
-        elif t == "relu":
-            flops += elems
-        elif t == "maxpool3d":
-            k, st = spec["kernel"], spec["stride"]
-            s = (math.ceil((s - k) / st) if spec["ceil_mode"] else (s - k) // st) + 1
-            elems = ch * s ** 3
-            flops += elems * (k ** 3 - 1)
-        elif t == "concat_state":
-            elems += spec["features"]
-        elif t == "linear":
-            elems = spec["out_features"]
-            flops += 2 * spec["in_features"] * elems + elems
-    return int(flops)
+    def __post_init__(self):
+        if self.loss not in ("huber", "mse"):
+            raise InputError(f"loss must be 'huber' or 'mse', got {self.loss!r}")
+        if self.bn_mode not in ("running", "batch"):
+            raise InputError(f"bn_mode must be 'running' or 'batch', got {self.bn_mode!r}")
 
 
 # ---------------------------------------------------------------------------------------
@@ -327,9 +199,6 @@ class ReplayBuffer:
 # ---------------------------------------------------------------------------------------
 # acting
 # ---------------------------------------------------------------------------------------
-NEG = -1e9  # Q of illegal actions under the mask
-
-
 @torch.no_grad()
 def q_values(net: QNetwork, obs: dict) -> np.ndarray:
     """(B, 26) Q values (eval mode, float32 numpy) for an observation dict."""
@@ -337,34 +206,41 @@ def q_values(net: QNetwork, obs: dict) -> np.ndarray:
     return net(torch.from_numpy(obs["grid"]), torch.from_numpy(obs["state"])).numpy()
 
 
-def masked_argmax(q: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """(B,) best legal action; an all-illegal row (boxed in) falls back to the plain argmax."""
-    has = mask.any(axis=1, keepdims=True)
-    return np.argmax(np.where(mask | ~has, q, NEG), axis=1)
+def td_loss(q_net, target, batch: dict, cfg: DQNConfig) -> torch.Tensor:
+    """The TD loss of one replay minibatch (`ReplayBuffer.sample`), as `cfg` says: the batch-norm
+    mode (cfg.bn_mode), Double DQN or plain max targets over the next state's legal moves
+    (cfg.double), discount cfg.gamma, Huber or MSE (cfg.loss). Training and pruning both use it.
 
-
-def random_top_m(q: np.ndarray, mask: np.ndarray, m: int, rng: np.random.Generator,
-                 exclude: np.ndarray | None = None) -> np.ndarray:
-    """(B,) an action drawn uniformly among the top-m legal actions (stochastic reinitialization).
-
-    exclude (B,) optional: an action to leave out (the move that just failed) when others exist.
+    'running' first refreshes the online net's BN running statistics with a no-grad batch-mode
+    pass and leaves the net in eval mode; 'batch' leaves it in train mode. The target net is
+    called as it is (the caller keeps it in eval mode).
     """
-    allowed = mask.copy()
-    if exclude is not None:
-        alt = allowed.copy()
-        alt[np.arange(len(q)), exclude] = False
-        allowed = np.where(alt.any(axis=1, keepdims=True), alt, allowed)
-    allowed |= ~allowed.any(axis=1, keepdims=True)
-    order = np.argsort(-np.where(allowed, q, -np.inf), axis=1, kind="stable")
-    count = np.minimum(allowed.sum(axis=1), m)
-    pick = np.floor(rng.random(len(q)) * count).astype(np.int64)
-    return order[np.arange(len(q)), pick]
-
-
-def random_legal(mask: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """(B,) a uniformly random legal action per row (any action when none is legal)."""
-    keys = np.where(mask | ~mask.any(axis=1, keepdims=True), rng.random(mask.shape), -1.0)
-    return np.argmax(keys, axis=1)
+    if cfg.bn_mode == "running":
+        # CRUCIAL: acting, the target and the loss must all see the same BN statistics.
+        # The batch-mode forward only refreshes the running mean/var; the loss is
+        # computed in eval mode (running statistics), like acting and the target.
+        with torch.no_grad():
+            q_net.train()
+            q_net(batch["grid"], batch["state"])
+        q_net.eval()
+    else:
+        q_net.train()
+    with torch.no_grad():
+        q_next = target(batch["next_grid"], batch["next_state"])
+        legal = batch["next_mask"] | ~batch["next_mask"].any(dim=1, keepdim=True)
+        if cfg.double:  # Double DQN: the online net picks, the target net values
+            was_training = q_net.training
+            q_net.eval()
+            pick = torch.where(legal, q_net(batch["next_grid"], batch["next_state"]),
+                               torch.full_like(q_next, NEG)).argmax(dim=1, keepdim=True)
+            q_net.train(was_training)
+            q_next = q_next.gather(1, pick).squeeze(1)
+        else:
+            q_next = torch.where(legal, q_next, torch.full_like(q_next, NEG)).max(dim=1).values
+        td_target = batch["reward"] + cfg.gamma * q_next * (1.0 - batch["done"])
+    q_taken = q_net(batch["grid"], batch["state"]).gather(1, batch["action"][:, None]).squeeze(1)
+    loss_fn = F.smooth_l1_loss if cfg.loss == "huber" else F.mse_loss
+    return loss_fn(q_taken, td_target)
 
 
 # ---------------------------------------------------------------------------------------
@@ -445,7 +321,7 @@ def _train(cfg: DQNConfig, run_dir: str | Path, resume: bool, on_progress) -> di
     if resume and ckpt_path.is_file():
         ck = load_checkpoint(ckpt_path, kind=KIND)
         if ck["meta"].get("train_config", {}).get("preset") != cfg.preset:
-            raise ValueError(f"{ckpt_path} was trained with another preset; use a new run directory")
+            raise InputError(f"{ckpt_path} was trained with another preset; use a new run directory")
         q_net.load_state_dict(ck["state_dict"])
         target.load_state_dict(ck["extra"]["target_state_dict"])
         optimizer.load_state_dict(ck["extra"]["optimizer"])
@@ -465,14 +341,13 @@ def _train(cfg: DQNConfig, run_dir: str | Path, resume: bool, on_progress) -> di
     env.set_curriculum(obstacles, w_max, cap)
     obs, info = env.reset()
     mask = info["action_mask"]
-    failed = np.zeros(cfg.num_envs, dtype=bool)
-    failed_action = np.zeros(cfg.num_envs, dtype=np.int64)
+    # failures are collided moves only: a loop is no failure while training
+    policy = ReinitPolicy(env.start, cfg.size, cfg.top_m, act_rng, loops_are_failures=False)
     ep_return = np.zeros(cfg.num_envs)
     window = {"return": [], "success": [], "q": [], "loss": [], "steps": []}
     flops_fwd = count_flops(net_cfg)
     t_start, t_base = time.perf_counter(), state["wall_s"]
     last_ckpt = state["episode"]
-    loss_fn = F.smooth_l1_loss if cfg.loss == "huber" else F.mse_loss
 
     def save(final=False):
         state["wall_s"] = t_base + time.perf_counter() - t_start
@@ -497,10 +372,9 @@ def _train(cfg: DQNConfig, run_dir: str | Path, resume: bool, on_progress) -> di
         action = masked_argmax(q, mask)
         explore = act_rng.random(cfg.num_envs) < eps
         action = np.where(explore, random_legal(mask, act_rng), action)
-        if cfg.reinit and failed.any():
-            # §5.2.2: after a failure, a random choice among the top-M, never the failed move
-            alt = random_top_m(q, mask, cfg.top_m, act_rng, exclude=failed_action)
-            action = np.where(failed, alt, action)
+        if cfg.reinit:  # §5.2.2: after a failure, a random choice among the top-M, never the failed move
+            action = policy.decide(q, mask, base=action)
+        before = env.cell.copy()
         window["q"].append(float(np.mean(np.max(np.where(mask, q, NEG), axis=1))))
         next_obs, reward, term, trunc, info = env.step(action)
         collided = info["collided"]
@@ -509,7 +383,7 @@ def _train(cfg: DQNConfig, run_dir: str | Path, resume: bool, on_progress) -> di
                    next_obs["state"], info["action_mask"], (term | collided).astype(np.float32))
         state["env_steps"] += cfg.num_envs
         ep_return += reward
-        failed, failed_action = collided & ~(term | trunc), action
+        policy.observe(action, before, env.cell, collided, ~(term | trunc))
         done = np.flatnonzero(term | trunc)
         for i in done:
             success = bool(info["outcome"][i] == 1)
@@ -519,42 +393,17 @@ def _train(cfg: DQNConfig, run_dir: str | Path, resume: bool, on_progress) -> di
             state["successes"] += int(success)
             state["episode"] += 1
         ep_return[done] = 0.0
-        failed[done] = False
         if done.size:
             obstacles, w_max, cap = curriculum(cfg, state["episode"])
             env.set_curriculum(obstacles, w_max, cap)
             env.reset_envs(done)
+            policy.reset(done, env.start[done])
             next_obs = env.observation()
         obs, mask = next_obs, env.action_mask()
 
         if len(replay) >= cfg.learning_starts:
             for _ in range(cfg.updates_per_step):
-                batch = replay.sample(cfg.batch_size)
-                if cfg.bn_mode == "running":
-                    # CRUCIAL: acting, the target and the loss must all see the same BN statistics.
-                    # The batch-mode forward only refreshes the running mean/var; the loss is
-                    # computed in eval mode (running statistics), like acting and the target.
-                    with torch.no_grad():
-                        q_net.train()
-                        q_net(batch["grid"], batch["state"])
-                    q_net.eval()
-                else:
-                    q_net.train()
-                with torch.no_grad():
-                    q_next = target(batch["next_grid"], batch["next_state"])
-                    legal = batch["next_mask"] | ~batch["next_mask"].any(dim=1, keepdim=True)
-                    if cfg.double:  # Double DQN: the online net picks, the target net values
-                        was_training = q_net.training
-                        q_net.eval()
-                        pick = torch.where(legal, q_net(batch["next_grid"], batch["next_state"]),
-                                           torch.full_like(q_next, NEG)).argmax(dim=1, keepdim=True)
-                        q_net.train(was_training)
-                        q_next = q_next.gather(1, pick).squeeze(1)
-                    else:
-                        q_next = torch.where(legal, q_next, torch.full_like(q_next, NEG)).max(dim=1).values
-                    td_target = batch["reward"] + cfg.gamma * q_next * (1.0 - batch["done"])
-                q_taken = q_net(batch["grid"], batch["state"]).gather(1, batch["action"][:, None]).squeeze(1)
-                loss = loss_fn(q_taken, td_target)
+                loss = td_loss(q_net, target, replay.sample(cfg.batch_size), cfg)
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 nn.utils.clip_grad_norm_(q_net.parameters(), 10.0)
@@ -625,11 +474,11 @@ def plot_curves(curves: list[dict], path: str | Path, title: str = "DQN planner 
 
 
 def config_from_dict(values: dict) -> DQNConfig:
-    """DQNConfig from a dict, rejecting unknown keys (one-line ValueError)."""
+    """DQNConfig from a dict, rejecting unknown keys (one-line InputError)."""
     names = {f.name for f in fields(DQNConfig)}
     unknown = set(values) - names
     if unknown:
-        raise ValueError(f"unknown DQN config keys: {sorted(unknown)}")
+        raise InputError(f"unknown DQN config keys: {sorted(unknown)}")
     return DQNConfig(**values)
 
 
@@ -642,7 +491,7 @@ PRESETS = {
 
 def preset_config(name: str, **overrides) -> DQNConfig:
     if name not in PRESETS:
-        raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
+        raise InputError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
     return config_from_dict({**PRESETS[name], **{k: v for k, v in overrides.items() if v is not None}})
 
 

@@ -11,11 +11,13 @@ Protocol
   integers given to np.random.default_rng; training draws from a SeedSequence with a spawn key
   (train/dqn.py TRAIN_STREAM), a stream no such seed reproduces.
 - DQN: greedy over the legal-move mask, batched over all scenarios. A move whose trajectory
-  would collide is rejected by the lower level before it is flown (a failure); so is a move
-  back to a cell already visited in this episode (a loop). After a failure the next move is
+  would collide is rejected by the lower level before it is flown (a failure); a move back to
+  a cell already visited in this episode (a loop) is flown but is a failure too. After a failure the next move is
   drawn among the top-M legal moves, never the one that just failed (stochastic action
-  reinitialization, §5.2.2). Every decision, rejected or not, counts towards W_max; more than
-  `max_failures` collided moves end the episode as a collision.
+  reinitialization, §5.2.2); after a loop it is never the reverse of the move back. That rule is
+  `uav.planner_policy.ReinitPolicy`, the one the flying planner (firmware_sim) uses. Every
+  decision, rejected or not, counts towards W_max; more than `max_failures` collided moves end
+  the episode as a collision.
 - Baselines: one plan per scenario, flown move by move (`train.planning_baselines.fly_paths`).
 - Outcomes (§3.5.1): success (reached, no collided move), recovered (reached after rejected
   collided moves), collision, timeout (W_max decisions, or no plan).
@@ -36,11 +38,13 @@ from pathlib import Path
 import numpy as np
 
 from train.planner_env import (
-    COLLISION, N_ACTIONS, OUTCOME_NAMES, RECOVERED, RUNNING, SUCCESS, TIMEOUT, BatchedPlannerEnv,
+    COLLISION, OUTCOME_NAMES, RECOVERED, RUNNING, SUCCESS, TIMEOUT, BatchedPlannerEnv,
     PlannerEnvConfig,
 )
 from train.planning_baselines import PLANNERS, fly_paths, plan_all
-from uav.world import ACTIONS, Scenarios, load_scenario_file, tier_scenarios
+from uav.errors import InputError
+from uav.planner_policy import ReinitPolicy, masked_argmax
+from uav.world import Scenarios, load_scenario_file, tier_scenarios
 
 BINS = ((0, 4), (4, 8), (8, 12), (12, 16))
 
@@ -50,7 +54,7 @@ def scenarios_for(tier: str, count: int, seed: int, scenario_file: str | None = 
     if scenario_file:
         return load_scenario_file(scenario_file)
     if count < 1:
-        raise ValueError(f"--scenarios must be >= 1, got {count}")
+        raise InputError(f"--scenarios must be >= 1, got {count}")
     return tier_scenarios(tier, count, seed)
 
 
@@ -96,7 +100,7 @@ def load_planner(path):
     try:
         net.load_state_dict(ck["state_dict"])
     except RuntimeError as exc:
-        raise ValueError(f"{path}: weights do not match the network config ({str(exc).splitlines()[0]})") from None
+        raise InputError(f"{path}: weights do not match the network config ({str(exc).splitlines()[0]})") from None
     net.eval()
     torch.set_num_threads(1)
     return net, ck
@@ -114,31 +118,24 @@ def rollout_dqn(net, scenarios: Scenarios, env_config: PlannerEnvConfig, top_m: 
                 loops_are_failures: bool = True) -> dict:
     """Fly the greedy DQN (with the failure handling of the module docstring) on all scenarios.
 
+    The decisions are `uav.planner_policy.ReinitPolicy`'s, the rule the flying planner uses too.
     Returns per-scenario arrays: outcome, waypoints (moves flown), thrust_cost (N), decisions,
     failures (collided moves), paths (list of visited cells per scenario).
     """
-    from train.dqn import masked_argmax, q_values, random_top_m
+    from train.dqn import q_values
 
     rng = np.random.default_rng(seed)
-    k, n = len(scenarios), scenarios.size
+    k = len(scenarios)
     env = BatchedPlannerEnv(k, env_config)
     obs, info = env.reset(scenarios=scenarios)
     mask = info["action_mask"]
-    visited = np.zeros((k, n, n, n), dtype=bool)
-    rows = np.arange(k)
-    visited[rows, scenarios.start[:, 0], scenarios.start[:, 1], scenarios.start[:, 2]] = True
+    policy = ReinitPolicy(scenarios.start, scenarios.size, top_m, rng, loops_are_failures=loops_are_failures)
     outcome = np.zeros(k, dtype=np.int64)
     waypoints = np.zeros(k, dtype=np.int64)
     thrust = np.zeros(k)
-    failed = np.zeros(k, dtype=bool)
-    failed_action = np.zeros(k, dtype=np.int64)
     paths = [[tuple(c)] for c in scenarios.start]
     while (outcome == RUNNING).any():
-        q = q_values(net, obs)
-        action = masked_argmax(q, mask)
-        if failed.any():
-            alt = random_top_m(q, mask, top_m, rng, exclude=failed_action)
-            action = np.where(failed, alt, action)
+        action = policy.decide(q_values(net, obs), mask)
         before = env.cell.copy()
         obs, _, term, trunc, info = env.step(action)
         live = outcome == RUNNING
@@ -148,31 +145,17 @@ def rollout_dqn(net, scenarios: Scenarios, env_config: PlannerEnvConfig, top_m: 
         newly = live & (info["outcome"] != RUNNING)
         outcome[newly] = info["outcome"][newly]
         cells = env.cell
-        revisit = flown & visited[rows, cells[:, 0], cells[:, 1], cells[:, 2]] & ~newly
-        visited[rows[flown], cells[flown, 0], cells[flown, 1], cells[flown, 2]] = True
         for i in np.flatnonzero(flown):
             paths[i].append(tuple(cells[i]))
-        failed = live & ~newly & (info["collided"] | (revisit if loops_are_failures else False))
-        # after a loop, do not immediately undo the move back: exclude the reverse of it
-        moved_back = np.all(cells - before == 0, axis=1)
-        failed_action = np.where(info["collided"] | moved_back, action, _reverse(action))
+        policy.observe(action, before, cells, info["collided"], live & ~newly)
         mask = info["action_mask"]
     return {"outcome": outcome, "waypoints": waypoints, "thrust_cost": thrust,
             "decisions": env.steps.copy(), "failures": env.failures.copy(), "paths": paths}
 
 
-_REVERSE = np.array([int(np.flatnonzero(np.all(ACTIONS == -a, axis=1))[0]) for a in ACTIONS])
-
-
-def _reverse(action: np.ndarray) -> np.ndarray:
-    return _REVERSE[action]
-
-
 def decision_latency_ms(net, scenarios: Scenarios, env_config: PlannerEnvConfig, repeats: int = 200) -> np.ndarray:
     """Times (ms) of single decisions (batch 1): observation -> Q -> masked argmax."""
     import torch
-
-    from train.dqn import masked_argmax
 
     env = BatchedPlannerEnv(1, env_config)
     times = []
@@ -196,7 +179,7 @@ def evaluate_model(path, scenarios: Scenarios, w_max: int = 100, max_failures: i
         net, ck = load_planner(path)
         cfg = ck["config"]
         if cfg.get("grid_size") != scenarios.size:
-            raise ValueError(f"{path} plans on {cfg.get('grid_size')}^3 grids, the scenarios are {scenarios.size}^3")
+            raise InputError(f"{path} plans on {cfg.get('grid_size')}^3 grids, the scenarios are {scenarios.size}^3")
         env_cfg = env_config_of(ck, size=scenarios.size, w_max=w_max, on_collision="stay", max_failures=max_failures)
         t0 = time.perf_counter()
         roll = rollout_dqn(net, scenarios, env_cfg, top_m=top_m, seed=seed)
@@ -219,7 +202,7 @@ def evaluate_model(path, scenarios: Scenarios, w_max: int = 100, max_failures: i
 def evaluate_baseline(name: str, scenarios: Scenarios, w_max: int = 100) -> dict:
     """Metrics of a classical planner (train.planning_baselines.PLANNERS) on `scenarios`."""
     if name not in PLANNERS:
-        raise ValueError(f"unknown planner {name!r}; choose one of {', '.join(PLANNERS)}")
+        raise InputError(f"unknown planner {name!r}; choose one of {', '.join(PLANNERS)}")
     from train.dqn import single_threaded
 
     with single_threaded():
@@ -239,15 +222,15 @@ def evaluate(model=None, planner=None, scenarios: int = 1000, seed: int = 0, tie
              scenario_file: str | None = None, w_max: int = 100, max_failures: int = 5, top_m: int = 3) -> dict:
     """The `edgeflight eval planner` JSON object."""
     if model is not None and planner is not None:
-        raise ValueError("give either --model or --planner, not both")
+        raise InputError("give either --model or --planner, not both")
     sc = scenarios_for(tier, scenarios, seed, scenario_file)
     if planner is not None:
         out = evaluate_baseline(planner, sc, w_max=w_max)
     else:
         if model is None:
-            raise ValueError("give --model PATH or --planner NAME")
+            raise InputError("give --model PATH or --planner NAME")
         if not Path(model).is_file():
-            raise ValueError(f"model {model} does not exist")
+            raise InputError(f"model {model} does not exist")
         out = evaluate_model(model, sc, w_max=w_max, max_failures=max_failures, top_m=top_m, seed=seed)
     out.update({"tier": None if scenario_file else tier, "seed": None if scenario_file else seed,
                 "scenario_file": scenario_file, "grid_size": sc.size})

@@ -21,9 +21,10 @@ Choices (and why)
   different layers overlap (fc1's columns belong to conv3's groups, its rows to fc1's); each
   layer is ranked on its own and Z zeroes the union of the dropped slices. That is the exact
   Euclidean projection per layer, and an approximation of it for the overlapping union.
-- The ADMM loss is the DQN's Huber TD loss + sum over pruned tensors rho/2 ||W - Z + U||^2 (the
-  tensors of all groups). rho grows x10 per penalty episode (rho_t = 10^t rho_0), Z and U are
-  updated after each penalty episode; Adam optimizes W (ADAM-ADMM).
+- The ADMM loss is the DQN's TD loss (`train.dqn.td_loss`, Huber by default) + sum over
+  pruned tensors rho/2 ||W - Z + U||^2 (the tensors of all groups). rho grows x10 per penalty
+  episode (rho_t = 10^t rho_0), Z and U are updated after each penalty episode; Adam
+  optimizes W (ADAM-ADMM).
 - Rounds: round r of R drives each layer to ratio * r / R. Before each round the replay buffer
   is emptied and refilled by the current model (prune-restore): old transitions came from a
   denser policy.
@@ -46,15 +47,14 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import torch
 import torch.nn as nn
-import torch.nn.functional as F
 import torch_pruning as tp
 
 from train.checkpoint import load_checkpoint, save_checkpoint
-from train.dqn import (
-    KIND as PLANNER_KIND, NEG, DQNConfig, QNetwork, ReplayBuffer, count_flops, count_params, curriculum,
-    epsilon, masked_argmax, q_values, random_legal, single_threaded,
-)
+from train.dqn import KIND as PLANNER_KIND, DQNConfig, ReplayBuffer, curriculum, q_values, single_threaded, td_loss
 from train.planner_env import BatchedPlannerEnv, PlannerEnvConfig
+from train.planner_net import QNetwork, count_flops, count_params
+from uav.errors import InputError
+from uav.planner_policy import masked_argmax, random_legal
 
 
 # ---------------------------------------------------------------------------------------
@@ -108,7 +108,7 @@ def planner_layers(net: QNetwork) -> dict[str, int]:
 
 
 def parse_ratios(text: str | dict) -> dict[str, float]:
-    """'conv2=0.7,conv3=0.82' -> {'conv2': 0.7, 'conv3': 0.82}; ValueError on malformed input."""
+    """'conv2=0.7,conv3=0.82' -> {'conv2': 0.7, 'conv3': 0.82}; InputError on malformed input."""
     if isinstance(text, dict):
         items = list(text.items())
     else:
@@ -117,18 +117,18 @@ def parse_ratios(text: str | dict) -> dict[str, float]:
             if not part.strip():
                 continue
             if "=" not in part:
-                raise ValueError(f"--ratios entry {part.strip()!r} is not LAYER=RATIO")
+                raise InputError(f"--ratios entry {part.strip()!r} is not LAYER=RATIO")
             k, v = part.split("=", 1)
             try:
                 items.append((k.strip(), float(v)))
             except ValueError:
-                raise ValueError(f"--ratios entry {part.strip()!r}: {v.strip()!r} is not a number") from None
+                raise InputError(f"--ratios entry {part.strip()!r}: {v.strip()!r} is not a number") from None
     if not items:
-        raise ValueError("--ratios is empty; give e.g. conv2=0.7,conv3=0.82")
+        raise InputError("--ratios is empty; give e.g. conv2=0.7,conv3=0.82")
     out = {}
     for k, v in items:
         if not (0.0 <= float(v) < 1.0) or not math.isfinite(float(v)):
-            raise ValueError(f"pruning ratio of {k} must lie in [0, 1), got {v}")
+            raise InputError(f"pruning ratio of {k} must lie in [0, 1), got {v}")
         out[str(k)] = float(v)
     return out
 
@@ -136,10 +136,10 @@ def parse_ratios(text: str | dict) -> dict[str, float]:
 def check_ratios(ratios: dict, layers: dict[str, object], protected: tuple[str, ...]) -> None:
     for name in ratios:
         if name in protected:
-            raise ValueError(f"layer {name} is kept unpruned (input/output layer, §5.3.2); prunable: "
+            raise InputError(f"layer {name} is kept unpruned (input/output layer, §5.3.2); prunable: "
                              f"{', '.join(n for n in layers if n not in protected)}")
         if name not in layers:
-            raise ValueError(f"unknown layer {name!r}; prunable: {', '.join(n for n in layers if n not in protected)}")
+            raise InputError(f"unknown layer {name!r}; prunable: {', '.join(n for n in layers if n not in protected)}")
 
 
 class Group:
@@ -185,7 +185,7 @@ def dependency_groups(model: nn.Module, example_inputs, named: dict[str, nn.Modu
             elif isinstance(target, nn.modules.batchnorm._BatchNorm) and how == "prune_out_channels":
                 slices += [(target, "weight", 0, idx, root), (target, "bias", 0, idx, root)]
             elif isinstance(target, nn.Module) and any(True for _ in target.parameters(recurse=False)):
-                raise ValueError(f"layer {name}: dependent {type(target).__name__} is not supported by the pruner")
+                raise InputError(f"layer {name}: dependent {type(target).__name__} is not supported by the pruner")
         groups[name] = Group(name, mod, n, slices)
     return graph, groups
 
@@ -266,7 +266,7 @@ def load_planner_net(path) -> tuple[QNetwork, dict]:
     try:
         net.load_state_dict(ck["state_dict"])
     except RuntimeError as exc:
-        raise ValueError(f"{path}: weights do not match the network config ({str(exc).splitlines()[0]})") from None
+        raise InputError(f"{path}: weights do not match the network config ({str(exc).splitlines()[0]})") from None
     return net.eval(), ck
 
 
@@ -297,8 +297,9 @@ def prune_planner_oneshot(net: QNetwork, ratios: dict) -> tuple[QNetwork, dict]:
 # DQN learner with the ADMM hooks (the loop of train/dqn.py, with a penalty and masks)
 # ---------------------------------------------------------------------------------------
 class Learner:
-    """Collects experience with the current net and updates it (Double DQN, Huber, BN 'running'
-    mode, as train/dqn.py), optionally adding a penalty to the loss and keeping masks."""
+    """Collects experience with the current net and updates it with train/dqn.py's `td_loss`
+    under the checkpoint's training config (Double DQN, Huber, BN 'running' mode by default),
+    optionally adding a penalty to the loss and keeping masks."""
 
     def __init__(self, net: QNetwork, train_cfg: DQNConfig, env_cfg: PlannerEnvConfig, pcfg: PruneConfig,
                  episode0: int):
@@ -363,19 +364,7 @@ class Learner:
 
     def _update(self, penalty, masks) -> float:
         cfg, net = self.cfg, self.net
-        b = self.replay.sample(cfg.batch_size)
-        with torch.no_grad():  # CRUCIAL (as train/dqn.py): refresh BN running stats, loss in eval mode
-            net.train()
-            net(b["grid"], b["state"])
-        net.eval()
-        with torch.no_grad():
-            q_next = self.target(b["next_grid"], b["next_state"])
-            legal = b["next_mask"] | ~b["next_mask"].any(dim=1, keepdim=True)
-            pick = torch.where(legal, net(b["next_grid"], b["next_state"]),
-                               torch.full_like(q_next, NEG)).argmax(dim=1, keepdim=True)
-            td = b["reward"] + cfg.gamma * q_next.gather(1, pick).squeeze(1) * (1.0 - b["done"])
-        q = net(b["grid"], b["state"]).gather(1, b["action"][:, None]).squeeze(1)
-        loss = F.smooth_l1_loss(q, td)
+        loss = td_loss(net, self.target, self.replay.sample(cfg.batch_size), cfg)
         total = loss + penalty() if penalty is not None else loss
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()
@@ -445,7 +434,7 @@ def _prune_planner(src, out, pcfg: PruneConfig, on_progress) -> dict:
     torch.set_num_threads(max(1, int(pcfg.threads)))
     torch.manual_seed(pcfg.seed)
     if pcfg.rounds < 1 or pcfg.penalty_episodes < 1:
-        raise ValueError("rounds and penalty_episodes must be >= 1")
+        raise InputError("rounds and penalty_episodes must be >= 1")
     net, ck = load_planner_net(src)
     cfg_before = copy.deepcopy(ck["config"])
     layers = planner_layers(net)
@@ -540,7 +529,7 @@ def prune_tracker(src, out, ratios) -> dict:
     try:
         actor = build_actor(cfg, ck["state_dict"])
     except (KeyError, RuntimeError, TypeError) as exc:
-        raise ValueError(f"{src}: tracker checkpoint config/state do not match ({type(exc).__name__})") from None
+        raise InputError(f"{src}: tracker checkpoint config/state do not match ({type(exc).__name__})") from None
     names = [layer["name"] for layer in cfg["layers"]]
     ratios = parse_ratios(ratios)
     check_ratios(ratios, {n: None for n in names}, protected=(names[-1],))

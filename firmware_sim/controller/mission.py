@@ -17,10 +17,13 @@ Owns
   `uav.references.differential_flatness`) that the trackers take.
 Must not: talk MAVLink, control the vehicle, import torch or train.
 
-The planner's decision protocol follows `train/eval_planner.py` (greedy over the legal-move
-mask, no corner cutting; after a rejected move, a random choice among the top-M remaining
-moves, seeded) with one change for flight: a move back to a cell already visited is rejected
-(not flown) unless no other legal move is left, so the vehicle never flies a loop.
+The planner's decisions are `uav.planner_policy.ReinitPolicy`'s, the rule `train/eval_planner.py`
+evaluates: greedy over the legal-move mask (`uav.moves.safe_action_mask`, no corner cutting);
+after a rejected move (its segment would collide) or a move back to a cell already visited (a
+loop, flown), a seeded random choice among the top-M legal moves that avoids the rejected
+move (after a loop: the move that would undo it). Every decision counts towards W_max, and
+more than `max_failures` rejected moves end the plan ('stuck', the evaluation's collision).
+Input checks raise `uav.errors.InputError`.
 """
 
 from __future__ import annotations
@@ -34,44 +37,13 @@ import numpy as np
 
 from uav.controllers import ReferenceSample
 from uav.dynamics import QuadrotorParams
+from uav.errors import InputError
+from uav.moves import N_ACTIONS, legal_moves, safe_action_mask, safe_moves  # safe_moves: re-exported
+from uav.planner_policy import ReinitPolicy
 from uav.trajectory import TrajectoryGenerator, dense_positions, rest_state
 from uav.world import ACTIONS, encode, trajectory_collides
 
 __all__ = ["WorldFrame", "Plan", "DqnPlanner", "AStarPlanner", "DesiredTrajectory", "safe_moves", "load_planner"]
-
-N_ACTIONS = len(ACTIONS)
-_REVERSE = np.array([int(np.flatnonzero(np.all(ACTIONS == -a, axis=1))[0]) for a in ACTIONS])
-
-
-def _box_offsets() -> tuple[np.ndarray, np.ndarray]:
-    owner, offs = [], []
-    for i, a in enumerate(ACTIONS):
-        for bx in sorted({0, int(a[0])}):
-            for by in sorted({0, int(a[1])}):
-                for bz in sorted({0, int(a[2])}):
-                    if (bx, by, bz) != (0, 0, 0):
-                        owner.append(i)
-                        offs.append((bx, by, bz))
-    return np.array(owner), np.array(offs, dtype=np.int64)
-
-
-_BOX_OWNER, _BOX_OFFSETS = _box_offsets()
-
-
-def safe_moves(occupancy: np.ndarray, cell) -> np.ndarray:
-    """(26,) bool: moves from `cell` whose whole bounding box (destination and, for a
-    diagonal, every cell its corners touch) is inside the grid and free -- the planner's
-    legal-move rule (no corner cutting), as in training."""
-    occ = np.asarray(occupancy, dtype=bool)
-    n = occ.shape[0]
-    pts = np.asarray(cell, dtype=np.int64)[None, :] + _BOX_OFFSETS
-    inside = np.all((pts >= 0) & (pts < n), axis=1)
-    c = np.clip(pts, 0, n - 1)
-    ok = inside & ~occ[c[:, 0], c[:, 1], c[:, 2]]
-    bad = np.zeros(N_ACTIONS, dtype=bool)
-    np.logical_or.at(bad, _BOX_OWNER, ~ok)
-    return ~bad
-
 
 # ====================================================================== world frame
 @dataclass
@@ -92,22 +64,22 @@ class WorldFrame:
     def __post_init__(self):
         occ = np.asarray(self.occupancy)
         if occ.ndim != 3 or len(set(occ.shape)) != 1 or occ.shape[0] < 2:
-            raise ValueError(f"occupancy must be an (N, N, N) grid with N >= 2, got shape {occ.shape}")
+            raise InputError(f"occupancy must be an (N, N, N) grid with N >= 2, got shape {occ.shape}")
         self.occupancy = occ.astype(bool)
         n = self.size
         for name in ("start", "target"):
             c = np.asarray(getattr(self, name))
             if c.shape != (3,) or not np.issubdtype(c.dtype, np.integer):
-                raise ValueError(f"{name} must be 3 integer cell indices, got {getattr(self, name)!r}")
+                raise InputError(f"{name} must be 3 integer cell indices, got {getattr(self, name)!r}")
             if np.any(c < 0) or np.any(c >= n):
-                raise ValueError(f"{name} cell {c.tolist()} is outside the {n}^3 grid")
+                raise InputError(f"{name} cell {c.tolist()} is outside the {n}^3 grid")
             if self.occupancy[tuple(c)]:
-                raise ValueError(f"{name} cell {c.tolist()} is an obstacle")
+                raise InputError(f"{name} cell {c.tolist()} is an obstacle")
             setattr(self, name, c.astype(np.int64))
         if np.array_equal(self.start, self.target):
-            raise ValueError("start and target are the same cell")
+            raise InputError("start and target are the same cell")
         if not (math.isfinite(self.cell_size) and self.cell_size > 0):
-            raise ValueError(f"cell size must be a positive number of metres, got {self.cell_size!r}")
+            raise InputError(f"cell size must be a positive number of metres, got {self.cell_size!r}")
         self.origin = np.asarray(self.origin, dtype=float)
 
     @property
@@ -118,7 +90,7 @@ class WorldFrame:
         """This world with the start cell above `home_ned` (3,) [m] (the vehicle on the ground)
         and the grid's bottom face `floor_clearance` [m] above the ground there."""
         if not (math.isfinite(floor_clearance) and floor_clearance >= 0):
-            raise ValueError(f"floor clearance must be >= 0 m, got {floor_clearance!r}")
+            raise InputError(f"floor clearance must be >= 0 m, got {floor_clearance!r}")
         home = np.asarray(home_ned, dtype=float)
         c = self.cell_size
         origin = np.array([home[0] - self.start[0] * c, home[1] - self.start[1] * c,
@@ -141,12 +113,12 @@ class WorldFrame:
         return bool(self.occupancy[i, j, k + 1:].any())
 
     def check_flyable(self) -> None:
-        """ValueError when the vehicle cannot climb to the start cell or land below the target."""
+        """InputError when the vehicle cannot climb to the start cell or land below the target."""
         if self.column_blocked(self.start):
-            raise ValueError(f"an obstacle lies below the start cell {self.start.tolist()}: "
+            raise InputError(f"an obstacle lies below the start cell {self.start.tolist()}: "
                              f"the vehicle cannot climb to it")
         if self.column_blocked(self.target):
-            raise ValueError(f"an obstacle lies below the target cell {self.target.tolist()}: the vehicle cannot land")
+            raise InputError(f"an obstacle lies below the target cell {self.target.tolist()}: the vehicle cannot land")
 
     def obstacle_clearance(self, ned_positions) -> np.ndarray:
         """(T,) distance [m] from each NED point to the nearest obstacle cell's box (0 inside
@@ -181,8 +153,10 @@ class WorldFrame:
 @dataclass
 class Plan:
     """A planner's result: cells (W + 1, 3) from start to the last cell reached, the segments
-    flown between them (grid coordinates), the outcome ('reached', 'timeout', 'stuck'),
-    decisions made, moves rejected (collision or loop) and per-decision times [ms]."""
+    flown between them (grid coordinates), the outcome ('reached', 'timeout': W_max decisions,
+    'stuck': more than max_failures moves rejected), decisions made, moves rejected by the
+    collision test (not flown), loops (moves flown back to a visited cell) and per-decision
+    times [ms]."""
 
     planner: str
     cells: np.ndarray
@@ -190,7 +164,7 @@ class Plan:
     outcome: str
     decisions: int
     rejected_collisions: int
-    rejected_loops: int
+    loops: int
     decision_ms: list
     notes: list = field(default_factory=list)
 
@@ -202,18 +176,26 @@ class Plan:
     def waypoints(self) -> int:
         return len(self.cells) - 1
 
+    @property
+    def rejected_loops(self) -> int:
+        """Moves rejected for returning to a visited cell: none, the decision rule flies such a
+        move and counts it in `loops`."""
+        return 0
+
 
 class _MovePlanner:
-    """The shared rollout: one move per decision, each checked by the lower level."""
+    """The shared rollout: one move per decision (`uav.planner_policy.ReinitPolicy`), each
+    checked by the lower level before it is flown."""
 
     name = "planner"
 
     def __init__(self, generator: TrajectoryGenerator | None = None, w_max: int = 100, top_m: int = 3,
-                 seed: int = 0, substeps: int = 4):
-        if int(w_max) < 1 or int(top_m) < 1:
-            raise ValueError("w_max and top_m must be >= 1")
+                 seed: int = 0, substeps: int = 4, max_failures: int = 5):
+        if int(w_max) < 1 or int(top_m) < 1 or int(max_failures) < 0:
+            raise InputError("w_max and top_m must be >= 1, max_failures >= 0")
         self.generator = generator or TrajectoryGenerator()
         self.w_max, self.top_m, self.substeps = int(w_max), int(top_m), int(substeps)
+        self.max_failures = int(max_failures)
         self.seed = seed
 
     def scores(self, world: WorldFrame, cell: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -221,52 +203,37 @@ class _MovePlanner:
         raise NotImplementedError
 
     def plan(self, world: WorldFrame) -> Plan:
-        rng = np.random.default_rng(self.seed)
         occ, c = world.occupancy, world.cell_size
         cell = world.start.copy()
         x = rest_state(cell[None] * c)[0]
         cells, segments, times = [cell.copy()], [], []
-        visited = {tuple(cell)}
-        rejected: set = set()  # actions rejected at the current cell
+        policy = ReinitPolicy(cell[None], world.size, self.top_m, np.random.default_rng(self.seed))
         loops = collisions = decisions = 0
         outcome = "timeout"
         while decisions < self.w_max:
-            legal = safe_moves(occ, cell)
-            allowed = legal.copy()
-            allowed[list(rejected)] = False
-            fresh = allowed & np.array([tuple(cell + a) not in visited for a in ACTIONS])
-            if fresh.any():
-                allowed = fresh
-            elif not allowed.any():
-                outcome = "stuck"
-                break
+            mask = safe_action_mask(occ[None], cell[None])
             t0 = time.perf_counter()
             q = self.scores(world, cell, x)
             times.append(1e3 * (time.perf_counter() - t0))
+            action = int(policy.decide(np.asarray(q, dtype=float)[None], mask)[0])
             decisions += 1
-            order = np.flatnonzero(allowed)[np.argsort(-q[allowed], kind="stable")]
-            if rejected:  # stochastic action reinitialization after a rejected move
-                action = int(rng.choice(order[:self.top_m]))
-            else:
-                action = int(order[0])
-            nxt = cell + ACTIONS[action]
+            before, nxt = cell, cell + ACTIONS[action]
             seg = self.generator.generate(x[None], nxt[None] * c)
-            if trajectory_collides(occ[None], dense_positions(seg, self.substeps), cell_size=c)[0]:
+            collided = bool(trajectory_collides(occ[None], dense_positions(seg, self.substeps), cell_size=c)[0])
+            if collided:  # rejected before it is flown
                 collisions += 1
-                rejected.add(action)
-                continue
-            if tuple(nxt) in visited and fresh.any():
-                loops += 1
-                rejected.add(action)
-                continue
-            x = seg.final_states[0]
-            cell = nxt
-            cells.append(cell.copy())
-            segments.append(seg)
-            visited.add(tuple(cell))
-            rejected = set()
-            if np.array_equal(cell, world.target):
-                outcome = "reached"
+            else:
+                x = seg.final_states[0]
+                cell = nxt
+                cells.append(cell.copy())
+                segments.append(seg)
+            reached = not collided and np.array_equal(cell, world.target)
+            stuck = collisions > self.max_failures
+            going_on = not (reached or stuck or decisions >= self.w_max)
+            loops += int(policy.observe(np.array([action]), before[None], cell[None], np.array([collided]),
+                                        np.array([going_on]))[0])
+            if reached or stuck:
+                outcome = "reached" if reached else "stuck"
                 break
         return Plan(self.name, np.array(cells), segments, outcome, decisions, collisions, loops, times)
 
@@ -286,24 +253,24 @@ class DqnPlanner(_MovePlanner):
     def __init__(self, model, state_frame: str = "target", **kw):
         super().__init__(**kw)
         if state_frame not in ("target", "world"):
-            raise ValueError(f"planner state frame must be 'target' or 'world', got {state_frame!r}")
+            raise InputError(f"planner state frame must be 'target' or 'world', got {state_frame!r}")
         self.model = model
         self.state_frame = state_frame
         shapes = model.shapes
         if set(model.input_names) != {"grid", "state"} or tuple(shapes["state"]) != (9,):
-            raise ValueError(f"planner bundle must take inputs grid and state (9,), got {model.input_names}")
+            raise InputError(f"planner bundle must take inputs grid and state (9,), got {model.input_names}")
         grid = tuple(shapes["grid"])
         if len(grid) != 4 or grid[0] != 1 or len(set(grid[1:])) != 1:
-            raise ValueError(f"planner bundle grid input must be (1, N, N, N), got {grid}")
+            raise InputError(f"planner bundle grid input must be (1, N, N, N), got {grid}")
         self.grid_size = grid[1]
         out = model.output_names[0]
         if int(np.prod(model.shapes[out])) != N_ACTIONS:
-            raise ValueError(f"planner bundle must output {N_ACTIONS} Q values, got shape {model.shapes[out]}")
+            raise InputError(f"planner bundle must output {N_ACTIONS} Q values, got shape {model.shapes[out]}")
         self.output = out
 
     def plan(self, world: WorldFrame) -> Plan:
         if world.size != self.grid_size:
-            raise ValueError(f"the planner bundle plans on {self.grid_size}^3 grids, the world is {world.size}^3")
+            raise InputError(f"the planner bundle plans on {self.grid_size}^3 grids, the world is {world.size}^3")
         return super().plan(world)
 
     def scores(self, world, cell, x):
@@ -342,9 +309,7 @@ class AStarPlanner(_MovePlanner):
                 while parent[path[-1]] is not None:
                     path.append(parent[path[-1]])
                 return path[::-1]
-            legal = safe_moves(occ, cur)
-            for a in np.flatnonzero(legal):
-                nb = tuple(int(v) for v in np.asarray(cur) + ACTIONS[a])
+            for a, nb in legal_moves(occ, cur):
                 d = dist[cur] + lengths[a]
                 if d < dist.get(nb, math.inf) - 1e-12:
                     dist[nb] = d
@@ -366,12 +331,12 @@ class AStarPlanner(_MovePlanner):
 
 
 def load_planner(path, **kw) -> DqnPlanner:
-    """A DqnPlanner from a `.ef16` planner bundle (ValueError if it is not one)."""
+    """A DqnPlanner from a `.ef16` planner bundle (InputError if it is not one)."""
     from export.golden import GoldenModel
 
     model = GoldenModel.load(path)
     if model.bundle.kind != "planner_dqn":
-        raise ValueError(f"{path}: a {model.bundle.kind!r} bundle, not a planner (planner_dqn)")
+        raise InputError(f"{path}: a {model.bundle.kind!r} bundle, not a planner (planner_dqn)")
     meta = model.bundle.meta or {}
     frame = kw.pop("state_frame", None) or _meta_state_frame(meta)
     return DqnPlanner(model, state_frame=frame, **kw)
@@ -399,7 +364,7 @@ class DesiredTrajectory:
         self.states = np.asarray(states, dtype=float)
         self.jerks = np.asarray(jerks, dtype=float)
         if self.states.ndim != 2 or self.states.shape[1] != 9 or self.jerks.shape != (self.states.shape[0] - 1, 3):
-            raise ValueError("desired trajectory needs states (M + 1, 9) and jerks (M, 3)")
+            raise InputError("desired trajectory needs states (M + 1, 9) and jerks (M, 3)")
         self.h = float(h)
         self.yaw = float(yaw)
         self.phase_ends = dict(phase_ends or {})
@@ -414,7 +379,7 @@ class DesiredTrajectory:
         """Concatenate batch-1 `uav.trajectory.Segment`s (each starts where the last ended),
         shifting positions by `offset` (3,) [m] (grid -> NED)."""
         if not segments:
-            raise ValueError("need at least one segment")
+            raise InputError("need at least one segment")
         states = [s.states[0, :-1] for s in segments] + [segments[-1].states[0, -1:]]
         states = np.concatenate(states).copy()
         if offset is not None:

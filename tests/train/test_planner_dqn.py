@@ -1,6 +1,8 @@
-"""The DQN agent: architecture from plain data, FLOPs, action selection, curriculum, target copy,
-checkpoint/resume, and learning a trivially small world (asserted against a random policy)."""
+"""The DQN agent: architecture from plain data, FLOPs, the TD loss, curriculum, target copy,
+checkpoint/resume, and learning a trivially small world (asserted against a random policy).
+The action selection rule is tested in tests/uav/test_planner_policy.py."""
 
+import copy
 import json
 
 import numpy as np
@@ -8,12 +10,11 @@ import pytest
 import torch
 
 from train.checkpoint import load_checkpoint
-from train.dqn import (
-    DQNConfig, QNetwork, count_flops, count_params, curriculum, masked_argmax, network_config, random_legal,
-    random_top_m, ship_model, train,
-)
+from train.dqn import DQNConfig, curriculum, ship_model, td_loss, train
 from train.eval_planner import rollout_dqn, summarize
 from train.planner_env import SUCCESS, PlannerEnvConfig
+from train.planner_net import QNetwork, count_flops, count_params, network_config
+from uav.errors import InputError
 from uav.world import generate_scenarios
 
 
@@ -57,28 +58,48 @@ def test_network_rebuilds_from_plain_config(size):
     assert any("running_mean" in k for k in a.state_dict())
 
 
-def test_action_selection_respects_the_mask():
-    rng = np.random.default_rng(0)
-    q = rng.normal(size=(50, 26))
-    mask = rng.random((50, 26)) < 0.3
-    mask[0] = False  # boxed in: falls back to the plain argmax
-    a = masked_argmax(q, mask)
-    assert a[0] == np.argmax(q[0])
-    for i in range(1, 50):
-        if mask[i].any():
-            assert mask[i, a[i]] and q[i, a[i]] == q[i][mask[i]].max()
-    r = random_legal(mask, rng)
-    assert all(mask[i, r[i]] for i in range(1, 50) if mask[i].any())
-    exclude = masked_argmax(q, mask)
-    for _ in range(5):
-        t = random_top_m(q, mask, 3, rng, exclude=exclude)
-        for i in range(1, 50):
-            legal = np.flatnonzero(mask[i])
-            if legal.size >= 2:
-                assert t[i] != exclude[i] and mask[i, t[i]]
-                others = legal[legal != exclude[i]]
-                top = others[np.argsort(-q[i, others])][:3]
-                assert t[i] in top
+def _batch(size=5, k=16, seed=0):
+    rng = np.random.default_rng(seed)
+    mask = rng.random((k, 26)) < 0.5
+    mask[0] = False  # boxed in: every move counts as legal for the target
+    t = torch.from_numpy
+    return {"grid": t(rng.choice([-10.0, 0.0, 1.0, 10.0], size=(k, size, size, size)).astype(np.float32)),
+            "state": t(rng.normal(size=(k, 9)).astype(np.float32)), "action": t(rng.integers(0, 26, k)),
+            "reward": t(rng.normal(size=k).astype(np.float32)),
+            "next_grid": t(rng.choice([-10.0, 0.0, 10.0], size=(k, size, size, size)).astype(np.float32)),
+            "next_state": t(rng.normal(size=(k, 9)).astype(np.float32)), "next_mask": t(mask),
+            "done": t((rng.random(k) < 0.3).astype(np.float32))}
+
+
+@pytest.mark.parametrize("loss,double", [("huber", True), ("mse", False), ("mse", True), ("huber", False)])
+def test_td_loss_honours_loss_and_double(loss, double):
+    torch.manual_seed(0)
+    cfg = DQNConfig(size=5, loss=loss, double=double, gamma=0.9)
+    online, target = QNetwork(network_config("default", 5)), QNetwork(network_config("default", 5))
+    online.eval(), target.eval()
+    b = _batch()
+    with torch.no_grad():  # by hand, with the statistics td_loss is going to refresh
+        ref = copy.deepcopy(online)
+        ref.train()
+        ref(b["grid"], b["state"])
+        ref.eval()
+        legal = b["next_mask"] | ~b["next_mask"].any(dim=1, keepdim=True)
+        q_t = target(b["next_grid"], b["next_state"])
+        chooser = ref(b["next_grid"], b["next_state"]) if double else q_t
+        pick = torch.where(legal, chooser, torch.full_like(q_t, -1e9)).argmax(dim=1, keepdim=True)
+        y = b["reward"] + 0.9 * q_t.gather(1, pick).squeeze(1) * (1 - b["done"])
+        q = ref(b["grid"], b["state"]).gather(1, b["action"][:, None]).squeeze(1)
+        want = torch.nn.functional.smooth_l1_loss(q, y) if loss == "huber" else torch.nn.functional.mse_loss(q, y)
+    got = td_loss(online, target, b, cfg)
+    assert got.requires_grad and not online.training
+    torch.testing.assert_close(got.detach(), want, rtol=1e-6, atol=1e-7)
+
+
+def test_config_rejects_unknown_loss_and_bn_mode():
+    with pytest.raises(InputError):
+        DQNConfig(loss="l1")
+    with pytest.raises(InputError):
+        DQNConfig(bn_mode="frozen")
 
 
 def test_curriculum_schedule():

@@ -11,11 +11,13 @@ import torch
 import torch.nn as nn
 
 from train.checkpoint import load_checkpoint, save_checkpoint
-from train.dqn import KIND, QNetwork, count_params, network_config
+from train.dqn import KIND
+from train.planner_net import QNetwork, count_params, network_config
 from train.prune import (
     admm_round, apply_masks, dependency_groups, keep_count, parse_ratios, physically_prune, planner_example,
     planner_layers, project, prune_planner_oneshot, pruned_planner_config, select_kept,
 )
+from uav.errors import InputError
 
 ROOT = Path(__file__).resolve().parents[2]
 torch.set_num_threads(1)
@@ -151,12 +153,30 @@ def test_masks_survive_retraining():
         assert (t[m == 0] == 0).all()
 
 
+@pytest.mark.parametrize("loss,double", [("huber", True), ("mse", False)])
+def test_learner_update_is_the_dqn_td_loss(loss, double):
+    """Pruning's update computes train/dqn.py's td_loss under the run's training config."""
+    from train.dqn import DQNConfig, td_loss
+    from train.planner_env import PlannerEnvConfig
+    from train.prune import Learner, PruneConfig
+
+    cfg = DQNConfig(size=6, num_envs=4, learning_starts=32, updates_per_step=1, buffer_size=500, loss=loss,
+                    double=double)
+    learner = Learner(_net(size=6), cfg, PlannerEnvConfig(size=6), PruneConfig(), episode0=0)
+    learner.restore_replay(64)
+    rng_state = copy.deepcopy(learner.replay.rng.bit_generator.state)
+    net, target = copy.deepcopy(learner.net), copy.deepcopy(learner.target)
+    got = learner._update(None, None)
+    learner.replay.rng.bit_generator.state = rng_state
+    assert got == float(td_loss(net, target, learner.replay.sample(cfg.batch_size), cfg).detach())
+
+
 def test_parse_ratios_rejects_bad_input():
     assert parse_ratios("conv2=0.7,conv3=0.82") == {"conv2": 0.7, "conv3": 0.82}
     for bad in ["conv2", "conv2=x", "conv2=1.0", "conv2=-0.1", ""]:
-        with pytest.raises(ValueError):
+        with pytest.raises(InputError):
             parse_ratios(bad)
-    with pytest.raises(ValueError, match="kept unpruned"):
+    with pytest.raises(InputError, match="kept unpruned"):
         prune_planner_oneshot(_net(), {"out": 0.5})
 
 
