@@ -30,11 +30,12 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-import _results  # noqa: E402
-from _results import best_rate, write  # noqa: E402
 from export.golden import GoldenModel  # noqa: E402
 from export.pipeline import export_checkpoint  # noqa: E402
 from train.checkpoint import save_checkpoint  # noqa: E402
+
+import _results  # noqa: E402
+from _results import best_rate, write  # noqa: E402
 
 ARTIFACTS = Path(__file__).resolve().parent.parent / "artifacts"
 

@@ -26,12 +26,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-import _results  # noqa: E402
 from hwr import ALPHABET  # noqa: E402
 from hwr import data as hd  # noqa: E402
 from hwr.evaluate import ABLATION, evaluate  # noqa: E402
 from hwr.recognize import WordRecognizer  # noqa: E402
 from hwr.trie import build_trie  # noqa: E402
+
+import _results  # noqa: E402
 
 TARGETS = {"expected_rank": 5.91, "mean_candidates": 39, "ms_per_word": 50, "trie_seconds": 5}
 

@@ -27,8 +27,6 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-import _results  # noqa: E402
-from _results import write  # noqa: E402
 from train.eval_planner import (  # noqa: E402
     BINS,
     RECOVERED,
@@ -42,6 +40,9 @@ from train.eval_planner import (  # noqa: E402
 from train.planner_env import COLLISION, TIMEOUT  # noqa: E402
 from train.planning_baselines import PLANNERS, fly_paths, plan_all  # noqa: E402
 from uav.world import tier_scenarios  # noqa: E402
+
+import _results  # noqa: E402
+from _results import write  # noqa: E402
 
 # Table labels; a planner added to PLANNERS without one is shown by its name.
 NAMES = {"dqn": "DQN (shipped)", "astar": "A*", "theta": "Theta*", "maze": "Lee maze", "dstar": "D* Lite",

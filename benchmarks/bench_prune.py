@@ -33,13 +33,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import torch  # noqa: E402
 
-import _results  # noqa: E402
-from _results import write  # noqa: E402
 from train.checkpoint import save_checkpoint  # noqa: E402
 from train.dqn import KIND, preset_config, train  # noqa: E402
 from train.eval_planner import evaluate_model  # noqa: E402
 from train.prune import PruneConfig, load_planner_net, parse_ratios, prune_planner, prune_planner_oneshot  # noqa: E402
 from uav.world import tier_scenarios  # noqa: E402
+
+import _results  # noqa: E402
+from _results import write  # noqa: E402
 
 RUNS = Path(__file__).resolve().parent.parent / "runs" / "prune"
 RATIO_SETS = ["conv2=0.5,conv3=0.5", "conv2=0.7,conv3=0.82", "conv2=0.5,conv3=0.7,fc1=0.5,fc2=0.5",

@@ -25,8 +25,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-import _results  # noqa: E402
-from _results import write  # noqa: E402
 from export.bundle import read_bundle  # noqa: E402
 from export.golden import GoldenModel  # noqa: E402
 from hdl import verilator  # noqa: E402
@@ -34,6 +32,9 @@ from hdl.compiler import compile_bundle  # noqa: E402
 from hdl.params import ArrayConfig  # noqa: E402
 from hdl.sim import simulate  # noqa: E402
 from hdl.testbundles import random_codes, random_mlp_bundle, random_planner_bundle, recorded_tracker_codes  # noqa: E402
+
+import _results  # noqa: E402
+from _results import write  # noqa: E402
 
 THESIS_ACTIONS_PER_S = 205.0  # Cyclone V design at 373 MHz, dissertation Table 4.2
 SYNTH_CACHE_NAME = "rtl_synth.json"

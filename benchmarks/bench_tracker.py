@@ -22,12 +22,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import _results  # noqa: E402
-from _results import write  # noqa: E402
 from train import eval_tracker as ev  # noqa: E402
 from uav.metrics import TRACK_THRESHOLD, relative_change  # noqa: E402
 from uav.references import SHAPES, from_positions, test_set  # noqa: E402
 from uav.rollout import INITIAL_OFFSET, evaluate  # noqa: E402
+
+import _results  # noqa: E402
+from _results import write  # noqa: E402
 
 METRIC_COLS = ("pos_err_l1", "vel_err_l1", "steady_pos_err_l1", "steady_vel_err_l1", "track_time", "power", "crashed")
 

@@ -16,10 +16,11 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import _results  # noqa: E402
-from _results import best_rate, write  # noqa: E402
 from uav.dynamics import INTEGRATORS, Quadrotor, QuadState  # noqa: E402
 from uav.trajectory import TrajectoryGenerator, rest_state, thrust_cost  # noqa: E402
+
+import _results  # noqa: E402
+from _results import best_rate, write  # noqa: E402
 
 DYN_TARGET = 1e6  # vehicle-steps/s at batch 4096
 SEG_TARGET = 1e5  # segments/s batched
