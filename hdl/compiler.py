@@ -34,7 +34,6 @@ levels inside it wrap (jump_k = stride_k - sum_{j>k} (count_j - 1) stride_j).
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import asdict, dataclass, field
 
 import numpy as np

@@ -12,11 +12,11 @@ the one `hdl.compiler.op_cycles` predicts, and a test checks they agree cycle fo
 
 from __future__ import annotations
 
-from amaranth.hdl import Const, Module, Mux, Signal, signed
+from amaranth.hdl import Const, Module, Signal, signed
 from amaranth.lib import wiring
 from amaranth.lib.wiring import In, Out
 
-from hdl.compiler import CHANNELS, INNER, KER0, LEVELS, Program, layer_drain, loop_channels
+from hdl.compiler import CHANNELS, KER0, LEVELS, Program, layer_drain, loop_channels
 from hdl.postproc import ACTIVATION_CODES, LEAKY_BITS, SHIFT_BITS, Activation
 
 

@@ -4,8 +4,6 @@ planner's shapes, built in torch (the reference) and as the export Graph."""
 import numpy as np
 import torch
 
-from export.graph import graph_from_layers
-
 TRACKER_SIZES = (36, 64, 128, 128, 4)
 TRACKER_SLOPE = 1.0 / 128.0  # a power of two, so float and int16 use the same LeakyReLU
 

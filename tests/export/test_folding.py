@@ -7,7 +7,7 @@ import torch
 from export.graph import fold_batchnorm, fold_scales, fuse_activations, graph_from_layers, prepare
 from uav.errors import InputError
 
-from export_testnets import numpy_state, planner_inputs
+from export_testnets import planner_inputs
 
 
 def test_bn_folding_equals_unfolded_float_model(planner):

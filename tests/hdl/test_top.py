@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 from amaranth.sim import Simulator
 
-from export.fixedpoint import sat16
 from export.golden import GoldenModel
 from hdl.compiler import compile_bundle
 from hdl.params import ArrayConfig
