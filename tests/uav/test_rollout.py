@@ -114,7 +114,7 @@ def test_evaluate_pins_the_baseline_numbers(refs):
     assert geo["mean"]["steady_pos_err_l1"] < pid["mean"]["steady_pos_err_l1"]
 
 
-PINNED = {  # recorded from the protocol as it was when the tracker benchmark was run
+PINNED = {  # known-good values of this protocol and these controllers: a change here is a changed result
     "pid": {"pos_err_l1": 0.07776102429557498, "vel_err_l1": 0.19851040197886183, "power": 468.0836673041343,
             "steady_pos_err_l1": 0.0027041384485791344, "track_time": 0.55},
     "geometric": {"pos_err_l1": 0.09242046024988936, "vel_err_l1": 0.2064586909195744, "power": 442.45648253733134,
