@@ -18,11 +18,13 @@ from edgeflight_cli.common import emit_json, input_file, stderr, user_errors
 def export(
     checkpoint: Path = typer.Argument(..., help="Checkpoint file (planner_dqn or tracker_actor) from training."),
     out: Path = typer.Option(..., "--out", help="Output folder for the bundle and the other files."),
-    calib: Path = typer.Option(None, "--calib", help="Recorded states (.npz, one array per model input) for calibration."),
+    calib: Path = typer.Option(None, "--calib",
+                               help="Recorded states (.npz, one array per model input) for calibration."),
     formats: str = typer.Option("ef16,onnx,qdq,c,mem", "--formats",
                                 help="Comma-separated: ef16 (always), onnx, qdq, c, mem."),
     headroom: float = typer.Option(1.5, "--headroom", help="Range kept above the calibration maximum of every value."),
-    samples: int = typer.Option(512, "--samples", min=1, help="Synthetic calibration samples when no states are given."),
+    samples: int = typer.Option(512, "--samples", min=1,
+                                help="Synthetic calibration samples when no states are given."),
     seed: int = typer.Option(0, "--seed", help="Seed of synthetic calibration data and random check vectors."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ) -> None:
@@ -93,7 +95,8 @@ def inspect(
     for r in info["layers"]:
         table.add_row(r["name"], r["op"], "x".join(map(str, r["out_shape"])), str(r["out_frac_bits"]),
                       "" if r["shift"] is None else str(r["shift"]), r.get("leaky_slope", r["activation"] or ""),
-                      f"{r['macs']:,}", f"{r['bytes']:,}", "" if r["sparsity"] is None else f"{100 * r['sparsity']:.1f} %")
+                      f"{r['macs']:,}", f"{r['bytes']:,}",
+                      "" if r["sparsity"] is None else f"{100 * r['sparsity']:.1f} %")
     stderr.print(table)
     typer.echo(f"{info['params']:,} parameters, {info['macs']:,} MACs, {info['payload_bytes']:,} payload bytes")
 

@@ -9,7 +9,6 @@ Must not: import torch or train at module level (they load inside the commands; 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
 
 import typer
 
@@ -20,16 +19,22 @@ DEFAULT_MODEL = Path(__file__).resolve().parent.parent / "artifacts" / "planner.
 
 def train_planner(
     out: Path = typer.Option(Path("runs/planner"), help="Run directory: checkpoint.pt, curves.json, curves.png."),
-    preset: str = typer.Option("default", help="Network/budget preset: 'default' (2 CPU cores) or 'thesis' (Table 5.1)."),
-    episodes: Optional[int] = typer.Option(None, min=1, help="Training episodes (default: the preset's)."),
+    preset: str = typer.Option("default",
+                               help="Network/budget preset: 'default' (2 CPU cores) or 'thesis' (Table 5.1)."),
+    episodes: int | None = typer.Option(None, min=1, help="Training episodes (default: the preset's)."),
     minutes: float = typer.Option(0.0, min=0.0, help="Stop after this wall time with a checkpoint (0 = no limit)."),
-    seed: Optional[int] = typer.Option(None, help="Seed of init, exploration and training worlds."),
-    reward: Optional[str] = typer.Option(None, help="'thrust' (eq. 3.4) or 'navigation_gain' (§5.2.2)."),
-    progressive: Optional[bool] = typer.Option(None, "--progressive/--no-progressive", help="Progressive learning (W_max x1.5 per stage)."),
-    controlled: Optional[bool] = typer.Option(None, "--controlled/--no-controlled", help="Controlled environment (+5 obstacles per stage)."),
-    reinit: Optional[bool] = typer.Option(None, "--reinit/--no-reinit", help="Stochastic action reinitialization after failures."),
+    seed: int | None = typer.Option(None, help="Seed of init, exploration and training worlds."),
+    reward: str | None = typer.Option(None, help="'thrust' (eq. 3.4) or 'navigation_gain' (§5.2.2)."),
+    progressive: bool | None = typer.Option(None, "--progressive/--no-progressive",
+                                            help="Progressive learning (W_max x1.5 per stage)."),
+    controlled: bool | None = typer.Option(None, "--controlled/--no-controlled",
+                                           help="Controlled environment (+5 obstacles per stage)."),
+    reinit: bool | None = typer.Option(None, "--reinit/--no-reinit",
+                                       help="Stochastic action reinitialization after failures."),
     resume: bool = typer.Option(True, "--resume/--no-resume", help="Continue from OUT/checkpoint.pt when it exists."),
-    ship: Optional[Path] = typer.Option(None, help="Also write the trained weights as a small model file (e.g. artifacts/planner.pt)."),
+    ship: Path | None = typer.Option(None,
+                                     help="Also write the trained weights as a small model file "
+                                          "(e.g. artifacts/planner.pt)."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object (the training summary)."),
 ) -> None:
     """Train the DQN waypoint planner (checkpoints, resumes, writes curves and their plot)."""
@@ -68,14 +73,17 @@ def train_planner(
 
 
 def eval_planner(
-    model: Optional[Path] = typer.Option(None, help=f"DQN checkpoint (default when no --planner: {DEFAULT_MODEL.name} in artifacts/)."),
-    planner: Optional[str] = typer.Option(None, help="A classical planner instead: astar, theta, maze, dstar, voronoi."),
+    model: Path | None = typer.Option(None,
+                                      help=f"DQN checkpoint (default when no --planner: {DEFAULT_MODEL.name} "
+                                           "in artifacts/)."),
+    planner: str | None = typer.Option(None, help="A classical planner instead: astar, theta, maze, dstar, voronoi."),
     scenarios: int = typer.Option(1000, help="Number of seeded scenarios."),
     seed: int = typer.Option(0, help="Scenario seed (never used in training)."),
     tier: str = typer.Option("thesis", help="thesis (10^3, 0-25 obstacle cells) or dense (10-20 % occupied)."),
-    scenario_file: Optional[Path] = typer.Option(None, help="Evaluate on user worlds (.npz: grids, starts, targets)."),
+    scenario_file: Path | None = typer.Option(None, help="Evaluate on user worlds (.npz: grids, starts, targets)."),
     w_max: int = typer.Option(100, min=1, help="Decisions before an episode counts as a timeout."),
-    max_failures: int = typer.Option(5, min=0, help="DQN: collided moves tolerated (rejected and replaced) per episode."),
+    max_failures: int = typer.Option(5, min=0,
+                                     help="DQN: collided moves tolerated (rejected and replaced) per episode."),
     top_m: int = typer.Option(3, min=1, help="DQN: after a failure, choose randomly among the top-M moves."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ) -> None:
@@ -107,7 +115,8 @@ def eval_planner(
     table = Table(title=f"planner {result['planner']} on {result['scenarios']} scenarios")
     table.add_column("metric")
     table.add_column("value", justify="right")
-    for key in ("success_rate", "achieve_rate", "avg_waypoints", "avg_thrust_cost", "latency_ms_p50", "params", "flops"):
+    keys = ("success_rate", "achieve_rate", "avg_waypoints", "avg_thrust_cost", "latency_ms_p50", "params", "flops")
+    for key in keys:
         v = result.get(key)
         table.add_row(key, "-" if v is None else (f"{v:.4g}" if isinstance(v, float) else str(v)))
     table.add_row("outcomes", ", ".join(f"{k} {v}" for k, v in result["outcomes"].items()))

@@ -8,7 +8,6 @@ Must not: import torch or train at module level (they load inside the commands, 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
 
 import typer
 
@@ -21,12 +20,13 @@ def prune_planner_cmd(
                                help="Per-layer fraction of filters/rows removed, e.g. conv2=0.7,conv3=0.82 "
                                     "(conv1 and the output layer are kept)."),
     out: Path = typer.Option(..., help="Pruned planner checkpoint to write (physically smaller network)."),
-    rounds: Optional[int] = typer.Option(None, min=1, help="Pruning rounds (fraction pruned per round = ratio / rounds)."),
-    penalty_episodes: Optional[int] = typer.Option(None, min=1, help="ADMM penalty episodes per round (rho_t = 10^t rho0)."),
-    episodes_per_penalty: Optional[int] = typer.Option(None, min=1, help="DQN training episodes per penalty episode."),
-    retrain_episodes: Optional[int] = typer.Option(None, min=0, help="Masked retraining episodes after the last round."),
-    rho0: Optional[float] = typer.Option(None, min=0.0, help="Initial ADMM penalty rho_0."),
-    seed: Optional[int] = typer.Option(None, help="Seed of the pruning run."),
+    rounds: int | None = typer.Option(None, min=1, help="Pruning rounds (fraction pruned per round = ratio / rounds)."),
+    penalty_episodes: int | None = typer.Option(None, min=1,
+                                                help="ADMM penalty episodes per round (rho_t = 10^t rho0)."),
+    episodes_per_penalty: int | None = typer.Option(None, min=1, help="DQN training episodes per penalty episode."),
+    retrain_episodes: int | None = typer.Option(None, min=0, help="Masked retraining episodes after the last round."),
+    rho0: float | None = typer.Option(None, min=0.0, help="Initial ADMM penalty rho_0."),
+    seed: int | None = typer.Option(None, help="Seed of the pruning run."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object (the pruning summary)."),
 ) -> None:
     """ADMM structured pruning of a DQN planner (§5.2.3), masked retraining, physical removal."""

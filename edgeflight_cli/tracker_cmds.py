@@ -9,7 +9,6 @@ side never needs them).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import List, Optional
 
 import typer
 
@@ -42,13 +41,13 @@ def _summary_table(title: str, results: dict) -> None:
 
 
 def eval_tracker(
-    model: Optional[Path] = typer.Option(None, "--model", help="Tracker checkpoint (.pt) to evaluate."),
-    controller: Optional[List[str]] = typer.Option(None, "--controller", help="pid or geometric (repeatable)."),
+    model: Path | None = typer.Option(None, "--model", help="Tracker checkpoint (.pt) to evaluate."),
+    controller: list[str] | None = typer.Option(None, "--controller", help="pid or geometric (repeatable)."),
     trajectories: int = typer.Option(800, min=1, help="Test trajectories (a multiple of 4, at most 800; "
                                                       "with --reference-file: the first N of the file)."),
     seed: int = typer.Option(0, help="Seed of the test set, the start offsets and the gusts."),
-    gust: Optional[str] = typer.Option(None, help="Gust of §4.3.4: small (10 N) or large (40 N), 5 steps."),
-    reference_file: Optional[Path] = typer.Option(None, "--reference-file",
+    gust: str | None = typer.Option(None, help="Gust of §4.3.4: small (10 N) or large (40 N), 5 steps."),
+    reference_file: Path | None = typer.Option(None, "--reference-file",
                                                   help=".npz with t (T,) s and pd (K, T, 3) m (yaw optional)."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ) -> None:
@@ -88,7 +87,7 @@ def eval_tracker(
         controllers.append(ev.make_controller(model=str(model), dt=refs.dt))
     for name in names:
         controllers.append(ev.make_controller(name=name, dt=refs.dt))
-    results, flights = {}, {}
+    results = {}
     with progress() as bar:
         task = bar.add_task("flying", total=len(controllers))
         for ctrl in controllers:
@@ -122,11 +121,11 @@ def train_tracker_cmd(
     seed: int = typer.Option(0, help="Seed of references, environments, networks and noise."),
     minutes: float = typer.Option(55.0, min=0.1, help="Wall-clock budget; fine-tuning stops when spent."),
     preset: str = typer.Option("default", help="'default' (the shipped actor) or 'ci' (about a minute)."),
-    pretrain_rounds: Optional[int] = typer.Option(None, min=1, help="Override: DAgger rounds."),
-    td3_steps: Optional[int] = typer.Option(None, min=0, help="Override: TD3 environment steps."),
-    resume: Optional[Path] = typer.Option(None, help="Continue from this checkpoint's training state."),
-    curves: Optional[Path] = typer.Option(None, help="Write training curves to this PNG."),
-    strip: Optional[Path] = typer.Option(None, help="Also write a small artifact without the training state."),
+    pretrain_rounds: int | None = typer.Option(None, min=1, help="Override: DAgger rounds."),
+    td3_steps: int | None = typer.Option(None, min=0, help="Override: TD3 environment steps."),
+    resume: Path | None = typer.Option(None, help="Continue from this checkpoint's training state."),
+    curves: Path | None = typer.Option(None, help="Write training curves to this PNG."),
+    strip: Path | None = typer.Option(None, help="Also write a small artifact without the training state."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ) -> None:
     """Train the actor-critic tracker: DAgger pre-training from the geometric controller, then TD3."""

@@ -95,7 +95,9 @@ def world(
     seed: int = typer.Option(0, help="Scenario seed (the same seed gives the same worlds)."),
     size: int = typer.Option(10, min=2, help="Cells per axis N of the N^3 grid."),
     tier: str = typer.Option(None, help="A named evaluation tier instead of the options below: thesis | dense."),
-    obstacles: str = typer.Option(None, help="Random obstacle cells per world: N or LO-HI [default: 0-25, or 0 with --rooms]."),
+    obstacles: str = typer.Option(None,
+                                  help="Random obstacle cells per world: N or LO-HI "
+                                       "[default: 0-25, or 0 with --rooms]."),
     boxes: str = typer.Option("0", help="Random boxes per world: N or LO-HI."),
     rooms: bool = typer.Option(False, help="Buildings with walls and doorways (Fig. 3.13) instead of random cells."),
     solvable: bool = typer.Option(True, help="Only worlds where start and target are 26-connected."),

@@ -220,7 +220,8 @@ def validate(b: Bundle) -> dict:
                 raise _err(f"layer {lname!r}: maxpool3d output must be {expect} with the input's frac_bits")
         elif op == "flatten":
             if out_shape != (int(np.prod(in_shape)),) or out_frac != in_frac:
-                raise _err(f"layer {lname!r}: flatten output must be ({int(np.prod(in_shape))},) with the input's frac_bits")
+                raise _err(f"layer {lname!r}: flatten output must be ({int(np.prod(in_shape))},) "
+                           "with the input's frac_bits")
         elif op == "concat":
             if len(srcs) < 2:
                 raise _err(f"layer {lname!r}: concat needs two or more inputs")
@@ -383,7 +384,7 @@ def _decode(data: bytes) -> Bundle:
         tensors[name] = np.frombuffer(raw, dtype=dt).reshape(shape).astype(dt.newbyteorder("="))
         fracs[name] = _int(t.get("frac_bits"), f"tensor {name!r} frac_bits", -64, 96)
     spans.sort()
-    for (a0, a1, an), (b0, b1, bn) in zip(spans, spans[1:]):
+    for (_, a1, an), (b0, _, bn) in zip(spans, spans[1:]):
         if b0 < a1:
             raise _err(f"tensors {an!r} and {bn!r} overlap")
     pos = 0

@@ -29,7 +29,8 @@ def _fit(name: str, arr: np.ndarray, shape: tuple) -> np.ndarray:
         if int(np.prod(arr.shape[1:])) == int(np.prod(shape)):
             arr = arr.reshape((arr.shape[0], *shape))
         else:
-            raise InputError(f"calibration array {name!r} has shape {arr.shape}, expected (B, {', '.join(map(str, shape))})")
+            expected = ", ".join(map(str, shape))
+            raise InputError(f"calibration array {name!r} has shape {arr.shape}, expected (B, {expected})")
     if not np.all(np.isfinite(arr)):
         raise InputError(f"calibration array {name!r} contains NaN or inf")
     return arr

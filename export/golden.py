@@ -88,7 +88,7 @@ class GoldenModel:
             self._steps.append(step)
 
     @classmethod
-    def load(cls, path) -> "GoldenModel":
+    def load(cls, path) -> GoldenModel:
         return cls(read_bundle(path))
 
     # --- the integer contract --------------------------------------------------------

@@ -74,7 +74,7 @@ class Graph:
     outputs: list[OutputSpec]
     meta: dict = field(default_factory=dict)
 
-    def copy(self) -> "Graph":
+    def copy(self) -> Graph:
         return copy.deepcopy(self)
 
     # --- shapes ----------------------------------------------------------------------
@@ -264,20 +264,23 @@ def graph_from_layers(name: str, kind: str, inputs: dict, layers: list, state: d
             op = "dense"
             arrays["weight"] = _param(state, f"{pre}.weight", lname)
             b = state.get(f"{pre}.bias")
-            arrays["bias"] = _param(state, f"{pre}.bias", lname) if b is not None else np.zeros(arrays["weight"].shape[0])
+            arrays["bias"] = (_param(state, f"{pre}.bias", lname) if b is not None
+                              else np.zeros(arrays["weight"].shape[0]))
             attrs["activation"] = "none"
         elif op == "conv3d":
             arrays["weight"] = _param(state, f"{pre}.weight", lname)
             b = state.get(f"{pre}.bias")
-            arrays["bias"] = _param(state, f"{pre}.bias", lname) if b is not None else np.zeros(arrays["weight"].shape[0])
-            attrs.update(stride=_triple(spec.get("stride", 1), "stride"), padding=_triple(spec.get("padding", 0), "padding"),
-                         activation="none")
+            arrays["bias"] = (_param(state, f"{pre}.bias", lname) if b is not None
+                              else np.zeros(arrays["weight"].shape[0]))
+            attrs.update(stride=_triple(spec.get("stride", 1), "stride"),
+                         padding=_triple(spec.get("padding", 0), "padding"), activation="none")
             for k in ("dilation", "groups"):
                 if spec.get(k, 1) not in (1, [1, 1, 1], (1, 1, 1)):
                     raise InputError(f"layer {lname!r}: conv3d {k} != 1 is not supported by the bundle format")
         elif op == "batchnorm":
             arrays.update(gamma=_param(state, f"{pre}.weight", lname), beta=_param(state, f"{pre}.bias", lname),
-                          mean=_param(state, f"{pre}.running_mean", lname), var=_param(state, f"{pre}.running_var", lname))
+                          mean=_param(state, f"{pre}.running_mean", lname),
+                          var=_param(state, f"{pre}.running_var", lname))
             attrs["eps"] = float(spec.get("eps", 1e-5))
         elif op == "leaky_relu":
             attrs["slope"] = float(spec.get("slope", 0.01))

@@ -132,7 +132,7 @@ def inspect_bundle(bundle: Bundle) -> dict:
 
 
 def _check_c(bundle: Bundle, out_dir: Path, feeds_codes: dict) -> dict:
-    from export.c_export import compile_c, run_c, write_c, c_identifier
+    from export.c_export import c_identifier, compile_c, run_c, write_c
 
     paths = write_c(bundle, out_dir)
     res = {"files": [str(p) for p in paths]}
@@ -149,7 +149,8 @@ def _check_c(bundle: Bundle, out_dir: Path, feeds_codes: dict) -> dict:
         exe = compile_c(build, prefix)
         got = run_c(exe, bundle, feeds_codes)
     except (RuntimeError, OSError, subprocess.TimeoutExpired) as exc:  # report, do not hide
-        res.update(checked=False, note=f"C check failed: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}")
+        cause = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        res.update(checked=False, note=f"C check failed: {cause}")
         return res
     golden = GoldenModel(bundle).run_codes(feeds_codes)
     mism = int(sum(np.count_nonzero(got[k] != golden[k]) for k in golden))

@@ -14,8 +14,7 @@ import math
 import numpy as np
 
 from export.bundle import Bundle, validate
-from export.fixedpoint import (FRAC_MIN, INT16_MAX, INT32_MAX, MAX_SHIFT, frac_bits_for, quantize,
-                               weight_frac_bits)
+from export.fixedpoint import FRAC_MIN, INT16_MAX, INT32_MAX, MAX_SHIFT, frac_bits_for, quantize, weight_frac_bits
 from export.graph import COMPUTE_OPS, Graph, prepare
 from uav.errors import InputError
 

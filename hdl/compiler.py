@@ -415,7 +415,8 @@ def compile_bundle(bundle: Bundle, config: ArrayConfig | None = None) -> Program
         elif len(shape) == 1:
             lay = bld.identity(it["name"], shape)
         else:
-            raise InputError(f"input {it['name']!r} has shape {shape}; the array takes 1-D vectors or (C, D, H, W) maps")
+            raise InputError(f"input {it['name']!r} has shape {shape}; "
+                             "the array takes 1-D vectors or (C, D, H, W) maps")
         bld.place(lay)
     for layer in bundle.layers:
         op = layer["op"]

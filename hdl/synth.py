@@ -141,7 +141,7 @@ def synthesize(program: Program, device: str = "ecp5-25k", work_dir=None, freq_m
         return int(util.get(k, {}).get("available", 0))
 
     fmax = None
-    for clk, v in rep.get("fmax", {}).items():
+    for v in rep.get("fmax", {}).values():
         fmax = v.get("achieved") if fmax is None else min(fmax, v.get("achieved"))
     result.update(
         fits=True, fmax_mhz=round(float(fmax), 2) if fmax is not None else None,

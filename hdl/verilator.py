@@ -52,7 +52,11 @@ int main(int argc, char** argv) {
     top->rst = 1; tick(); tick(); top->rst = 0; tick();
     auto t0 = std::chrono::steady_clock::now();
     for (int v = 0; v < nvec; v++) {
-        for (int i = 0; i < nin; i++) { int x; if (fscanf(in, "%d", &x) != 1) return 3; wr(@ACT@ + islot[i], (uint32_t)x); }
+        for (int i = 0; i < nin; i++) {
+            int x;
+            if (fscanf(in, "%d", &x) != 1) return 3;
+            wr(@ACT@ + islot[i], (uint32_t)x);
+        }
         wr(@CTRL@, 1);
         while (!top->irq) tick();
         fprintf(out, "%u", rd(@CYCLES@));

@@ -43,9 +43,9 @@ from __future__ import annotations
 import json
 import math
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import torch
@@ -334,8 +334,8 @@ def _train(cfg: DQNConfig, run_dir: str | Path, resume: bool, on_progress) -> di
     target.eval()
     # a fresh world stream per (seed, episode) so a resumed run does not replay the same worlds
     env_cfg = PlannerEnvConfig(size=cfg.size, reward=cfg.reward, on_collision="stay" if cfg.reinit else "terminate")
-    env = BatchedPlannerEnv(cfg.num_envs, env_cfg,
-                            seed=np.random.SeedSequence(entropy=cfg.seed, spawn_key=(TRAIN_STREAM, 1, state["episode"])))
+    env_seed = np.random.SeedSequence(entropy=cfg.seed, spawn_key=(TRAIN_STREAM, 1, state["episode"]))
+    env = BatchedPlannerEnv(cfg.num_envs, env_cfg, seed=env_seed)
     replay = ReplayBuffer(cfg.buffer_size, cfg.size, np.random.default_rng(replay_seed))
     obstacles, w_max, cap = curriculum(cfg, state["episode"])
     env.set_curriculum(obstacles, w_max, cap)

@@ -38,7 +38,13 @@ from pathlib import Path
 import numpy as np
 
 from train.planner_env import (
-    COLLISION, OUTCOME_NAMES, RECOVERED, RUNNING, SUCCESS, TIMEOUT, BatchedPlannerEnv,
+    COLLISION,
+    OUTCOME_NAMES,
+    RECOVERED,
+    RUNNING,
+    SUCCESS,
+    TIMEOUT,
+    BatchedPlannerEnv,
     PlannerEnvConfig,
 )
 from train.planning_baselines import PLANNERS, fly_paths, plan_all

@@ -61,8 +61,8 @@ Units: cells are 1 m (cell_size), positions m, velocities m/s, accelerations m/s
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -71,7 +71,13 @@ from uav.errors import InputError
 from uav.moves import N_ACTIONS, action_mask, safe_action_mask
 from uav.trajectory import TrajectoryGenerator, dense_positions, rest_state, thrust_cost
 from uav.world import (
-    ACTIONS, DEFAULT_SIZE, Scenarios, component_labels, encode, generate_scenarios, trajectory_collides,
+    ACTIONS,
+    DEFAULT_SIZE,
+    Scenarios,
+    component_labels,
+    encode,
+    generate_scenarios,
+    trajectory_collides,
 )
 
 STATE_DIM = 9  # [b (m), v (m/s), a (m/s^2)]

@@ -50,7 +50,8 @@ import torch.nn as nn
 import torch_pruning as tp
 
 from train.checkpoint import load_checkpoint, save_checkpoint
-from train.dqn import KIND as PLANNER_KIND, DQNConfig, ReplayBuffer, curriculum, q_values, single_threaded, td_loss
+from train.dqn import KIND as PLANNER_KIND
+from train.dqn import DQNConfig, ReplayBuffer, curriculum, q_values, single_threaded, td_loss
 from train.planner_env import BatchedPlannerEnv, PlannerEnvConfig
 from train.planner_net import QNetwork, count_flops, count_params
 from uav.errors import InputError
@@ -157,7 +158,9 @@ class Group:
         out = torch.zeros(self.n, dtype=torch.float64)
         for mod, attr, dim, idx, root in self.slices:
             t = values[(id(mod), attr)] if values is not None else getattr(mod, attr).detach()
-            sq = t.double().pow(2).sum(dim=[d for d in range(t.dim()) if d != dim]) if t.dim() > 1 else t.double().pow(2)
+            sq = t.double().pow(2)
+            if t.dim() > 1:
+                sq = sq.sum(dim=[d for d in range(t.dim()) if d != dim])
             out.index_add_(0, root, sq[idx])
         return out
 
@@ -179,7 +182,9 @@ def dependency_groups(model: nn.Module, example_inputs, named: dict[str, nn.Modu
             idx, root = torch.as_tensor(item.idxs, dtype=torch.long), torch.as_tensor(item.root_idxs, dtype=torch.long)
             if isinstance(target, (nn.Conv3d, nn.Linear)):
                 if how == "prune_out_channels":
-                    slices += [(target, "weight", 0, idx, root)] + ([(target, "bias", 0, idx, root)] if target.bias is not None else [])
+                    slices.append((target, "weight", 0, idx, root))
+                    if target.bias is not None:
+                        slices.append((target, "bias", 0, idx, root))
                 elif how == "prune_in_channels":
                     slices.append((target, "weight", 1, idx, root))
             elif isinstance(target, nn.modules.batchnorm._BatchNorm) and how == "prune_out_channels":
@@ -406,7 +411,7 @@ def admm_round(groups, ratios, tensors: dict, train_fn, rho0: float, penalty_epi
     for t in range(penalty_episodes):
         rho = rho0 * 10.0 ** t
 
-        def penalty(rho=rho):
+        def penalty(rho=rho, z=z, u=u):  # bound now: z and u are replaced after this episode
             return 0.5 * rho * sum((tensors[k] - z[k] + u[k]).pow(2).sum() for k in z)
 
         train_fn(penalty)
@@ -459,7 +464,7 @@ def _prune_planner(src, out, pcfg: PruneConfig, on_progress) -> dict:
         target_ratios = {n: v * r / pcfg.rounds for n, v in ratios.items()}
         logs = []
 
-        def train_fn(penalty):
+        def train_fn(penalty, logs=logs):
             logs.append(learner.run(pcfg.episodes_per_penalty, penalty=penalty))
 
         res = admm_round(groups, target_ratios, tensors, train_fn, pcfg.rho0, pcfg.penalty_episodes)
@@ -522,7 +527,8 @@ def prune_tracker(src, out, ratios) -> dict:
     """Structured pruning of a tracker_actor checkpoint: hidden layers net.0, net.2, ... keep the
     rows of largest group norm, the rest is removed physically. No ADMM/retraining here (the
     tracker's TD3 loop has no penalty hook); the output layer is kept."""
-    from train.td3 import KIND as TRACKER_KIND, build_actor, macs_per_decision
+    from train.td3 import KIND as TRACKER_KIND
+    from train.td3 import build_actor, macs_per_decision
 
     ck = load_checkpoint(src, kind=TRACKER_KIND)
     cfg = copy.deepcopy(ck["config"])

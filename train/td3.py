@@ -38,8 +38,8 @@ from __future__ import annotations
 
 import copy
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from typing import Callable
 
 import numpy as np
 import torch
@@ -48,8 +48,14 @@ import torch.nn.functional as F
 
 from train.checkpoint import load_checkpoint, save_checkpoint
 from train.tracker_env import EnvConfig, TrackerEnv
-from uav.controllers import (OBSERVATION_LAYOUT, OUTPUT_NEGATIVE_SLOPE, GeometricController, PolicyController,
-                             TrackerObservation, output_scaling)
+from uav.controllers import (
+    OBSERVATION_LAYOUT,
+    OUTPUT_NEGATIVE_SLOPE,
+    GeometricController,
+    PolicyController,
+    TrackerObservation,
+    output_scaling,
+)
 from uav.dynamics import QuadrotorParams
 from uav.errors import InputError
 from uav.metrics import finite_mean, flight_metrics
@@ -373,7 +379,8 @@ def train_tracker(cfg: TrackerConfig, out_path=None, resume: str | None = None,
                 actor.obs_std.copy_(x.std(0).clamp_min(1e-2))
                 label_scale = y.std(0).clamp_min(1e-4)
             for g in opt.param_groups:  # cosine decay from lr to lr/10 over the rounds
-                g["lr"] = cfg.pretrain_lr * (0.1 + 0.9 * 0.5 * (1 + np.cos(np.pi * r / max(1, cfg.pretrain_rounds - 1))))
+                cosine = 0.5 * (1 + np.cos(np.pi * r / max(1, cfg.pretrain_rounds - 1)))
+                g["lr"] = cfg.pretrain_lr * (0.1 + 0.9 * cosine)
             losses = []
             for _ in range(cfg.pretrain_epochs):
                 perm = torch.randperm(x.shape[0])

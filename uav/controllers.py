@@ -25,8 +25,8 @@ Frames and units: world z down (gravity +g e3), R body -> world, SI units throug
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields
-from typing import Callable
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
@@ -34,7 +34,7 @@ from uav.constants import E3, GRAVITY
 from uav.dynamics import QuadrotorParams, QuadState
 from uav.errors import InputError
 from uav.references import References, differential_flatness
-from uav.so3 import hat, vee
+from uav.so3 import vee
 
 __all__ = [
     "ReferenceSample",
@@ -84,7 +84,7 @@ class ReferenceSample:
         return self.pos.shape[0]
 
     @classmethod
-    def at(cls, refs: References, step, rows=None) -> "ReferenceSample":
+    def at(cls, refs: References, step, rows=None) -> ReferenceSample:
         """Sample `refs` at time index `step` (int or (B,) ints) for trajectories `rows`
         ((B,) ints; default all K, then B = K). Indices past the end are clamped to the last
         sample (a finished reference holds its final point)."""
@@ -99,7 +99,7 @@ class ReferenceSample:
         return cls(**take)
 
     @classmethod
-    def hover(cls, batch: int, position=None, yaw=0.0, mass: float = QuadrotorParams().mass) -> "ReferenceSample":
+    def hover(cls, batch: int, position=None, yaw=0.0, mass: float = QuadrotorParams().mass) -> ReferenceSample:
         """Hold still at `position` (3,) or (B, 3) [m] with heading `yaw` [rad]."""
         pos = np.zeros((batch, 3))
         if position is not None:
@@ -293,7 +293,7 @@ class PIDGains:
         return asdict(self)
 
     @classmethod
-    def from_vector(cls, log_gains: np.ndarray, base: "PIDGains | None" = None) -> "PIDGains":
+    def from_vector(cls, log_gains: np.ndarray, base: PIDGains | None = None) -> PIDGains:
         """Inverse of `to_vector` (for tuning): exp of the 12 log-gains, in the order of TUNED."""
         base = base or cls()
         vals = np.exp(np.asarray(log_gains, dtype=float))

@@ -108,7 +108,7 @@ class GustSchedule:
         duration: int = GUST_DURATION_STEPS,
         horizontal: bool = True,
         earliest: int = 0,
-    ) -> "GustSchedule":
+    ) -> GustSchedule:
         """Draw a gust for each of `batch` vehicles in an episode of `n_steps` steps.
 
         magnitude: "small" or "large" (see GUST_MAGNITUDES) or a force in N (>= 0).

@@ -180,7 +180,7 @@ class QuadState:
         return self.position.shape[0]
 
     @classmethod
-    def hover(cls, batch: int, position=None) -> "QuadState":
+    def hover(cls, batch: int, position=None) -> QuadState:
         """B vehicles at rest, level (R = I), at `position` (3,) or (B, 3) [m] (default origin)."""
         if int(batch) != batch or batch < 1:
             raise InputError(f"batch must be a positive integer, got {batch}")
@@ -197,7 +197,7 @@ class QuadState:
         rot[:, 0, 0] = rot[:, 1, 1] = rot[:, 2, 2] = 1.0
         return cls(pos, np.zeros((batch, 3)), rot, np.zeros((batch, 3)))
 
-    def copy(self) -> "QuadState":
+    def copy(self) -> QuadState:
         """Deep copy (new arrays)."""
         return QuadState(
             self.position.copy(), self.velocity.copy(), self.rotation.copy(), self.body_rate.copy()
@@ -211,7 +211,7 @@ class QuadState:
         )
 
     @classmethod
-    def from_vector(cls, vector: np.ndarray) -> "QuadState":
+    def from_vector(cls, vector: np.ndarray) -> QuadState:
         """Inverse of `to_vector`: (B, 18) -> QuadState (arrays are copies). Checks finiteness."""
         x = np.asarray(vector, dtype=float)
         if x.ndim != 2 or x.shape[1] != STATE_VECTOR_SIZE:

@@ -110,7 +110,7 @@ class References:
         """Sample spacing in s (of the first interval; generated references are uniform)."""
         return float(self.t[1] - self.t[0]) if self.t.size > 1 else 0.0
 
-    def __getitem__(self, index) -> "References":
+    def __getitem__(self, index) -> References:
         if isinstance(index, (int, np.integer)):
             index = [int(index)]
         return References(self.t, **{k: getattr(self, k)[index] for k in self._PER_TRAJECTORY},
@@ -122,7 +122,7 @@ class References:
         return np.concatenate([self.pos, self.vel, self.acc, self.rotation.reshape(k, t, 9)], axis=-1)
 
     @staticmethod
-    def concatenate(parts) -> "References":
+    def concatenate(parts) -> References:
         """Join references that share one time grid and mass."""
         parts = list(parts)
         t, mass = parts[0].t, parts[0].mass

@@ -93,7 +93,7 @@ class Scenarios:
     def __len__(self) -> int:
         return self.occupancy.shape[0]
 
-    def __getitem__(self, index) -> "Scenarios":
+    def __getitem__(self, index) -> Scenarios:
         if isinstance(index, (int, np.integer)):
             index = slice(int(index), int(index) + 1) if index != -1 else slice(-1, None)
         return Scenarios(self.occupancy[index], self.start[index], self.target[index])
@@ -103,7 +103,7 @@ class Scenarios:
         return encode(self.occupancy, self.target, self.start if uav_cell is None else uav_cell)
 
     @staticmethod
-    def concatenate(parts) -> "Scenarios":
+    def concatenate(parts) -> Scenarios:
         """Join several `Scenarios` of the same grid size along the batch axis."""
         parts = list(parts)
         return Scenarios(

@@ -3,8 +3,16 @@
 import pytest
 
 from export.graph import graph_from_layers
-from export_testnets import (PLANNER_LAYERS, PlannerNet, numpy_state, planner_inputs, tracker_inputs,
-                             tracker_layers, tracker_torch)
+
+from export_testnets import (
+    PLANNER_LAYERS,
+    PlannerNet,
+    numpy_state,
+    planner_inputs,
+    tracker_inputs,
+    tracker_layers,
+    tracker_torch,
+)
 
 
 @pytest.fixture(scope="session")

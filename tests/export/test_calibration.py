@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from export.calibration import flown_tracker, load_npz, synthetic
-from export.graph import Graph
 from export.golden import GoldenModel
+from export.graph import Graph
 from export.quantize import quantize_graph
 from uav.errors import InputError
 

@@ -48,7 +48,8 @@ def test_planner_checkpoint_matches_qnetwork(tmp_path, size):
     g = graph_from_checkpoint(load_checkpoint_file(path), kind="planner_dqn")
     grid, state = _planner_obs(200, size, seed=1)
     with torch.no_grad():
-        ref = net(torch.as_tensor(grid, dtype=torch.float32), torch.as_tensor(state, dtype=torch.float32)).double().numpy()
+        ref = net(torch.as_tensor(grid, dtype=torch.float32), torch.as_tensor(state, dtype=torch.float32))
+    ref = ref.double().numpy()
     feeds = {"grid": grid[:, None], "state": state}
     assert np.max(np.abs(g.forward(feeds)["q"] - ref)) < 1e-4  # float32 torch vs float64 numpy
     calib_grid, calib_state = _planner_obs(300, size, seed=2)

@@ -9,8 +9,18 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import shortest_path
 
 from train.planning_baselines import (
-    PLANNERS, astar, densify, dstar_lite, fly_paths, line_of_sight, maze_route, path_length, plan,
-    theta_star, voronoi_cells, voronoi_roadmap,
+    PLANNERS,
+    astar,
+    densify,
+    dstar_lite,
+    fly_paths,
+    line_of_sight,
+    maze_route,
+    path_length,
+    plan,
+    theta_star,
+    voronoi_cells,
+    voronoi_roadmap,
 )
 from uav.errors import InputError
 from uav.moves import safe_action_mask

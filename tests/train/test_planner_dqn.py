@@ -21,7 +21,8 @@ from uav.world import generate_scenarios
 def test_thesis_preset_has_table_5_1_sizes():
     cfg = network_config("thesis", 10)
     convs = [l for l in cfg["layers"] if l["type"] == "conv3d"]
-    assert [(c["in_channels"], c["out_channels"], c["kernel"]) for c in convs] == [(1, 128, 3), (128, 256, 3), (256, 256, 2)]
+    got = [(c["in_channels"], c["out_channels"], c["kernel"]) for c in convs]
+    assert got == [(1, 128, 3), (128, 256, 3), (256, 256, 2)]
     fcs = [l for l in cfg["layers"] if l["type"] == "linear"]
     assert [(f["in_features"], f["out_features"]) for f in fcs] == [(256 + 9, 512), (512, 26)]
     assert 1.5e6 < count_params(cfg) < 1.6e6

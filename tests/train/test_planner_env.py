@@ -5,8 +5,17 @@ import numpy as np
 import pytest
 
 from train.planner_env import (
-    COLLISION, RECOVERED, RUNNING, SUCCESS, TIMEOUT, BatchedPlannerEnv, PlannerEnv, PlannerEnvConfig,
-    heading_error, truncated_gaussian_heading, variance_minimizing_gain,
+    COLLISION,
+    RECOVERED,
+    RUNNING,
+    SUCCESS,
+    TIMEOUT,
+    BatchedPlannerEnv,
+    PlannerEnv,
+    PlannerEnvConfig,
+    heading_error,
+    truncated_gaussian_heading,
+    variance_minimizing_gain,
 )
 from uav.constants import GRAVITY
 from uav.errors import InputError

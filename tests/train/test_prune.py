@@ -14,8 +14,18 @@ from train.checkpoint import load_checkpoint, save_checkpoint
 from train.dqn import KIND
 from train.planner_net import QNetwork, count_params, network_config
 from train.prune import (
-    admm_round, apply_masks, dependency_groups, keep_count, parse_ratios, physically_prune, planner_example,
-    planner_layers, project, prune_planner_oneshot, pruned_planner_config, select_kept,
+    admm_round,
+    apply_masks,
+    dependency_groups,
+    keep_count,
+    parse_ratios,
+    physically_prune,
+    planner_example,
+    planner_layers,
+    project,
+    prune_planner_oneshot,
+    pruned_planner_config,
+    select_kept,
 )
 from uav.errors import InputError
 
@@ -137,9 +147,9 @@ def test_admm_penalty_drives_w_towards_the_sparse_set():
 
 
 def test_masks_survive_retraining():
-    from train.prune import Learner, PruneConfig
     from train.dqn import DQNConfig
     from train.planner_env import PlannerEnvConfig
+    from train.prune import Learner, PruneConfig
 
     net = _net(size=6)
     graph, groups = _groups(net, {"conv3": 0.5, "fc1": 0.5})
@@ -182,19 +192,22 @@ def test_parse_ratios_rejects_bad_input():
 
 def test_pruned_tracker_checkpoint(tmp_path):
     from train.prune import prune_tracker
-    from train.td3 import Actor, KIND as TKIND, build_actor
+    from train.td3 import KIND as TKIND
+    from train.td3 import Actor, build_actor
 
     torch.manual_seed(0)
     actor = Actor(36)
     cfg = {"input_dim": 36, "layers": [
         {"name": f"net.{2 * i}", "type": "linear", "in": a, "out": b, "activation": "relu" if i < 3 else "leaky_relu",
-         **({"negative_slope": 0.01} if i == 3 else {})} for i, (a, b) in enumerate(zip([36, 64, 128, 128], [64, 128, 128, 4]))]}
+         **({"negative_slope": 0.01} if i == 3 else {})}
+        for i, (a, b) in enumerate(zip([36, 64, 128, 128], [64, 128, 128, 4]))]}
     src = save_checkpoint(tmp_path / "a.pt", TKIND, cfg, actor.folded_state_dict())
     s = prune_tracker(src, tmp_path / "b.pt", "net.0=0.5,net.4=0.25")
     ck = load_checkpoint(tmp_path / "b.pt", kind=TKIND)
     net = build_actor(ck["config"], ck["state_dict"])
     assert s["widths"] == [36, 32, 128, 96, 4]
-    assert sum(p.numel() for p in net.parameters()) == s["params_after"] == 36 * 32 + 32 + 32 * 128 + 128 + 128 * 96 + 96 + 96 * 4 + 4
+    expected = 36 * 32 + 32 + 32 * 128 + 128 + 128 * 96 + 96 + 96 * 4 + 4
+    assert sum(p.numel() for p in net.parameters()) == s["params_after"] == expected
     assert s["max_abs_diff_masked_vs_removed"] < 1e-5
 
 

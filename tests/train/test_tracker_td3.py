@@ -8,8 +8,18 @@ import pytest
 import torch
 
 from train.checkpoint import load_checkpoint
-from train.td3 import (KIND, Actor, Critic, actor_config, build_actor, ci_config, load_actor_controller,
-                       macs_per_decision, train_tracker, _score)
+from train.td3 import (
+    KIND,
+    Actor,
+    Critic,
+    _score,
+    actor_config,
+    build_actor,
+    ci_config,
+    load_actor_controller,
+    macs_per_decision,
+    train_tracker,
+)
 from uav.controllers import OUTPUT_NEGATIVE_SLOPE, command_from_output
 from uav.dynamics import QuadrotorParams
 
