@@ -231,8 +231,8 @@ def hil_state_quaternion(s):
     w = v.body_rate
     return M.MAVLink_hil_state_quaternion_message(
         _time_us(s), quaternion_from_rotation_rows(v.rotation), w[0], w[1], w[2], int(round(lat * 1e7)),
-        int(round(lon * 1e7)), int(round(alt * 1000)), int(round(vel[0] * 100)), int(round(vel[1] * 100)), int(round(vel[2] * 100)),
-        0, 0, 0, 0, 0)
+        int(round(lon * 1e7)), int(round(alt * 1000)), int(round(vel[0] * 100)), int(round(vel[1] * 100)),
+        int(round(vel[2] * 100)), 0, 0, 0, 0, 0)
 
 
 def autopilot_version(s):

@@ -55,6 +55,8 @@ class Gcs:
     def __init__(self, port: int, source_system: int = 255, **kwargs):
         self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=source_system,
                                                source_component=190, dialect="common", **kwargs)
+        # room for seconds of telemetry: a test thread the machine's load holds up loses nothing
+        self.conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
         self.mav = self.conn.mav
 
     def close(self):

@@ -127,31 +127,37 @@ def _flood_while_flying(seconds: float):
         flood = subprocess.Popen([sys.executable, "-c", _FLOOD, str(vport), str(seconds), "10000"],
                                  stdout=subprocess.PIPE, text=True)
         try:
-            worst, acks, beats = 0.0, 0, 0
-            while flood.poll() is None:
+            worst, commands, acks = 0.0, 0, 0
+            while flood.poll() is None:  # commands and heartbeats during the flood (may be dropped)
                 with server.lock:  # the truth at a step boundary, never mid-step
                     worst = max(worst, abs(server.vehicle.position[2] - target_z))
+                commands += 1
                 if gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION, timeout=0.5) == 0:
                     acks += 1
-                if gcs.wait("HEARTBEAT", lambda m: m.get_srcSystem() == 1, timeout=0.2) is not None:
-                    beats += 1
+                gcs.wait("HEARTBEAT", lambda m: m.get_srcSystem() == 1, timeout=0.2)
             sent = int(flood.communicate(timeout=120)[0].strip())
         finally:
             if flood.poll() is None:
                 flood.kill()
                 flood.wait()
-        # after the flood the vehicle still answers, still hears its ground station and still flies
-        assert gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION, timeout=30) == 0
+        # after the flood the vehicle still answers (a command sent while its socket buffer is
+        # still full is dropped by the kernel, so it is repeated as MAVLink clients do) ...
+        deadline = time.monotonic() + 120
+        while True:
+            commands += 1
+            if gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION, timeout=1.0) == 0:
+                break
+            assert time.monotonic() < deadline, "no answer after the flood"
         assert gcs.wait("HEARTBEAT", lambda m: m.get_srcSystem() == 1, timeout=30) is not None
         with server.lock:
             received = server.offboard_link.counters.rx_datagrams - before
             sim_advance = server.t - sim0
             worst = max(worst, abs(server.vehicle.position[2] - target_z))
             assert ap.armed and not ap.crashed and server.error is None
-        assert sent > 0 and 0 < received <= sent + 10  # what the socket could not hold, the kernel dropped
-        assert worst < 0.5  # it kept flying (sim time: the altitude hold does not depend on the load)
+        assert sent > 0 and 0 < received <= sent + commands  # what the socket could not hold, the kernel dropped
+        assert worst < 0.5, (worst, acks, commands)  # it kept flying (the altitude hold runs on sim time)
         assert sim_advance > 0  # and its clock kept going
-        assert gcs.command(M.MAV_CMD_NAV_LAND, timeout=30) == M.MAV_RESULT_ACCEPTED
+        assert gcs.command(M.MAV_CMD_NAV_LAND) == M.MAV_RESULT_ACCEPTED
 
 
 def test_flood_of_10000_packets_per_second_for_1_s():
