@@ -28,10 +28,10 @@ numpy + pymavlink only: never imports torch, train or hwr.
 """
 
 from firmware_sim.sitl.geodesy import Home
-from uav.px4 import FlightMode, custom_mode, decode_custom_mode
 from firmware_sim.sitl.sensors import SensorNoise
 from firmware_sim.sitl.server import SitlConfig, SitlServer
 from firmware_sim.sitl.vehicle import WindConfig
+from uav.px4 import FlightMode, custom_mode, decode_custom_mode
 
 __all__ = ["SitlConfig", "SitlServer", "Home", "FlightMode", "SensorNoise", "WindConfig", "custom_mode",
            "decode_custom_mode"]

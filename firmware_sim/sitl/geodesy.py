@@ -43,7 +43,7 @@ class Home:
         object.__setattr__(self, "_m_per_deg_lon", prime * math.pi / 180.0)
 
     @classmethod
-    def parse(cls, text: str) -> "Home":
+    def parse(cls, text: str) -> Home:
         """'lat,lon,alt' (degrees, degrees, metres AMSL) -> Home; InputError if malformed."""
         parts = [p.strip() for p in str(text).split(",")]
         if len(parts) != 3:

@@ -20,7 +20,8 @@ import math
 
 from pymavlink.dialects.v20 import common as M
 
-from firmware_sim.sitl.commands import run as run_command, set_mode
+from firmware_sim.sitl.commands import run as run_command
+from firmware_sim.sitl.commands import set_mode
 from firmware_sim.sitl.params import decode_param_value
 from firmware_sim.sitl.setpoints import stamp_us, validate
 from firmware_sim.sitl.telemetry import build, param_value

@@ -19,8 +19,8 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -81,7 +81,7 @@ class MissionItem:
     mission_type: int = 0
 
     @classmethod
-    def from_message(cls, msg) -> "MissionItem":
+    def from_message(cls, msg) -> MissionItem:
         """From MISSION_ITEM_INT, or legacy MISSION_ITEM (float degrees, converted)."""
         if msg.get_type() == "MISSION_ITEM":
             x = msg.x * 1e7 if math.isfinite(msg.x) else 0.0

@@ -79,11 +79,11 @@ class SensorNoise:
             raise InputError("gps_tau and estimate_tau must be > 0 s")
 
     @classmethod
-    def none(cls) -> "SensorNoise":
+    def none(cls) -> SensorNoise:
         """No noise at all (tests that compare against the truth)."""
         return cls(**{name: 0.0 for name in cls.__dataclass_fields__ if not name.endswith("tau")})
 
-    def scaled(self, factor: float) -> "SensorNoise":
+    def scaled(self, factor: float) -> SensorNoise:
         """Every standard deviation times `factor` (correlation times unchanged)."""
         if not (math.isfinite(factor) and factor >= 0):
             raise InputError(f"noise scale must be a finite number >= 0, got {factor!r}")

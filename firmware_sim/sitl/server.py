@@ -124,7 +124,7 @@ class SitlServer:
         self.streams.restart()
 
     # ------------------------------------------------------------------ lifecycle
-    def start(self) -> "SitlServer":
+    def start(self) -> SitlServer:
         """Run the event loop in a daemon thread."""
         def target():
             try:

@@ -21,7 +21,7 @@ import numpy as np
 from firmware_sim.sitl.params import ParamStore
 from firmware_sim.sitl.sensors import SensorNoise, Sensors
 from uav.constants import GRAVITY
-from uav.disturbances import DrydenTurbulence, GustSchedule, LinearDrag, GUST_MAGNITUDES, TURBULENCE_W20
+from uav.disturbances import GUST_MAGNITUDES, TURBULENCE_W20, DrydenTurbulence, GustSchedule, LinearDrag
 from uav.dynamics import INTEGRATORS, Quadrotor, QuadrotorParams, QuadState
 from uav.errors import InputError
 from uav.power import rotor_power

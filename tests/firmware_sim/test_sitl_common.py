@@ -20,9 +20,9 @@ from pymavlink.dialects.v20 import common as M
 
 from firmware_sim.sitl import FlightMode, Home, SensorNoise, SitlConfig, SitlServer, custom_mode, decode_custom_mode
 from firmware_sim.sitl.mission import MissionItem, validate_item
-from uav.px4 import mode_from_px4
 from firmware_sim.sitl.params import MAV_PARAM_TYPE_INT32, ParamStore, decode_param_value, encode_param_value
 from firmware_sim.sitl.telemetry import build
+from uav.px4 import mode_from_px4
 from uav.so3 import euler_from_rotation, quaternion_from_rotation, rotation_from_euler
 
 NAN = float("nan")

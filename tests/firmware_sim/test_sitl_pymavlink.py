@@ -262,8 +262,10 @@ def test_arm_takeoff_offboard_position_and_land_over_mavlink():
         assert gcs.wait("LOCAL_POSITION_NED", lambda m: m.z < -2.6, 120) is not None
         mask = 0b0000_1101_1111_1000  # position + yaw
 
-        def send(t0=[time.monotonic()]):
-            gcs.mav.set_position_target_local_ned_send(int((time.monotonic() - t0[0]) * 1000), 1, 1,
+        t0 = time.monotonic()
+
+        def send():
+            gcs.mav.set_position_target_local_ned_send(int((time.monotonic() - t0) * 1000), 1, 1,
                                                        M.MAV_FRAME_LOCAL_NED, mask, 3.0, 2.0, -4.0, 0, 0, 0,
                                                        0, 0, 0, 0.0, 0.0)
 

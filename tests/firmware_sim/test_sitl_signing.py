@@ -42,7 +42,7 @@ def test_signed_commands_work_unsigned_and_wrongly_signed_are_ignored_and_counte
                     intruder.mav.command_long_send(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
                     intruder.mav.set_actuator_control_target_send(0, 0, 1, 1, [0, 0, 0, 1.0, 0, 0, 0, 0])
                 # all six read and dropped by the vehicle ...
-                assert server.wait_for(lambda: getattr(counters, counter) >= 6)
+                assert server.wait_for(lambda counter=counter: getattr(counters, counter) >= 6)
                 with server.lock:  # ... and not one handled: no ack was ever sent (not even a refusal)
                     assert server.counters["commands"] == 0 and server.counters["setpoints"] == 0
                 ack = intruder.recv_match(type="COMMAND_ACK", blocking=False)
