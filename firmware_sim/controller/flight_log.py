@@ -67,12 +67,12 @@ def flight_metrics(record: FlightRecord, world=None, truth_source: str = "estima
     pos_err_l1_mean: mean over control steps of the tracking phases (takeoff, mission,
     settle, hold) of |p - p_d|_1 [m], p the ground truth when the vehicle sent it, else the
     estimate; tracking_err_l1_mean: the same against the estimate (what the tracker itself
-    achieves on the state it is given; the difference is the estimation error). collided: the polyline of those positions (all phases) enters an obstacle cell
-    of `world` (exact voxel traversal); min_clearance_m: the least distance from it to an
-    obstacle cell's box. loop latency: state in (the frame's last message parsed) -> command
-    out (sent), wall clock, over the steps where a tracker ran; loop_cpu_ms: the CPU time of
-    the controller's thread over the same span (what the step costs without the waits a
-    shared machine adds).
+    achieves on the state it is given; the difference is the estimation error). collided:
+    the polyline of those positions (all phases) enters an obstacle cell of `world` (exact
+    voxel traversal); min_clearance_m: the least distance from it to an obstacle cell's box.
+    loop latency: state in (the frame's last message parsed) -> command out (sent), wall
+    clock, over the steps where a tracker ran; loop_cpu_ms: the CPU time of the controller's
+    thread over the same span (what the step costs without the waits a shared machine adds).
     """
     out: dict = {"control_steps": len(record)}
     if not len(record):

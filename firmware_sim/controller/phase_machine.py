@@ -26,9 +26,10 @@ otherwise the vehicle is told to land (outcome 'landed_stale_estimate'). More th
 `max_duration_s` in the air -> landing.
 
 The subclass provides `cfg` (FlightConfig), `vehicle` (VehicleState), `link` (VehicleLink),
-`plan`, `generator`, `params` and `idle_sent` (idle setpoints sent so far), and calls `_init_phase_machine()` before the first advance.
-In lockstep `advance()` runs once per frame and every timer in it is vehicle time, so one seed
-gives one flight whatever the wall clock does.
+`plan`, `generator`, `params` and `idle_sent` (idle setpoints sent so far), and calls
+`_init_phase_machine()` before the first advance. In lockstep `advance()` runs once per
+frame and every timer in it is vehicle time, so one seed gives one flight whatever the wall
+clock does.
 """
 
 from __future__ import annotations
