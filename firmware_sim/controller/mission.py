@@ -86,7 +86,7 @@ class WorldFrame:
     def size(self) -> int:
         return self.occupancy.shape[0]
 
-    def placed(self, home_ned, floor_clearance: float = 0.5) -> "WorldFrame":
+    def placed(self, home_ned, floor_clearance: float = 0.5) -> WorldFrame:
         """This world with the start cell above `home_ned` (3,) [m] (the vehicle on the ground)
         and the grid's bottom face `floor_clearance` [m] above the ground there."""
         if not (math.isfinite(floor_clearance) and floor_clearance >= 0):
@@ -175,12 +175,6 @@ class Plan:
     @property
     def waypoints(self) -> int:
         return len(self.cells) - 1
-
-    @property
-    def rejected_loops(self) -> int:
-        """Moves rejected for returning to a visited cell: none, the decision rule flies such a
-        move and counts it in `loops`."""
-        return 0
 
 
 class _MovePlanner:
@@ -375,7 +369,7 @@ class DesiredTrajectory:
         return self.h * self.jerks.shape[0]
 
     @classmethod
-    def from_segments(cls, segments, offset=None, **kw) -> "DesiredTrajectory":
+    def from_segments(cls, segments, offset=None, **kw) -> DesiredTrajectory:
         """Concatenate batch-1 `uav.trajectory.Segment`s (each starts where the last ended),
         shifting positions by `offset` (3,) [m] (grid -> NED)."""
         if not segments:

@@ -51,7 +51,7 @@ def flight_results(flight) -> dict:
         "plan_cells": plan.cells.tolist(),
         "plan_decisions": plan.decisions,
         "plan_rejected_collisions": plan.rejected_collisions,
-        "plan_rejected_loops": plan.rejected_loops,
+        "plan_loops": plan.loops,
         "planner_decision_ms_p50": float(np.median(plan.decision_ms)) if plan.decision_ms else None,
         "restarts": flight.restarts,
         "holds": flight.holds,

@@ -9,11 +9,10 @@ import json
 import subprocess
 import sys
 
-import pytest
-from typer.testing import CliRunner
-from test_fly_common import column_world, free_udp_port, heading_planner_bundle, write_world
-
 import numpy as np
+import pytest
+from test_fly_common import column_world, free_udp_port, heading_planner_bundle, write_world
+from typer.testing import CliRunner
 
 from edgeflight_cli.main import app
 from firmware_sim.controller import WorldFrame

@@ -22,12 +22,21 @@ from scipy.sparse import lil_matrix  # noqa: E402
 from scipy.sparse.csgraph import dijkstra  # noqa: E402
 
 from firmware_sim.controller.backends import (  # noqa: E402
-    ActorBackend, load_tracker_model, make_backend, normalized_controls,
+    ActorBackend,
+    load_tracker_model,
+    make_backend,
+    normalized_controls,
 )
 from firmware_sim.controller.estimation import NavigationFilter, world_acceleration  # noqa: E402
 from firmware_sim.controller.link import parse_connection  # noqa: E402
 from firmware_sim.controller.mission import (  # noqa: E402
-    AStarPlanner, DqnPlanner, WorldFrame, flat_attitude, load_planner, mission_trajectory, safe_moves,
+    AStarPlanner,
+    DqnPlanner,
+    WorldFrame,
+    flat_attitude,
+    load_planner,
+    mission_trajectory,
+    safe_moves,
 )
 from firmware_sim.sitl import SitlConfig, SitlServer  # noqa: E402
 from uav.constants import GRAVITY  # noqa: E402
@@ -37,7 +46,12 @@ from uav.references import differential_flatness  # noqa: E402
 from uav.so3 import rotation_from_euler, rotation_from_quaternion  # noqa: E402
 from uav.trajectory import dense_positions  # noqa: E402
 from uav.world import (  # noqa: E402
-    ACTIONS, Scenarios, encode, generate_scenarios, save_scenario_file, trajectory_collides,
+    ACTIONS,
+    Scenarios,
+    encode,
+    generate_scenarios,
+    save_scenario_file,
+    trajectory_collides,
 )
 
 GRID = 10  # the planner's grid size (the shipped planner is trained on 10^3)

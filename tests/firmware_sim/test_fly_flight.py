@@ -14,8 +14,14 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 from test_fly_common import (
-    SHIPPED_PLANNER, SHIPPED_TRACKER, column_world, heading_planner_bundle, lockstep_vehicle, untrained_tracker_bundle,
-    vehicle_drained, write_world,
+    SHIPPED_PLANNER,
+    SHIPPED_TRACKER,
+    column_world,
+    heading_planner_bundle,
+    lockstep_vehicle,
+    untrained_tracker_bundle,
+    vehicle_drained,
+    write_world,
 )
 
 from firmware_sim.controller import FlightConfig, WorldFrame, fly
@@ -76,7 +82,7 @@ def test_setpoint_mode_flies_the_same_mission_with_the_vehicle_controller(tmp_pa
     assert status["counters"]["setpoints"] == m["commands_sent"] and not status["armed"]
     log = mavutil.mavlink_connection(str(tmp_path / "flight.tlog"), dialect="common")
     n = 0
-    while (msg := log.recv_match(type="SET_POSITION_TARGET_LOCAL_NED")) is not None:
+    while log.recv_match(type="SET_POSITION_TARGET_LOCAL_NED") is not None:
         n += 1
     assert n == m["commands_sent"]
 
