@@ -99,7 +99,8 @@ def load_planner(path):
     import torch
 
     from train.checkpoint import load_checkpoint
-    from train.dqn import KIND, QNetwork
+    from train.dqn import KIND
+    from train.planner_net import QNetwork
 
     ck = load_checkpoint(path, kind=KIND)
     net = QNetwork(ck["config"])
@@ -179,7 +180,8 @@ def decision_latency_ms(net, scenarios: Scenarios, env_config: PlannerEnvConfig,
 def evaluate_model(path, scenarios: Scenarios, w_max: int = 100, max_failures: int = 5, top_m: int = 3,
                    seed: int = 0) -> dict:
     """Metrics of the DQN checkpoint at `path` on `scenarios` (see the module docstring)."""
-    from train.dqn import count_flops, count_params, single_threaded
+    from train.dqn import single_threaded
+    from train.planner_net import count_flops, count_params
 
     with single_threaded():
         net, ck = load_planner(path)

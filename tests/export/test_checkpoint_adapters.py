@@ -15,7 +15,8 @@ TOLERANCE_LSB = 8
 
 
 def _planner_ckpt(tmp_path, size):
-    from train.dqn import KIND, QNetwork, network_config
+    from train.dqn import KIND
+    from train.planner_net import QNetwork, network_config
 
     torch.manual_seed(size)
     cfg = network_config("default", size)
