@@ -19,6 +19,7 @@ from pathlib import Path
 
 import typer
 
+import artifacts
 from edgeflight_cli.common import emit_json, stderr, user_errors
 
 
@@ -119,7 +120,7 @@ def _stage_dynamics(out: Path) -> dict:
     }
 
 
-ARTIFACTS = Path(__file__).resolve().parent.parent / "artifacts"
+ARTIFACTS = artifacts.HERE
 
 
 class Skipped(Exception):

@@ -11,10 +11,11 @@ from pathlib import Path
 
 import typer
 
+from artifacts import shipped
 from edgeflight_cli.common import InputError, emit_json, input_file, stderr, user_errors
 
-DEFAULT_PLANNER = Path("artifacts/planner.ef16")
-DEFAULT_TRACKER = Path("artifacts/tracker.ef16")
+DEFAULT_PLANNER = shipped("planner.ef16")
+DEFAULT_TRACKER = shipped("tracker.ef16")
 
 
 def _int_range(text: str, what: str):

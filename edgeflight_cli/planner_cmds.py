@@ -12,9 +12,10 @@ from pathlib import Path
 
 import typer
 
+from artifacts import shipped
 from edgeflight_cli.common import InputError, emit_json, input_file, stderr, user_errors
 
-DEFAULT_MODEL = Path(__file__).resolve().parent.parent / "artifacts" / "planner.pt"
+DEFAULT_MODEL = shipped("planner.pt")
 
 
 def eval_planner(
