@@ -292,15 +292,15 @@ def test_fly_defaults_are_flightconfig(monkeypatch, tmp_path):
         raise _Stop
 
     monkeypatch.setattr(fly, "prepare", record)
-    monkeypatch.chdir(tmp_path)  # the default tracker bundle is artifacts/tracker.ef16 of the working folder
-    (tmp_path / "artifacts").mkdir()
-    (tmp_path / "artifacts" / "tracker.ef16").write_bytes(b"read by the recorder only")
+    monkeypatch.chdir(tmp_path)  # an empty folder: the default tracker bundle is the shipped one, found anyway
     res = runner.invoke(app, ["fly"])
     assert isinstance(res.exception, _Stop), res.output
     cfg = seen["cfg"]
     want = fly.FlightConfig(world=cfg.world)
     # the command's own choices: the shipped tracker bundle, and files in fly_out/ (the library writes none)
-    assert cfg.tracker == "artifacts/tracker.ef16" and cfg.out_dir == "fly_out"
+    from artifacts import shipped
+
+    assert cfg.tracker == str(shipped("tracker.ef16")) and cfg.out_dir == "fly_out"
     diffs = _differences(cfg, want, skip=("tracker", "out_dir"))
     assert not diffs, diffs
 
