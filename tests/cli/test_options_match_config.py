@@ -297,11 +297,12 @@ def test_fly_defaults_are_flightconfig(monkeypatch, tmp_path):
     assert isinstance(res.exception, _Stop), res.output
     cfg = seen["cfg"]
     want = fly.FlightConfig(world=cfg.world)
-    # the command's own choices: the shipped tracker bundle, and files in fly_out/ (the library writes none)
+    # the command's own choices: the shipped tracker and planner bundles, and files in fly_out/ (the library writes none)
     from artifacts import shipped
 
     assert cfg.tracker == str(shipped("tracker.ef16")) and cfg.out_dir == "fly_out"
-    diffs = _differences(cfg, want, skip=("tracker", "out_dir"))
+    assert cfg.planner == str(shipped("planner.ef16"))
+    diffs = _differences(cfg, want, skip=("tracker", "planner", "out_dir"))
     assert not diffs, diffs
 
 
