@@ -72,7 +72,7 @@ class Groups(dict):
 
 # Each stage's command module registers itself; a module that is absent has no commands yet.
 STAGE_MODULES = ("uav_cmds", "planner_train_cmds", "planner_cmds", "tracker_cmds", "export_cmds", "rtl_cmds",
-                 "flight_cmds", "fly_cmds", "prune_cmds", "sweep_cmds", "demo")
+                 "flight_cmds", "fly_cmds", "prune_cmds", "predict_cmds", "sweep_cmds", "demo")
 _groups = Groups()
 for _name in STAGE_MODULES:
     try:
