@@ -1,0 +1,57 @@
+"""The scalar single-vehicle paths the simulated vehicle runs on (uav.quad_scalar) against
+the batched reference (uav.dynamics.Quadrotor.step, default behaviour): same results to 1e-9."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from uav.dynamics import INTEGRATORS, Quadrotor, QuadrotorParams, QuadState
+from uav.errors import InputError
+from uav.quad_scalar import ScalarQuadrotor, ScalarState
+
+
+def _tumbling_state(rng) -> QuadState:
+    q = rng.standard_normal(4)
+    q /= np.linalg.norm(q)
+    w, x, y, z = q
+    rot = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                    [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                    [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    pos, vel = rng.standard_normal((1, 3)), rng.standard_normal((1, 3))
+    return QuadState(pos, vel, rot[None], 3 * rng.standard_normal((1, 3)))
+
+
+@pytest.mark.parametrize("integrator", INTEGRATORS)
+@pytest.mark.parametrize("dt", [1 / 250, 1 / 50])  # 1/50 with fast rates exercises the trig branch
+def test_scalar_step_matches_batched(integrator, dt):
+    rng = np.random.default_rng(7)
+    params = QuadrotorParams()
+    batched, scalar = Quadrotor(params, integrator), ScalarQuadrotor(params, integrator)
+    state = _tumbling_state(rng)
+    s = ScalarState.from_quad_state(state)
+    worst = 0.0
+    for k in range(400):
+        thrust = float(rng.uniform(-10, 100))  # beyond both limits at times: saturation
+        torque = rng.uniform(-8, 8, 3)
+        force = rng.standard_normal(3) * 5 if k % 3 else None
+        tau_ext = rng.standard_normal(3) * 0.1 if k % 5 == 0 else None
+        state = batched.step(state, thrust, torque, dt, force=force, torque_ext=tau_ext)
+        scalar.step(s, thrust, torque, dt, force=force, torque_ext=tau_ext)
+        assert scalar.last_saturated == bool(batched.last_saturated[0])
+        worst = max(worst, float(np.abs(np.array(s.to_vector()) - state.to_vector()[0]).max()))
+    assert worst < 1e-9
+    assert np.isfinite(state.to_vector()).all()
+
+
+def test_scalar_state_round_trip_and_checks():
+    state = _tumbling_state(np.random.default_rng(1))
+    s = ScalarState.from_quad_state(state)
+    np.testing.assert_array_equal(s.to_quad_state().to_vector(), state.to_vector())
+    quad = ScalarQuadrotor()
+    with pytest.raises(InputError):
+        quad.step(s, float("nan"), (0, 0, 0), 0.004)
+    with pytest.raises(InputError):
+        quad.step(s, 40.0, (0, 0, 0), 0.0)
+    with pytest.raises(InputError):
+        ScalarQuadrotor(integrator="euler")
