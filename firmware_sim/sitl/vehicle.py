@@ -1,9 +1,10 @@
-"""The simulated airframe: rigid-body physics from `uav.dynamics`, ground contact, wind,
+"""The simulated airframe: rigid-body physics (`uav.quad_scalar`, the scalar twin of
+`uav.dynamics`), ground contact, wind,
 gusts and turbulence from `uav.disturbances`, sensors, battery.
 
 Owns `Vehicle` (one quadrotor stepped at a fixed rate, >= 250 Hz) and `WindConfig`.
-A step applies the commanded collective thrust [N] and body torque [N m] (saturated by
-`Quadrotor.step` to the airframe's limits), the world-frame drag + gust force, integrates,
+A step applies the commanded collective thrust [N] and body torque [N m] (saturated to the
+airframe's limits as `Quadrotor.step` does), the world-frame drag + gust force, integrates,
 then resolves ground contact: the ground is the plane z = 0 (home), a vehicle resting on
 it (thrust below its weight) has zero velocity and rate and is levelled to its heading;
 an impact faster than `crash_speed` (or more than 60 deg tilted) is reported as a crash.
@@ -25,6 +26,7 @@ from uav.disturbances import GUST_MAGNITUDES, TURBULENCE_W20, DrydenTurbulence, 
 from uav.dynamics import INTEGRATORS, Quadrotor, QuadrotorParams, QuadState
 from uav.errors import InputError
 from uav.power import rotor_power
+from uav.quad_scalar import ScalarQuadrotor, ScalarState
 from uav.so3 import yaw_from_rotation_rows
 
 __all__ = ["Vehicle", "WindConfig", "Battery", "MIN_RATE_HZ"]
@@ -101,11 +103,15 @@ class Vehicle:
     quad: airframe parameters; rate_hz >= 250; integrator "rkmk4" (order 4) or
     "lie_euler" (order 1, about twice as fast, fine with the controller in the loop);
     seed: everything random (sensor noise, turbulence, gusts) derives from it.
+    batched: step the physics with the batched `uav.dynamics.Quadrotor` (B = 1) instead of
+    its scalar twin `uav.quad_scalar.ScalarQuadrotor` (the default: same results to
+    rounding, ~10x less CPU per step); kept so the two can be compared.
     """
 
     def __init__(self, quad: QuadrotorParams | None = None, params: ParamStore | None = None, rate_hz: float = 250.0,
                  integrator: str = "rkmk4", seed: int = 0, wind: WindConfig | None = None,
-                 noise: SensorNoise | None = None, home_altitude: float = 488.0, crash_speed: float = 3.0):
+                 noise: SensorNoise | None = None, home_altitude: float = 488.0, crash_speed: float = 3.0,
+                 batched: bool = False, start_position=(0.0, 0.0, 0.0)):
         if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and rate_hz >= MIN_RATE_HZ):
             raise InputError(f"physics rate must be >= {MIN_RATE_HZ:g} Hz, got {rate_hz!r}")
         if rate_hz > 5000:
@@ -121,15 +127,18 @@ class Vehicle:
         self.seed = int(seed)
         self.wind_config = wind or WindConfig()
         self.crash_speed = float(crash_speed)
-        self.dynamics = Quadrotor(self.quad, integrator)
-        self.state = QuadState.hover(1)
+        self.batched = bool(batched)
+        self.dynamics = ScalarQuadrotor(self.quad, integrator)
+        self._batched_dynamics = Quadrotor(self.quad, integrator) if self.batched else None
+        self.physics = ScalarState(position=start_position)
+        self.physics.position[2] = 0.0  # on the ground
         self.steps = 0
         self.contact = True
         self.crash_speed_seen: float | None = None
         self.sensors = Sensors(self.dt, seed=self.seed * 4 + 1, noise=noise, home_altitude=home_altitude)
         self.battery = Battery(self.params)
         self._weight = self.quad.mass * GRAVITY
-        self._drag = LinearDrag() if self.wind_config.drag else None
+        self._drag = tuple(float(d) for d in LinearDrag().coefficients) if self.wind_config.drag else None
         self._wind = np.asarray(self.wind_config.mean_wind, dtype=float)
         self._turbulence = None
         if self.wind_config.turbulence is not None:
@@ -143,14 +152,12 @@ class Vehicle:
         self._gusts: GustSchedule | None = None
         self._gust_period = max(1, round(self.wind_config.gust_period_s * self.rate_hz))
         self._gust_steps = max(1, min(self._gust_period, round(self.wind_config.gust_duration_s * self.rate_hz)))
-        self._zero3 = np.zeros(3)
-        self._torque = np.zeros(3)
         self._power_every = max(1, round(0.1 * self.rate_hz))
-        self.wind_now = self._wind.copy()
+        self.wind_now = tuple(self._wind.tolist())
         self.last_thrust = 0.0
         self.last_torque = (0.0, 0.0, 0.0)
         self.armed = False  # the battery's linear drain runs only while armed
-        self._sense(np.zeros(3))
+        self._sense((0.0, 0.0, 0.0))
 
     # ------------------------------------------------------------------ accessors (floats)
     @property
@@ -160,80 +167,106 @@ class Vehicle:
 
     @property
     def position(self) -> tuple:
-        return tuple(self.state.position[0].tolist())
+        return tuple(self.physics.position)
 
     @property
     def velocity(self) -> tuple:
-        return tuple(self.state.velocity[0].tolist())
+        return tuple(self.physics.velocity)
 
     @property
     def rotation(self) -> tuple:
-        return tuple(tuple(row) for row in self.state.rotation[0].tolist())
+        r = self.physics.rotation
+        return (tuple(r[0:3]), tuple(r[3:6]), tuple(r[6:9]))
 
     @property
     def body_rate(self) -> tuple:
-        return tuple(self.state.body_rate[0].tolist())
+        return tuple(self.physics.body_rate)
+
+    @property
+    def state(self) -> QuadState:
+        """The true state as a new batch-1 `uav.dynamics.QuadState` (a copy)."""
+        return self.physics.to_quad_state()
 
     # ------------------------------------------------------------------ stepping
     def _external_force(self):
+        """World-frame drag + gust force (3-tuple) [N], or None."""
         force = None
         if self._turbulence is not None:
-            self.wind_now = self._turbulence.step()[0]
+            self.wind_now = tuple(self._turbulence.step()[0].tolist())
         if self._drag is not None:
-            force = self._drag.force(self.state.velocity, self.wind_now, self.state.rotation)[0]
+            # uav.disturbances.LinearDrag on floats: F = -R D R^T (v - w_air)
+            s = self.physics
+            r, v, w = s.rotation, s.velocity, self.wind_now
+            e0, e1, e2 = v[0] - w[0], v[1] - w[1], v[2] - w[2]
+            d = self._drag
+            b0 = d[0] * (r[0] * e0 + r[3] * e1 + r[6] * e2)
+            b1 = d[1] * (r[1] * e0 + r[4] * e1 + r[7] * e2)
+            b2 = d[2] * (r[2] * e0 + r[5] * e1 + r[8] * e2)
+            force = (-(r[0] * b0 + r[1] * b1 + r[2] * b2), -(r[3] * b0 + r[4] * b1 + r[5] * b2),
+                     -(r[6] * b0 + r[7] * b1 + r[8] * b2))
         if self.wind_config.gusts is not None:
             k = self.steps % self._gust_period
             if k == 0:
                 self._gusts = GustSchedule.sample(1, self._gust_period, self.wind_config.gusts, self._gust_rng,
                                                   duration=self._gust_steps)
-            gust = self._gusts.force_at(k)[0]
-            force = gust if force is None else force + gust
+            gust = self._gusts.force_at(k)[0].tolist()
+            force = tuple(gust) if force is None else (force[0] + gust[0], force[1] + gust[1], force[2] + gust[2])
         return force
 
     def step(self, thrust: float, torque) -> None:
         """Advance by dt with collective thrust [N] and body torque (3,) [N m] held constant."""
-        s = self.state
-        v_before = s.velocity[0].copy()
-        self._torque[:] = torque
+        s = self.physics
+        vel = s.velocity
+        v0, v1, v2 = vel
         force = self._external_force()
-        self.dynamics.step(s, thrust, self._torque, self.dt, force=force, out=s)
-        sat_f = min(max(thrust, self.quad.thrust_min), self.quad.thrust_max)
-        self.last_thrust = sat_f
-        tmax = self.quad.torque_max
-        self.last_torque = tuple(min(max(float(torque[i]), -tmax[i]), tmax[i]) for i in range(3))
+        dyn = self.dynamics
+        if self._batched_dynamics is None:
+            dyn.step(s, thrust, torque, self.dt, force=force)
+        else:
+            qs = s.to_quad_state()
+            self._batched_dynamics.step(qs, thrust, torque, self.dt, force=force, out=qs)
+            dyn.last_saturated = bool(self._batched_dynamics.last_saturated[0])
+            q = self.quad
+            dyn.last_thrust = min(max(float(thrust), q.thrust_min), q.thrust_max)
+            dyn.last_torque = tuple(min(max(float(torque[i]), -q.torque_max[i]), q.torque_max[i]) for i in range(3))
+            self.physics = s = ScalarState.from_quad_state(qs)
+            vel = s.velocity
+        self.last_thrust = sat_f = dyn.last_thrust
+        self.last_torque = dyn.last_torque
         self._ground(sat_f)
         self.steps += 1
-        accel = (s.velocity[0] - v_before) * self.rate_hz
-        self._sense(accel)
+        rate = self.rate_hz
+        self._sense(((vel[0] - v0) * rate, (vel[1] - v1) * rate, (vel[2] - v2) * rate))
         if self.steps % self._power_every == 0:  # battery from the rotor power model, every 0.1 s
             power = float(rotor_power(np.array([sat_f]), np.array([self.last_torque]), self.quad)[0])
             self.battery.update(power + _AVIONICS_W, self._power_every * self.dt, self.armed)
 
     def _ground(self, thrust: float) -> None:
-        s = self.state
-        z = s.position[0, 2]
-        if z < 0.0:
+        s = self.physics
+        p, v, r = s.position, s.velocity, s.rotation
+        if p[2] < 0.0:
             self.contact = False
             return
-        vz = float(s.velocity[0, 2])
+        vz = v[2]
         if not self.contact:
-            tilt = math.degrees(math.acos(max(-1.0, min(1.0, float(s.rotation[0, 2, 2])))))
-            speed = float(np.linalg.norm(s.velocity[0]))
+            tilt = math.degrees(math.acos(max(-1.0, min(1.0, r[8]))))
+            speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
             if vz > self.crash_speed or (tilt > 60.0 and speed > 0.5):
                 self.crash_speed_seen = speed
         self.contact = True
-        s.position[0, 2] = 0.0
+        p[2] = 0.0
         if vz > 0.0:
-            s.velocity[0, 2] = 0.0
+            v[2] = 0.0
         if thrust < self._weight:
             # Resting on the landing gear: static friction holds it, the gear levels it.
-            s.velocity[0] = 0.0
-            s.body_rate[0] = 0.0
-            yaw = yaw_from_rotation_rows(s.rotation[0])
+            v[0] = v[1] = v[2] = 0.0
+            w = s.body_rate
+            w[0] = w[1] = w[2] = 0.0
+            yaw = yaw_from_rotation_rows((r[0:3], r[3:6]))
             c, sn = math.cos(yaw), math.sin(yaw)
-            s.rotation[0] = ((c, -sn, 0.0), (sn, c, 0.0), (0.0, 0.0, 1.0))
+            r[:] = (c, -sn, 0.0, sn, c, 0.0, 0.0, 0.0, 1.0)
 
     def _sense(self, accel) -> None:
-        s = self.state
-        self.sensors.update(s.position[0].tolist(), s.velocity[0].tolist(), s.rotation[0].tolist(),
-                            s.body_rate[0].tolist(), accel.tolist())
+        s = self.physics
+        r = s.rotation
+        self.sensors.update(s.position, s.velocity, (r[0:3], r[3:6], r[6:9]), s.body_rate, accel)

@@ -76,7 +76,7 @@ def test_thrust_and_torque_are_saturated_to_the_airframe_limits():
         assert v.last_torque == pytest.approx((q.torque_max[0], -q.torque_max[1], q.torque_max[2]))
         # a command beyond the limits is clipped by uav.dynamics, not passed through
         v.step(10 * q.thrust_max, (100.0, -100.0, 100.0))
-        assert v.last_thrust == q.thrust_max and v.dynamics.last_saturated[0]
+        assert v.last_thrust == q.thrust_max and v.dynamics.last_saturated
     finally:
         server.close()
 

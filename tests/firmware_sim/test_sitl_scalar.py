@@ -55,3 +55,46 @@ def test_scalar_state_round_trip_and_checks():
         quad.step(s, 40.0, (0, 0, 0), 0.0)
     with pytest.raises(InputError):
         ScalarQuadrotor(integrator="euler")
+
+
+def _flight(batched: bool, integrator: str) -> np.ndarray:
+    """A whole flight of the simulated vehicle (autopilot, sensors, drag, gusts, ground contact):
+    takeoff, hold, an offboard move, landing; the true state after every step."""
+    from test_sitl_common import offline_server
+
+    from firmware_sim.sitl import FlightMode, WindConfig
+    from firmware_sim.sitl.control import OffboardSetpoint
+    from firmware_sim.sitl.vehicle import Vehicle
+
+    server = offline_server(seed=5, integrator=integrator, wind=WindConfig(mean_wind=(2.0, -1.0, 0.0), gusts="small",
+                                                                         gust_period_s=2.0))
+    try:
+        cfg = server.config
+        server.vehicle = Vehicle(cfg.quad, server.params, cfg.rate_hz, integrator, cfg.seed, cfg.wind, cfg.noise,
+                                 server.home.altitude_m, batched=batched)
+        ap = server.autopilot
+        ap.observe(server.vehicle.sensors.estimate)
+        trace = []
+        for k in range(2500):
+            if k == 10:
+                ap.arm()
+            elif k == 20:
+                ap.takeoff()
+            elif k >= 900 and k % 5 == 0:
+                ap.offboard_setpoint(OffboardSetpoint("position", server.vehicle.t, position=(3.0, 1.0, -3.0)))
+                if k == 900:
+                    ap.set_mode(FlightMode.OFFBOARD)
+            if k == 1800:
+                ap.land()
+            server.step()
+            trace.append(server.vehicle.physics.to_vector())
+        return np.array(trace)
+    finally:
+        server.close()
+
+
+@pytest.mark.parametrize("integrator", INTEGRATORS)
+def test_vehicle_scalar_physics_flies_as_the_batched_physics(integrator):
+    scalar, batched = _flight(False, integrator), _flight(True, integrator)
+    assert scalar[1500, 2] < -2.0 and np.hypot(*(scalar[1790, :2] - (3.0, 1.0))) < 1.0  # it flew the plan (10 N gusts)
+    assert np.abs(scalar - batched).max() < 1e-9
