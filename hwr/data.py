@@ -85,9 +85,14 @@ def load_strokes(path: str | None = None) -> dict[str, list]:
     return {c: raw[c] for c in ALPHABET}
 
 
+def default_words_path() -> Path:
+    """The shipped dictionary, package data of hwr (words/corncob_lowercase.txt): found from any folder."""
+    return Path(__file__).resolve().parent / "words" / "corncob_lowercase.txt"
+
+
 def load_words(path: str | None = None) -> list[str]:
-    """The dictionary: Mieliestronk's corncob list, lowercase a-z words only (drops 'cross-bun')."""
-    p = Path(path) if path else data_dir() / "words" / "corncob_lowercase.txt"
+    """The dictionary: Mieliestronk's corncob list (shipped), lowercase a-z words only (drops 'cross-bun')."""
+    p = Path(path) if path else default_words_path()
     if not p.is_file():
         raise InputError(f"word list not found: {p} (set EDGEFLIGHT_DATA)")
     letters = set(ALPHABET)

@@ -120,5 +120,5 @@ def load_checkpoint(path: str | Path) -> Recognizer:
 
 
 def default_model_path() -> Path:
-    """artifacts/hwr_lenet.pt in the repository."""
-    return Path(__file__).resolve().parents[1] / "artifacts" / "hwr_lenet.pt"
+    """The shipped checkpoint, package data of hwr (models/hwr_lenet.pt): found from any folder."""
+    return Path(__file__).resolve().parent / "models" / "hwr_lenet.pt"
