@@ -34,8 +34,9 @@ HEADER_ALIGN = 64
 TENSOR_ALIGN = 16
 MAX_HEADER = 1 << 24
 DTYPES = {"int16": np.dtype("<i2"), "int32": np.dtype("<i4")}
-LAYER_OPS = ("dense", "conv3d", "maxpool3d", "flatten", "concat")
-ACTIVATIONS = ("none", "relu", "leaky_relu")
+LAYER_OPS = ("dense", "conv3d", "maxpool3d", "flatten", "concat", "avgpool3d", "add", "lut")
+ACTIVATIONS = ("none", "relu", "leaky_relu", "clip")
+LUT_MAX = 65536
 
 
 @dataclass
@@ -165,7 +166,7 @@ def validate(b: Bundle) -> dict:
         if out in written:
             raise _err(f"value {out!r} is written twice (layer {lname!r})")
         out_shape, out_frac = values[out]
-        if op != "concat" and len(srcs) != 1:
+        if op not in ("concat", "add") and len(srcs) != 1:
             raise _err(f"layer {lname!r}: {op} takes exactly one input")
         in_shape, in_frac = values[srcs[0]]
         if op in ("dense", "conv3d"):
@@ -183,7 +184,7 @@ def validate(b: Bundle) -> dict:
                     raise _err(f"layer {lname!r}: dense weight {w.shape} does not map {in_shape} to {out_shape}")
             else:
                 stride = _triple(layer.get("stride"), f"layer {lname!r} stride", 1)
-                padding = _triple(layer.get("padding"), f"layer {lname!r} padding", 0)
+                padding = _padding(layer.get("padding"), f"layer {lname!r} padding")
                 if len(in_shape) != 4 or w.ndim != 5 or w.shape[1] != in_shape[0]:
                     raise _err(f"layer {lname!r}: conv3d weight {w.shape} does not fit input {in_shape}")
                 expect = (w.shape[0],) + ndops.conv3d_out_shape(in_shape[1:], w.shape[2:], stride, padding)
@@ -198,15 +199,48 @@ def validate(b: Bundle) -> dict:
             shift = _int(layer.get("shift"), f"layer {lname!r} shift", 0, MAX_SHIFT)
             if out_frac != fw + in_frac - shift:
                 raise _err(f"layer {lname!r}: output frac_bits {out_frac} != {fw} + {in_frac} - shift {shift}")
-            act = layer.get("activation")
-            if act not in ACTIVATIONS:
-                raise _err(f"layer {lname!r}: unknown activation {act!r}")
-            if act == "leaky_relu":
-                k = _int(layer.get("leaky_shift"), f"layer {lname!r} leaky_shift", 1, 15)
-                if shift + k > MAX_SHIFT:
-                    raise _err(f"layer {lname!r}: shift + leaky_shift = {shift + k} exceeds {MAX_SHIFT}")
-            elif "leaky_shift" in layer:
-                raise _err(f"layer {lname!r}: leaky_shift given for activation {act!r}")
+            _check_activation(layer, lname, shift)
+        elif op == "add":
+            if len(srcs) != 2:
+                raise _err(f"layer {lname!r}: add takes exactly two inputs")
+            align = layer.get("align")
+            if not isinstance(align, list) or len(align) != 2:
+                raise _err(f"layer {lname!r}: add needs two align shifts")
+            fc = None
+            for s, sh in zip(srcs, align):
+                shp, fr = values[s]
+                if shp != out_shape:
+                    raise _err(f"layer {lname!r}: add input {s!r} has shape {list(shp)}, output {list(out_shape)}")
+                f = fr + _int(sh, f"layer {lname!r} align", 0, 40)
+                if fc is not None and f != fc:
+                    raise _err(f"layer {lname!r}: aligned inputs must share frac_bits ({fc} vs {f})")
+                fc = f
+            shift = _int(layer.get("shift"), f"layer {lname!r} shift", 0, MAX_SHIFT)
+            if out_frac != fc - shift:
+                raise _err(f"layer {lname!r}: output frac_bits {out_frac} != {fc} - shift {shift}")
+            _check_activation(layer, lname, shift)
+        elif op == "avgpool3d":
+            kernel = _triple(layer.get("kernel"), f"layer {lname!r} kernel", 1)
+            stride = _triple(layer.get("stride"), f"layer {lname!r} stride", 1)
+            _int(layer.get("multiplier"), f"layer {lname!r} multiplier", 1, 32767)
+            _int(layer.get("shift"), f"layer {lname!r} shift", 0, MAX_SHIFT)
+            if len(in_shape) != 4:
+                raise _err(f"layer {lname!r}: avgpool3d needs a (C, D, H, W) input, got {in_shape}")
+            expect = (in_shape[0],) + ndops.pool3d_out_shape(in_shape[1:], kernel, stride, False)
+            if out_shape != expect:
+                raise _err(f"layer {lname!r}: avgpool3d output shape {out_shape} should be {expect}")
+        elif op == "lut":
+            tname = layer.get("table")
+            if tname not in b.tensors or tname in used_tensors:
+                raise _err(f"layer {lname!r}: table {tname!r} is not a tensor or is used by another layer")
+            used_tensors.add(tname)
+            t = b.tensors[tname]
+            if t.dtype.name != "int16" or t.ndim != 1 or not 1 <= t.size <= LUT_MAX:
+                raise _err(f"layer {lname!r}: table must be a 1-D int16 tensor of 1..{LUT_MAX} entries")
+            _int(layer.get("in_shift"), f"layer {lname!r} in_shift", 0, 15)
+            _int(layer.get("index_min"), f"layer {lname!r} index_min", -32768, 32767)
+            if out_shape != in_shape or out_frac != b.tensor_frac[tname]:
+                raise _err(f"layer {lname!r}: lut output must have the input's shape and the table's frac_bits")
         elif op == "maxpool3d":
             kernel = _triple(layer.get("kernel"), f"layer {lname!r} kernel", 1)
             stride = _triple(layer.get("stride"), f"layer {lname!r} stride", 1)
@@ -231,13 +265,13 @@ def validate(b: Bundle) -> dict:
             total = 0
             for s, sh in zip(srcs, shifts):
                 shp, fr = values[s]
-                if len(shp) != 1:
-                    raise _err(f"layer {lname!r}: concat input {s!r} is not 1-D")
+                if shp[1:] != in_shape[1:]:
+                    raise _err(f"layer {lname!r}: concat input {s!r} differs from the first in more than axis 0")
                 if _int(sh, f"layer {lname!r} shift", 0, MAX_SHIFT) != fr - out_frac:
                     raise _err(f"layer {lname!r}: concat shift for {s!r} must be {fr - out_frac}")
                 total += shp[0]
-            if out_shape != (total,):
-                raise _err(f"layer {lname!r}: concat output shape {out_shape} should be ({total},)")
+            if out_shape != (total,) + in_shape[1:]:
+                raise _err(f"layer {lname!r}: concat output shape {out_shape} should be {(total,) + in_shape[1:]}")
         written.add(out)
     for it in b.outputs:
         if it["name"] not in written:
@@ -248,6 +282,30 @@ def validate(b: Bundle) -> dict:
     return {k: v[0] for k, v in values.items()}
 
 
+def _padding(v, what: str) -> tuple:
+    if not isinstance(v, (list, tuple)) or len(v) not in (3, 6):
+        raise _err(f"{what} must be three or six ints, got {v!r}")
+    return tuple(_int(d, what, 0, 1 << 16) for d in v)
+
+
+def _check_activation(layer: dict, lname: str, shift: int) -> None:
+    act = layer.get("activation")
+    if act not in ACTIVATIONS:
+        raise _err(f"layer {lname!r}: unknown activation {act!r}")
+    if act == "leaky_relu":
+        k = _int(layer.get("leaky_shift"), f"layer {lname!r} leaky_shift", 1, 15)
+        if shift + k > MAX_SHIFT:
+            raise _err(f"layer {lname!r}: shift + leaky_shift = {shift + k} exceeds {MAX_SHIFT}")
+    elif "leaky_shift" in layer:
+        raise _err(f"layer {lname!r}: leaky_shift given for activation {act!r}")
+    if act == "clip":
+        lo = _int(layer.get("clip_min"), f"layer {lname!r} clip_min", -32768, 32767)
+        if _int(layer.get("clip_max"), f"layer {lname!r} clip_max", lo, 32767) < lo:
+            raise _err(f"layer {lname!r}: clip_max < clip_min")
+    elif "clip_min" in layer or "clip_max" in layer:
+        raise _err(f"layer {lname!r}: clip bounds given for activation {act!r}")
+
+
 # --- bytes -------------------------------------------------------------------------------
 def _align(n: int, a: int) -> int:
     return (n + a - 1) // a * a
@@ -256,7 +314,7 @@ def _align(n: int, a: int) -> int:
 def _tensor_order(b: Bundle) -> list:
     order = []
     for layer in b.layers:
-        for key in ("weight", "bias"):
+        for key in ("weight", "bias", "table"):
             if key in layer and layer[key] not in order:
                 order.append(layer[key])
     return order + [k for k in b.tensors if k not in order]

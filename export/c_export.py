@@ -22,8 +22,9 @@ from uav.errors import InputError
 
 C_DIR = Path(__file__).resolve().parent / "c"
 OPS = {"dense": "EF16_DENSE", "conv3d": "EF16_CONV3D", "maxpool3d": "EF16_MAXPOOL3D", "flatten": "EF16_FLATTEN",
-       "concat": "EF16_CONCAT"}
-ACTS = {"none": "EF16_ACT_NONE", "relu": "EF16_ACT_RELU", "leaky_relu": "EF16_ACT_LEAKY_RELU"}
+       "concat": "EF16_CONCAT", "avgpool3d": "EF16_AVGPOOL3D", "add": "EF16_ADD", "lut": "EF16_LUT"}
+ACTS = {"none": "EF16_ACT_NONE", "relu": "EF16_ACT_RELU", "leaky_relu": "EF16_ACT_LEAKY_RELU",
+        "clip": "EF16_ACT_CLIP"}
 MAX_INPUTS = 8
 CFLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Wpedantic", "-Werror")
 
@@ -84,15 +85,30 @@ def model_header(bundle: Bundle, prefix: str | None = None) -> tuple[str, str]:
         op = layer["op"]
         fields = [f".op = {OPS[op]}", f".n_inputs = {len(ins)}", f".inputs = {{{', '.join(map(str, ins))}}}",
                   f".output = {index[layer['output']]}"]
-        if op in ("dense", "conv3d"):
-            w = bundle.tensors[layer["weight"]]
-            ws = list(w.shape) + [1] * (5 - w.ndim)
-            fields += [f".weight = {tensor_ident[layer['weight']]}", f".bias = {tensor_ident[layer['bias']]}",
-                       f".wshape = {{{', '.join(map(str, ws))}}}", f".shift = {layer['shift']}",
-                       f".activation = {ACTS[layer['activation']]}", f".leaky_shift = {layer.get('leaky_shift', 0)}"]
+        if op in ("dense", "conv3d", "add"):
+            if op != "add":
+                w = bundle.tensors[layer["weight"]]
+                ws = list(w.shape) + [1] * (5 - w.ndim)
+                fields += [f".weight = {tensor_ident[layer['weight']]}", f".bias = {tensor_ident[layer['bias']]}",
+                           f".wshape = {{{', '.join(map(str, ws))}}}"]
+            fields += [f".shift = {layer['shift']}", f".activation = {ACTS[layer['activation']]}",
+                       f".leaky_shift = {layer.get('leaky_shift', 0)}", f".clip_min = {layer.get('clip_min', -32768)}",
+                       f".clip_max = {layer.get('clip_max', 32767)}"]
             if op == "conv3d":
+                pad = list(layer["padding"]) * (2 if len(layer["padding"]) == 3 else 1)
                 fields += [f".stride = {{{', '.join(map(str, layer['stride']))}}}",
-                           f".padding = {{{', '.join(map(str, layer['padding']))}}}"]
+                           f".padding = {{{', '.join(map(str, pad[:3]))}}}",
+                           f".pad_end = {{{', '.join(map(str, pad[3:]))}}}"]
+            if op == "add":
+                fields.append(f".shifts = {{{', '.join(map(str, layer['align']))}}}")
+        elif op == "avgpool3d":
+            fields += [f".kernel = {{{', '.join(map(str, layer['kernel']))}}}",
+                       f".stride = {{{', '.join(map(str, layer['stride']))}}}",
+                       f".multiplier = {layer['multiplier']}", f".shift = {layer['shift']}"]
+        elif op == "lut":
+            fields += [f".table = {tensor_ident[layer['table']]}",
+                       f".table_size = {bundle.tensors[layer['table']].size}", f".in_shift = {layer['in_shift']}",
+                       f".index_min = {layer['index_min']}"]
         elif op == "maxpool3d":
             fields += [f".kernel = {{{', '.join(map(str, layer['kernel']))}}}",
                        f".stride = {{{', '.join(map(str, layer['stride']))}}}",

@@ -25,11 +25,16 @@ from export.fixedpoint import dequantize, quantize, rshift, sat16, saturation_co
 from uav.errors import InputError
 
 
-def post_process(acc: np.ndarray, shift: int, activation: str, leaky_shift: int = 0) -> tuple[np.ndarray, int]:
-    """Section 4.3 after the sum: one rounding shift (carrying the leaky slope), ReLU, sat16.
+def post_process(acc: np.ndarray, shift: int, activation: str, leaky_shift: int = 0,
+                 clip: tuple = (-32768, 32767)) -> tuple[np.ndarray, int]:
+    """Section 4.3 after the sum: one rounding shift (carrying the leaky slope), ReLU or clip, sat16.
 
     acc: exact int64 accumulators (bias included). Returns (int16 codes, saturated count).
     """
+    if activation == "clip":
+        t = rshift(acc, shift)
+        n_sat = saturation_count(t)  # codes the clip bounds cut are intended, not saturation
+        return np.minimum(np.maximum(t, clip[0]), clip[1]).astype(np.int16), n_sat
     if activation == "leaky_relu":
         t = rshift(acc, shift)
         neg = acc < 0
@@ -40,6 +45,22 @@ def post_process(acc: np.ndarray, shift: int, activation: str, leaky_shift: int 
         if activation == "relu":
             t = np.maximum(t, 0)
     return sat16(t).astype(np.int16), saturation_count(t)
+
+
+def lut_interpolate(x: np.ndarray, table: np.ndarray, in_shift: int, index_min: int) -> np.ndarray:
+    """Section 4.10: i = floor(x / 2^s), r = x - i 2^s; below the table -> first entry, at or
+    past its last knot -> last entry, else T[i] + rshift((T[i+1] - T[i]) r, s)."""
+    x = x.astype(np.int64)
+    i = x >> in_shift  # arithmetic shift: floor
+    r = x - (i << in_shift)
+    j = i - index_min
+    n = table.size
+    t = table.astype(np.int64)
+    jc = np.clip(j, 0, n - 2) if n > 1 else np.zeros_like(j)
+    lo, hi = t[jc], t[np.minimum(jc + 1, n - 1)]
+    y = lo + rshift((hi - lo) * r, in_shift)
+    y = np.where(j < 0, t[0], np.where(j >= n - 1, t[n - 1], y))
+    return y.astype(np.int16)
 
 
 # Sums of int16 x int16 products are computed with float64 BLAS: every product (|p| <= 2^30)
@@ -80,6 +101,8 @@ class GoldenModel:
         self._steps = []
         for layer in bundle.layers:
             step = _Step(layer)
+            if layer["op"] == "lut":
+                step.bias = bundle.tensors[layer["table"]].astype(np.int16)
             if layer["op"] in ("dense", "conv3d"):
                 w = bundle.tensors[layer["weight"]].astype(np.int64)
                 step.weight = np.ascontiguousarray(w.reshape(w.shape[0], -1).T)
@@ -133,16 +156,26 @@ class GoldenModel:
             layer = step.layer
             op = layer["op"]
             xs = [env[s] for s in layer["inputs"]]
+            post = (layer.get("shift", 0), layer.get("activation", "none"), layer.get("leaky_shift", 0),
+                    (layer.get("clip_min", -32768), layer.get("clip_max", 32767)))
             if op == "dense":
                 acc = exact_dot(xs[0], step.weight_f, step.weight) + step.bias
-                y, n_sat = post_process(acc, layer["shift"], layer["activation"], layer.get("leaky_shift", 0))
+                y, n_sat = post_process(acc, *post)
             elif op == "conv3d":
                 kernel = self.bundle.tensors[layer["weight"]].shape[2:]
                 cols = ndops.im2col3d(xs[0], kernel, layer["stride"], layer["padding"])
                 acc = exact_dot(cols, step.weight_f, step.weight) + step.bias  # (B, OD, OH, OW, M)
-                y, n_sat = post_process(np.moveaxis(acc, 4, 1), layer["shift"], layer["activation"],
-                                        layer.get("leaky_shift", 0))
+                y, n_sat = post_process(np.moveaxis(acc, 4, 1), *post)
                 y = np.ascontiguousarray(y)
+            elif op == "add":
+                acc = (xs[0].astype(np.int64) << layer["align"][0]) + (xs[1].astype(np.int64) << layer["align"][1])
+                y, n_sat = post_process(acc, *post)
+            elif op == "avgpool3d":
+                acc = ndops.sumpool3d(xs[0], layer["kernel"], layer["stride"]) * int(layer["multiplier"])
+                t = rshift(acc, layer["shift"])
+                y, n_sat = sat16(t).astype(np.int16), saturation_count(t)
+            elif op == "lut":
+                y, n_sat = lut_interpolate(xs[0], step.bias, layer["in_shift"], layer["index_min"]), 0
             elif op == "maxpool3d":
                 y, n_sat = ndops.maxpool3d(xs[0], layer["kernel"], layer["stride"], layer["ceil_mode"]), 0
             elif op == "flatten":

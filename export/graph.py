@@ -1,7 +1,7 @@
 """The float graph IR that `export` quantizes, with a numpy float64 reference forward.
 
 Owns: the `Graph` of named values and `Node`s (dense, conv3d, batchnorm, relu, leaky_relu,
-maxpool3d, flatten, concat), building one from a plain-data layer list + a state dict of
+clip, maxpool3d, avgpool3d, flatten, concat, add, lut, mul), building one from a plain-data layer list + a state dict of
 numpy arrays, shape inference, the float forward (batched, leading axis B), and the
 rewrites that precede quantization: BatchNorm folding into the preceding conv/dense and
 fusing activations into it.
@@ -15,7 +15,11 @@ Layer list (plain data, one dict per layer, in execution order)::
     {"op": "relu"}  {"op": "leaky_relu", "slope": 0.0078125}
     {"op": "maxpool3d", "kernel": 2, "stride": 2, "ceil_mode": false}  {"op": "flatten"}
     {"op": "mul", "value": 0.1}                                    # constant input scaling
-    {"op": "concat", "inputs": ["features", "vec"]}
+    {"op": "concat", "inputs": ["features", "vec"]}                # along the channel axis
+    {"op": "clip", "min": 0.0, "max": 6.0}                        # ReLU6 and friends
+    {"op": "avgpool3d", "kernel": 2, "stride": 2}                  # no padding
+    {"op": "add", "inputs": ["a", "b"]}                            # residual add, same shapes
+    {"op": "lut", "function": "sigmoid"}                           # or "tanh"
     {"op": "dropout"} / {"op": "identity"}                         # dropped (eval mode)
 
 Each layer reads `input` (default: the previous layer's output, or the first graph input)
@@ -31,11 +35,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from export import ndops
+from export.ndops import LUT_FUNCTIONS  # noqa: F401 - part of this module's vocabulary
 from uav.errors import InputError
 
 COMPUTE_OPS = ("dense", "conv3d")
-ACTIVATIONS = ("none", "relu", "leaky_relu")
-OPS = ("dense", "conv3d", "batchnorm", "relu", "leaky_relu", "maxpool3d", "flatten", "concat", "mul")
+ACTIVATIONS = ("none", "relu", "leaky_relu", "clip")
+ACTIVATION_OPS = ("relu", "leaky_relu", "clip")  # standalone nodes that fuse into the layer before them
+FUSE_TARGETS = COMPUTE_OPS + ("add",)  # layers whose post-processing applies an activation
+OPS = ("dense", "conv3d", "batchnorm", "relu", "leaky_relu", "clip", "maxpool3d", "avgpool3d", "flatten", "concat",
+       "add", "lut", "mul")
 
 
 @dataclass
@@ -152,14 +160,27 @@ def _triple(v, name: str) -> tuple[int, int, int]:
     return t
 
 
+def _padding(v) -> tuple:
+    """Three ints (symmetric, or one int for all) or six (D, H, W begin, then end)."""
+    if isinstance(v, (list, tuple)) and len(v) == 6:
+        p = tuple(int(x) for x in v)
+        return p[:3] if p[:3] == p[3:] else p
+    return _triple(v, "padding")
+
+
 def _node_shape(node: Node, in_shapes: list) -> tuple:
     op, a = node.op, node.attrs
     if op not in OPS:
         raise InputError(f"layer {node.name!r}: unsupported op {op!r}")
     if op == "concat":
-        if len(in_shapes) < 2 or any(len(s) != 1 for s in in_shapes):
-            raise InputError(f"layer {node.name!r}: concat needs two or more 1-D values, got {in_shapes}")
-        return (sum(s[0] for s in in_shapes),)
+        if len(in_shapes) < 2 or any(tuple(s[1:]) != tuple(in_shapes[0][1:]) for s in in_shapes):
+            raise InputError(f"layer {node.name!r}: concat needs two or more values that differ only in their "
+                             f"first (channel) axis, got {in_shapes}")
+        return (sum(s[0] for s in in_shapes),) + tuple(in_shapes[0][1:])
+    if op == "add":
+        if len(in_shapes) != 2 or in_shapes[0] != in_shapes[1]:
+            raise InputError(f"layer {node.name!r}: add needs two values of the same shape, got {in_shapes}")
+        return tuple(in_shapes[0])
     if len(in_shapes) != 1:
         raise InputError(f"layer {node.name!r}: {op} takes exactly one input")
     s = in_shapes[0]
@@ -173,9 +194,9 @@ def _node_shape(node: Node, in_shapes: list) -> tuple:
         if len(s) != 4 or w.ndim != 5 or w.shape[1] != s[0]:
             raise InputError(f"layer {node.name!r}: conv3d weight {w.shape} does not fit input {s}")
         return (w.shape[0],) + ndops.conv3d_out_shape(s[1:], w.shape[2:], a["stride"], a["padding"])
-    if op == "maxpool3d":
+    if op in ("maxpool3d", "avgpool3d"):
         if len(s) != 4:
-            raise InputError(f"layer {node.name!r}: maxpool3d needs a (C, D, H, W) input, got {s}")
+            raise InputError(f"layer {node.name!r}: {op} needs a (C, D, H, W) input, got {s}")
         return (s[0],) + ndops.pool3d_out_shape(s[1:], a["kernel"], a["stride"], a.get("ceil_mode", False))
     if op == "flatten":
         return (int(np.prod(s)),)
@@ -184,29 +205,22 @@ def _node_shape(node: Node, in_shapes: list) -> tuple:
             raise InputError(f"layer {node.name!r}: batchnorm has {node.arrays['gamma'].shape[0]} channels, "
                              f"input has {s[0]}")
         return s
-    return s  # relu, leaky_relu, mul
-
-
-def _activate(y: np.ndarray, activation: str, slope: float) -> np.ndarray:
-    if activation == "relu":
-        return np.maximum(y, 0.0)
-    if activation == "leaky_relu":
-        return np.where(y >= 0, y, y * slope)
-    return y
+    return s  # relu, leaky_relu, clip, mul, lut
 
 
 def _node_forward(node: Node, xs: list) -> np.ndarray:
     op, a, p = node.op, node.attrs, node.arrays
     x = xs[0]
+    act = (a.get("activation", "none"), a.get("slope", 0.0), a.get("min", 0.0), a.get("max", np.inf))
     if op == "dense":
         y = x @ p["weight"].T + p["bias"]
-        return _activate(y, a.get("activation", "none"), a.get("slope", 0.0))
+        return ndops.activate(y, *act)
     if op == "conv3d":
         w = p["weight"]
         cols = ndops.im2col3d(x, w.shape[2:], a["stride"], a["padding"])
         y = cols @ w.reshape(w.shape[0], -1).T + p["bias"]  # (B, OD, OH, OW, M)
         y = np.moveaxis(y, 4, 1)
-        return _activate(y, a.get("activation", "none"), a.get("slope", 0.0))
+        return ndops.activate(y, *act)
     if op == "batchnorm":
         shape = (1, -1) + (1,) * (x.ndim - 2)
         g = p["gamma"] / np.sqrt(p["var"] + a["eps"])
@@ -215,8 +229,16 @@ def _node_forward(node: Node, xs: list) -> np.ndarray:
         return np.maximum(x, 0.0)
     if op == "leaky_relu":
         return np.where(x >= 0, x, x * a["slope"])
+    if op == "clip":
+        return np.clip(x, a["min"], a["max"])
     if op == "maxpool3d":
         return ndops.maxpool3d(x, a["kernel"], a["stride"], a.get("ceil_mode", False))
+    if op == "avgpool3d":
+        return ndops.sumpool3d(x, a["kernel"], a["stride"]) / float(np.prod(a["kernel"]))
+    if op == "add":
+        return ndops.activate(xs[0] + xs[1], *act)
+    if op == "lut":
+        return ndops.lut_function(a["function"])(x)
     if op == "flatten":
         return x.reshape(x.shape[0], -1)
     if op == "concat":
@@ -273,7 +295,7 @@ def graph_from_layers(name: str, kind: str, inputs: dict, layers: list, state: d
             arrays["bias"] = (_param(state, f"{pre}.bias", lname) if b is not None
                               else np.zeros(arrays["weight"].shape[0]))
             attrs.update(stride=_triple(spec.get("stride", 1), "stride"),
-                         padding=_triple(spec.get("padding", 0), "padding"), activation="none")
+                         padding=_padding(spec.get("padding", 0)), activation="none")
             for k in ("dilation", "groups"):
                 if spec.get(k, 1) not in (1, [1, 1, 1], (1, 1, 1)):
                     raise InputError(f"layer {lname!r}: conv3d {k} != 1 is not supported by the bundle format")
@@ -284,16 +306,27 @@ def graph_from_layers(name: str, kind: str, inputs: dict, layers: list, state: d
             attrs["eps"] = float(spec.get("eps", 1e-5))
         elif op == "leaky_relu":
             attrs["slope"] = float(spec.get("slope", 0.01))
-        elif op == "maxpool3d":
+        elif op in ("maxpool3d", "avgpool3d"):
             k = _triple(spec.get("kernel", 2), "kernel")
             attrs.update(kernel=k, stride=_triple(spec.get("stride", k), "stride"),
                          ceil_mode=bool(spec.get("ceil_mode", False)))
             if spec.get("padding", 0) not in (0, [0, 0, 0], (0, 0, 0)):
-                raise InputError(f"layer {lname!r}: maxpool3d padding is not supported by the bundle format")
+                raise InputError(f"layer {lname!r}: {op} padding is not supported by the bundle format")
+            if op == "avgpool3d" and attrs["ceil_mode"]:
+                raise InputError(f"layer {lname!r}: avgpool3d ceil_mode is not supported by the bundle format")
+        elif op == "clip":
+            attrs.update(min=float(spec.get("min", 0.0)), max=float(spec.get("max", np.inf)))
+            if not attrs["min"] <= attrs["max"]:
+                raise InputError(f"layer {lname!r}: clip needs min <= max")
+        elif op == "lut":
+            attrs["function"] = str(spec.get("function"))
+            ndops.lut_function(attrs["function"])
         elif op == "mul":
             attrs["value"] = float(spec["value"])
             if not np.isfinite(attrs["value"]):
                 raise InputError(f"layer {lname!r}: mul value must be finite")
+        elif op == "add":
+            attrs["activation"] = "none"
         elif op not in ("relu", "flatten", "concat"):
             raise InputError(f"layer {lname!r}: unsupported op {op!r}")
         nodes.append(Node(op, lname, srcs, out, arrays, attrs))
@@ -352,12 +385,9 @@ def fold_batchnorm(graph: Graph) -> Graph:
             # backend (golden, C, RTL) already runs; a following ReLU then fuses into it.
             if len(p["gamma"]) != graph_channels(g, node.inputs[0]):
                 raise InputError(f"batchnorm {node.name!r}: {len(p['gamma'])} features do not match its input")
-            k = len(scale)
-            node.op = "conv3d"
-            node.arrays = {"weight": np.diag(scale).reshape(k, k, 1, 1, 1),
-                           "bias": p["beta"] - p["mean"] * scale}
-            node.attrs = {"stride": [1, 1, 1], "padding": [0, 0, 0], "activation": "none",
-                          "from_batchnorm": node.name}
+            node = affine_node(node.name, node.inputs[0], node.output, (len(scale), 1, 1, 1),
+                               scale, p["beta"] - p["mean"] * scale)
+            node.attrs["from_batchnorm"] = node.name
             kept.append(node)
             continue
         w = src.arrays["weight"]
@@ -377,36 +407,134 @@ def graph_channels(graph: Graph, value: str) -> int:
     return int(graph.shapes()[value][0])
 
 
+def _through_pools(node: Node, producer: dict, uses: dict) -> tuple:
+    """(the layer before `node`, skipping single-use max pools; the pools skipped)."""
+    src = producer.get(node.inputs[0])
+    chain = []
+    while src is not None and src.op == "maxpool3d" and uses.get(src.output, 0) == 1:
+        chain.append(src)
+        src = producer.get(src.inputs[0])
+    return src, chain
+
+
+def _fusable(node: Node, producer: dict, uses: dict) -> bool:
+    src, _ = _through_pools(node, producer, uses)
+    return (src is not None and src.op in FUSE_TARGETS and src.attrs.get("activation", "none") == "none"
+            and uses.get(src.output, 0) == 1 and uses.get(node.inputs[0], 0) == 1)
+
+
 def fuse_activations(graph: Graph) -> Graph:
-    """Move each relu/leaky_relu into the conv3d/dense before it (also across a maxpool3d,
-    since max commutes with monotone activations). InputError where that is impossible."""
+    """Move each relu/leaky_relu/clip into the conv3d/dense/add before it (also across a
+    maxpool3d, since max commutes with monotone activations). InputError where that is impossible."""
     g = graph.copy()
     producer = {n.output: n for n in g.nodes}
     uses = g.consumers()
     kept = []
     for node in g.nodes:
-        if node.op not in ("relu", "leaky_relu"):
+        if node.op not in ACTIVATION_OPS:
             kept.append(node)
             continue
-        src = producer.get(node.inputs[0])
-        chain = []
-        while src is not None and src.op == "maxpool3d" and uses.get(src.output, 0) == 1:
-            chain.append(src)
-            src = producer.get(src.inputs[0])
-        ok = (src is not None and src.op in COMPUTE_OPS and src.attrs.get("activation", "none") == "none"
-              and uses.get(src.output, 0) == 1 and uses.get(node.inputs[0], 0) == 1)
-        if not ok:
-            raise InputError(f"{node.op} {node.name!r} does not follow a conv3d/dense layer; the bundle "
-                             "format applies activations inside conv3d/dense only")
+        src, chain = _through_pools(node, producer, uses)
+        if not _fusable(node, producer, uses):
+            raise InputError(f"{node.op} {node.name!r} does not follow a conv3d/dense/add layer; the bundle "
+                             "format applies activations inside those layers only")
         src.attrs["activation"] = node.op
         if node.op == "leaky_relu":
             src.attrs["slope"] = float(node.attrs["slope"])
+        if node.op == "clip":
+            src.attrs.update(min=float(node.attrs["min"]), max=float(node.attrs["max"]))
         last = chain[0] if chain else src  # the node whose value the activation read
         last.output = node.output  # ... now writes the activation's value directly
         producer[last.output] = last
     g.nodes = kept
     g.shapes()
     return g
+
+
+def affine_node(name: str, src: str, out: str, shape: tuple, scale, bias) -> Node:
+    """y_c = scale_c x_c + bias_c as a layer every backend runs: a diagonal dense layer for a
+    1-D value, a diagonal 1x1x1 conv3d for a (C, D, H, W) value. Exact in float."""
+    c = int(shape[0])
+    scale = np.broadcast_to(np.asarray(scale, dtype=np.float64), (c,))
+    bias = np.broadcast_to(np.asarray(bias, dtype=np.float64), (c,)).copy()
+    if len(shape) == 1:
+        return Node("dense", name, [src], out, {"weight": np.diag(scale), "bias": bias}, {"activation": "none"})
+    return Node("conv3d", name, [src], out, {"weight": np.diag(scale).reshape(c, c, 1, 1, 1), "bias": bias},
+                {"stride": [1, 1, 1], "padding": [0, 0, 0], "activation": "none"})
+
+
+def isolate_affine(graph: Graph) -> Graph:
+    """Make every constant `mul` and BatchNorm foldable: a mul that no conv3d/dense reads is
+    folded into the conv3d/dense that writes its input (W' = c W, b' = c b) or else becomes a
+    diagonal layer (`affine_node`); a BatchNorm that follows no conv3d/dense becomes one too."""
+    g = graph.copy()
+    shapes = g.shapes()
+    producer = {n.output: n for n in g.nodes}
+    uses = g.consumers()
+    readers: dict = {}
+    for node in g.nodes:
+        for s in node.inputs:
+            readers.setdefault(s, []).append(node)
+    kept = []
+    for node in g.nodes:
+        if node.op == "mul" and not _mul_folds_forward(node, readers, uses, shapes):
+            src = producer.get(node.inputs[0])
+            if src is not None and src.op in COMPUTE_OPS and uses.get(src.output, 0) == 1:
+                src.arrays["weight"] = src.arrays["weight"] * node.attrs["value"]
+                src.arrays["bias"] = src.arrays["bias"] * node.attrs["value"]
+                src.output = node.output
+                producer[src.output] = src
+                continue
+            node = affine_node(node.name, node.inputs[0], node.output, shapes[node.inputs[0]], node.attrs["value"], 0)
+        elif node.op == "batchnorm":
+            src, _ = _through_pools(node, producer, uses)
+            if not (src is not None and src.op in COMPUTE_OPS and uses.get(src.output, 0) == 1
+                    and uses.get(node.inputs[0], 0) == 1):
+                p = node.arrays
+                scale = p["gamma"] / np.sqrt(p["var"] + node.attrs["eps"])
+                node = affine_node(node.name, node.inputs[0], node.output, shapes[node.inputs[0]], scale,
+                                   p["beta"] - p["mean"] * scale)
+                node.attrs["from_batchnorm"] = node.name
+        producer[node.output] = node
+        kept.append(node)
+    g.nodes = kept
+    g.shapes()
+    return g
+
+
+def isolate_activations(graph: Graph) -> Graph:
+    """Give every activation that follows no conv3d/dense/add (a graph input, a concat, an
+    average pool, a second activation) an identity layer (`affine_node`) to fuse into."""
+    g = graph.copy()
+    shapes = g.shapes()
+    producer = {n.output: n for n in g.nodes}
+    uses = g.consumers()
+    kept = []
+    for node in g.nodes:
+        if node.op in ACTIVATION_OPS and not _fusable(node, producer, uses):
+            pre = f"{node.name}.pre"
+            ident = affine_node(f"{node.name}.identity", node.inputs[0], pre, shapes[node.inputs[0]], 1.0, 0.0)
+            kept.append(ident)
+            producer[pre] = ident
+            node.inputs = [pre]
+            uses[pre] = 1
+        producer[node.output] = node
+        kept.append(node)
+    g.nodes = kept
+    g.shapes()
+    return g
+
+
+def _mul_folds_forward(node: Node, readers: dict, uses: dict, shapes: dict) -> bool:
+    rs = readers.get(node.output, [])
+    if uses.get(node.output, 0) != 1 or len(rs) != 1:
+        return False
+    r = rs[0]
+    if r.op in COMPUTE_OPS:
+        return True
+    nxt = readers.get(r.output, [])
+    return (r.op == "concat" and len(nxt) == 1 and uses.get(r.output, 0) == 1 and nxt[0].op == "dense"
+            and all(len(shapes[s]) == 1 for s in r.inputs))
 
 
 def fold_scales(graph: Graph) -> Graph:
@@ -455,5 +583,7 @@ def fold_scales(graph: Graph) -> Graph:
 
 
 def prepare(graph: Graph) -> Graph:
-    """The rewrites quantization needs: input-scale folding, BatchNorm folding, activation fusion."""
-    return fuse_activations(fold_batchnorm(fold_scales(graph)))
+    """The rewrites quantization needs: constant scalings and BatchNorms that cannot fold made
+    explicit, input-scale folding, BatchNorm folding, activation fusion (with identity layers
+    for activations that follow no layer)."""
+    return fuse_activations(isolate_activations(fold_batchnorm(fold_scales(isolate_affine(graph)))))

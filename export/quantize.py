@@ -95,6 +95,54 @@ def apply_element_shifts(g: Graph, shifts: dict) -> Graph:
     return g
 
 
+ADD_ALIGN_MAX = 40  # |a| << 40 stays far inside int64
+AVG_MULT_BITS = 14  # average pool: multiplier round(2^(14 + ceil(log2 K)) / K) lies in [2^14, 2^15)
+LUT_OUT_FRAC = 15  # sigmoid and tanh outputs lie in [-1, 1]
+LUT_MAX_ENTRIES = 1025  # 2 KB per table; linear interpolation keeps the error near 1 LSB
+LUT_SATURATION = {"sigmoid": 12.0, "tanh": 6.5}  # beyond +-x the function is within 2^-16 of its limit
+
+
+def lut_table(function: str, in_frac: int, out_frac: int) -> tuple[np.ndarray, int, int]:
+    """(int16 table, in_shift, index_min) of a `lut` layer (docs/bundle-format.md 4.10).
+
+    Entry j holds sat16(round_half_up(f((index_min + j) * 2^(in_shift - in_frac)) * 2^out_frac)); the
+    interpreter interpolates linearly between neighbouring entries. The knot spacing
+    2^(in_shift - in_frac) is the finest with at most LUT_MAX_ENTRIES entries covering the input's
+    int16 range or the function's saturation range, whichever is smaller.
+    """
+    from export.ndops import lut_function
+
+    reach = min(LUT_SATURATION[function], 32768.0 * 2.0 ** -in_frac)
+    in_shift = 0
+    while math.ceil(reach * 2.0 ** (in_frac - in_shift)) * 2 + 1 > LUT_MAX_ENTRIES:
+        in_shift += 1
+    half = math.ceil(reach * 2.0 ** (in_frac - in_shift))
+    idx = np.arange(-half, half + 1, dtype=np.float64)
+    table, _ = quantize(lut_function(function)(np.ldexp(idx, in_shift - in_frac)), out_frac)
+    return table, in_shift, -half
+
+
+def _post_fields(layer: dict, node, shift: int, fy: int, notes: list) -> None:
+    """The activation fields of a conv3d/dense/add layer (leaky slope as a shift, clip bounds as codes)."""
+    act = node.attrs.get("activation", "none")
+    layer["activation"] = act
+    if act == "leaky_relu":
+        slope = float(node.attrs["slope"])
+        k = leaky_shift_for(slope)
+        if abs(2.0**-k - slope) > 1e-12 * slope:
+            notes.append(f"{node.name}: LeakyReLU slope {slope:g} -> 2^-{k} = {2.0**-k:g}")
+        if shift + k > MAX_SHIFT:
+            raise InputError(f"layer {node.name!r}: needs a shift of {shift + k} bits, more than {MAX_SHIFT}")
+        layer["leaky_shift"] = int(k)
+    elif act == "clip":
+        lo, hi = (float(np.clip(np.floor(v * 2.0**fy + 0.5), -32768, 32767)) if np.isfinite(v) else v
+                  for v in (node.attrs["min"], node.attrs["max"]))
+        layer["clip_min"] = int(max(lo, -32768))
+        layer["clip_max"] = int(min(hi, 32767))
+    if shift > MAX_SHIFT:
+        raise InputError(f"layer {node.name!r}: needs a shift of {shift} bits, more than {MAX_SHIFT}")
+
+
 def leaky_shift_for(slope: float) -> int:
     """Nearest k in [1, 15] with 2^-k ~ slope (in log scale); InputError if slope is not in (0, 1)."""
     if not 0.0 < slope < 1.0:
@@ -148,6 +196,17 @@ def quantize_graph(graph: Graph, calib: dict, headroom: float = DEFAULT_HEADROOM
     if shifts:
         g = apply_element_shifts(g, shifts)
     tensors, tensor_frac, layers, notes = {}, {}, [], []
+    pins = g.meta.get("value_frac", {})  # formats imported from QDQ / QONNX Quant nodes
+
+    def out_frac(name: str, cap: int) -> int:
+        if name in pins:
+            if pins[name] <= cap:
+                return int(pins[name])
+            notes.append(f"{name}: imported format 2^-{pins[name]} exceeds the layer's accumulator precision, "
+                         f"using 2^-{cap}")
+            return cap
+        return min(frac_bits_for(ranges[name], headroom), cap)
+
     for node in g.nodes:
         fx = [fracs[s] for s in node.inputs]
         layer = {"name": node.name, "op": node.op, "inputs": list(node.inputs), "output": node.output}
@@ -157,17 +216,8 @@ def quantize_graph(graph: Graph, calib: dict, headroom: float = DEFAULT_HEADROOM
             while fw > FRAC_MIN - 32 and np.max(np.abs(b), initial=0.0) * 2.0 ** (fw + fx[0]) + 0.5 > INT32_MAX:
                 fw -= 1
             facc = fw + fx[0]
-            fy = min(frac_bits_for(ranges[node.output], headroom), facc)
+            fy = out_frac(node.output, facc)
             shift = facc - fy
-            act = node.attrs.get("activation", "none")
-            k = 0
-            if act == "leaky_relu":
-                slope = float(node.attrs["slope"])
-                k = leaky_shift_for(slope)
-                if abs(2.0**-k - slope) > 1e-12 * slope:
-                    notes.append(f"{node.name}: LeakyReLU slope {slope:g} -> 2^-{k} = {2.0**-k:g}")
-            if shift + k > MAX_SHIFT:
-                raise InputError(f"layer {node.name!r}: needs a shift of {shift + k} bits, more than {MAX_SHIFT}")
             wq, n_w = quantize(w, fw)
             bq, n_b = quantize(b, facc, bits=32)
             if n_w or n_b:
@@ -175,16 +225,38 @@ def quantize_graph(graph: Graph, calib: dict, headroom: float = DEFAULT_HEADROOM
             wname, bname = f"{node.name}.weight", f"{node.name}.bias"
             tensors[wname], tensor_frac[wname] = wq, fw
             tensors[bname], tensor_frac[bname] = bq, facc
-            layer.update(weight=wname, bias=bname, shift=int(shift), activation=act)
-            if act == "leaky_relu":
-                layer["leaky_shift"] = int(k)
+            layer.update(weight=wname, bias=bname, shift=int(shift))
+            _post_fields(layer, node, shift, fy, notes)
             if node.op == "conv3d":
                 layer.update(stride=list(node.attrs["stride"]), padding=list(node.attrs["padding"]))
+            fracs[node.output] = fy
+        elif node.op == "add":
+            fc = max(fx)
+            if fc - min(fx) > ADD_ALIGN_MAX:
+                raise InputError(f"layer {node.name!r}: the formats of the added values differ by {fc - min(fx)} "
+                                 f"bits, more than {ADD_ALIGN_MAX}")
+            fy = out_frac(node.output, fc)
+            layer.update(align=[int(fc - f) for f in fx], shift=int(fc - fy))
+            _post_fields(layer, node, fc - fy, fy, notes)
             fracs[node.output] = fy
         elif node.op == "maxpool3d":
             layer.update(kernel=list(node.attrs["kernel"]), stride=list(node.attrs["stride"]),
                          ceil_mode=bool(node.attrs.get("ceil_mode", False)))
             fracs[node.output] = fx[0]
+        elif node.op == "avgpool3d":
+            k = int(np.prod(node.attrs["kernel"]))
+            c = (k - 1).bit_length()  # ceil(log2 k)
+            fy = out_frac(node.output, fx[0] + AVG_MULT_BITS + c)
+            layer.update(kernel=list(node.attrs["kernel"]), stride=list(node.attrs["stride"]),
+                         multiplier=int(round(2.0 ** (AVG_MULT_BITS + c) / k)),
+                         shift=int(AVG_MULT_BITS + c - (fy - fx[0])))
+            fracs[node.output] = fy
+        elif node.op == "lut":
+            table, in_shift, lo = lut_table(node.attrs["function"], fx[0], LUT_OUT_FRAC)
+            tname = f"{node.name}.table"
+            tensors[tname], tensor_frac[tname] = table, LUT_OUT_FRAC
+            layer.update(function=node.attrs["function"], table=tname, in_shift=int(in_shift), index_min=int(lo))
+            fracs[node.output] = LUT_OUT_FRAC
         elif node.op == "flatten":
             fracs[node.output] = fx[0]
         elif node.op == "concat":

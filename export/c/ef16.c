@@ -29,6 +29,10 @@ int16_t ef16_sat16(int64_t v)
 static int16_t post(int64_t acc, const ef16_layer *l)
 {
     int64_t t;
+    if (l->activation == EF16_ACT_CLIP) {
+        t = ef16_rshift(acc, l->shift);
+        return (int16_t)(t < l->clip_min ? l->clip_min : (t > l->clip_max ? l->clip_max : t));
+    }
     if (l->activation == EF16_ACT_LEAKY_RELU && acc < 0) {
         t = ef16_rshift(acc, l->shift + l->leaky_shift);
     } else {
@@ -54,18 +58,18 @@ static void dense(const ef16_layer *l, const int16_t *x, int16_t *y)
     }
 }
 
-static int32_t conv_out(int32_t n, int32_t k, int32_t s, int32_t p)
+static int32_t conv_out(int32_t n, int32_t k, int32_t s, int32_t p, int32_t q)
 {
-    return (n + 2 * p - k) / s + 1; /* n + 2p - k >= 0 for valid bundles: truncation = floor */
+    return (n + p + q - k) / s + 1; /* n + p + q - k >= 0 for valid bundles: truncation = floor */
 }
 
 static void conv3d(const ef16_layer *l, const ef16_value *vi, const int16_t *x, int16_t *y)
 {
     const int32_t M = l->wshape[0], C = l->wshape[1], KD = l->wshape[2], KH = l->wshape[3], KW = l->wshape[4];
     const int32_t D = vi->shape[1], H = vi->shape[2], W = vi->shape[3];
-    const int32_t OD = conv_out(D, KD, l->stride[0], l->padding[0]);
-    const int32_t OH = conv_out(H, KH, l->stride[1], l->padding[1]);
-    const int32_t OW = conv_out(W, KW, l->stride[2], l->padding[2]);
+    const int32_t OD = conv_out(D, KD, l->stride[0], l->padding[0], l->pad_end[0]);
+    const int32_t OH = conv_out(H, KH, l->stride[1], l->padding[1], l->pad_end[1]);
+    const int32_t OW = conv_out(W, KW, l->stride[2], l->padding[2], l->pad_end[2]);
     int32_t m, od, oh, ow, c, i, j, q;
     for (m = 0; m < M; ++m) {
         for (od = 0; od < OD; ++od) {
@@ -143,6 +147,63 @@ static void maxpool3d(const ef16_layer *l, const ef16_value *vi, const ef16_valu
     }
 }
 
+static void avgpool3d(const ef16_layer *l, const ef16_value *vi, const ef16_value *vo, const int16_t *x, int16_t *y)
+{
+    const int32_t C = vi->shape[0], D = vi->shape[1], H = vi->shape[2], W = vi->shape[3];
+    const int32_t OD = vo->shape[1], OH = vo->shape[2], OW = vo->shape[3];
+    int32_t c, od, oh, ow, i, j, q;
+    for (c = 0; c < C; ++c) {
+        for (od = 0; od < OD; ++od) {
+            for (oh = 0; oh < OH; ++oh) {
+                for (ow = 0; ow < OW; ++ow) {
+                    int64_t sum = 0;
+                    for (i = 0; i < l->kernel[0]; ++i) {
+                        for (j = 0; j < l->kernel[1]; ++j) {
+                            for (q = 0; q < l->kernel[2]; ++q) {
+                                const int32_t d = od * l->stride[0] + i, h = oh * l->stride[1] + j;
+                                const int32_t w = ow * l->stride[2] + q;
+                                sum += x[(((int64_t)c * D + d) * H + h) * W + w];
+                            }
+                        }
+                    }
+                    y[(((int64_t)c * OD + od) * OH + oh) * OW + ow] =
+                        ef16_sat16(ef16_rshift(sum * l->multiplier, l->shift));
+                }
+            }
+        }
+    }
+}
+
+static void add(const ef16_layer *l, const int16_t *a, const int16_t *b, int32_t n, int16_t *y)
+{
+    int32_t e;
+    for (e = 0; e < n; ++e) {
+        /* a * 2^align is a multiplication, not a << of a possibly negative number */
+        const int64_t acc = (int64_t)a[e] * ((int64_t)1 << l->shifts[0]) + (int64_t)b[e] * ((int64_t)1 << l->shifts[1]);
+        y[e] = post(acc, l);
+    }
+}
+
+static void lut(const ef16_layer *l, const int16_t *x, int32_t n, int16_t *y)
+{
+    int32_t e;
+    for (e = 0; e < n; ++e) {
+        const int64_t v = x[e];
+        /* i = floor(v / 2^s) without >> of a negative number */
+        const int64_t i = v >= 0 ? (v >> l->in_shift) : -((-(v + 1)) >> l->in_shift) - 1;
+        const int64_t r = v - i * ((int64_t)1 << l->in_shift);
+        const int64_t j = i - l->index_min;
+        if (j < 0) {
+            y[e] = l->table[0];
+        } else if (j >= l->table_size - 1) {
+            y[e] = l->table[l->table_size - 1];
+        } else {
+            const int64_t lo = l->table[j], hi = l->table[j + 1];
+            y[e] = (int16_t)(lo + ef16_rshift((hi - lo) * r, l->in_shift));
+        }
+    }
+}
+
 int ef16_run(const ef16_model *model, int16_t *arena)
 {
     int32_t li, k, n;
@@ -161,6 +222,15 @@ int ef16_run(const ef16_model *model, int16_t *arena)
             break;
         case EF16_MAXPOOL3D:
             maxpool3d(l, vi, vo, x, y);
+            break;
+        case EF16_AVGPOOL3D:
+            avgpool3d(l, vi, vo, x, y);
+            break;
+        case EF16_ADD:
+            add(l, x, arena + model->values[l->inputs[1]].offset, vo->size, y);
+            break;
+        case EF16_LUT:
+            lut(l, x, vo->size, y);
             break;
         case EF16_FLATTEN:
             for (k = 0; k < vi->size; ++k) {

@@ -13,8 +13,11 @@
 
 #define EF16_MAX_INPUTS 8
 
-enum ef16_op { EF16_DENSE = 1, EF16_CONV3D = 2, EF16_MAXPOOL3D = 3, EF16_FLATTEN = 4, EF16_CONCAT = 5 };
-enum ef16_act { EF16_ACT_NONE = 0, EF16_ACT_RELU = 1, EF16_ACT_LEAKY_RELU = 2 };
+enum ef16_op {
+    EF16_DENSE = 1, EF16_CONV3D = 2, EF16_MAXPOOL3D = 3, EF16_FLATTEN = 4, EF16_CONCAT = 5,
+    EF16_AVGPOOL3D = 6, EF16_ADD = 7, EF16_LUT = 8
+};
+enum ef16_act { EF16_ACT_NONE = 0, EF16_ACT_RELU = 1, EF16_ACT_LEAKY_RELU = 2, EF16_ACT_CLIP = 3 };
 
 typedef struct {
     int32_t offset;    /* element offset of the value in the arena */
@@ -35,9 +38,14 @@ typedef struct {
     int32_t shift;                       /* rounding right shift after the sum */
     int32_t activation;                  /* enum ef16_act */
     int32_t leaky_shift;                 /* slope 2^-leaky_shift on the negative side */
+    int32_t clip_min, clip_max;          /* activation clip: bounds as output codes */
     int32_t kernel[3], stride[3], padding[3];
+    int32_t pad_end[3];                  /* conv3d: zero padding after the end (= padding if symmetric) */
     int32_t ceil_mode;                   /* maxpool3d */
-    int32_t shifts[EF16_MAX_INPUTS];     /* concat: per-input rounding right shift */
+    int32_t shifts[EF16_MAX_INPUTS];     /* concat: per-input rounding right shift; add: left shifts */
+    int32_t multiplier;                  /* avgpool3d: window sum * multiplier, then shift */
+    const int16_t *table;                /* lut: table_size entries */
+    int32_t table_size, in_shift, index_min;
 } ef16_layer;
 
 typedef struct {
