@@ -36,7 +36,8 @@ import torch  # noqa: E402
 from train.checkpoint import save_checkpoint  # noqa: E402
 from train.dqn import KIND, preset_config, train  # noqa: E402
 from train.eval_planner import evaluate_model  # noqa: E402
-from train.prune import PruneConfig, load_planner_net, parse_ratios, prune_planner, prune_planner_oneshot  # noqa: E402
+from train.prune import PruneConfig, load_planner_net, prune_planner, prune_planner_oneshot  # noqa: E402
+from train.structured_pruning import parse_ratios  # noqa: E402
 from uav.world import tier_scenarios  # noqa: E402
 
 import _results  # noqa: E402

@@ -17,8 +17,8 @@ from edgeflight_cli.common import emit_json, input_file, stderr, user_errors
 def prune_planner_cmd(
     src: Path = typer.Option(..., "--from", help="Planner checkpoint (early, partially trained) to prune."),
     ratios: str = typer.Option("conv2=0.5,conv3=0.7,fc1=0.5,fc2=0.5",
-                               help="Per-layer fraction of filters/rows removed, e.g. conv2=0.7,conv3=0.82 "
-                                    "(conv1 and the output layer are kept)."),
+                               help="Per-layer fraction of filters/rows removed, e.g. conv1=0.3,conv2=0.7,conv3=0.82 "
+                                    "(the output layer is kept)."),
     out: Path = typer.Option(..., help="Pruned planner checkpoint to write (physically smaller network)."),
     rounds: int | None = typer.Option(None, min=1, help="Pruning rounds (fraction pruned per round = ratio / rounds)."),
     penalty_episodes: int | None = typer.Option(None, min=1,
@@ -26,16 +26,21 @@ def prune_planner_cmd(
     episodes_per_penalty: int | None = typer.Option(None, min=1, help="DQN training episodes per penalty episode."),
     retrain_episodes: int | None = typer.Option(None, min=0, help="Masked retraining episodes after the last round."),
     rho0: float | None = typer.Option(None, min=0.0, help="Initial ADMM penalty rho_0."),
+    admm_update: str | None = typer.Option(None, help="Z/U update: 'minibatch' (Algorithm 2) or 'episode'."),
+    bias_l2: float | None = typer.Option(None, min=0.0, help="lambda of the lambda ||b||^2 bias term (0 = off)."),
+    loss: str | None = typer.Option(None, help="TD loss: 'huber' or 'mse' (eq. 5.15); default the checkpoint's."),
     seed: int | None = typer.Option(None, help="Seed of the pruning run."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object (the pruning summary)."),
 ) -> None:
     """ADMM structured pruning of a DQN planner (§5.2.3), masked retraining, physical removal."""
 
     def run():
-        from train.prune import PruneConfig, parse_ratios, prune_planner
+        from train.prune import PruneConfig, prune_planner
+        from train.structured_pruning import parse_ratios
 
         given = dict(rounds=rounds, penalty_episodes=penalty_episodes, episodes_per_penalty=episodes_per_penalty,
-                     retrain_episodes=retrain_episodes, rho0=rho0, seed=seed)
+                     retrain_episodes=retrain_episodes, rho0=rho0, admm_update=admm_update, bias_l2=bias_l2,
+                     loss=loss, seed=seed)
         cfg = PruneConfig(ratios=parse_ratios(ratios), **{k: v for k, v in given.items() if v is not None})
 
         def show(point):

@@ -14,17 +14,20 @@ evaluate (train/eval_planner.py does).
 Choices (and why)
 -----------------
 - Ratio = the fraction of a layer's filters (conv) or rows (linear) removed, per layer (local,
-  §5.3.2). The kept count is round((1 - ratio) * n), at least 1. The input layer (conv1) and the
-  output layer are never pruned (§5.3.2: they are the most sensitive and hold few weights).
+  §5.3.2). The kept count is round((1 - ratio) * n), at least 1. Filter pruning applies to the
+  layers near the input, conv1 included (Table 5.3 prunes conv1 by 10-50 %); only the output
+  layer is never pruned (its rows are the 26 actions).
 - A group's norm is the L2 norm over ALL its slices (filter + bias, BN scale/shift, the next
   layer's input slice), so a filter whose consumer ignores it ranks low too. Groups of
   different layers overlap (fc1's columns belong to conv3's groups, its rows to fc1's); each
   layer is ranked on its own and Z zeroes the union of the dropped slices. That is the exact
   Euclidean projection per layer, and an approximation of it for the overlapping union.
-- The ADMM loss is the DQN's TD loss (`train.dqn.td_loss`, Huber by default) + sum over
-  pruned tensors rho/2 ||W - Z + U||^2 (the tensors of all groups). rho grows x10 per penalty
-  episode (rho_t = 10^t rho_0), Z and U are updated after each penalty episode; Adam
-  optimizes W (ADAM-ADMM).
+- The ADMM loss (Algorithm 2) is the DQN's TD loss (`train.dqn.td_loss`: Huber, or the squared
+  TD error of eq. 5.15 with `loss='mse'`) + lambda ||b||^2 over the conv and linear biases
+  (`bias_l2`) + sum over pruned tensors rho/2 ||W - Z + U||^2 (the tensors of all groups). rho
+  grows x10 per penalty episode (rho_t = 10^t rho_0). Z = proj(W + U) and U += W - Z after
+  every minibatch update, as Algorithm 2 (`admm_update='minibatch'`; 'episode' updates them
+  once per penalty episode instead). Adam optimizes W (ADAM-ADMM).
 - Rounds: round r of R drives each layer to ratio * r / R. Before each round the replay buffer
   is emptied and refilled by the current model (prune-restore): old transitions came from a
   denser policy.
@@ -32,28 +35,39 @@ Choices (and why)
   at zero (gradients masked, weights re-zeroed after every Adam step); then Torch-Pruning
   removes them physically. Zero groups (with their BN scale and shift zero) make the
   channel's output exactly 0 after BN and ReLU, so the removed model equals the masked one.
-- Training FLOPs use train/dqn.py's rule (one forward per decision; 4 forwards per sampled
-  transition per update). ADMM rounds are counted at the dense size; masked retraining at the
-  pruned size (the kept structure is all a sparse-aware trainer would compute).
+- Training FLOPs are counted by torch (train/flops.py: FlopCounterMode over every acting
+  forward and every update's forwards and backward). ADMM rounds run and are counted at the
+  dense size; masked retraining is counted at the pruned size (the kept structure is all a
+  sparse-aware trainer computes: each retraining call is counted on the physically pruned
+  copy of the network).
 """
 
 from __future__ import annotations
 
 import copy
-import math
+import dataclasses
 import time
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import torch
 import torch.nn as nn
-import torch_pruning as tp
 
 from train.checkpoint import load_checkpoint, save_checkpoint
 from train.dqn import KIND as PLANNER_KIND
 from train.dqn import DQNConfig, ReplayBuffer, curriculum, q_values, single_threaded, td_loss
+from train.flops import FlopLedger
 from train.planner_env import BatchedPlannerEnv, PlannerEnvConfig
 from train.planner_net import QNetwork, count_flops, count_params
+from train.structured_pruning import (
+    admm_round,
+    apply_masks,
+    check_ratios,
+    dependency_groups,
+    parse_ratios,
+    physically_prune,
+    project,
+)
 from uav.errors import InputError
 from uav.planner_policy import masked_argmax, random_legal
 
@@ -75,6 +89,12 @@ class PruneConfig:
     """DQN training episodes inside one penalty episode (then Z and U are updated)."""
     rho0: float = 1e-2
     """Initial ADMM penalty rho_0."""
+    admm_update: str = "minibatch"
+    """When Z and U are updated: after every minibatch ('minibatch', Algorithm 2) or once per penalty episode."""
+    bias_l2: float = 1e-4
+    """lambda of Algorithm 2's lambda ||b||^2 term over the conv and linear biases (0 = off)."""
+    loss: str | None = None
+    """TD loss while pruning: 'huber' or 'mse' (eq. 5.15, the squared TD error); None = the checkpoint's."""
     retrain_episodes: int = 300
     """Masked retraining episodes after the last round."""
     restore_transitions: int = 2_000
@@ -92,6 +112,9 @@ class PruneConfig:
 # ---------------------------------------------------------------------------------------
 # layer names and dependency groups
 # ---------------------------------------------------------------------------------------
+PROTECTED = ("out",)  # never pruned: the output layer's rows are the 26 actions
+
+
 def planner_layers(net: QNetwork) -> dict[str, int]:
     """Names conv1.., fc1.., 'out' of a QNetwork's Conv3d/Linear layers -> index in net.layers."""
     names, nc, nf = {}, 0, 0
@@ -106,142 +129,6 @@ def planner_layers(net: QNetwork) -> dict[str, int]:
             nf += 1
             names[f"fc{nf}"] = i
     return names
-
-
-def parse_ratios(text: str | dict) -> dict[str, float]:
-    """'conv2=0.7,conv3=0.82' -> {'conv2': 0.7, 'conv3': 0.82}; InputError on malformed input."""
-    if isinstance(text, dict):
-        items = list(text.items())
-    else:
-        items = []
-        for part in str(text).split(","):
-            if not part.strip():
-                continue
-            if "=" not in part:
-                raise InputError(f"--ratios entry {part.strip()!r} is not LAYER=RATIO")
-            k, v = part.split("=", 1)
-            try:
-                items.append((k.strip(), float(v)))
-            except ValueError:
-                raise InputError(f"--ratios entry {part.strip()!r}: {v.strip()!r} is not a number") from None
-    if not items:
-        raise InputError("--ratios is empty; give e.g. conv2=0.7,conv3=0.82")
-    out = {}
-    for k, v in items:
-        if not (0.0 <= float(v) < 1.0) or not math.isfinite(float(v)):
-            raise InputError(f"pruning ratio of {k} must lie in [0, 1), got {v}")
-        out[str(k)] = float(v)
-    return out
-
-
-def check_ratios(ratios: dict, layers: dict[str, object], protected: tuple[str, ...]) -> None:
-    for name in ratios:
-        if name in protected:
-            raise InputError(f"layer {name} is kept unpruned (input/output layer, §5.3.2); prunable: "
-                             f"{', '.join(n for n in layers if n not in protected)}")
-        if name not in layers:
-            raise InputError(f"unknown layer {name!r}; prunable: {', '.join(n for n in layers if n not in protected)}")
-
-
-class Group:
-    """The dependency group of one layer's output channels: for each root channel j, the slices
-    (tensor, dim, index) that removing channel j removes. `slices` holds (module, attr, dim,
-    idx LongTensor, root LongTensor): tensor `getattr(module, attr)` index `idx[k]` along `dim`
-    belongs to root channel `root[k]`."""
-
-    def __init__(self, name: str, module: nn.Module, n: int, slices: list):
-        self.name, self.module, self.n, self.slices = name, module, n, slices
-
-    def sq_norms(self, values: dict | None = None) -> torch.Tensor:
-        """(n,) squared L2 norm of each root channel's slices; `values` maps (id(module), attr) to
-        replacement tensors (e.g. W + U), default the module's own parameters."""
-        out = torch.zeros(self.n, dtype=torch.float64)
-        for mod, attr, dim, idx, root in self.slices:
-            t = values[(id(mod), attr)] if values is not None else getattr(mod, attr).detach()
-            sq = t.double().pow(2)
-            if t.dim() > 1:
-                sq = sq.sum(dim=[d for d in range(t.dim()) if d != dim])
-            out.index_add_(0, root, sq[idx])
-        return out
-
-
-def _root_fn(module):
-    return tp.prune_conv_out_channels if isinstance(module, nn.Conv3d) else tp.prune_linear_out_channels
-
-
-def dependency_groups(model: nn.Module, example_inputs, named: dict[str, nn.Module]) -> tuple:
-    """(DependencyGraph, {name: Group}) for the output channels of the named Conv3d/Linear layers."""
-    model.eval()
-    graph = tp.DependencyGraph().build_dependency(model, example_inputs=example_inputs)
-    groups = {}
-    for name, mod in named.items():
-        n = mod.out_channels if isinstance(mod, nn.Conv3d) else mod.out_features
-        slices = []
-        for item in graph.get_pruning_group(mod, _root_fn(mod), idxs=list(range(n))):
-            target, how = item.dep.target.module, getattr(item.dep.handler, "__name__", "")
-            idx, root = torch.as_tensor(item.idxs, dtype=torch.long), torch.as_tensor(item.root_idxs, dtype=torch.long)
-            if isinstance(target, (nn.Conv3d, nn.Linear)):
-                if how == "prune_out_channels":
-                    slices.append((target, "weight", 0, idx, root))
-                    if target.bias is not None:
-                        slices.append((target, "bias", 0, idx, root))
-                elif how == "prune_in_channels":
-                    slices.append((target, "weight", 1, idx, root))
-            elif isinstance(target, nn.modules.batchnorm._BatchNorm) and how == "prune_out_channels":
-                slices += [(target, "weight", 0, idx, root), (target, "bias", 0, idx, root)]
-            elif isinstance(target, nn.Module) and any(True for _ in target.parameters(recurse=False)):
-                raise InputError(f"layer {name}: dependent {type(target).__name__} is not supported by the pruner")
-        groups[name] = Group(name, mod, n, slices)
-    return graph, groups
-
-
-def keep_count(n: int, ratio: float) -> int:
-    return max(1, int(round((1.0 - ratio) * n)))
-
-
-def select_kept(sq_norms: torch.Tensor, ratio: float) -> torch.Tensor:
-    """Bool (n,): the round((1 - ratio) n) groups of largest norm (ties: the lower index)."""
-    n = len(sq_norms)
-    order = sorted(range(n), key=lambda j: (-float(sq_norms[j]), j))
-    keep = torch.zeros(n, dtype=torch.bool)
-    keep[order[:keep_count(n, ratio)]] = True
-    return keep
-
-
-def masks_for(groups: dict[str, Group], kept: dict[str, torch.Tensor]) -> dict:
-    """{(id(module), attr): (tensor, 0/1 mask)} zeroing every slice of every dropped group."""
-    masks = {}
-    for name, keep in kept.items():
-        for mod, attr, dim, idx, root in groups[name].slices:
-            key = (id(mod), attr)
-            t = getattr(mod, attr)
-            if key not in masks:
-                masks[key] = (t, torch.ones_like(t))
-            drop = idx[~keep[root]]
-            masks[key][1].index_fill_(dim, drop, 0.0)
-    return masks
-
-
-def project(groups: dict[str, Group], ratios: dict[str, float], values: dict | None = None) -> tuple[dict, dict]:
-    """Projection onto the structured sparsity set: (kept {name: bool (n,)}, masks) for `values`
-    (W + U; default the weights). Z = values * mask."""
-    kept = {name: select_kept(groups[name].sq_norms(values), r) for name, r in ratios.items()}
-    return kept, masks_for(groups, kept)
-
-
-@torch.no_grad()
-def apply_masks(masks: dict) -> None:
-    for t, m in masks.values():
-        t.mul_(m)
-
-
-def physically_prune(graph, groups: dict[str, Group], kept: dict[str, torch.Tensor]) -> None:
-    """Remove the dropped channels (and their dependents) with Torch-Pruning, in place."""
-    for name, keep in kept.items():
-        drop = torch.nonzero(~keep).flatten().tolist()
-        if drop:
-            mod = groups[name].module
-            graph.get_pruning_group(mod, _root_fn(mod), idxs=drop).prune()
 
 
 # ---------------------------------------------------------------------------------------
@@ -288,7 +175,7 @@ def prune_planner_oneshot(net: QNetwork, ratios: dict) -> tuple[QNetwork, dict]:
     net = copy.deepcopy(net).eval()
     layers = planner_layers(net)
     ratios = parse_ratios(ratios)
-    check_ratios(ratios, layers, protected=("conv1", "out"))
+    check_ratios(ratios, layers, protected=PROTECTED)
     graph, groups = dependency_groups(net, planner_example(net), {n: net.layers[layers[n]] for n in ratios})
     kept, masks = project(groups, ratios)
     apply_masks(masks)
@@ -316,15 +203,39 @@ class Learner:
         self.rng = np.random.default_rng(act)
         self.replay = ReplayBuffer(train_cfg.buffer_size, train_cfg.size, np.random.default_rng(rep))
         self.env = BatchedPlannerEnv(train_cfg.num_envs, env_cfg, seed=world)
-        self.episode, self.updates, self.env_steps, self.flops = episode0, 0, 0, 0
-        self.fwd = count_flops(net.config)
+        self.episode, self.updates, self.env_steps = episode0, 0, 0
+        self.ledger = FlopLedger()
+        self.counted_net = net  # whose size the FLOPs are counted at (a pruned copy in retraining)
+        self.biases = [m.bias for m in net.modules() if isinstance(m, (nn.Conv3d, nn.Linear)) and m.bias is not None]
         self.env.set_curriculum(*curriculum(train_cfg, self.episode))
         self.obs, info = self.env.reset()
         self.mask = info["action_mask"]
         self.successes: list[bool] = []
 
+    @property
+    def flops(self) -> int:
+        """Training FLOPs so far, counted by torch (train/flops.py)."""
+        return self.ledger.total
+
+    def _counted(self, name: str, inputs, fn):
+        """Run fn on the real net; count it at counted_net's size (the same calls on that net)."""
+        if self.counted_net is self.net:
+            return self.ledger.count(name, self.net, inputs, fn)
+        key_net = self.counted_net
+        self.ledger.count(name, key_net, inputs, lambda: self._replay_on(key_net, name, inputs))
+        return fn()
+
+    def _replay_on(self, net, name: str, inputs) -> None:
+        """The calls of `name` on another net (the physically pruned copy), for counting only."""
+        if name == "act":
+            q_values(net, inputs)
+            return
+        target = copy.deepcopy(net).eval()
+        td_loss(net, target, inputs, self.cfg).backward()
+        net.zero_grad(set_to_none=True)
+
     def _act(self) -> np.ndarray:
-        q = q_values(self.net, self.obs)
+        q = self._counted("act", self.obs, lambda: q_values(self.net, self.obs))
         action = masked_argmax(q, self.mask)
         explore = self.rng.random(len(action)) < self.pcfg.eps
         return np.where(explore, random_legal(self.mask, self.rng), action)
@@ -336,7 +247,6 @@ class Learner:
                         nxt["grid"].astype(np.int8), nxt["state"], info["action_mask"],
                         (term | info["collided"]).astype(np.float32))
         self.env_steps += len(action)
-        self.flops += len(action) * self.fwd
         done = np.flatnonzero(term | trunc)
         self.successes += [bool(info["outcome"][i] == 1) for i in done]
         self.episode += len(done)
@@ -354,8 +264,9 @@ class Learner:
             self._step()
 
     def run(self, episodes: int, penalty=None, masks: dict | None = None) -> dict:
-        """Train for `episodes` episodes; penalty() -> scalar tensor added to the loss; masks keep
-        pruned slices at zero. Returns mean loss and training success."""
+        """Train for `episodes` episodes; penalty (an `ADMM`, or any callable returning a scalar
+        tensor) is added to the loss, and its `after_update()` (if any) runs after every
+        optimizer step; masks keep pruned slices at zero. Returns mean loss and training success."""
         cfg, losses, start, s0 = self.cfg, [], self.episode, len(self.successes)
         while self.episode - start < episodes:
             self._step()
@@ -369,10 +280,18 @@ class Learner:
 
     def _update(self, penalty, masks) -> float:
         cfg, net = self.cfg, self.net
-        loss = td_loss(net, self.target, self.replay.sample(cfg.batch_size), cfg)
-        total = loss + penalty() if penalty is not None else loss
+        batch = self.replay.sample(cfg.batch_size)
         self.optimizer.zero_grad(set_to_none=True)
-        total.backward()
+
+        def step():
+            loss = td_loss(net, self.target, batch, cfg)
+            total = loss + penalty() if penalty is not None else loss
+            if self.pcfg.bias_l2:
+                total = total + self.pcfg.bias_l2 * sum(b.pow(2).sum() for b in self.biases)
+            total.backward()
+            return loss
+
+        loss = self._counted("update", batch, step)
         if masks:
             for t, m in masks.values():
                 if t.grad is not None:
@@ -381,48 +300,12 @@ class Learner:
         self.optimizer.step()
         if masks:  # Adam's momentum would move masked weights off zero: re-zero them
             apply_masks(masks)
+        if hasattr(penalty, "after_update"):
+            penalty.after_update()
         self.updates += 1
-        self.flops += cfg.batch_size * 4 * self.fwd
         if self.updates % cfg.target_update == 0:
             self.target.load_state_dict(net.state_dict())
         return float(loss.detach())
-
-
-def admm_state(masks: dict) -> tuple[dict, dict]:
-    """Z = W * mask (initial projection) and U = 0 for every masked tensor."""
-    z = {k: (t.detach() * m).clone() for k, (t, m) in masks.items()}
-    u = {k: torch.zeros_like(t) for k, (t, _) in masks.items()}
-    return z, u
-
-
-def admm_residual(tensors: dict, z: dict) -> float:
-    """||W - Z|| over the ADMM tensors."""
-    return float(math.sqrt(sum(float((tensors[k].detach() - z[k]).pow(2).sum()) for k in z)))
-
-
-def admm_round(groups, ratios, tensors: dict, train_fn, rho0: float, penalty_episodes: int) -> dict:
-    """One ADMM round (Algorithm 2's inner loop) on the tensors {key: Parameter}:
-    Z = proj(W), U = 0; for t < T: train W on loss + rho_t/2 ||W - Z + U||^2 (rho_t = 10^t rho0);
-    Z = proj(W + U); U = U + W - Z. Returns the residuals ||W - Z|| after each penalty episode
-    and the final kept sets."""
-    kept, masks = project(groups, ratios)
-    z, u = admm_state(masks)
-    residuals = []
-    for t in range(penalty_episodes):
-        rho = rho0 * 10.0 ** t
-
-        def penalty(rho=rho, z=z, u=u):  # bound now: z and u are replaced after this episode
-            return 0.5 * rho * sum((tensors[k] - z[k] + u[k]).pow(2).sum() for k in z)
-
-        train_fn(penalty)
-        with torch.no_grad():
-            wu = {k: tensors[k].detach() + u[k] for k in z}
-            kept, masks = project(groups, ratios, wu)
-            z = {k: wu[k] * masks[k][1] for k in z}
-            for k in u:
-                u[k] += tensors[k].detach() - z[k]
-        residuals.append(admm_residual(tensors, z))
-    return {"kept": kept, "residuals": residuals}
 
 
 # ---------------------------------------------------------------------------------------
@@ -444,10 +327,16 @@ def _prune_planner(src, out, pcfg: PruneConfig, on_progress) -> dict:
     cfg_before = copy.deepcopy(ck["config"])
     layers = planner_layers(net)
     ratios = parse_ratios(pcfg.ratios)
-    check_ratios(ratios, layers, protected=("conv1", "out"))
+    check_ratios(ratios, layers, protected=PROTECTED)
     meta = ck.get("meta", {})
     tc = dict(meta.get("train_config", {}))
     train_cfg = DQNConfig(**{k: v for k, v in tc.items() if k in DQNConfig.__dataclass_fields__})
+    if train_cfg.size != cfg_before["grid_size"]:  # a checkpoint without its training config: the net's grid
+        train_cfg = dataclasses.replace(train_cfg, size=cfg_before["grid_size"])
+    if pcfg.loss is not None:
+        if pcfg.loss not in ("huber", "mse"):
+            raise InputError(f"loss must be 'huber' or 'mse' (eq. 5.15), got {pcfg.loss!r}")
+        train_cfg = dataclasses.replace(train_cfg, loss=pcfg.loss)
     env_kw = {k: v for k, v in meta.get("env_config", {}).items() if k in PlannerEnvConfig.__dataclass_fields__}
     env_cfg = PlannerEnvConfig(**{**env_kw, "size": cfg_before["grid_size"],
                                   "on_collision": "stay" if train_cfg.reinit else "terminate"})
@@ -467,8 +356,10 @@ def _prune_planner(src, out, pcfg: PruneConfig, on_progress) -> dict:
         def train_fn(penalty, logs=logs):
             logs.append(learner.run(pcfg.episodes_per_penalty, penalty=penalty))
 
-        res = admm_round(groups, target_ratios, tensors, train_fn, pcfg.rho0, pcfg.penalty_episodes)
-        point = {"round": r, "ratios": target_ratios, "residuals": res["residuals"], "episodes": learner.episode,
+        res = admm_round(groups, target_ratios, tensors, train_fn, pcfg.rho0, pcfg.penalty_episodes,
+                         every=pcfg.admm_update)
+        point = {"round": r, "ratios": target_ratios, "residuals": res["residuals"], "zu_updates": res["zu_updates"],
+                 "episodes": learner.episode,
                  "train_success": [g["train_success"] for g in logs], "wall_s": time.perf_counter() - t0}
         history.append(point)
         if on_progress:
@@ -481,7 +372,7 @@ def _prune_planner(src, out, pcfg: PruneConfig, on_progress) -> dict:
     g2, grp2 = dependency_groups(pruned_net, planner_example(pruned_net),
                                  {n: pruned_net.layers[layers[n]] for n in ratios})
     physically_prune(g2, grp2, kept)
-    learner.fwd = count_flops(pruned_planner_config(pruned_net))
+    learner.counted_net = pruned_net.eval()
     learner.optimizer = torch.optim.Adam(net.parameters(), lr=pcfg.lr)
     learner.restore_replay(pcfg.restore_transitions)
     retrain = learner.run(pcfg.retrain_episodes, masks=masks)
@@ -510,6 +401,8 @@ def _prune_planner(src, out, pcfg: PruneConfig, on_progress) -> dict:
         "pretrain_training_flops": pretrain_flops, "pruning_training_flops": int(learner.flops),
         "admm_training_flops": int(admm_flops), "retrain_training_flops": int(learner.flops - admm_flops),
         "total_training_flops": int(pretrain_flops + learner.flops),
+        "flops_counting": {"pruning": "counted: torch FlopCounterMode over every forward and backward",
+                           "pretrain": "the pre-training run's own figure (train.dqn's per-call rule)"},
         "prune_wall_s": time.perf_counter() - t0, "history": history, "retrain": retrain,
         "prune_config": asdict(pcfg),
     }

@@ -65,7 +65,8 @@ SPECS = [
                      "out": "the checkpoint to write, an argument of train.prune.prune_planner"},
          unchecked_default={"ratios": BEHAVIOUR + " (text -> dict)",
                             **{k: PASS_THROUGH for k in ("rounds", "penalty_episodes", "episodes_per_penalty",
-                                                         "retrain_episodes", "rho0", "seed")}}),
+                                                         "retrain_episodes", "rho0", "admm_update", "bias_l2",
+                                                         "seed")}}),
     Spec(("eval", "planner"), ("train.eval_planner:evaluate",)),
     Spec(("eval", "tracker"), ("uav.rollout:evaluate", "train.eval_tracker:make_controller"),
          renamed={"controller": "name"},
@@ -297,7 +298,8 @@ def test_fly_defaults_are_flightconfig(monkeypatch, tmp_path):
     assert isinstance(res.exception, _Stop), res.output
     cfg = seen["cfg"]
     want = fly.FlightConfig(world=cfg.world)
-    # the command's own choices: the shipped tracker and planner bundles, and files in fly_out/ (the library writes none)
+    # the command's own choices: the shipped tracker and planner bundles, and files in fly_out/
+    # (the library writes none)
     from artifacts import shipped
 
     assert cfg.tracker == str(shipped("tracker.ef16")) and cfg.out_dir == "fly_out"

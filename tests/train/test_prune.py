@@ -1,6 +1,8 @@
-"""Structured pruning (train/prune.py): projection, dependency groups, ADMM, removal, CLI."""
+"""Structured pruning (train/prune.py, train/structured_pruning.py): projection, dependency groups,
+ADMM, removal, the whole run, CLI."""
 
 import copy
+import dataclasses
 import subprocess
 import sys
 from pathlib import Path
@@ -13,18 +15,15 @@ import torch.nn as nn
 from train.checkpoint import load_checkpoint, save_checkpoint
 from train.dqn import KIND
 from train.planner_net import QNetwork, count_params, network_config
-from train.prune import (
+from train.prune import planner_example, planner_layers, prune_planner_oneshot, pruned_planner_config
+from train.structured_pruning import (
     admm_round,
     apply_masks,
     dependency_groups,
     keep_count,
     parse_ratios,
     physically_prune,
-    planner_example,
-    planner_layers,
     project,
-    prune_planner_oneshot,
-    pruned_planner_config,
     select_kept,
 )
 from uav.errors import InputError
@@ -82,7 +81,8 @@ def test_group_norms_cover_filter_bn_and_next_input_slice():
     assert int(kept["conv2"].sum()) == 16
 
 
-@pytest.mark.parametrize("ratios", [{"conv2": 0.7, "conv3": 0.82}, {"conv3": 0.5, "fc1": 0.5, "fc2": 0.25}])
+@pytest.mark.parametrize("ratios", [{"conv2": 0.7, "conv3": 0.82}, {"conv3": 0.5, "fc1": 0.5, "fc2": 0.25},
+                                    {"conv1": 0.3, "conv2": 0.5, "fc1": 0.5}])  # Table 5.3 prunes conv1 too
 def test_removed_model_equals_masked_model_and_param_count(ratios):
     net = _net()
     x = _inputs(net)
@@ -123,7 +123,8 @@ def test_removing_already_zero_groups_keeps_outputs_identical():
         assert torch.allclose(small(*x), y0, atol=1e-6)
 
 
-def test_admm_penalty_drives_w_towards_the_sparse_set():
+@pytest.mark.parametrize("every", ["minibatch", "episode"])
+def test_admm_penalty_drives_w_towards_the_sparse_set(every):
     torch.manual_seed(0)
     model = nn.Sequential(nn.Linear(6, 12), nn.ReLU(), nn.Linear(12, 3))
     x = torch.randn(64, 6)
@@ -140,10 +141,13 @@ def test_admm_penalty_drives_w_towards_the_sparse_set():
             opt.zero_grad()
             loss.backward()
             opt.step()
+            penalty.after_update()
 
-    res = admm_round(groups, ratios, tensors, train_fn, rho0=1e-2, penalty_episodes=4)
+    res = admm_round(groups, ratios, tensors, train_fn, rho0=1e-2, penalty_episodes=4, every=every)
     r = res["residuals"]
     assert r[-1] < 0.2 * r[0] and r[-1] < r[1] < r[0]
+    # Algorithm 2 updates Z and U after every minibatch; 'episode' once per penalty episode
+    assert res["zu_updates"] == (4 * 40 if every == "minibatch" else 4)
 
 
 def test_masks_survive_retraining():
@@ -218,7 +222,7 @@ CLI = ("import edgeflight_cli.main as m\nfrom edgeflight_cli import prune_cmds\n
 BAD = [
     ["planner", "--from", "/nonexistent.pt", "--out", "{out}"],
     ["planner", "--from", "{ckpt}", "--ratios", "conv2=abc", "--out", "{out}"],
-    ["planner", "--from", "{ckpt}", "--ratios", "conv1=0.5", "--out", "{out}"],
+    ["planner", "--from", "{ckpt}", "--ratios", "out=0.5", "--out", "{out}"],
     ["planner", "--from", "{ckpt}", "--ratios", "nolayer=0.5", "--out", "{out}"],
     ["planner", "--from", "{ckpt}", "--ratios", "conv2=1.5", "--out", "{out}"],
     ["tracker", "--from", "{ckpt}", "--ratios", "net.0=0.5", "--out", "{out}"],
@@ -256,3 +260,48 @@ def test_cli_bad_input_exit_2_in_process(tmp_path, args):
     result = CliRunner().invoke(app, ["prune", *_bad_args(tmp_path, args)])
     assert result.exit_code == 2, result.output
     assert not (tmp_path / "o.pt").exists()
+
+
+def test_prune_planner_end_to_end_algorithm_2(tmp_path):
+    """A tiny whole run: conv1 pruned too, Z/U stepped per minibatch, FLOPs counted by torch,
+    the pruned checkpoint loads and is physically smaller."""
+    from train.dqn import DQNConfig
+    from train.prune import PruneConfig, prune_planner
+
+    net = _net(size=6)
+    tc = DQNConfig(size=6, num_envs=4, learning_starts=16, updates_per_step=1, buffer_size=300, batch_size=8)
+    src = save_checkpoint(tmp_path / "p.pt", KIND, net.config, net.state_dict(),
+                          meta={"train_config": dataclasses.asdict(tc)})
+    pcfg = PruneConfig(ratios={"conv1": 0.25, "conv2": 0.5, "fc1": 0.5}, rounds=1, penalty_episodes=2,
+                       episodes_per_penalty=2, retrain_episodes=2, restore_transitions=32, loss="mse")
+    s = prune_planner(src, tmp_path / "q.pt", pcfg)
+    ck = load_checkpoint(tmp_path / "q.pt", kind=KIND)
+    assert s["layers"]["conv1"] == {"before": 16, "after": 12}
+    assert ck["config"]["layers"][0]["out_channels"] == 12
+    (point,) = s["history"]
+    assert point["zu_updates"] > pcfg.penalty_episodes  # one Z/U step per minibatch, not per episode
+    assert s["admm_training_flops"] > 0 and s["retrain_training_flops"] > 0
+    assert s["prune_config"]["loss"] == "mse" and s["params_after"] < s["params_before"]
+    assert s["max_abs_diff_masked_vs_removed"] < 1e-5
+
+
+def test_bias_term_shrinks_the_biases():
+    """Algorithm 2's lambda ||b||^2: with a large lambda the conv/linear biases decay; with 0 they do not."""
+    from train.dqn import DQNConfig
+    from train.planner_env import PlannerEnvConfig
+    from train.prune import Learner, PruneConfig
+
+    cfg = DQNConfig(size=6, num_envs=4, learning_starts=16, updates_per_step=1, buffer_size=300, batch_size=8)
+    norms = {}
+    for lam in (0.0, 10.0):
+        learner = Learner(_net(size=6), cfg, PlannerEnvConfig(size=6), PruneConfig(lr=1e-2, bias_l2=lam, seed=3),
+                          episode0=0)
+        learner.restore_replay(32)
+        with torch.no_grad():  # the network starts with zero biases: give them something to shrink
+            for b in learner.biases:
+                b.uniform_(0.5, 1.0)
+        before = sum(float(b.detach().pow(2).sum()) for b in learner.biases)
+        for _ in range(30):
+            learner._update(None, None)
+        norms[lam] = sum(float(b.detach().pow(2).sum()) for b in learner.biases) / before
+    assert norms[10.0] < 0.5 * norms[0.0]
