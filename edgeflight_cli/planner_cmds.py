@@ -22,10 +22,16 @@ def eval_planner(
     model: Path | None = typer.Option(None,
                                       help=f"DQN checkpoint (default when no --planner: {DEFAULT_MODEL.name} "
                                            "in artifacts/)."),
-    planner: str | None = typer.Option(None, help="A classical planner instead: astar, theta, maze, dstar, voronoi."),
+    planner: str | None = typer.Option(None, help="A baseline instead: astar, heading (no learning: Q = minus the "
+                                                  "angle to the target, flown like the DQN), theta, maze, dstar, "
+                                                  "voronoi."),
+    policy: str = typer.Option("masked", help="Decision rule of the DQN and heading: masked (legal-move mask, "
+                                              "collided or looping moves rejected and redrawn from the top M) or "
+                                              "raw (argmax of Q over all 26 moves; a collision ends the flight)."),
     scenarios: int = typer.Option(1000, help="Number of seeded scenarios."),
     seed: int = typer.Option(0, help="Scenario seed (never used in training)."),
-    tier: str = typer.Option("thesis", help="thesis (10^3, 0-25 obstacle cells) or dense (10-20 % occupied)."),
+    tier: str = typer.Option("thesis", help="World family: thesis (10^3, 0-25 obstacle cells), dense (10-20 % "
+                                            "occupied), rooms, maze, forest, gaps or bugtrap (docs/worlds.md)."),
     scenario_file: Path | None = typer.Option(None, help="Evaluate on user worlds (.npz: grids, starts, targets)."),
     w_max: int = typer.Option(100, min=1, help="Decisions before an episode counts as a timeout."),
     max_failures: int = typer.Option(5, min=0,
@@ -36,8 +42,13 @@ def eval_planner(
     """Evaluate the DQN planner or a classical baseline: success, waypoints, thrust cost, latency."""
 
     def run():
-        if tier not in ("thesis", "dense"):
-            raise InputError(f"unknown tier {tier!r}; choose thesis or dense")
+        from uav.planner_policy import POLICIES
+        from uav.world_families import FAMILIES
+
+        if tier not in FAMILIES:
+            raise InputError(f"unknown tier {tier!r}; choose one of {', '.join(FAMILIES)}")
+        if policy not in POLICIES:
+            raise InputError(f"unknown policy {policy!r}; choose one of {', '.join(POLICIES)}")
         from train.eval_planner import evaluate
 
         m = model
@@ -49,7 +60,7 @@ def eval_planner(
             input_file(scenario_file, "scenario file")
         return evaluate(model=str(m) if m is not None else None, planner=planner, scenarios=scenarios, seed=seed,
                         tier=tier, scenario_file=str(scenario_file) if scenario_file else None, w_max=w_max,
-                        max_failures=max_failures, top_m=top_m)
+                        max_failures=max_failures, top_m=top_m, policy=policy)
 
     with stderr.status("evaluating planner ..."):
         result = run()
@@ -58,10 +69,12 @@ def eval_planner(
         return
     from rich.table import Table
 
-    table = Table(title=f"planner {result['planner']} on {result['scenarios']} scenarios")
+    rule = f" ({result['policy']})" if result.get("policy") else ""
+    table = Table(title=f"planner {result['planner']}{rule} on {result['scenarios']} scenarios")
     table.add_column("metric")
     table.add_column("value", justify="right")
-    keys = ("success_rate", "achieve_rate", "avg_waypoints", "avg_thrust_cost", "latency_ms_p50", "params", "flops")
+    keys = ("success_rate", "achieve_rate", "avg_waypoints", "avg_thrust_cost", "latency_ms_p50", "latency_ms_p99",
+            "params", "flops")
     for key in keys:
         v = result.get(key)
         table.add_row(key, "-" if v is None else (f"{v:.4g}" if isinstance(v, float) else str(v)))

@@ -1,6 +1,7 @@
 """Classical planners on the same grids, flown by the same lower level (§3.5.2 comparison).
 
-Owns: 26-connected A*, Theta* (any-angle), Lee's maze routing (BFS wavefront), D* Lite (its
+Owns: the baseline names (`BASELINES`: the planners below and the heading rule of `Q_RULES`),
+26-connected A*, Theta* (any-angle), Lee's maze routing (BFS wavefront), D* Lite (its
 initial plan: on a fully known static grid it never has to repair) and a Voronoi roadmap, all
 on `uav.world` occupancy grids; and `fly_paths`, which flies any planner's waypoints through
 `uav.trajectory` (one 2 s segment per move, chained from the previous segment's final state)
@@ -48,6 +49,12 @@ from uav.trajectory import TrajectoryGenerator, dense_positions, rest_state, thr
 from uav.world import ACTIONS, Scenarios, cells_visited, trajectory_collides
 
 PLANNERS = ("astar", "theta", "maze", "dstar", "voronoi")
+# The no-learning heading rule is a baseline too, but of the Q-value kind: its Q values are
+# `uav.planner_policy.heading_q` (minus the angle between each move and the direction to the
+# target) and train.eval_planner flies it with the DQN's rollout and decision rule (masked or raw),
+# not as a plan. BASELINES lists every baseline name `edgeflight eval planner --planner` accepts.
+Q_RULES = ("heading",)
+BASELINES = PLANNERS[:1] + Q_RULES + PLANNERS[1:]
 STEP_LEN = np.linalg.norm(ACTIONS.astype(float), axis=1)  # (26,) move lengths in cells
 SQRT3 = math.sqrt(3.0)
 

@@ -10,7 +10,13 @@ Owns the rule that the evaluation measures and the vehicle flies (and that train
 - what a failed move is and which move the next decision avoids (`ReinitPolicy`): a move the
   collision test rejected (avoid that move again), and, with loops_are_failures, a flown move
   back to a cell already visited in the episode (avoid the reverse move, which would undo it);
-- uniformly random legal moves (`random_legal`, training's exploration).
+- uniformly random legal moves (`random_legal`, training's exploration);
+- the raw rule (`raw_argmax`, `RawPolicy`): the argmax of Q over all 26 moves, with no mask,
+  no rejection and no redraw; a collided move ends the episode (`ends_on_collision`). It shows
+  what the Q values alone do, without the safety mask built from the true occupancy grid;
+- `POLICIES` / `make_policy`: the two rules by name ('masked' = `ReinitPolicy`, 'raw');
+- `heading_q`: the no-learning rule's Q values (minus the angle between each move and the
+  direction to the target), run under either policy like a network's Q values.
 Everything is batched over B episodes ((B, 26) Q values and masks) and draws from the numpy
 Generator it is given, in a fixed order, so a seeded run repeats exactly.
 Must not: compute Q values, build masks (`uav.moves`), check collisions or fly moves (the
@@ -24,8 +30,13 @@ import numpy as np
 
 from uav.errors import InputError
 from uav.moves import N_ACTIONS, REVERSE
+from uav.world import ACTIONS
 
-__all__ = ["NEG", "ReinitPolicy", "masked_argmax", "random_legal", "random_top_m", "reinit_choice"]
+__all__ = ["NEG", "POLICIES", "RawPolicy", "ReinitPolicy", "heading_q", "make_policy", "masked_argmax", "random_legal",
+           "random_top_m", "raw_argmax", "reinit_choice"]
+
+POLICIES = ("masked", "raw")  # the decision rules by name; 'masked' is the one that flies
+_UNIT_MOVES = ACTIONS / np.linalg.norm(ACTIONS, axis=1, keepdims=True)
 
 NEG = -1e9  # Q of illegal actions under the mask
 
@@ -34,6 +45,21 @@ def masked_argmax(q: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """(B,) best legal action; an all-illegal row (boxed in) falls back to the plain argmax."""
     has = mask.any(axis=1, keepdims=True)
     return np.argmax(np.where(mask | ~has, q, NEG), axis=1)
+
+
+def raw_argmax(q: np.ndarray) -> np.ndarray:
+    """(B,) the action of largest Q over all 26 (ties: lower index); no mask."""
+    return np.argmax(np.asarray(q), axis=1)
+
+
+def heading_q(cell: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """(B, 26) Q of the no-learning heading rule: minus the angle (rad) between each move and
+    the direction from `cell` (B, 3) to `target` (B, 3); 0 for every move where cell == target."""
+    d = np.asarray(target, dtype=float) - np.asarray(cell, dtype=float)
+    norm = np.linalg.norm(d, axis=1, keepdims=True)
+    u = np.divide(d, norm, out=np.zeros_like(d), where=norm > 0)
+    cos = np.clip(u @ _UNIT_MOVES.T, -1.0, 1.0)
+    return np.where(norm > 0, -np.arccos(cos), 0.0)
 
 
 def random_top_m(q: np.ndarray, mask: np.ndarray, m: int, rng: np.random.Generator,
@@ -82,6 +108,8 @@ class ReinitPolicy:
     Per decision: `decide(q, mask)`, then the caller flies or rejects the moves and calls
     `observe`. `reset(index, start)` starts new episodes in some slots.
     """
+
+    ends_on_collision = False  # collided moves are rejected and replaced (up to the caller's limit)
 
     def __init__(self, start: np.ndarray, size: int, top_m: int, rng: np.random.Generator,
                  loops_are_failures: bool = True):
@@ -132,3 +160,42 @@ class ReinitPolicy:
         # after a loop, do not immediately undo the move back: avoid its reverse
         self.exclude = np.where(collided | ~moved, action, REVERSE[action])
         return revisit
+
+
+class RawPolicy:
+    """The raw rule over B episodes: `raw_argmax` of Q, nothing else. The mask passed to
+    `decide` is ignored, nothing is rejected or redrawn, and the caller ends an episode on its
+    first collided move (`ends_on_collision`). Same interface as `ReinitPolicy`."""
+
+    ends_on_collision = True
+
+    def __init__(self, start: np.ndarray, size: int | None = None):
+        start = np.asarray(start, dtype=np.int64)
+        if start.ndim != 2 or start.shape[1] != 3:
+            raise InputError(f"start cells must have shape (B, 3), got {start.shape}")
+        self.batch = start.shape[0]
+
+    def reset(self, index, start: np.ndarray) -> None:
+        """Nothing to forget (the rule keeps no state)."""
+
+    def decide(self, q: np.ndarray, mask: np.ndarray | None = None, base: np.ndarray | None = None) -> np.ndarray:
+        """(B,) argmax of q (B, 26) over all actions (`mask` and `base` are not used)."""
+        q = np.asarray(q)
+        if q.shape != (self.batch, N_ACTIONS):
+            raise InputError(f"q must have shape ({self.batch}, {N_ACTIONS}), got {q.shape}")
+        return raw_argmax(q)
+
+    def observe(self, action, before, after, collided, going_on) -> np.ndarray:
+        """Nothing is a failure to react to: returns (B,) False."""
+        return np.zeros(self.batch, dtype=bool)
+
+
+def make_policy(name: str, start: np.ndarray, size: int, top_m: int, rng: np.random.Generator,
+                loops_are_failures: bool = True):
+    """The decision rule `name` (POLICIES) over the episodes starting at `start` (B, 3):
+    'masked' -> `ReinitPolicy(start, size, top_m, rng, loops_are_failures)`, 'raw' -> `RawPolicy`."""
+    if name == "masked":
+        return ReinitPolicy(start, size, top_m, rng, loops_are_failures=loops_are_failures)
+    if name == "raw":
+        return RawPolicy(start, size)
+    raise InputError(f"unknown policy {name!r}; choose one of {', '.join(POLICIES)}")
