@@ -94,7 +94,10 @@ def world(
     scenarios: int = typer.Option(100, min=1, help="Number of scenarios to generate."),
     seed: int = typer.Option(0, help="Scenario seed (the same seed gives the same worlds)."),
     size: int = typer.Option(10, min=2, help="Cells per axis N of the N^3 grid."),
-    tier: str = typer.Option(None, help="A named evaluation tier instead of the options below: thesis | dense."),
+    tier: str = typer.Option(None, help="A world family instead of the options below: thesis, dense, rooms, maze, "
+                                        "forest, gaps or bugtrap (docs/worlds.md)."),
+    difficulty: float = typer.Option(1.0, help="With --tier: the family's difficulty in [0, 1] (1 = the worlds "
+                                               "`eval planner --tier` uses)."),
     obstacles: str = typer.Option(None,
                                   help="Random obstacle cells per world: N or LO-HI "
                                        "[default: 0-25, or 0 with --rooms]."),
@@ -106,16 +109,19 @@ def world(
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ) -> None:
     """Generate seeded planning scenarios (occupancy grid, start, target) and their statistics."""
-    _world(scenarios, seed, size, tier, obstacles, boxes, rooms, solvable, out, plot, json_out)
+    _world(scenarios, seed, size, tier, difficulty, obstacles, boxes, rooms, solvable, out, plot, json_out)
 
 
-def _world(n, seed, size, tier, obstacles, boxes, rooms, solvable, out, plot, json_out):
+def _world(n, seed, size, tier, difficulty, obstacles, boxes, rooms, solvable, out, plot, json_out):
     import numpy as np
 
     from uav import world as w
+    from uav.world_families import family_scenarios
 
     if tier is not None:
-        sc = w.tier_scenarios(tier, n, seed, size=size)
+        if obstacles is not None or boxes != "0" or rooms or not solvable:
+            raise InputError("--tier sets the worlds itself; leave out --obstacles, --boxes, --rooms, --no-solvable")
+        sc = family_scenarios(tier, n, seed, size=size, difficulty=difficulty)
     elif rooms:
         sc = w.room_world(n, seed, size=size, obstacles=_range(obstacles or "0", "obstacles"),
                           guarantee_path=solvable)
@@ -128,6 +134,7 @@ def _world(n, seed, size, tier, obstacles, boxes, rooms, solvable, out, plot, js
         "size": sc.size,
         "seed": seed,
         "tier": tier,
+        "difficulty": difficulty if tier is not None else None,
         "obstacle_cells_mean": float(occupied.mean()),
         "obstacle_cells_max": int(occupied.max()),
         "distance_mean": float(sc.distance.mean()),
@@ -138,7 +145,7 @@ def _world(n, seed, size, tier, obstacles, boxes, rooms, solvable, out, plot, js
         w.save_scenario_file(out, sc)
         info["files"].append(str(out))
     if plot is not None:
-        plot_world(sc, 0, plot)
+        plot_world(sc, 0, plot, title=f"{tier} (difficulty {difficulty:g}): start green, target red" if tier else "")
         info["files"].append(str(plot))
     if json_out:
         emit_json(info)

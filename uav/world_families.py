@@ -21,8 +21,8 @@ Families (N = cells per axis; z points down, k = N - 1 is the floor; difficulty 
            ceil(N / 2) x ceil(N / 2) corridor cells, walls full height), with each wall not on
            the spanning tree removed with probability 0.5 (1 - d) (loops, shorter detours).
            Start in the x < N/2, y < N/2 quarter, target in the opposite quarter.
-- forest:  full-height pillars of 1 x 1 or 2 x 2 cells, round(3 + 5 d) .. round(5 + 7 d)
-           of them at d > 0 (none at d = 0; they may touch and merge) in the band
+- forest:  full-height pillars of 1 x 1 or 2 x 2 cells, round(8 d) .. round(12 d) of them
+           (they may touch and merge) in the band
            2 <= x < N - 2 between the start side (x < 2) and the target side (x >= N - 2).
 - gaps:    1 + round(2 d) parallel full walls (planes x = c, spread over [2, N - 3]), each with
            one rectangular gap anywhere in the plane, of side 4 (d = 0) down to 1-2 (d = 1).
@@ -217,7 +217,7 @@ def _maze(d: float, size: int):
 
 
 def _forest(d: float, size: int):
-    count = (0, 0) if d == 0 else (round(3 + 5 * d), round(5 + 7 * d))
+    count = (round(8 * d), round(12 * d))
 
     def make(rng, n):
         k = _ints(rng, *count, n)
