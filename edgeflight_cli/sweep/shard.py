@@ -1,0 +1,113 @@
+"""Sharded evaluation: split a batch of scenarios over N Ray workers and merge the per-scenario
+results so that the metrics are identical to one process evaluating the whole batch.
+
+Owns: the split (contiguous, near-equal, in order), running one function per shard as Ray
+tasks (in this process when N is 1), concatenating per-scenario arrays in scenario order, and
+the sharded classical-planner evaluation (`evaluate_planner`).
+Must not: change the evaluation protocol: the scenarios, the planners, the lower level and the
+metrics (`summarize`) are train.eval_planner's; this module only decides where each scenario
+is computed.
+
+Why the merge is exact: the scenarios are drawn once, in the driver, from the evaluation seed
+(the same `scenarios_for` call as one process), each shard computes the per-scenario arrays
+of its slice (a classical planner's plan and flight depend on its own scenario only), and the
+metrics are computed once, from the concatenated arrays, by the same function. Timings
+(latency_ms_*, plan_ms_p50) are measured, never identical between runs.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from uav.errors import InputError
+
+__all__ = ["TIMING_KEYS", "concat", "evaluate_planner", "map_shards", "shard_bounds"]
+
+TIMING_KEYS = ("latency_ms_p50", "latency_ms_p99", "plan_ms_p50", "eval_wall_s")
+
+
+def shard_bounds(total: int, workers: int) -> list[tuple[int, int]]:
+    """[start, stop) ranges covering range(total) in order, as equal as can be (sizes differ by <= 1)."""
+    if total < 1:
+        raise InputError(f"nothing to split: {total} scenarios")
+    if workers < 1:
+        raise InputError(f"--workers must be >= 1, got {workers}")
+    n = min(workers, total)
+    edges = [total * i // n for i in range(n + 1)]
+    return [(edges[i], edges[i + 1]) for i in range(n)]
+
+
+def map_shards(fn: Callable, shards: Sequence, address: str | None = None, num_cpus: int | None = None) -> list:
+    """[fn(shard) for shard in shards], each call a Ray task (one CPU, one thread each), results
+    in shard order. One shard runs in this process (no Ray). A Ray that is already initialized
+    is used; else a local one is started (or `address` joined) and shut down afterwards."""
+    if len(shards) == 1:
+        return [fn(shards[0])]
+    import ray
+
+    started = not ray.is_initialized()
+    if started:
+        os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+        kwargs = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
+        if address:
+            ray.init(address=address, **kwargs)
+        else:
+            ray.init(num_cpus=num_cpus or max(len(shards), 1), **kwargs)
+    try:
+        task = ray.remote(fn).options(num_cpus=1, max_retries=3)  # Ray sets OMP_NUM_THREADS=1 for a 1-CPU task
+        return ray.get([task.remote(ray.put(s)) for s in shards])
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def concat(parts: Sequence[dict]) -> dict:
+    """Join per-scenario results of consecutive shards: arrays are concatenated, lists extended."""
+    out = {}
+    for key in parts[0]:
+        values = [p[key] for p in parts]
+        out[key] = np.concatenate(values) if isinstance(values[0], np.ndarray) else [x for v in values for x in v]
+    return out
+
+
+def baseline_arrays(job: tuple) -> dict:
+    """Per-scenario results of a classical planner on one shard: job = (name, Scenarios, w_max).
+    The same calls as train.eval_planner.evaluate_baseline, stopped before the metrics."""
+    from train.dqn import single_threaded
+    from train.eval_planner import COLLISION, SUCCESS, TIMEOUT
+    from train.planning_baselines import fly_paths, plan_all
+
+    name, scenarios, w_max = job
+    with single_threaded():
+        paths, times = plan_all(name, scenarios)
+        res = fly_paths(scenarios.occupancy, paths, w_max=w_max)
+    outcome = np.where(res.reached, SUCCESS, np.where(res.collided, COLLISION, TIMEOUT))
+    return {"outcome": outcome, "waypoints": np.asarray(res.waypoints), "thrust_cost": np.asarray(res.thrust_cost),
+            "plan_s": np.asarray(times), "vertices": [len(p) if p is not None else None for p in paths]}
+
+
+def evaluate_planner(planner: str, scenarios: int = 1000, seed: int = 0, tier: str = "thesis", w_max: int = 100,
+                     workers: int = 1, address: str | None = None) -> dict:
+    """`edgeflight eval planner --planner NAME --json` with the scenarios split over `workers`
+    Ray tasks; the same object as train.eval_planner.evaluate (plus `workers`)."""
+    from train.eval_planner import scenarios_for, summarize
+    from train.planning_baselines import PLANNERS
+
+    if planner not in PLANNERS:
+        raise InputError(f"sharded evaluation runs the classical planners ({', '.join(PLANNERS)}), not {planner!r}")
+    sc = scenarios_for(tier, scenarios, seed)
+    parts = map_shards(baseline_arrays, [(planner, sc[a:b], w_max) for a, b in shard_bounds(len(sc), workers)],
+                       address=address)
+    arr = concat(parts)
+    out = {"planner": planner, "policy": None}
+    out.update(summarize(arr["outcome"], arr["waypoints"], arr["thrust_cost"], sc.distance))
+    vertices = [v for v in arr["vertices"] if v is not None]
+    out["path_vertices"] = float(np.mean(vertices)) if vertices else None
+    p50 = float(np.median(arr["plan_s"]) * 1e3)
+    out.update({"latency_ms_p50": p50, "latency_ms_p99": float(np.percentile(arr["plan_s"], 99) * 1e3),
+                "plan_ms_p50": p50, "params": None, "flops": None})
+    out.update({"tier": tier, "seed": seed, "scenario_file": None, "grid_size": sc.size, "workers": len(parts)})
+    return out
