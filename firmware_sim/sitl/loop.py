@@ -74,13 +74,18 @@ def physics_step(s) -> None:
         s.drain_events()
 
 
-def poll(s, timeout: float) -> None:
-    """Wait up to `timeout` s for input (without the lock) and handle all that is there."""
+def poll(s, timeout: float, advance: LockstepFrame | None = None) -> None:
+    """Wait up to `timeout` s for input (without the lock) and handle all that is there.
+    advance: the lockstep frame; when the input answered it, the caller advances it right
+    after (one lock section less per frame), else housekeeping runs here."""
     try:
         ready, _, _ = select.select(s.links, [], [], timeout)
     except (OSError, ValueError):
-        return
+        ready = ()
     if not ready:
+        if advance is not None:
+            with s.lock:
+                housekeeping(s)
         return
     with s.lock:
         for link in ready:
@@ -91,7 +96,10 @@ def poll(s, timeout: float) -> None:
                     dispatch(s, link, addr, msg)
                 except Exception:  # a handler must never take the vehicle down
                     s.counters["messages_ignored"] += 1
-        s.publish()
+        if advance is None or not advance.answered:
+            if advance is not None:
+                housekeeping(s)
+            s.publish()
 
 
 def housekeeping(s) -> None:
@@ -107,10 +115,13 @@ def wall_heartbeat(s, force: bool = False) -> None:
 
 
 def send_frame(s) -> None:
-    """The lockstep frame: state for the controller, stamped with the sim time."""
+    """The lockstep frame: state for the controller, stamped with the sim time, after the
+    offboard telemetry held since the last frame (one datagram when it fits)."""
     frame = s.frame
     frame.stamp_us = int(round(s.vehicle.t * 1e6))
-    s.offboard_link.send_many([build(name, s) for name in FRAME_MESSAGES])
+    held = s.streams.take_held()
+    held.extend(build(name, s) for name in FRAME_MESSAGES)
+    s.offboard_link.send_many(held)
     frame.sends += 1
 
 
@@ -150,43 +161,58 @@ def run_realtime(s, duration) -> None:
 
 
 def run_lockstep(s, duration) -> None:
+    # One lock section per frame on the fast path: the answer is read, the frame advanced,
+    # the next frame sent and the snapshot published together. The telemetry that falls
+    # due on the offboard link during the frame's steps travels in the next frame's
+    # datagram (Streams.hold), so the controller wakes once per frame.
     timeout = s.config.lockstep_timeout_s
     frame = s.frame
-    while not s.stopping.is_set():
-        if duration is not None and s.vehicle.t >= duration - 1e-9:
-            break
+    end = duration - 1e-9 if duration is not None else float("inf")
+    if s.vehicle.t >= end:
+        return
+    s.streams.hold = True
+    try:
         with s.lock:
             frame.answered = False
             send_frame(s)
             s.publish()
         waited_from = time.monotonic()
         resend_at = waited_from + _RESEND_S
-        timed_out = False
-        while not frame.answered and not s.stopping.is_set():
+        while not s.stopping.is_set():
             now = time.monotonic()
-            if now >= resend_at:
-                with s.lock:
-                    wall_heartbeat(s, force=True)
-                    send_frame(s)
+            if not frame.answered:
+                timed_out = bool(timeout) and now - waited_from >= timeout
+                if not timed_out:
+                    if now >= resend_at:
+                        with s.lock:
+                            wall_heartbeat(s, force=True)
+                            send_frame(s)
+                            s.publish()
+                        resend_at = now + _RESEND_S
+                    poll(s, min(_MAX_WAIT_S, max(0.0, resend_at - now)), advance=frame)
+                    continue
+            else:
+                timed_out = False
+            with s.lock:  # the frame advances as one: no reader sees it half done
+                _advance(s, frame, timed_out)
+                if s.vehicle.t >= end:
                     s.publish()
-                resend_at = now + _RESEND_S
-            if timeout and now - waited_from >= timeout:
-                timed_out = True
-                break
-            poll(s, min(_MAX_WAIT_S, max(0.0, resend_at - now)))
-            with s.lock:
-                housekeeping(s)
-        if s.stopping.is_set():
-            if timed_out:
-                with s.lock:
-                    s.counters["lockstep_timeouts"] += 1
-            break
-        with s.lock:  # the frame advances as one: no reader sees it half done
-            if timed_out:
-                s.counters["lockstep_timeouts"] += 1
-            s.counters["lockstep_frames"] += 1
-            for _ in range(frame.steps):
-                physics_step(s)
-                s.streams.send_due(s)
-            housekeeping(s)
-            s.publish()
+                    break
+                send_frame(s)
+                s.publish()
+            waited_from = time.monotonic()
+            resend_at = waited_from + _RESEND_S
+    finally:
+        s.streams.hold = False
+
+
+def _advance(s, frame, timed_out: bool) -> None:
+    """Advance the answered (or timed-out) frame: its physics steps and their telemetry."""
+    if timed_out:
+        s.counters["lockstep_timeouts"] += 1
+    s.counters["lockstep_frames"] += 1
+    for _ in range(frame.steps):
+        physics_step(s)
+        s.streams.send_due(s)
+    frame.answered = False
+    housekeeping(s)

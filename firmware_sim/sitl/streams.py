@@ -6,7 +6,8 @@ a GCS / serial link (PX4 "normal"); MAV_CMD_SET_MESSAGE_INTERVAL changes them pe
 (-1 off, 0 default, else an interval of at least one physics step). `send_due` sends
 what is due, each message built once per step whatever the number of links, batched per
 link; in lockstep the frame messages are left out on the offboard link (the frame
-carries them).
+carries them), and while `hold` is set (the lockstep loop) the offboard link's other due
+messages wait for the next frame's datagram instead of waking the controller in between.
 Must not: build messages itself (that is `telemetry.py`) or step the vehicle.
 """
 
@@ -36,10 +37,17 @@ class Streams:
 
     def __init__(self, links, offboard, lockstep: bool):
         self.offboard, self.lockstep = offboard, lockstep
+        self.hold = False  # lockstep: keep the offboard link's messages for the next frame
+        self._held: list = []
         self.by_link = {}
         for link in links:
             col = 0 if link is offboard else 1
             self.by_link[link] = {name: Stream(rates[col]) for name, rates in STREAMS.items()}
+
+    def take_held(self) -> list:
+        """The offboard messages held since the last call (lockstep frames carry them)."""
+        held, self._held = self._held, []
+        return held
 
     def __getitem__(self, link) -> dict:
         return self.by_link[link]
@@ -80,4 +88,7 @@ class Streams:
                     s.last_wall_heartbeat = time.monotonic()
                 due.append(msg)
             if due:
-                link.send_many(due)
+                if self.hold and link is self.offboard:
+                    self._held.extend(due)
+                else:
+                    link.send_many(due)
