@@ -27,6 +27,7 @@ import numpy as np
 
 from export.graph import Graph, graph_from_layers
 from uav.errors import InputError
+from uav.integrity import tensor_digest, verify_digest
 
 FORMAT = "edgeflight-checkpoint"
 VERSION = 1
@@ -52,14 +53,16 @@ def load_checkpoint_file(path) -> dict:
     for key in ("config", "state_dict"):
         if not isinstance(data.get(key), dict):
             raise InputError(f"{path}: checkpoint field {key!r} is missing or not a dict")
-    state = {}
+    state, raw = {}, {}
     for name, t in data["state_dict"].items():
         if not isinstance(t, torch.Tensor):
             raise InputError(f"{path}: state_dict entry {name!r} is not a tensor")
+        raw[name] = t.detach().cpu().numpy()
         arr = t.detach().cpu().double().numpy() if t.is_floating_point() else t.detach().cpu().numpy()
         if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
             raise InputError(f"{path}: state_dict entry {name!r} contains NaN or inf")
         state[name] = arr
+    verify_digest(path, data.get("digest"), lambda: tensor_digest(data["config"], raw))
     extra = data.get("extra") if isinstance(data.get("extra"), dict) else {}
     calib = {}
     if isinstance(extra.get("calibration"), dict):

@@ -12,12 +12,16 @@ code objects::
       "state_dict": {...},    # name -> tensor (BatchNorm buffers included)
       "meta": {...},          # JSON-able: training steps, seeds, metrics, wall time, ...
       "extra": {...},         # optional tensors/plain data: optimizer state, replay, RNG (resume)
+      "digest": "sha256:...", # uav.integrity.tensor_digest of config + state_dict
     }
 
 `export` reads these files with torch alone (it never imports `train`), so `config` must
 spell out the architecture (layer sizes, activations, output scaling) in plain data; see
 docs/checkpoint-format.md. `load_checkpoint` raises `uav.errors.InputError` (one line) on a
-file that is missing, unreadable or breaks the contract.
+file that is missing, unreadable or breaks the contract, and on one whose tensors or config do
+not match its digest (torch's zip reader does not check the archive's CRCs, so a flipped byte
+would otherwise load as a different weight). A checkpoint without a digest (written before
+digests existed) loads with one warning line on stderr.
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ from typing import Any
 import torch
 
 from uav.errors import InputError
+from uav.integrity import tensor_digest, verify_digest
 
 FORMAT = "edgeflight-checkpoint"
 VERSION = 1
@@ -57,17 +62,24 @@ def save_checkpoint(path: str | os.PathLike, kind: str, config: dict, state_dict
         "meta": meta or {},
         "extra": extra or {},
     }
+    payload["digest"] = state_digest(config, payload["state_dict"])
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
         torch.save(payload, tmp)
+        os.chmod(tmp, 0o644)  # mkstemp creates 0600; a checkpoint is a file to share
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
     return path
+
+
+def state_digest(config: dict, state_dict: dict) -> str:
+    """The checkpoint digest (uav.integrity) of a config and a state dict of CPU tensors."""
+    return tensor_digest(config, {k: v.detach().cpu().numpy() for k, v in state_dict.items()})
 
 
 def load_checkpoint(path: str | os.PathLike, kind: str | None = None) -> dict:
@@ -93,4 +105,5 @@ def load_checkpoint(path: str | os.PathLike, kind: str | None = None) -> dict:
             raise InputError(f"{path}: state_dict entry {name!r} is not a tensor")
         if tensor.is_floating_point() and not torch.isfinite(tensor).all():
             raise InputError(f"{path}: state_dict entry {name!r} contains NaN or inf")
+    verify_digest(path, data.get("digest"), lambda: state_digest(data["config"], data["state_dict"]))
     return data

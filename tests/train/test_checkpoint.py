@@ -31,3 +31,45 @@ def test_rejects_wrong_kind_corrupt_and_nan(tmp_path):
         save_checkpoint(tmp_path / "x.pt", "toy", {"f": object()}, {})
     with pytest.raises(InputError, match="does not exist"):
         load_checkpoint(tmp_path / "missing.pt")
+
+
+def _flip_weight_byte(path, tensor: torch.Tensor) -> None:
+    """Flip one byte inside the tensor's stored data (torch's zip reader checks no CRC)."""
+    data = bytearray(path.read_bytes())
+    at = bytes(data).find(tensor.numpy().tobytes())
+    assert at > 0, "tensor bytes not found in the archive"
+    data[at + 3] ^= 0x42  # the high byte of the first float: a large change of the weight
+    path.write_bytes(bytes(data))
+
+
+@pytest.mark.parametrize("loader", ["train", "export"])
+def test_a_flipped_weight_byte_is_refused_by_every_loader(tmp_path, loader):
+    from export.checkpoint import load_checkpoint_file
+
+    w = torch.linspace(-0.5, 0.5, 64)
+    path = save_checkpoint(tmp_path / "c.pt", "planner_dqn", {"layers": []}, {"w": w})
+    load = (lambda p: load_checkpoint(p)) if loader == "train" else load_checkpoint_file
+    load(path)  # intact: loads
+    _flip_weight_byte(path, w)
+    assert not torch.equal(torch.load(path, weights_only=True)["state_dict"]["w"], w)  # torch loads it silently
+    with pytest.raises(InputError, match="corrupt"):
+        load(path)
+
+
+def test_a_checkpoint_without_digest_loads_with_one_warning_line(tmp_path, capsys):
+    path = save_checkpoint(tmp_path / "c.pt", "planner_dqn", {"layers": []}, {"w": torch.ones(3)})
+    data = torch.load(path, weights_only=True)
+    del data["digest"]
+    torch.save(data, path)
+    assert torch.equal(load_checkpoint(path)["state_dict"]["w"], torch.ones(3))
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("warning:") and "no digest" in err[0]
+
+
+def test_a_changed_config_is_refused(tmp_path):
+    path = save_checkpoint(tmp_path / "c.pt", "planner_dqn", {"width": 4}, {"w": torch.ones(3)})
+    data = torch.load(path, weights_only=True)
+    data["config"]["width"] = 5
+    torch.save(data, path)
+    with pytest.raises(InputError, match="corrupt"):
+        load_checkpoint(path)

@@ -1,0 +1,49 @@
+"""The tensor digest that checkpoints carry, so a corrupted file is refused, not exported.
+
+Owns: `tensor_digest`, the one definition of a checkpoint's digest, written by the trainers
+(train/checkpoint.py) and checked by every loader (train/checkpoint.py, export/checkpoint.py).
+torch's zip reader does not check the archive's CRCs: a flipped byte in a weight loads as a
+different weight. The digest is SHA-256 over the architecture config (canonical JSON) and,
+for every tensor in name order, its name, dtype, shape and raw little-endian bytes.
+Must not: import torch (callers pass numpy views of their tensors).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+from collections.abc import Callable, Mapping
+
+import numpy as np
+
+from uav.errors import InputError
+
+DIGEST_ALGORITHM = "sha256"
+
+
+def tensor_digest(config: Mapping, arrays: Mapping[str, np.ndarray]) -> str:
+    """'sha256:<hex>' of the config and the named arrays (order of names does not matter)."""
+    h = hashlib.sha256()
+    h.update(json.dumps(config, sort_keys=True, separators=(",", ":")).encode())
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(arrays[name])
+        if a.dtype.byteorder == ">":
+            a = a.astype(a.dtype.newbyteorder("<"))
+        h.update(f"\0{name}\0{a.dtype.str}\0{a.shape}\0".encode())
+        h.update(a.tobytes())
+    return f"{DIGEST_ALGORITHM}:{h.hexdigest()}"
+
+
+def verify_digest(path, want, compute: Callable[[], str]) -> None:
+    """InputError (one line) if the stored digest `want` differs from compute(); a file without
+    a digest (written before digests) loads, with one warning line on stderr."""
+    if want is None:
+        print(f"warning: checkpoint {path} carries no digest (written before digests); its integrity is not checked",
+              file=sys.stderr)
+        return
+    if not isinstance(want, str) or compute() != want:
+        raise InputError(f"{path} is corrupt: its weights or config do not match the digest written with them")
+
+
+__all__ = ["DIGEST_ALGORITHM", "tensor_digest", "verify_digest"]
