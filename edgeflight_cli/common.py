@@ -3,9 +3,11 @@ exit-status rule (DESIGN.md contracts).
 
 Owns the exit-status rule of every command: bad input (`uav.errors.InputError`, raised by
 input checks only) ends in one line `error: ...` on stderr and exit status 2 (`user_errors`,
-`fail`); a user's file that is missing, a folder or unreadable is bad input (`input_file`);
-anything else (a tool that failed, a bug) is not caught here: its cause is printed and the
-exit status is 1 (`edgeflight_cli.main.main`).
+`fail`); a user's file that is missing, a folder or unreadable is bad input (`input_file`), and
+so is a path the command cannot write or read (an OSError naming a file: a folder where a file
+is wanted, a file where a folder is wanted, a read-only folder, a name too long) and a file
+that ends early (EOFError: bad input, not Ctrl-C); anything else (a tool that failed, a bug)
+is not caught here: its cause is printed and the exit status is 1 (`edgeflight_cli.main.main`).
 Must not: import a stage (torch, train, export, hdl, firmware_sim) or turn any other error
 into exit status 2.
 """
@@ -46,9 +48,24 @@ def fail(message: str) -> NoReturn:
     raise typer.Exit(code=2)
 
 
+def path_error_message(exc: OSError) -> str | None:
+    """One line for an OSError about a user's path (it names a file), or None for another OSError
+    (a socket, a tool): those are not bad input."""
+    if exc.filename is None or isinstance(exc, (ConnectionError, TimeoutError, BlockingIOError)):
+        return None
+    target = f"{exc.filename}" + (f" -> {exc.filename2}" if exc.filename2 is not None else "")
+    reason = exc.strerror or type(exc).__name__
+    if isinstance(exc, NotADirectoryError):
+        reason = "a part of the path is a file, not a folder"
+    elif isinstance(exc, IsADirectoryError):
+        reason = "it is a folder, not a file"
+    return f"{target}: {reason}"
+
+
 def user_errors(func: F) -> F:
-    """Wrap a command: the `InputError` it raises becomes `fail` (one line, exit 2); every
-    other exception passes through (a tool failure or a bug is never shown as bad input)."""
+    """Wrap a command: the `InputError` it raises becomes `fail` (one line, exit 2), as do an
+    OSError about a user's path and an EOFError (a file that ends early); every other exception
+    passes through (a tool failure or a bug is never shown as bad input)."""
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
@@ -56,6 +73,13 @@ def user_errors(func: F) -> F:
             return func(*args, **kwargs)
         except InputError as exc:
             fail(str(exc) or type(exc).__name__)
+        except EOFError as exc:  # click would report it as an abort (Ctrl-C, exit 130)
+            fail(f"unexpected end of input{': ' + str(exc) if str(exc) else ''}")
+        except OSError as exc:
+            message = path_error_message(exc)
+            if message is None:
+                raise
+            fail(message)
 
     wrapper.user_errors = True  # type: ignore[attr-defined]  # tests check every command has it
     return wrapper  # type: ignore[return-value]
