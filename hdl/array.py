@@ -14,13 +14,14 @@ c + LANE_LATENCY + r + POST_LATENCY.
 
 from __future__ import annotations
 
-from amaranth.hdl import Array, Module, Signal, signed
+from amaranth.hdl import Module, Signal, signed
 from amaranth.lib import wiring
 from amaranth.lib.wiring import In, Out
 
 from hdl.lane import MacLane
 from hdl.params import BIAS_BITS, WORD_BITS
 from hdl.postproc import LEAKY_BITS, SHIFT_BITS, Activation, PostProcess
+from hdl.widths import select
 
 
 class MacArray(wiring.Component):
@@ -73,13 +74,13 @@ class MacArray(wiring.Component):
             d = Signal(name=f"done_d{k}")
             m.d.sync += d.eq(done[-1])
             done.append(d)
-        m.d.comb += self.post_valid.eq(Array(done)[self.reduce_log2])
+        m.d.comb += self.post_valid.eq(select(done, self.reduce_log2))
 
         for p in range(n):
             post = PostProcess(a)
             m.submodules[f"post{p}"] = post
-            choices = Array(levels[k][p % (n >> k)] for k in range(self.log2 + 1))
-            m.d.comb += [post.acc.eq(choices[self.reduce_log2]), post.bias.eq(self.bias[p]),
+            choice = select([levels[k][p % (n >> k)] for k in range(self.log2 + 1)], self.reduce_log2)
+            m.d.comb += [post.acc.eq(choice), post.bias.eq(self.bias[p]),
                          post.bias_en.eq(self.bias_en), post.shift.eq(self.shift),
                          post.leaky_shift.eq(self.leaky_shift), post.activation.eq(self.activation),
                          post.valid.eq(self.post_valid), self.y[p].eq(post.y)]

@@ -20,6 +20,7 @@ from amaranth.lib import wiring
 from amaranth.lib.wiring import In, Out
 
 from hdl.params import WORD_BITS
+from hdl.widths import widen
 
 
 class MacLane(wiring.Component):
@@ -55,13 +56,16 @@ class MacLane(wiring.Component):
 
         acc = Signal(signed(self.acc_bits))
         done = Signal()
+        wide = widen(m, term, self.acc_bits, "term_wide")  # operands of one width in the Verilog
+        total = Signal(signed(self.acc_bits))
+        m.d.comb += total.eq(acc + wide)  # never wraps: the sum bound is in the class docstring
         with m.If(v2):
             with m.If(f2):
-                m.d.sync += acc.eq(term)
+                m.d.sync += acc.eq(wide)
             with m.Elif(self.max_mode):
-                m.d.sync += acc.eq(Mux(term > acc, term, acc))
+                m.d.sync += acc.eq(Mux(wide > acc, wide, acc))
             with m.Else():
-                m.d.sync += acc.eq(acc + term)
+                m.d.sync += acc.eq(total)
         m.d.sync += done.eq(v2 & l2)
         m.d.comb += [self.acc.eq(acc), self.done.eq(done)]
         return m

@@ -15,11 +15,12 @@ the rounding bit brings -1 back to 0.
 from __future__ import annotations
 
 import numpy as np
-from amaranth.hdl import Module, Mux, Signal, signed
+from amaranth.hdl import Const, Module, Mux, Signal, signed
 from amaranth.lib import enum, wiring
 from amaranth.lib.wiring import In, Out
 
 from hdl.params import BIAS_BITS, WORD_BITS
+from hdl.widths import equals, widen
 
 
 class Activation(enum.Enum, shape=2):
@@ -61,12 +62,15 @@ class PostProcess(wiring.Component):
         shift1 = Signal(SHIFT_BITS)
         nneg1 = Signal(SHIFT_BITS + 1)
         act1, act2, act3 = Signal(Activation), Signal(Activation), Signal(Activation)
-        leaky = self.activation == Activation.LEAKY_RELU
+        leaky = equals(self.activation.as_value(), Activation.LEAKY_RELU.value)
         # registers load only with valid data (fewer toggles in hardware and in simulation)
         m.d.sync += v1.eq(self.valid)
+        bias = widen(m, Mux(self.bias_en, self.bias, 0), a, "bias_wide")
+        leaky_n = widen(m, Mux(leaky, self.leaky_shift, 0), SHIFT_BITS + 1, "leaky_wide")
+        shift_w = widen(m, self.shift, SHIFT_BITS + 1, "shift_wide")
         with m.If(self.valid):
-            m.d.sync += [v.eq(self.acc + Mux(self.bias_en, self.bias, 0)), shift1.eq(self.shift),
-                         nneg1.eq(self.shift + Mux(leaky, self.leaky_shift, 0)), act1.eq(self.activation)]
+            m.d.sync += [v.eq(self.acc + bias), shift1.eq(self.shift),
+                         nneg1.eq(shift_w + leaky_n), act1.eq(self.activation)]
 
         # stage 2: u = floor(2v / 2^n) (arithmetic shift; n beyond the width leaves 0 or -1)
         n = Signal(SHIFT_BITS + 1)
@@ -83,19 +87,19 @@ class PostProcess(wiring.Component):
         v3 = Signal()
         m.d.sync += v3.eq(v2)
         with m.If(v2):
-            m.d.sync += [t.eq((u >> 1) + u[0]), act3.eq(act2)]
+            m.d.sync += [t.eq((u >> 1) + widen(m, u[0], a + 1, "round_bit", is_signed=False)), act3.eq(act2)]
 
         # stage 4: ReLU (commutes with the shift) and saturation to int16
         lo, hi = -(1 << (WORD_BITS - 1)), (1 << (WORD_BITS - 1)) - 1
-        relu = (act3 == Activation.RELU) & t[a - 1]
+        relu = equals(act3.as_value(), Activation.RELU.value) & t[a - 1]
         y = Signal(signed(WORD_BITS))
         with m.If(~v3):
             pass
         with m.Elif(relu):
             m.d.sync += y.eq(0)
-        with m.Elif(t > hi):
+        with m.Elif(t > Const(hi, signed(a))):
             m.d.sync += y.eq(hi)
-        with m.Elif(t < lo):
+        with m.Elif(t < Const(lo, signed(a))):
             m.d.sync += y.eq(lo)
         with m.Else():
             m.d.sync += y.eq(t[:WORD_BITS])

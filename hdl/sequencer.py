@@ -18,6 +18,9 @@ from amaranth.lib.wiring import In, Out
 
 from hdl.compiler import CHANNELS, KER0, LEVELS, Program, layer_drain, loop_channels
 from hdl.postproc import ACTIVATION_CODES, LEAKY_BITS, SHIFT_BITS, Activation
+from hdl.widths import equals, is_zero
+
+IDLE, SETUP0, SETUP, RUN, DRAIN, FINISH = range(6)  # layer FSM states
 
 
 def _sbits(lo: int, hi: int) -> int:
@@ -115,7 +118,9 @@ class Sequencer(wiring.Component):
             return rom[id(f)].eq(value)
 
         with m.Switch(layer):
-            for i, op in enumerate(ops):
+            # every value of `layer` gets a case (the last pass repeated): a fully covered case
+            for i in range(1 << self.layer_bits):
+                op = ops[min(i, len(ops) - 1)]
                 with m.Case(i):
                     for k in range(LEVELS):
                         m.d.comb += put(last_idx[k], op.counts[k] - 1)
@@ -142,7 +147,7 @@ class Sequencer(wiring.Component):
         val = {ch: Signal(signed(w[ch]), name=f"ch_{ch}") for ch in CHANNELS}
         at_max = [Signal(name=f"at_max{k}") for k in range(LEVELS)]
         for k in range(LEVELS):
-            m.d.comb += at_max[k].eq(idx[k] == last_idx[k])
+            m.d.comb += at_max[k].eq(idx[k] == last_idx[k])  # both count_bits wide
         end = Signal()
         m.d.comb += end.eq(sum_all(at_max))
         load = Signal()
@@ -171,7 +176,7 @@ class Sequencer(wiring.Component):
         m.d.comb += [
             self.e.eq(val["e"]), self.wa.eq(val["wa"]), self.o.eq(val["o"]), self.b.eq(val["b"]),
             self.zero.eq(pad_check & ~inside),
-            self.first.eq(sum_all([idx[k] == 0 for k in range(KER0, LEVELS)])),
+            self.first.eq(sum_all([is_zero(idx[k]) for k in range(KER0, LEVELS)])),
             self.last.eq(sum_all(at_max[KER0:])),
         ]
 
@@ -180,38 +185,36 @@ class Sequencer(wiring.Component):
         cycles = Signal(32)
         done = Signal()
         m.d.comb += [self.layer.eq(layer), self.cycles.eq(cycles), self.done.eq(done)]
-        with m.FSM(name="seq"):
-            with m.State("IDLE"):
+        # states as constants of one register; the last one takes the case's `default`, so
+        # every value of the register is covered
+        state = Signal(3, name="seq_state")
+        # the combinational outputs decode the state outside the case (a comb signal assigned
+        # in some cases only would leave the generated `case` incomplete)
+        m.d.comb += [self.busy.eq(~is_zero(state)), load.eq(equals(state, SETUP)), self.valid.eq(equals(state, RUN)),
+                     advance.eq(equals(state, RUN))]
+        with m.Switch(state):
+            with m.Case(IDLE):
                 with m.If(self.start):
-                    m.d.sync += [layer.eq(0), cycles.eq(0), done.eq(0)]
-                    m.next = "SETUP0"
-            with m.State("SETUP0"):
-                m.d.comb += self.busy.eq(1)
-                m.d.sync += cycles.eq(cycles + 1)
-                m.next = "SETUP"
-            with m.State("SETUP"):
-                m.d.comb += [load.eq(1), self.busy.eq(1)]
-                m.d.sync += cycles.eq(cycles + 1)
-                m.next = "RUN"
-            with m.State("RUN"):
-                m.d.comb += [self.valid.eq(1), advance.eq(1), self.busy.eq(1)]
+                    m.d.sync += [layer.eq(0), cycles.eq(0), done.eq(0), state.eq(SETUP0)]
+            with m.Case(SETUP0):
+                m.d.sync += [cycles.eq(cycles + 1), state.eq(SETUP)]
+            with m.Case(SETUP):
+                m.d.sync += [cycles.eq(cycles + 1), state.eq(RUN)]
+            with m.Case(RUN):
                 m.d.sync += cycles.eq(cycles + 1)
                 with m.If(end):
-                    m.d.sync += count.eq(drain)
-                    m.next = "DRAIN"
-            with m.State("DRAIN"):
-                m.d.comb += self.busy.eq(1)
+                    m.d.sync += [count.eq(drain), state.eq(DRAIN)]
+            with m.Case(DRAIN):
                 m.d.sync += [cycles.eq(cycles + 1), count.eq(count - 1)]
-                with m.If(count == 0):
-                    with m.If(layer == len(ops) - 1):
-                        m.next = "FINISH"
+                with m.If(is_zero(count)):
+                    with m.If(equals(layer, len(ops) - 1)):
+                        m.d.sync += state.eq(FINISH)
                     with m.Else():
-                        m.d.sync += layer.eq(layer + 1)
-                        m.next = "SETUP0"
-            with m.State("FINISH"):
-                m.d.comb += self.busy.eq(1)
-                m.d.sync += [cycles.eq(cycles + 1), done.eq(1)]
-                m.next = "IDLE"
+                        m.d.sync += [layer.eq(layer + 1), state.eq(SETUP0)]
+            with m.Default():  # FINISH
+                # layer and count hold: assigned here so that every case drives them (a case
+                # without the assignment would leave the generated `case` incomplete)
+                m.d.sync += [cycles.eq(cycles + 1), done.eq(1), state.eq(IDLE), layer.eq(layer), count.eq(count)]
         return m
 
 

@@ -35,6 +35,7 @@ from hdl.array import MacArray
 from hdl.compiler import Program
 from hdl.params import BIAS_BITS, HOST_DATA_BITS, LANE_LATENCY, MEM_LATENCY, POST_LATENCY, WORD_BITS
 from hdl.sequencer import Sequencer
+from hdl.widths import equals, select
 
 ADDR_BITS = 24
 REG_CTRL, REG_STATUS, REG_CYCLES, REG_INFO, REG_PASS, REG_PREDICTED = range(6)
@@ -86,7 +87,7 @@ class Accelerator(wiring.Component):
         m.d.comb += [in_act.eq(self.addr >= ACT_WINDOW), slot.eq(self.addr - ACT_WINDOW)]
         host_bank = slot[:lg] if lg else Const(0, 1)
         host_word = slot[lg:]
-        m.d.comb += seq.start.eq(self.w_en & (self.addr == REG_CTRL) & self.w_data[0])
+        m.d.comb += seq.start.eq(self.w_en & equals(self.addr, REG_CTRL) & self.w_data[0])
 
         # --- step issue: memory addresses ---------------------------------------------
         for p in range(n):
@@ -98,7 +99,7 @@ class Accelerator(wiring.Component):
         m.d.sync += [v1.eq(seq.valid), zero1.eq(seq.zero), first1.eq(seq.first), last1.eq(seq.last),
                      rb1.eq(seq.e[:lg] if lg else 0)]
         smask = Signal(max(1, lg))
-        m.d.comb += smask.eq(Array(Const((1 << k) - 1, max(1, lg)) for k in range(lg + 1))[seq.split_log2])
+        m.d.comb += smask.eq(select([Const((1 << k) - 1, max(1, lg)) for k in range(lg + 1)], seq.split_log2))
         banks = Array(rp.data for rp in act_rd)
         for lane in range(n):
             sel = Signal(max(1, lg), name=f"sel{lane}")
@@ -127,8 +128,8 @@ class Accelerator(wiring.Component):
         b_prev = Signal(signed(len(seq.b)))
         # the bias is read two cycles ahead and registered once: a BRAM's clock-to-out must
         # not run straight into the 48-bit bias adder (the critical path at N = 1 and 4)
-        m.d.comb += [o_now.eq(Array(o_d[base + k] for k in range(lg + 1))[r]),
-                     b_prev.eq(Array(b_d[base - 2 + k] for k in range(lg + 1))[r])]
+        m.d.comb += [o_now.eq(select([o_d[base + k] for k in range(lg + 1)], r)),
+                     b_prev.eq(select([b_d[base - 2 + k] for k in range(lg + 1)], r))]
         for p in range(n):
             bias_r = Signal(signed(BIAS_BITS), name=f"bias_r{p}")
             m.d.sync += bias_r.eq(b_rd[p].data)
@@ -139,8 +140,8 @@ class Accelerator(wiring.Component):
         wmask = Signal(n)
         rot = o_now[:lg] if lg else Const(0, 1)
         for p in range(n):
-            mine = Array(Const(p >> (lg - k), max(1, lg)) for k in range(lg + 1))[r]
-            theirs = Array((rot >> (lg - k)) for k in range(lg + 1))[r] if lg else Const(0, 1)
+            mine = select([Const(p >> (lg - k), max(1, lg)) for k in range(lg + 1)], r)
+            theirs = select([rot >> (lg - k) for k in range(lg + 1)], r) if lg else Const(0, 1)
             m.d.comb += wmask[p].eq(mine == theirs)
         wa_d, wm_d = [o_now >> lg], [wmask]
         for k in range(POST_LATENCY):
@@ -150,7 +151,7 @@ class Accelerator(wiring.Component):
             wa_d.append(a)
             wm_d.append(mk)
         for p in range(n):
-            host_we = ~busy & self.w_en & in_act & (host_bank == p)
+            host_we = ~busy & self.w_en & in_act & equals(host_bank, p)
             m.d.comb += [
                 act_wr[p].addr.eq(Mux(busy, wa_d[-1], host_word)),
                 act_wr[p].data.eq(Mux(busy, arr.y[p], self.w_data[:WORD_BITS])),
