@@ -177,3 +177,48 @@ def test_bad_input_raises_input_error():
     policy = ReinitPolicy(np.zeros((2, 3), dtype=int), 4, 3, np.random.default_rng(0))
     with pytest.raises(InputError):
         policy.decide(np.zeros((3, 26)), np.ones((3, 26), dtype=bool))
+
+
+# --- the raw rule and the heading rule ---------------------------------------------------
+def test_raw_policy_is_the_plain_argmax_and_ignores_the_mask():
+    from uav.planner_policy import RawPolicy, make_policy, raw_argmax
+
+    rng = np.random.default_rng(4)
+    q = rng.normal(size=(30, 26))
+    mask = rng.random((30, 26)) < 0.3
+    raw = make_policy("raw", np.zeros((30, 3), dtype=np.int64), 6, 3, rng)
+    assert isinstance(raw, RawPolicy) and raw.ends_on_collision
+    state = rng.bit_generator.state
+    a = raw.decide(q, mask)
+    assert rng.bit_generator.state == state  # no random draw, ever
+    np.testing.assert_array_equal(a, np.argmax(q, axis=1))
+    np.testing.assert_array_equal(a, raw_argmax(q))
+    assert (~mask[np.arange(30), a]).any()  # it does pick illegal moves where Q says so
+    collided = np.ones(30, dtype=bool)
+    assert not raw.observe(a, np.zeros((30, 3)), np.zeros((30, 3)), collided, collided).any()
+    np.testing.assert_array_equal(raw.decide(q, mask), a)  # a collision changes nothing
+    masked = make_policy("masked", np.zeros((30, 3), dtype=np.int64), 6, 3, rng)
+    assert isinstance(masked, ReinitPolicy) and not masked.ends_on_collision
+    with pytest.raises(InputError, match="unknown policy"):
+        make_policy("greedy", np.zeros((2, 3), dtype=np.int64), 6, 3, rng)
+    with pytest.raises(InputError):
+        raw.decide(q[:, :5])
+
+
+def test_heading_q_is_minus_the_angle_to_the_target():
+    from uav.planner_policy import heading_q
+
+    cell = np.array([[0, 0, 0], [2, 2, 2], [3, 1, 4]])
+    target = np.array([[4, 0, 0], [0, 0, 0], [3, 1, 4]])
+    q = heading_q(cell, target)
+    assert q.shape == (3, 26) and np.all(q <= 0) and np.all(q >= -np.pi)
+    best = np.argmax(q, axis=1)
+    np.testing.assert_array_equal(ACTIONS[best[0]], [1, 0, 0])
+    np.testing.assert_array_equal(ACTIONS[best[1]], [-1, -1, -1])
+    assert q[0, best[0]] == 0.0 and np.isclose(q[0].min(), -np.pi)
+    np.testing.assert_allclose(q[0, np.flatnonzero(np.all(ACTIONS == [0, 1, 0], axis=1))], -np.pi / 2)
+    np.testing.assert_array_equal(q[2], np.zeros(26))  # on the target: no preference
+    d = np.array([1.0, 2.0, -2.0])  # independent check of one entry
+    a = ACTIONS[5].astype(float)
+    want = -np.arccos(d @ a / np.linalg.norm(d) / np.linalg.norm(a))
+    assert np.isclose(heading_q(np.zeros((1, 3), int), d[None].astype(int))[0, 5], want)
