@@ -1,14 +1,17 @@
-"""Benchmark of the waypoint planners: the shipped DQN (artifacts/planner.pt) against A*, Theta*,
-Lee's maze routing, D* Lite and the Voronoi roadmap on the same seeded tier-'thesis' scenarios,
-the same lower level and the same thrust cost; plus, with --ablation, reduced-budget trainings
-of the curriculum/refactoring variants.
+"""Benchmark of the waypoint planners: the shipped DQN (artifacts/planner.pt) under both decision
+rules (masked and raw), the no-learning heading rule under the same two rules, and A*, Theta*,
+Lee's maze routing, D* Lite and the Voronoi roadmap, on the same seeded tier-'thesis' scenarios,
+the same lower level and the same thrust cost; then the DQN (masked, raw), heading (masked, raw)
+and A* on every world family (uav.world_families, difficulty 1); plus, with --ablation,
+reduced-budget trainings of the curriculum/refactoring variants.
 
-Writes benchmarks/results/planner_eval.{json,md}, planner_by_distance.png, planner_training.png
-and (with --ablation) planner_ablation.{json,md,png}. --quick: 50 scenarios (and, with
---ablation, 60 episodes or 0.5 min per variant, 20 scenarios, trained under runs/ablation_quick/),
-written to benchmarks/results/quick/.
+Writes benchmarks/results/planner_eval.{json,md}, planner_families.{json,md},
+planner_by_distance.png, planner_training.png and (with --ablation) planner_ablation.{json,md,png}.
+--quick: 50 thesis scenarios, 20 per family (and, with --ablation, 60 episodes or 0.5 min per
+variant, 20 scenarios, trained under runs/ablation_quick/), written to benchmarks/results/quick/.
 
-    python benchmarks/bench_planner.py [--scenarios 1000] [--seed 2026] [--model artifacts/planner.pt]
+    python benchmarks/bench_planner.py [--scenarios 1000] [--family-scenarios 200] [--seed 2026]
+                                       [--model artifacts/planner.pt] [--skip-families]
     python benchmarks/bench_planner.py --ablation --ablation-minutes 5 --ablation-episodes 3000 --skip-eval
     python benchmarks/bench_planner.py --quick [--ablation]
 """
@@ -33,20 +36,28 @@ from train.eval_planner import (  # noqa: E402
     SUCCESS,
     decision_latency_ms,
     env_config_of,
+    heading_q_fn,
     load_planner,
+    policy_env_config,
+    rollout,
     rollout_dqn,
     summarize,
 )
-from train.planner_env import COLLISION, TIMEOUT  # noqa: E402
+from train.planner_env import COLLISION, TIMEOUT, PlannerEnvConfig  # noqa: E402
 from train.planning_baselines import PLANNERS, fly_paths, plan_all  # noqa: E402
 from uav.world import tier_scenarios  # noqa: E402
+from uav.world_families import FAMILIES, family_scenarios  # noqa: E402
 
 import _results  # noqa: E402
 from _results import write  # noqa: E402
 
 # Table labels; a planner added to PLANNERS without one is shown by its name.
-NAMES = {"dqn": "DQN (shipped)", "astar": "A*", "theta": "Theta*", "maze": "Lee maze", "dstar": "D* Lite",
+NAMES = {"dqn": "DQN (shipped), masked", "dqn_raw": "DQN (shipped), raw", "heading": "heading, masked",
+         "heading_raw": "heading, raw", "astar": "A*", "theta": "Theta*", "maze": "Lee maze", "dstar": "D* Lite",
          "voronoi": "Voronoi"}
+Q_RULES = ("dqn", "dqn_raw", "heading", "heading_raw")  # flown by the rollout: (rule, policy) below
+RULE_POLICY = {"dqn": "masked", "dqn_raw": "raw", "heading": "masked", "heading_raw": "raw"}
+LATENCY_REPEATS = 500
 
 
 def _repo_relative(path) -> str:
@@ -55,8 +66,8 @@ def _repo_relative(path) -> str:
     return str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else str(path)
 
 
-def run_baselines(scenarios, cache: Path | None = None) -> dict:
-    """Per-scenario results of every classical planner (cached in runs/ keyed by the scenarios'
+def run_baselines(scenarios, cache: Path | None = None, planners=PLANNERS) -> dict:
+    """Per-scenario results of the classical planners (cached in runs/ keyed by the scenarios'
     hash, so the slow pure-Python planners run once per scenario set)."""
     import hashlib
 
@@ -65,42 +76,77 @@ def run_baselines(scenarios, cache: Path | None = None) -> dict:
     raw = scenarios.occupancy.tobytes() + scenarios.start.tobytes() + scenarios.target.tobytes()
     key = hashlib.sha1(raw).hexdigest()[:12]
     path = (cache or ROOT / "runs" / "bench_cache") / f"baselines_{key}.json"
+    per = {}
     if path.is_file():
         raw = json.loads(path.read_text())
-        return {k: {kk: (np.array(vv) if isinstance(vv, list) else vv) for kk, vv in v.items()} for k, v in raw.items()}
-    per = {}
+        per = {k: {kk: (np.array(vv) if isinstance(vv, list) else vv) for kk, vv in v.items()} for k, v in raw.items()}
+    todo = [name for name in planners if name not in per]
     with single_threaded():
-        for name in PLANNERS:
+        for name in todo:
             paths, times = plan_all(name, scenarios)
             res = fly_paths(scenarios.occupancy, paths, w_max=100)
             outcome = np.where(res.reached, SUCCESS, np.where(res.collided, COLLISION, TIMEOUT))
             per[name] = {"outcome": outcome, "waypoints": res.waypoints, "thrust": res.thrust_cost,
-                         "latency_ms_p50": float(np.median(times) * 1e3), "plan_ms_p50": float(np.median(times) * 1e3),
-                         "params": None, "flops": None}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps({k: {kk: (vv.tolist() if isinstance(vv, np.ndarray) else vv) for kk, vv in v.items()}
-                                for k, v in per.items()}))
-    return per
+                         "latency_ms_p50": float(np.median(times) * 1e3),
+                         "latency_ms_p99": float(np.percentile(times, 99) * 1e3),
+                         "plan_ms_p50": float(np.median(times) * 1e3), "params": None, "flops": None}
+    if todo:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps({k: {kk: (vv.tolist() if isinstance(vv, np.ndarray) else vv)
+                                        for kk, vv in v.items()} for k, v in per.items()}))
+    return {name: per[name] for name in planners}
 
 
-def run_all(model: Path, scenarios, seed: int) -> dict:
+def run_rules(net, ck, scenarios, seed: int, latency: bool = True) -> dict:
+    """Per-scenario results of the DQN and the heading rule under both policies, one rollout each
+    (the same scenarios, seeds and lower level), with batch-1 one-thread decision latencies."""
     from train.dqn import count_flops, count_params, single_threaded
 
     per = {}
     with single_threaded():
-        net, ck = load_planner(model)
-        env_cfg = env_config_of(ck, size=scenarios.size, w_max=100, on_collision="stay", max_failures=5)
-        t0 = time.perf_counter()
-        roll = rollout_dqn(net, scenarios, env_cfg, top_m=3, seed=seed)
-        wall = time.perf_counter() - t0
-        lat = decision_latency_ms(net, scenarios, env_cfg, repeats=500)
-        per["dqn"] = {"outcome": roll["outcome"], "waypoints": roll["waypoints"], "thrust": roll["thrust_cost"],
-                      "latency_ms_p50": float(np.median(lat)),
-                      "plan_ms_p50": float(np.median(roll["decisions"]) * np.median(lat)),
-                      "params": count_params(ck["config"]), "flops": count_flops(ck["config"]),
-                      "batched_wall_s": wall, "meta": ck["meta"]}
+        base = env_config_of(ck, size=scenarios.size, w_max=100, max_failures=5)
+        heading_base = PlannerEnvConfig(size=scenarios.size, w_max=100, max_failures=5)
+        for name in Q_RULES:
+            policy = RULE_POLICY[name]
+            is_dqn = name.startswith("dqn")
+            cfg = policy_env_config(base if is_dqn else heading_base, policy)
+            t0 = time.perf_counter()
+            if is_dqn:
+                roll = rollout_dqn(net, scenarios, cfg, top_m=3, seed=seed, policy=policy)
+            else:
+                roll = rollout(heading_q_fn, scenarios, cfg, policy=policy, top_m=3, seed=seed)
+            wall = time.perf_counter() - t0
+            r = {"outcome": roll["outcome"], "waypoints": roll["waypoints"], "thrust": roll["thrust_cost"],
+                 "decisions": roll["decisions"], "batched_wall_s": wall, "policy": policy,
+                 "params": count_params(ck["config"]) if is_dqn else 0,
+                 "flops": count_flops(ck["config"]) if is_dqn else None}
+            if latency:
+                lat = decision_latency_ms(net if is_dqn else None, scenarios, cfg, repeats=LATENCY_REPEATS,
+                                          policy=policy)
+                r.update({"latency_ms_p50": float(np.median(lat)), "latency_ms_p99": float(np.percentile(lat, 99)),
+                          "plan_ms_p50": float(np.median(roll["decisions"]) * np.median(lat))})
+            per[name] = r
+    return per
+
+
+def run_all(model: Path, scenarios, seed: int) -> dict:
+    net, ck = load_planner(model)
+    per = run_rules(net, ck, scenarios, seed)
+    per["dqn"]["meta"] = ck["meta"]
     per.update(run_baselines(scenarios))
     return per
+
+
+def ratio_vs_astar(per: dict) -> dict:
+    """Per planner: mean waypoints / mean A* waypoints on the scenarios both reached (and their count)."""
+    a = per["astar"]
+    a_ok = a["outcome"] == SUCCESS
+    out = {}
+    for name, r in per.items():
+        both = a_ok & ((r["outcome"] == SUCCESS) | (r["outcome"] == RECOVERED))
+        out[name] = {"waypoint_ratio_vs_astar": float(r["waypoints"][both].mean() / a["waypoints"][both].mean())
+                     if both.any() else None, "both_reached": int(both.sum())}
+    return out
 
 
 def compare(per: dict, distance: np.ndarray) -> list[dict]:
@@ -108,7 +154,7 @@ def compare(per: dict, distance: np.ndarray) -> list[dict]:
     rows = []
     d = per["dqn"]
     dqn_ok = (d["outcome"] == SUCCESS) | (d["outcome"] == RECOVERED)
-    for name in PLANNERS:
+    for name in ("heading",) + PLANNERS:
         b = per[name]
         both = dqn_ok & (b["outcome"] == SUCCESS)
         for lo, hi in [(0, 16)] + list(BINS):
@@ -151,21 +197,44 @@ def plot_by_distance(summaries: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def bench_eval(args) -> None:
-    sc = tier_scenarios("thesis", args.scenarios, args.seed)
-    per = run_all(Path(args.model), sc, args.seed)
-    summaries, rows = {}, []
+def _table_row(name: str, s: dict, ratio: dict) -> dict:
+    return {"planner": NAMES.get(name, name), "success_rate": s["success_rate"], "achieve_rate": s["achieve_rate"],
+            "collision": s["outcomes"]["collision"], "timeout": s["outcomes"]["timeout"],
+            "avg_waypoints": s["avg_waypoints"], "waypoint_ratio_vs_astar": ratio["waypoint_ratio_vs_astar"],
+            "both_reached": ratio["both_reached"], "avg_thrust_cost": s["avg_thrust_cost"]}
+
+
+def _summaries(per: dict, sc) -> dict:
+    out = {}
     for name, r in per.items():
         s = summarize(r["outcome"], r["waypoints"], r["thrust"], sc.distance)
-        s.update({k: r[k] for k in ("latency_ms_p50", "plan_ms_p50", "params", "flops")})
-        summaries[name] = s
-        rows.append({"planner": NAMES.get(name, name), "success_rate": s["success_rate"],
-                     "achieve_rate": s["achieve_rate"],
-                     "collision": s["outcomes"]["collision"], "timeout": s["outcomes"]["timeout"],
-                     "avg_waypoints": s["avg_waypoints"], "avg_thrust_cost": s["avg_thrust_cost"],
-                     "latency_ms_p50": s["latency_ms_p50"], "plan_ms_p50": s["plan_ms_p50"],
-                     "params": s["params"] if s["params"] is not None else "-",
-                     "flops": s["flops"] if s["flops"] is not None else "-"})
+        s.update({k: r.get(k) for k in ("policy", "latency_ms_p50", "latency_ms_p99", "plan_ms_p50", "params",
+                                        "flops")})
+        out[name] = s
+    return out
+
+
+RULES_NOTE = ("masked: greedy over the no-corner-cutting legal-move mask, collided or looping moves rejected and "
+              "replaced by a random top-3 choice (stochastic action reinitialization), at most 5 collided moves. "
+              "raw: argmax of Q over all 26 moves, no mask, no rejection, no redraw; the first collision ends the "
+              "flight. heading: no learning, Q = minus the angle between the move and the direction to the target, "
+              "flown by the same rollout under the same rule. W_max 100 decisions for all. "
+              "waypoints / A*: mean waypoints over mean A* waypoints on the scenarios both reached (n).")
+
+
+def bench_eval(args) -> dict:
+    """The tier-thesis comparison (planner_eval); returns the per-scenario results."""
+    sc = tier_scenarios("thesis", args.scenarios, args.seed)
+    per = run_all(Path(args.model), sc, args.seed)
+    summaries = _summaries(per, sc)
+    ratios = ratio_vs_astar(per)
+    rows = []
+    for name, s in summaries.items():
+        row = _table_row(name, s, ratios[name])
+        row.update({"latency_ms_p50": s["latency_ms_p50"], "latency_ms_p99": s["latency_ms_p99"],
+                    "plan_ms_p50": s["plan_ms_p50"], "params": s["params"] if s["params"] is not None else "-",
+                    "flops": s["flops"] if s["flops"] is not None else "-"})
+        rows.append(row)
     cmp_rows = compare(per, sc.distance)
     meta = per["dqn"]["meta"]
     counters = meta.get("counters", {})
@@ -179,7 +248,7 @@ def bench_eval(args) -> None:
         cells = [f"{b['avg_waypoints']:.2f} / {b['avg_thrust_cost']:.0f} (n={b['reached']})" if b["avg_waypoints"]
                  else "-" for b in s["by_distance"]]
         bins_md.append(f"| {NAMES.get(name, name)} | " + " | ".join(cells) + " |")
-    cmp_md = ["", "DQN vs baseline on the scenarios both reached (negative = DQN uses less):", "",
+    cmp_md = ["", "DQN (masked) vs baseline on the scenarios both reached (negative = DQN uses less):", "",
               "| baseline | bin | n | DQN wp | base wp | wp diff % | DQN thrust | base thrust | thrust diff % |",
               "|---|---|---|---|---|---|---|---|---|"]
     for r in cmp_rows:
@@ -194,27 +263,69 @@ def bench_eval(args) -> None:
         "exact collision test and thrust cost (L1 norm of the thrust samples, hover included: 894 N per hover "
         "segment). "
         "Theta*'s any-angle legs are split into sub-moves of at most sqrt(3) m (one segment each).",
-        "DQN: greedy over the no-corner-cutting mask, collided or looping moves rejected and replaced by a random "
-        "top-3 choice (stochastic action reinitialization), W_max 100, at most 5 collided moves.",
-        "latency_ms_p50: DQN = one decision (batch 1, 1 torch thread); baselines = one full plan. "
-        "plan_ms_p50: full plan for all (DQN: median decisions x decision latency).",
+        RULES_NOTE,
+        "latency: DQN and heading = one decision (batch 1, 1 torch thread, p50 / p99 of "
+        f"{LATENCY_REPEATS - 10} timed decisions); baselines = one full plan. "
+        "full plan p50: full plan for all (DQN, heading: median decisions x decision latency p50).",
+        "The classical planners' per-scenario results are cached per scenario set (runs/bench_cache); their "
+        "timings come from the run that filled the cache.",
         f"Shipped model: {training['episodes']} episodes, {training['updates']} updates, {wall / 60:.1f} min wall on "
         f"this machine (2 shared cores), training FLOPs ~{(training['training_flops'] or 0):.3g}.",
     ] + bins_md + cmp_md)
     cols = [("planner", "planner"), ("success_rate", "success"), ("achieve_rate", "achieve"),
             ("collision", "collision"), ("timeout", "timeout"), ("avg_waypoints", "waypoints"),
+            ("waypoint_ratio_vs_astar", "waypoints / A*"), ("both_reached", "n"),
             ("avg_thrust_cost", "thrust cost (N)"),
-            ("latency_ms_p50", "latency p50 (ms)"), ("plan_ms_p50", "full plan p50 (ms)"), ("params", "params"),
-            ("flops", "FLOPs/decision")]
+            ("latency_ms_p50", "latency p50 (ms)"), ("latency_ms_p99", "latency p99 (ms)"),
+            ("plan_ms_p50", "full plan p50 (ms)"), ("params", "params"), ("flops", "FLOPs/decision")]
     write("planner_eval", "Waypoint planners on tier 'thesis'", rows, cols, notes=notes,
-          extra={"summaries": summaries, "dqn_vs_baselines": cmp_rows, "training": training,
-                 "scenarios": args.scenarios, "seed": args.seed, "model": _repo_relative(args.model)})
+          extra={"summaries": summaries, "waypoints_vs_astar": ratios, "dqn_vs_baselines": cmp_rows,
+                 "training": training, "scenarios": args.scenarios, "seed": args.seed,
+                 "model": _repo_relative(args.model)})
     out = _results.results_dir()
     plot_by_distance(summaries, out / "planner_by_distance.png")
     from train.dqn import plot_curves
 
     plot_curves(meta.get("curves", []), out / "planner_training.png", title="Shipped DQN planner: training curves")
     print((out / "planner_eval.md").read_text())
+    return per
+
+
+def bench_families(args, thesis: dict | None = None) -> None:
+    """DQN (masked, raw), heading (masked, raw) and A* on every world family at difficulty 1
+    (`thesis`: bench_eval's per-scenario results on the same thesis scenarios, reused)."""
+    net, ck = load_planner(Path(args.model))
+    rows, results = [], {}
+    counts = {f: (args.scenarios if f == "thesis" else args.family_scenarios) for f in FAMILIES}
+    for k, family in enumerate(FAMILIES):
+        t0 = time.perf_counter()
+        sc = family_scenarios(family, counts[family], args.seed)
+        if family == "thesis" and thesis is not None:  # the same scenarios and seeds as planner_eval
+            per = {name: thesis[name] for name in Q_RULES + ("astar",)}
+        else:
+            per = run_rules(net, ck, sc, args.seed, latency=False)
+            per.update(run_baselines(sc, planners=("astar",)))
+        summaries, ratios = _summaries(per, sc), ratio_vs_astar(per)
+        results[family] = {"scenarios": len(sc), "summaries": summaries, "waypoints_vs_astar": ratios}
+        for name in per:
+            rows.append({"family": family, "scenarios": len(sc), **_table_row(name, summaries[name], ratios[name])})
+        print(f"[{k + 1}/{len(FAMILIES)}] {family}: {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+    notes = "\n".join([
+        f"Every family of uav.world_families at difficulty 1 (what `edgeflight eval planner --tier FAMILY` "
+        f"evaluates), {args.family_scenarios} scenarios each ({args.scenarios} for 'thesis'), evaluation seed "
+        f"{args.seed}; all planners on the same scenarios. Family definitions: docs/worlds.md.",
+        RULES_NOTE,
+        "A* plans on the known grid (no corner cutting; the corner-cutting fallback when no other path exists) "
+        "and flies its plan with the same lower level; its collisions are lower-level misses of a planned move.",
+    ])
+    cols = [("family", "family"), ("scenarios", "scenarios"), ("planner", "planner"), ("success_rate", "success"),
+            ("achieve_rate", "achieve"), ("collision", "collision"), ("timeout", "timeout"),
+            ("avg_waypoints", "waypoints"), ("waypoint_ratio_vs_astar", "waypoints / A*"), ("both_reached", "n"),
+            ("avg_thrust_cost", "thrust cost (N)")]
+    write("planner_families", "Waypoint planners per world family", rows, cols, notes=notes,
+          extra={"families": results, "seed": args.seed, "model": _repo_relative(args.model),
+                 "family_scenarios": args.family_scenarios, "thesis_scenarios": args.scenarios})
+    print((_results.results_dir() / "planner_families.md").read_text())
 
 
 ABLATION = {
@@ -277,7 +388,9 @@ def main() -> None:
     p.add_argument("--model", default=str(ROOT / "artifacts" / "planner.pt"))
     p.add_argument("--scenarios", type=int, default=1000)
     p.add_argument("--seed", type=int, default=2026)
-    p.add_argument("--skip-eval", action="store_true")
+    p.add_argument("--family-scenarios", type=int, default=200, help="scenarios per world family")
+    p.add_argument("--skip-eval", action="store_true", help="skip the tier-thesis comparison (planner_eval)")
+    p.add_argument("--skip-families", action="store_true", help="skip the per-family table (planner_families)")
     p.add_argument("--baselines-only", action="store_true", help="only run (and cache) the classical planners")
     p.add_argument("--ablation", action="store_true")
     p.add_argument("--ablation-episodes", type=int, default=6000)
@@ -287,13 +400,14 @@ def main() -> None:
     args = p.parse_args()
     if args.quick:
         _results.use_quick()
-        args.scenarios = 50
+        args.scenarios, args.family_scenarios = 50, 20
         args.ablation_episodes, args.ablation_minutes, args.ablation_scenarios = 60, 0.5, 20
     if args.baselines_only:
         run_baselines(tier_scenarios("thesis", args.scenarios, args.seed))
         return
-    if not args.skip_eval:
-        bench_eval(args)
+    thesis = None if args.skip_eval else bench_eval(args)
+    if not args.skip_families:
+        bench_families(args, thesis)
     if args.ablation:
         bench_ablation(args)
 
