@@ -1,0 +1,68 @@
+"""`hdl.synth.synthesize` reports timing honestly: fits means placed, routed and timing met;
+a missed target is fits=False with timing_met=False and the slack; a part too small is
+placed_routed=False; a nextpnr crash is a RuntimeError. Several seeds report the best and
+every seed. The tools are replaced by fakes that write what nextpnr writes."""
+
+import json
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from hdl import synth
+from hdl.compiler import compile_bundle
+from hdl.params import ArrayConfig
+
+
+@pytest.fixture(scope="module")
+def program(small_mlp):
+    return compile_bundle(small_mlp, ArrayConfig(lanes=2))
+
+
+def _fake_tools(fmax_by_seed: dict, crash: str | None = None, too_big: bool = False):
+    def run(cmd, cwd=None, **kwargs):
+        tool = Path(cmd[0]).name
+        if "yosys" in tool:
+            (Path(cwd) / "top.json").write_text("{}")
+            return subprocess.CompletedProcess(cmd, 0, "   12   LUT4\n", "")
+        seed = int(cmd[cmd.index("--seed") + 1])
+        if crash:
+            return subprocess.CompletedProcess(cmd, 134, "", crash)
+        if too_big:
+            return subprocess.CompletedProcess(cmd, 1, "", "ERROR: Design uses more DP16KD than available\n")
+        report = cmd[cmd.index("--report") + 1]
+        util = {"TRELLIS_COMB": {"used": 100, "available": 24288}, "DP16KD": {"used": 3, "available": 56}}
+        (Path(cwd) / report).write_text(json.dumps({"fmax": {"clk": {"achieved": fmax_by_seed[seed],
+                                                                     "constraint": 100.0}},
+                                                    "utilization": util}))
+        return subprocess.CompletedProcess(cmd, 0, "", "")
+    return run
+
+
+def test_best_of_seeds_and_distribution(program, tmp_path, monkeypatch):
+    monkeypatch.setattr(synth.subprocess, "run", _fake_tools({1: 91.8, 2: 104.0, 3: 99.0}))
+    res = synth.synthesize(program, work_dir=tmp_path, seeds=3, seed=1)
+    assert res["seed"] == 2 and res["fmax_mhz"] == 104.0 and res["timing_met"] and res["fits"]
+    assert res["target_mhz"] == 100.0 and res["slack_ns"] == pytest.approx(10.0 - 1000 / 104.0, abs=1e-3)
+    assert [s["fmax_mhz"] for s in res["seeds"]] == [91.8, 104.0, 99.0]
+    assert res["fmax_distribution"]["met"] == 1 and res["fmax_distribution"]["min"] == 91.8
+    assert res["lut4"] == 100 and res["bram"] == 3 and res["available"]["bram"] == 56
+
+
+def test_missed_timing_is_not_a_fit(program, tmp_path, monkeypatch):
+    monkeypatch.setattr(synth.subprocess, "run", _fake_tools({1: 91.8}))
+    res = synth.synthesize(program, work_dir=tmp_path)
+    assert res["placed_routed"] and not res["timing_met"] and not res["fits"]
+    assert res["slack_ns"] < 0
+
+
+def test_too_big_is_not_placed(program, tmp_path, monkeypatch):
+    monkeypatch.setattr(synth.subprocess, "run", _fake_tools({}, too_big=True))
+    res = synth.synthesize(program, work_dir=tmp_path)
+    assert not res["placed_routed"] and not res["fits"] and "DP16KD" in res["error"]
+
+
+def test_nextpnr_crash_is_an_error(program, tmp_path, monkeypatch):
+    monkeypatch.setattr(synth.subprocess, "run", _fake_tools({}, crash="Segmentation fault"))
+    with pytest.raises(RuntimeError, match="nextpnr-ecp5 failed with status 134"):
+        synth.synthesize(program, work_dir=tmp_path)
