@@ -43,6 +43,8 @@ UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
 FAILED = mavlink.MAV_RESULT_FAILED
 
 ARM_FORCE_MAGIC = 21196.0  # param2 of MAV_CMD_COMPONENT_ARM_DISARM that skips the checks
+# Modes in which PX4 refuses to arm (mode_req_prevent_arming): the vehicle must be flying to use them.
+_PREVENTS_ARMING = (FlightMode.LAND, FlightMode.RTL)
 
 
 class Autopilot(Navigator, Failsafes):
@@ -65,6 +67,7 @@ class Autopilot(Navigator, Failsafes):
         self.t = 0.0
         self.armed = False
         self.mode = FlightMode.HOLD
+        self._mode_after_disarm = FlightMode.HOLD  # PX4 UserModeIntention: _nav_state_after_disarming
         self.landed = True
         self.crashed = False
         self.failsafe: str | None = None
@@ -110,10 +113,14 @@ class Autopilot(Navigator, Failsafes):
         est = self._estimate
         return yaw_from_rotation_rows(est.rotation) if est is not None else 0.0
 
-    def _enter(self, mode: FlightMode, hold_at=None) -> None:
-        """Switch mode and initialise its navigation state."""
+    def _enter(self, mode: FlightMode, hold_at=None, user: bool = True) -> None:
+        """Switch mode and initialise its navigation state. user: a mode the operator (or the
+        mission / navigator) chose, not a failsafe; as in PX4's commander, the last such mode
+        that allows arming is the one the vehicle returns to when it disarms."""
         previous = self.mode
         self.mode = mode
+        if user and mode not in _PREVENTS_ARMING and mode is not FlightMode.TAKEOFF:
+            self._mode_after_disarm = mode
         here = self._here()
         if mode in (FlightMode.HOLD, FlightMode.POSCTL):
             self._hold = list(hold_at) if hold_at is not None else here
@@ -170,8 +177,10 @@ class Autopilot(Navigator, Failsafes):
                 return DENIED, "Arming denied: no mission"
             if self.mode is FlightMode.OFFBOARD and not self._offboard_fresh():
                 return DENIED, "Arming denied: no offboard setpoints"
-            if self.mode in (FlightMode.LAND, FlightMode.RTL):
-                return DENIED, f"Arming denied: not in {self.mode.name} mode"
+            if self.mode in _PREVENTS_ARMING:
+                # PX4's wording: the generic refusal, the reason as a separate report
+                self._text(mavlink.MAV_SEVERITY_INFO, "Preflight Fail: mode not suitable for arming, switch mode first")
+                return DENIED, "Arming denied: Resolve system health failures first"
         self.armed = True
         self._t_armed = self.t
         self._flew_since_arm = False
@@ -191,6 +200,11 @@ class Autopilot(Navigator, Failsafes):
         self.armed = False
         self.control.reset_integrators()
         self._text(mavlink.MAV_SEVERITY_INFO, f"Disarmed by {reason}")
+        if self.mode is not self._mode_after_disarm:
+            # PX4 (commander, UserModeIntention::onDisarm): after a disarm the vehicle goes back
+            # to the last mode the operator chose that allows arming (Hold at boot), so Land,
+            # Return or a failsafe's mode does not outlive the flight and a plain arm works.
+            self._enter(self._mode_after_disarm, user=False)
         return ACCEPTED, None
 
     def set_mode(self, mode: FlightMode) -> tuple[int, str | None]:

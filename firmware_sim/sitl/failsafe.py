@@ -56,7 +56,7 @@ class Failsafes:
     def _failsafe(self, why: str, mode: FlightMode) -> None:
         self.failsafe = why
         self._text(mavlink.MAV_SEVERITY_CRITICAL, f"Failsafe activated: {why}, switching to {mode.name}")
-        self._enter(mode)
+        self._enter(mode, user=False)
 
     def _check_failsafes(self) -> None:
         p = self.params

@@ -8,7 +8,8 @@ heartbeat feeds the data-link-loss failsafe), PING, TIMESYNC, the parameter prot
 (a refused PARAM_SET is answered with the unchanged value), the mission protocol (passed
 to `MissionServer`) and MISSION_SET_CURRENT, COMMAND_LONG / COMMAND_INT (to the command
 table of `commands.py`), the legacy SET_MODE (answered with a COMMAND_ACK, as PX4 does),
-and the offboard setpoints: each first offers its stamp to the lockstep frame, then is
+MAVLink FTP (FILE_TRANSFER_PROTOCOL, to `ftp.FtpServer`), and the offboard setpoints:
+each first offers its stamp to the lockstep frame, then is
 validated (`setpoints.py`) and either applied and counted in `setpoints`, or dropped and
 counted in `setpoints_rejected` with a throttled STATUSTEXT.
 Must not: step the vehicle or build telemetry itself (that is `telemetry.py`).
@@ -155,6 +156,17 @@ def _setpoint(s, link, addr, msg) -> None:
     s.autopilot.offboard_setpoint(sp)
 
 
+# ---------------------------------------------------------------------- MAVLink FTP
+def _ftp(s, link, addr, msg) -> None:
+    """FILE_TRANSFER_PROTOCOL request -> the FTP server's reply (one, or several for a burst)."""
+    if msg.target_component not in (0, s.component_id):
+        s.counters["not_for_us"] += 1
+        return
+    for reply in s.ftp.handle(bytes(msg.payload)):
+        s.send(link, addr, M.MAVLink_file_transfer_protocol_message(0, msg.get_srcSystem(), msg.get_srcComponent(),
+                                                                    list(reply)))
+
+
 MESSAGES = {
     "HEARTBEAT": _heartbeat,
     "PING": _ping,
@@ -177,4 +189,5 @@ MESSAGES = {
     "SET_POSITION_TARGET_LOCAL_NED": _setpoint,
     "SET_ATTITUDE_TARGET": _setpoint,
     "SET_ACTUATOR_CONTROL_TARGET": _setpoint,
+    "FILE_TRANSFER_PROTOCOL": _ftp,
 }

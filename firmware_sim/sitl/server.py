@@ -29,6 +29,7 @@ from pymavlink.dialects.v20 import common as M
 
 from firmware_sim.sitl.autopilot import Autopilot
 from firmware_sim.sitl.config import SitlConfig
+from firmware_sim.sitl.ftp import FtpServer
 from firmware_sim.sitl.loop import LockstepFrame, physics_step, run_lockstep, run_realtime
 from firmware_sim.sitl.mavlink_link import PtyLink, UdpLink
 from firmware_sim.sitl.messages import dispatch
@@ -93,6 +94,7 @@ class SitlServer:
         self.missions = MissionServer(self.system_id, self.component_id, self.home, self._mission_reply,
                                       self._mission_commit, lambda: self.params["MIS_DIST_WPS"])
         self.frame = LockstepFrame(cfg.rate_hz, cfg.lockstep_hz)
+        self.ftp = FtpServer({"/etc/version.txt": self._version_text, "/fs/params.txt": self._params_text})
         self.stopping = threading.Event()
         self._thread: threading.Thread | None = None
         self._running = False
@@ -260,6 +262,13 @@ class SitlServer:
             elif kind == "mission_reached":
                 self.broadcast(M.MAVLink_mission_item_reached_message(event[1]))
 
+    def _version_text(self) -> bytes:
+        v = FLIGHT_SW_VERSION
+        return f"edgeflight sitl, PX4 protocol {v >> 24}.{(v >> 16) & 0xFF}.{(v >> 8) & 0xFF}\n".encode()
+
+    def _params_text(self) -> bytes:
+        return "".join(f"{spec.name}\t{self.params[spec.name]:g}\n" for spec in self.params.specs).encode()
+
     def _mission_reply(self, msg, peer) -> None:
         link, addr = peer
         self.send(link, addr, msg)
@@ -295,6 +304,7 @@ class SitlServer:
                 "mission_seq": ap.mission_seq,
                 "counters": dict(self.counters),
                 "missions": dict(self.missions.counters),
+                "ftp": dict(self.ftp.counters),
                 "links": {link.name: {"port": getattr(link, "local_port", None),
                                       "path": getattr(link, "slave_path", None),
                                       **link.counters.as_dict()} for link in self.links},

@@ -94,16 +94,26 @@ def heartbeat(s):
                                        status, 3)
 
 
+def _battery_fields(bat) -> tuple[int, int, int]:
+    """(voltage [mV], current [cA], remaining [%]) in MAVLink's units and field ranges
+    (uint16 with UINT16_MAX = unknown, int16, int8; remaining rounded up as PX4 does)."""
+    return (min(int(round(bat.voltage * 1000)), UINT16_MAX - 1), max(-1, min(int(round(bat.current_a * 100)), 32767)),
+            max(0, min(100, math.ceil(bat.remaining * 100 - 1e-9))))
+
+
 def sys_status(s):
     ap, bat = s.autopilot, s.vehicle.battery
-    health = SENSORS
+    # Health as PX4 fills it: a bit is set for every component without an error, present or
+    # not, so a component that does not exist is not reported as failing. The geofence is
+    # neither present nor enabled (a stored fence plan is not enforced) and never breached.
+    health = SENSORS | M.MAV_SYS_STATUS_GEOFENCE
     if not ap.prearm_ok()[0]:
         health &= ~M.MAV_SYS_STATUS_PREARM_CHECK
     enabled = SENSORS if ap.armed else SENSORS & ~M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
     errors = sum(link.counters.rx_bad_crc + link.counters.rx_bad_data for link in s.links)
+    mv, ca, pct = _battery_fields(bat)
     return M.MAVLink_sys_status_message(
-        SENSORS, enabled, health, int(s.load * 1000), int(bat.voltage * 1000), int(bat.current_a * 100),
-        int(round(bat.remaining * 100)), 0, min(errors, UINT16_MAX), 0, 0, 0, 0, 0, 0, 0)
+        SENSORS, enabled, health, int(s.load * 1000), mv, ca, pct, 0, min(errors, UINT16_MAX), 0, 0, 0, 0, 0, 0, 0)
 
 
 def extended_sys_state(s):
@@ -169,12 +179,24 @@ def gps_raw_int(s):
 
 
 def battery_status(s):
-    bat = s.vehicle.battery
-    volts = [min(int(bat.voltage * 1000), UINT16_MAX - 1)] + [UINT16_MAX] * 9
+    """BATTERY_STATUS in MAVLink's units: total voltage in cell 0 [mV] (cells not measured:
+    UINT16_MAX), current [cA], consumed charge [mAh] and energy [hJ], remaining [%], time
+    remaining at the present current [s] (0: unknown), charge state from BAT_LOW_THR /
+    BAT_CRIT_THR."""
+    bat, p = s.vehicle.battery, s.params
+    mv, ca, pct = _battery_fields(bat)
+    volts = [mv] + [UINT16_MAX] * 9
+    left_mah = max(0.0, bat.remaining * p["BAT1_CAPACITY"])
+    time_left = int(left_mah * 3.6 / bat.current_a) if bat.current_a > 0.1 else 0
+    if bat.remaining <= p["BAT_CRIT_THR"]:
+        state = M.MAV_BATTERY_CHARGE_STATE_CRITICAL
+    elif bat.remaining <= p["BAT_LOW_THR"]:
+        state = M.MAV_BATTERY_CHARGE_STATE_LOW
+    else:
+        state = M.MAV_BATTERY_CHARGE_STATE_OK
     return M.MAVLink_battery_status_message(
-        0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 32767, volts, int(bat.current_a * 100),
-        int(bat.consumed_mah), -1, int(round(bat.remaining * 100)), 0, M.MAV_BATTERY_CHARGE_STATE_OK,
-        [0, 0, 0, 0], 0, 0)
+        0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 32767, volts, ca, int(bat.consumed_mah),
+        int(bat.energy_j / 100.0), pct, min(time_left, 2**31 - 1), state, [0, 0, 0, 0], 0, 0)
 
 
 def mission_current(s):

@@ -73,6 +73,7 @@ class Battery:
     def __init__(self, params: ParamStore):
         self.params = params
         self.consumed_mah = 0.0
+        self.energy_j = 0.0  # energy drawn [J]
         self.current_a = 0.0
         self.remaining = 1.0
         self.voltage = self._voltage()
@@ -88,6 +89,7 @@ class Battery:
         capacity = max(p["BAT1_CAPACITY"], 1.0)
         floor = p["SIM_BAT_MIN_PCT"] / 100.0
         self.current_a = power_w / max(self.voltage, 1.0)
+        self.energy_j += power_w * dt
         if p["SIM_BAT_DRAIN"] > 0:
             if armed:
                 self.consumed_mah += capacity * dt / p["SIM_BAT_DRAIN"]
