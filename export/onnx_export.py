@@ -28,6 +28,12 @@ def _init(name: str, arr: np.ndarray, dtype=np.float32):
     return numpy_helper.from_array(np.ascontiguousarray(arr, dtype=dtype), name)
 
 
+def onnx_pads(padding) -> list:
+    """Bundle padding (three symmetric ints or six: begin D, H, W then end) -> ONNX pads."""
+    p = [int(v) for v in padding]
+    return p * 2 if len(p) == 3 else p
+
+
 def float_model(graph: Graph):
     """The float network (BatchNorm, input scalings and all) as an onnx.ModelProto."""
     from onnx import TensorProto, helper
@@ -44,7 +50,18 @@ def float_model(graph: Graph):
             inits += [_init(f"{n.name}.weight", p["weight"]), _init(f"{n.name}.bias", p["bias"])]
             nodes.append(helper.make_node("Conv", [n.inputs[0], f"{n.name}.weight", f"{n.name}.bias"], [n.output],
                                           name=n.name, kernel_shape=list(p["weight"].shape[2:]),
-                                          strides=list(a["stride"]), pads=list(a["padding"]) * 2))
+                                          strides=list(a["stride"]), pads=onnx_pads(a["padding"])))
+        elif n.op == "avgpool3d":
+            nodes.append(helper.make_node("AveragePool", n.inputs, [n.output], name=n.name,
+                                          kernel_shape=list(a["kernel"]), strides=list(a["stride"])))
+        elif n.op == "add":
+            nodes.append(helper.make_node("Add", n.inputs, [n.output], name=n.name))
+        elif n.op == "lut":
+            nodes.append(helper.make_node(a["function"].capitalize(), n.inputs, [n.output], name=n.name))
+        elif n.op == "clip":
+            inits += [_init(f"{n.name}.min", np.asarray(a["min"])), _init(f"{n.name}.max", np.asarray(a["max"]))]
+            nodes.append(helper.make_node("Clip", [n.inputs[0], f"{n.name}.min", f"{n.name}.max"], [n.output],
+                                          name=n.name))
         elif n.op == "batchnorm":
             names = [f"{n.name}.{k}" for k in ("gamma", "beta", "mean", "var")]
             inits += [_init(nm, p[k]) for nm, k in zip(names, ("gamma", "beta", "mean", "var"))]
@@ -66,91 +83,143 @@ def float_model(graph: Graph):
             nodes.append(helper.make_node("Mul", [n.inputs[0], f"{n.name}.value"], [n.output], name=n.name))
         else:  # pragma: no cover - Graph admits only the ops above
             raise InputError(f"op {n.op!r} has no ONNX mapping")
-    inputs = [helper.make_tensor_value_info(k, TensorProto.FLOAT, ["B", *shapes[k]]) for k in graph.inputs]
-    outputs = [helper.make_tensor_value_info(o.name, TensorProto.FLOAT, ["B", *shapes[o.name]]) for o in graph.outputs]
+    inputs = [helper.make_tensor_value_info(k, TensorProto.FLOAT, ["batch", *shapes[k]]) for k in graph.inputs]
+    outputs = [helper.make_tensor_value_info(o.name, TensorProto.FLOAT, ["batch", *shapes[o.name]])
+               for o in graph.outputs]
     g = helper.make_graph(nodes, graph.name, inputs, outputs, initializer=inits)
-    model = helper.make_model(g, opset_imports=[helper.make_opsetid("", FLOAT_OPSET)], producer_name="edgeflight")
+    model = helper.make_model(g, opset_imports=[helper.make_opsetid("", FLOAT_OPSET)], producer_name="edgeflight",
+                              producer_version=_version())
     model.ir_version = 8
     return model
 
 
-def qdq_model(bundle: Bundle):
+def qdq_model(bundle: Bundle, version: str | None = None):
     """The int16 model as QDQ ONNX (opset 21): every value is QuantizeLinear -> DequantizeLinear
     with scale 2^-frac_bits and an int16 zero point; weights int16 and biases int32 initializers
     behind DequantizeLinear; compute in float. onnxruntime rounds half to even and accumulates
-    in float32, so it differs from the golden model by a few LSB (reported, not bit-exact)."""
+    in float32, so it differs from the golden model by a few LSB (reported, not bit-exact).
+
+    Inputs have the bundle's input names (as the float model), with a symbolic batch axis
+    "batch". Every Q/DQ pair shares one scale tensor, per-axis where an input has per-element
+    bits (then a constant Mul by 2^k follows the pair), so QONNX's QCDQToQuant converts every
+    pair. metadata_props: producer version, each output's physical `scale`/`offset` (JSON).
+    """
+    import json
+
     from onnx import TensorProto, helper
 
     shapes = validate(bundle)
     nodes, inits = [], []
+    have = set()
 
-    def scale(name: str, frac: int) -> str:
-        s = f"scale_2^-{frac}"
-        if s not in {i.name for i in inits}:
-            inits.append(_init(s, np.asarray(2.0 ** -frac)))
-        return s
+    def init(name: str, arr, dtype=np.float32) -> str:
+        if name not in have:
+            have.add(name)
+            inits.append(_init(name, np.asarray(arr), dtype))
+        return name
 
-    inits.append(_init("zp16", np.asarray(0), np.int16))
-    inits.append(_init("zp32", np.asarray(0), np.int32))
+    def scale(frac: int) -> str:
+        return init(f"scale_2^-{frac}", 2.0 ** -frac)
+
+    init("zp16", 0, np.int16)
+    init("zp32", 0, np.int32)
+    ref = {it["name"]: f"{it['name']}.in" for it in bundle.inputs}  # the dequantized input inside the graph
+    r = lambda v: ref.get(v, v)  # noqa: E731
 
     def qdq(src: str, value: str) -> None:
         f = int(bundle.values[value]["frac_bits"])
-        nodes.append(helper.make_node("QuantizeLinear", [src, scale(value, f), "zp16"], [f"{value}.q"]))
-        nodes.append(helper.make_node("DequantizeLinear", [f"{value}.q", scale(value, f), "zp16"], [value]))
+        nodes.append(helper.make_node("QuantizeLinear", [src, scale(f), "zp16"], [f"{value}.q"]))
+        nodes.append(helper.make_node("DequantizeLinear", [f"{value}.q", scale(f), "zp16"], [r(value)]))
 
     for it in bundle.inputs:
-        if "element_shift" in it:  # per-element input bits: per-axis Q scale, per-tensor DQ scale
-            name, f = it["name"], int(it["frac_bits"])
+        name, f = it["name"], int(it["frac_bits"])
+        if "element_shift" in it:  # per-element input bits: a per-axis pair, then x 2^k (the weights hold 2^-k)
             k = np.asarray(it["element_shift"], dtype=np.int64)
-            inits.append(_init(f"{name}.qscale", np.ldexp(1.0, -(f + k))))
-            inits.append(_init(f"{name}.qzp", np.zeros(k.size), np.int16))
-            nodes.append(helper.make_node("QuantizeLinear", [f"{name}.real", f"{name}.qscale", f"{name}.qzp"],
-                                          [f"{name}.q"], axis=1))
-            nodes.append(helper.make_node("DequantizeLinear", [f"{name}.q", scale(name, f), "zp16"], [name]))
+            init(f"{name}.qscale", np.ldexp(1.0, -(f + k)))
+            init(f"{name}.qzp", np.zeros(k.size), np.int16)
+            init(f"{name}.gain", np.ldexp(1.0, k))
+            nodes.append(helper.make_node("QuantizeLinear", [name, f"{name}.qscale", f"{name}.qzp"], [f"{name}.q"],
+                                          axis=1))
+            nodes.append(helper.make_node("DequantizeLinear", [f"{name}.q", f"{name}.qscale", f"{name}.qzp"],
+                                          [f"{name}.dq"], axis=1))
+            nodes.append(helper.make_node("Mul", [f"{name}.dq", f"{name}.gain"], [r(name)]))
         else:
-            qdq(f"{it['name']}.real", it["name"])
+            qdq(name, name)
+
+    def activation(layer: dict, pre: str, out: str) -> None:
+        act = layer["activation"]
+        if act == "relu":
+            nodes.append(helper.make_node("Relu", [pre], [f"{out}.act"]))
+        elif act == "leaky_relu":
+            nodes.append(helper.make_node("LeakyRelu", [pre], [f"{out}.act"],
+                                          alpha=float(2.0 ** -layer["leaky_shift"])))
+        elif act == "clip":
+            f = bundle.values[out]["frac_bits"]
+            lo = init(f"{out}.clip_min", layer["clip_min"] * 2.0**-f)
+            hi = init(f"{out}.clip_max", layer["clip_max"] * 2.0**-f)
+            nodes.append(helper.make_node("Clip", [pre, lo, hi], [f"{out}.act"]))
+        else:
+            nodes.append(helper.make_node("Identity", [pre], [f"{out}.act"]))
+        qdq(f"{out}.act", out)
+
     for layer in bundle.layers:
         op, out = layer["op"], layer["output"]
+        src = [r(v) for v in layer["inputs"]]
         if op in ("dense", "conv3d"):
             w, b = layer["weight"], layer["bias"]
-            inits.append(_init(f"{w}.int16", bundle.tensors[w], np.int16))
-            inits.append(_init(f"{b}.int32", bundle.tensors[b], np.int32))
-            nodes.append(helper.make_node("DequantizeLinear", [f"{w}.int16", scale(w, bundle.tensor_frac[w]), "zp16"],
+            init(f"{w}.int16", bundle.tensors[w], np.int16)
+            init(f"{b}.int32", bundle.tensors[b], np.int32)
+            nodes.append(helper.make_node("DequantizeLinear", [f"{w}.int16", scale(bundle.tensor_frac[w]), "zp16"],
                                           [f"{w}.dq"]))
-            nodes.append(helper.make_node("DequantizeLinear", [f"{b}.int32", scale(b, bundle.tensor_frac[b]), "zp32"],
+            nodes.append(helper.make_node("DequantizeLinear", [f"{b}.int32", scale(bundle.tensor_frac[b]), "zp32"],
                                           [f"{b}.dq"]))
-            pre = f"{out}.pre"
             if op == "dense":
-                nodes.append(helper.make_node("Gemm", [layer["inputs"][0], f"{w}.dq", f"{b}.dq"], [pre], transB=1))
+                nodes.append(helper.make_node("Gemm", [src[0], f"{w}.dq", f"{b}.dq"], [f"{out}.pre"], transB=1))
             else:
-                nodes.append(helper.make_node("Conv", [layer["inputs"][0], f"{w}.dq", f"{b}.dq"], [pre],
+                nodes.append(helper.make_node("Conv", [src[0], f"{w}.dq", f"{b}.dq"], [f"{out}.pre"],
                                               kernel_shape=list(bundle.tensors[w].shape[2:]),
-                                              strides=list(layer["stride"]), pads=list(layer["padding"]) * 2))
-            act = layer["activation"]
-            if act == "relu":
-                nodes.append(helper.make_node("Relu", [pre], [f"{out}.act"]))
-            elif act == "leaky_relu":
-                nodes.append(helper.make_node("LeakyRelu", [pre], [f"{out}.act"],
-                                              alpha=float(2.0 ** -layer["leaky_shift"])))
-            else:
-                nodes.append(helper.make_node("Identity", [pre], [f"{out}.act"]))
-            qdq(f"{out}.act", out)
+                                              strides=list(layer["stride"]), pads=onnx_pads(layer["padding"])))
+            activation(layer, f"{out}.pre", out)
+        elif op == "add":
+            nodes.append(helper.make_node("Add", src, [f"{out}.pre"]))
+            activation(layer, f"{out}.pre", out)
+        elif op == "avgpool3d":
+            nodes.append(helper.make_node("AveragePool", src, [f"{out}.avg"], kernel_shape=list(layer["kernel"]),
+                                          strides=list(layer["stride"])))
+            qdq(f"{out}.avg", out)
+        elif op == "lut":
+            nodes.append(helper.make_node(layer["function"].capitalize(), src, [f"{out}.f"]))
+            qdq(f"{out}.f", out)
         elif op == "maxpool3d":
-            nodes.append(helper.make_node("MaxPool", layer["inputs"], [out], kernel_shape=list(layer["kernel"]),
+            nodes.append(helper.make_node("MaxPool", src, [out], kernel_shape=list(layer["kernel"]),
                                           strides=list(layer["stride"]), ceil_mode=int(layer["ceil_mode"])))
         elif op == "flatten":
-            nodes.append(helper.make_node("Flatten", layer["inputs"], [out], axis=1))
+            nodes.append(helper.make_node("Flatten", src, [out], axis=1))
         elif op == "concat":
-            nodes.append(helper.make_node("Concat", layer["inputs"], [f"{out}.cat"], axis=1))
+            nodes.append(helper.make_node("Concat", src, [f"{out}.cat"], axis=1))
             qdq(f"{out}.cat", out)
-    inputs = [helper.make_tensor_value_info(f"{it['name']}.real", TensorProto.FLOAT, ["B", *shapes[it["name"]]])
+    inputs = [helper.make_tensor_value_info(it["name"], TensorProto.FLOAT, ["batch", *shapes[it["name"]]])
               for it in bundle.inputs]
-    outputs = [helper.make_tensor_value_info(it["name"], TensorProto.FLOAT, ["B", *shapes[it["name"]]])
+    outputs = [helper.make_tensor_value_info(it["name"], TensorProto.FLOAT, ["batch", *shapes[it["name"]]])
                for it in bundle.outputs]
     g = helper.make_graph(nodes, f"{bundle.name}_int16_qdq", inputs, outputs, initializer=inits)
-    model = helper.make_model(g, opset_imports=[helper.make_opsetid("", QDQ_OPSET)], producer_name="edgeflight")
+    model = helper.make_model(g, opset_imports=[helper.make_opsetid("", QDQ_OPSET)], producer_name="edgeflight",
+                              producer_version=version or _version())
     model.ir_version = 10
+    meta = {"edgeflight.bundle": bundle.name, "edgeflight.kind": bundle.kind,
+            "edgeflight.outputs": json.dumps({it["name"]: {"frac_bits": it["frac_bits"], "scale": it["scale"],
+                                                           "offset": it["offset"]} for it in bundle.outputs})}
+    helper.set_model_props(model, meta)
     return model
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("edgeflight")
+    except PackageNotFoundError:  # pragma: no cover - running from a source tree without metadata
+        return "0+unknown"
 
 
 def save(model, path) -> Path:
@@ -196,9 +265,19 @@ def torch_forward(graph: Graph, feeds: dict, dtype: str = "float32") -> dict:
                 y = F.relu(y) if a.get("activation") == "relu" else (
                     F.leaky_relu(y, a["slope"]) if a.get("activation") == "leaky_relu" else y)
             elif n.op == "conv3d":
-                y = F.conv3d(x, t(p["weight"]), t(p["bias"]), stride=tuple(a["stride"]), padding=tuple(a["padding"]))
+                pb = onnx_pads(a["padding"])
+                xp = F.pad(x, (pb[2], pb[5], pb[1], pb[4], pb[0], pb[3]))
+                y = F.conv3d(xp, t(p["weight"]), t(p["bias"]), stride=tuple(a["stride"]))
                 y = F.relu(y) if a.get("activation") == "relu" else (
                     F.leaky_relu(y, a["slope"]) if a.get("activation") == "leaky_relu" else y)
+            elif n.op == "avgpool3d":
+                y = F.avg_pool3d(x, tuple(a["kernel"]), tuple(a["stride"]))
+            elif n.op == "add":
+                y = xs[0] + xs[1]
+            elif n.op == "lut":
+                y = torch.sigmoid(x) if a["function"] == "sigmoid" else torch.tanh(x)
+            elif n.op == "clip":
+                y = torch.clamp(x, a["min"], a["max"])
             elif n.op == "batchnorm":
                 y = F.batch_norm(x, t(p["mean"]), t(p["var"]), t(p["gamma"]), t(p["beta"]), False, 0.0, a["eps"])
             elif n.op == "relu":

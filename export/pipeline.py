@@ -160,32 +160,79 @@ def _check_c(bundle: Bundle, out_dir: Path, feeds_codes: dict) -> dict:
     return res
 
 
-def export_checkpoint(ckpt, out_dir, calib=None, formats=FORMATS, headroom: float = DEFAULT_HEADROOM,
-                      samples: int = 512, seed: int = 0, log=None) -> dict:
-    """Run the export job; returns the summary (also written to <out>/export_report.json).
+def load_model(path) -> tuple[Graph, dict]:
+    """Any model file `edgeflight export` reads -> (float Graph, frontend info).
 
-    ckpt: checkpoint path; out_dir: output folder; calib: optional .npz of recorded states.
-    InputError (one line) for bad checkpoints, calibration files or formats.
+    `.onnx`: `export.onnx_import`; `.pt2`: a `torch.export` program (`export.torch_import`);
+    anything else: an edgeflight checkpoint. info: {"frontend", "calibration" (recorded states
+    or None), "reference" (an ONNX model to check the import against, or None)}.
     """
+    suffix = Path(path).suffix.lower()
+    if suffix == ".onnx":
+        from export.onnx_import import graph_from_onnx, load_onnx
+
+        model = load_onnx(path)
+        return graph_from_onnx(model, name=_model_name(path)), {"frontend": "onnx", "calibration": None,
+                                                                 "reference": model}
+    if suffix == ".pt2":
+        from export.torch_import import graph_from_pt2
+
+        graph, model = graph_from_pt2(path)
+        return graph, {"frontend": "torch.export", "calibration": None, "reference": model}
     from export.checkpoint import graph_from_checkpoint, load_checkpoint_file
 
+    data = load_checkpoint_file(path)
+    return graph_from_checkpoint(data), {"frontend": "checkpoint", "calibration": data["calibration"] or None,
+                                         "reference": None}
+
+
+def _model_name(path) -> str:
+    import re
+
+    return re.sub(r"[^0-9A-Za-z_]", "_", Path(path).stem) or "model"
+
+
+def export_checkpoint(ckpt, out_dir, calib=None, formats=FORMATS, headroom: float = DEFAULT_HEADROOM,
+                      samples: int = 512, seed: int = 0, log=None, precision=None) -> dict:
+    """Run the export job on a model file (checkpoint, .onnx or .pt2, see `load_model`); returns
+    the summary (also written to <out>/export_report.json).
+
+    ckpt: model path; out_dir: output folder; calib: optional .npz of recorded inputs.
+    InputError (one line) for bad models, calibration files or formats; nothing is written then.
+    """
+    if Path(out_dir).exists() and not Path(out_dir).is_dir():
+        raise InputError(f"--out {out_dir} exists and is not a folder")
+    graph, info = load_model(ckpt)
+    return export_graph(graph, out_dir, calib=calib, formats=formats, headroom=headroom, samples=samples, seed=seed,
+                        log=log, recorded=info["calibration"], reference=info["reference"], source_file=ckpt,
+                        frontend=info["frontend"], precision=precision)
+
+
+def export_graph(graph: Graph, out_dir, calib=None, formats=FORMATS, headroom: float = DEFAULT_HEADROOM,
+                 samples: int = 512, seed: int = 0, log=None, recorded: dict | None = None, reference=None,
+                 source_file=None, frontend: str = "graph", precision=None) -> dict:
+    """The export job on a float Graph: calibrate, quantize, write the bundle and the formats,
+    check them; returns the summary. calib: .npz path (or a dict of arrays) of recorded inputs;
+    recorded: inputs stored with the model; reference: the source ONNX model, checked against
+    the graph's float forward with onnxruntime."""
     say = log or (lambda msg: None)
     formats = tuple(formats)
     if Path(out_dir).exists() and not Path(out_dir).is_dir():
         raise InputError(f"--out {out_dir} exists and is not a folder")
-    data = load_checkpoint_file(ckpt)
-    graph = graph_from_checkpoint(data)
-    if calib is not None:
+    if isinstance(calib, dict):
+        feeds, source = calibration.check_feeds(graph, calib, "calibration arrays"), "arrays"
+    elif calib is not None:
         feeds, source = calibration.load_npz(calib, graph), f"file:{calib}"
-    elif data["calibration"]:
-        feeds, source = calibration.check_feeds(graph, data["calibration"], "checkpoint extra['calibration']"), \
-            "checkpoint"
+    elif recorded:
+        feeds, source = calibration.check_feeds(graph, recorded, "checkpoint extra['calibration']"), "checkpoint"
     else:
         feeds, source = calibration.synthetic(graph, samples, seed)
+    ckpt = source_file
     calib_feeds, eval_feeds = _split(feeds)
     say(f"calibrating on {next(iter(calib_feeds.values())).shape[0]} {source} samples")
-    bundle = quantize_graph(graph, calib_feeds, headroom)
+    bundle = quantize_graph(graph, calib_feeds, headroom, precision=precision)
     bundle.meta["calibration_source"] = source
+    bundle.meta["frontend"] = frontend
     report = loss_report(graph, bundle, eval_feeds)
     sat_calib = saturation_on(bundle, calib_feeds)
     codes = extreme_codes(bundle, n_random=256 if bundle.macs() < 10**6 else 32, seed=seed)
@@ -194,7 +241,8 @@ def export_checkpoint(ckpt, out_dir, calib=None, formats=FORMATS, headroom: floa
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     summary = {
-        "checkpoint": str(ckpt), "kind": bundle.kind, "name": bundle.name, "calibration": source,
+        "checkpoint": None if ckpt is None else str(ckpt), "frontend": frontend, "kind": bundle.kind,
+        "name": bundle.name, "calibration": source,
         "calibration_samples": int(next(iter(calib_feeds.values())).shape[0]),
         "eval_samples": report["samples"], "headroom": headroom,
         "params": bundle.params(), "macs": bundle.macs(),
@@ -222,6 +270,13 @@ def export_checkpoint(ckpt, out_dir, calib=None, formats=FORMATS, headroom: floa
         summary["onnx"] = {"file": str(p), "vs_torch_max_abs": float(max(np.abs(ort[k] - ref[k]).max() for k in ref)),
                            "vs_numpy_float64_max_abs": float(max(
                                np.abs(ort[k] - v).max() for k, v in graph.forward(eval_feeds).items()))}
+        if reference is not None:  # the user's own ONNX file vs the imported graph (float64 numpy)
+            shapes = graph.meta.get("onnx_shapes", {})
+            src = ox.run_onnx(reference, {k: v.reshape((v.shape[0], *shapes[k][1:])) if k in shapes else v
+                                          for k, v in eval_feeds.items()})
+            fl = graph.forward(eval_feeds)
+            summary["onnx"]["source_vs_import_max_abs"] = float(max(
+                np.abs(src[k].reshape(fl[k].shape) - fl[k]).max() for k in fl))
         summary["files"].append(str(p))
         say(f"wrote {p}")
     if "qdq" in formats:
@@ -229,7 +284,7 @@ def export_checkpoint(ckpt, out_dir, calib=None, formats=FORMATS, headroom: floa
 
         p = ox.save(ox.qdq_model(bundle), out / f"{bundle.name}_int16_qdq.onnx")
         model = GoldenModel(bundle)
-        ort = ox.run_onnx(p, {f"{k}.real": v for k, v in eval_feeds.items()})
+        ort = ox.run_onnx(p, {k: v for k, v in eval_feeds.items()})
         gold = model.run_codes(model.quantize_inputs(eval_feeds))
         diffs = [np.abs(ort[k] * 2.0 ** model.fracs[k] - gold[k].astype(np.float64)) for k in gold]
         summary["qdq"] = {"file": str(p), "vs_golden_max_lsb": float(max(d.max() for d in diffs)),

@@ -122,10 +122,22 @@ def lut_table(function: str, in_frac: int, out_frac: int) -> tuple[np.ndarray, i
     return table, in_shift, -half
 
 
-def _post_fields(layer: dict, node, shift: int, fy: int, notes: list) -> None:
-    """The activation fields of a conv3d/dense/add layer (leaky slope as a shift, clip bounds as codes)."""
+def _post_fields(layer: dict, node, shift: int, fy: int, notes: list, pin: dict | None = None) -> None:
+    """The activation fields of a conv3d/dense/add layer (leaky slope as a shift, clip bounds as
+    codes). pin: an imported quantizer {"frac", "min", "max"} whose integer range becomes clip bounds."""
     act = node.attrs.get("activation", "none")
     layer["activation"] = act
+    if pin is not None and act != "leaky_relu":
+        lo, hi = pin["min"], pin["max"]
+        if act == "relu":
+            lo = max(lo, 0)
+        elif act == "clip":
+            lo = max(lo, _code(node.attrs["min"], fy))
+            hi = min(hi, _code(node.attrs["max"], fy))
+        layer.update(activation="clip", clip_min=int(max(lo, -32768)), clip_max=int(min(max(hi, lo), 32767)))
+        return
+    if pin is not None:
+        notes.append(f"{node.name}: the imported quantizer's integer range is not applied after a LeakyReLU")
     if act == "leaky_relu":
         slope = float(node.attrs["slope"])
         k = leaky_shift_for(slope)
@@ -135,12 +147,17 @@ def _post_fields(layer: dict, node, shift: int, fy: int, notes: list) -> None:
             raise InputError(f"layer {node.name!r}: needs a shift of {shift + k} bits, more than {MAX_SHIFT}")
         layer["leaky_shift"] = int(k)
     elif act == "clip":
-        lo, hi = (float(np.clip(np.floor(v * 2.0**fy + 0.5), -32768, 32767)) if np.isfinite(v) else v
-                  for v in (node.attrs["min"], node.attrs["max"]))
-        layer["clip_min"] = int(max(lo, -32768))
-        layer["clip_max"] = int(min(hi, 32767))
+        layer["clip_min"] = _code(node.attrs["min"], fy)
+        layer["clip_max"] = max(_code(node.attrs["max"], fy), layer["clip_min"])
     if shift > MAX_SHIFT:
         raise InputError(f"layer {node.name!r}: needs a shift of {shift} bits, more than {MAX_SHIFT}")
+
+
+def _code(v: float, frac: int) -> int:
+    """A real bound -> the nearest int16 code at `frac` (infinite bounds -> the int16 ends)."""
+    if not np.isfinite(v):
+        return 32767 if v > 0 else -32768
+    return int(np.clip(np.floor(v * 2.0**frac + 0.5), -32768, 32767))
 
 
 def leaky_shift_for(slope: float) -> int:
@@ -175,7 +192,7 @@ def calibration_ranges(graph: Graph, feeds: dict, batch: int = 256) -> dict:
 
 
 def quantize_graph(graph: Graph, calib: dict, headroom: float = DEFAULT_HEADROOM,
-                   per_element_inputs: bool = True) -> Bundle:
+                   per_element_inputs: bool = True, precision=None) -> Bundle:
     """Fold, calibrate and quantize `graph` (float) into a validated int16 Bundle.
 
     calib: input name -> (B, *shape) recorded real inputs. headroom: >= 1, extra range kept
@@ -191,19 +208,24 @@ def quantize_graph(graph: Graph, calib: dict, headroom: float = DEFAULT_HEADROOM
     ranges = calibration_ranges(g, calib)
     fracs: dict = {}
     for name in g.inputs:
-        fracs[name] = frac_bits_for(ranges[name], headroom, hi=INPUT_FRAC_MAX)
+        pin = g.meta.get("value_frac", {}).get(name)
+        fracs[name] = int(pin["frac"]) if pin else frac_bits_for(ranges[name], headroom, hi=INPUT_FRAC_MAX)
     shifts = element_shifts(g, calib, fracs) if per_element_inputs else {}
     if shifts:
         g = apply_element_shifts(g, shifts)
     tensors, tensor_frac, layers, notes = {}, {}, [], []
-    pins = g.meta.get("value_frac", {})  # formats imported from QDQ / QONNX Quant nodes
+    pins = dict(g.meta.get("value_frac", {}))  # formats imported from QDQ / QONNX Quant nodes
+
+    notes += list(g.meta.get("import_notes", []))
 
     def out_frac(name: str, cap: int) -> int:
         if name in pins:
-            if pins[name] <= cap:
-                return int(pins[name])
-            notes.append(f"{name}: imported format 2^-{pins[name]} exceeds the layer's accumulator precision, "
-                         f"using 2^-{cap}")
+            f = int(pins[name]["frac"])
+            if f <= cap:
+                return f
+            notes.append(f"{name}: imported format 2^-{f} is finer than the layer's accumulator (2^-{cap}); "
+                         f"re-quantized to 2^-{cap}")
+            pins.pop(name)
             return cap
         return min(frac_bits_for(ranges[name], headroom), cap)
 
@@ -226,7 +248,7 @@ def quantize_graph(graph: Graph, calib: dict, headroom: float = DEFAULT_HEADROOM
             tensors[wname], tensor_frac[wname] = wq, fw
             tensors[bname], tensor_frac[bname] = bq, facc
             layer.update(weight=wname, bias=bname, shift=int(shift))
-            _post_fields(layer, node, shift, fy, notes)
+            _post_fields(layer, node, shift, fy, notes, pins.get(node.output))
             if node.op == "conv3d":
                 layer.update(stride=list(node.attrs["stride"]), padding=list(node.attrs["padding"]))
             fracs[node.output] = fy
@@ -237,7 +259,7 @@ def quantize_graph(graph: Graph, calib: dict, headroom: float = DEFAULT_HEADROOM
                                  f"bits, more than {ADD_ALIGN_MAX}")
             fy = out_frac(node.output, fc)
             layer.update(align=[int(fc - f) for f in fx], shift=int(fc - fy))
-            _post_fields(layer, node, fc - fy, fy, notes)
+            _post_fields(layer, node, fc - fy, fy, notes, pins.get(node.output))
             fracs[node.output] = fy
         elif node.op == "maxpool3d":
             layer.update(kernel=list(node.attrs["kernel"]), stride=list(node.attrs["stride"]),

@@ -27,7 +27,7 @@ def test_qdq_onnx_is_close_to_golden_in_lsb(tracker_bundle, planner_bundle):
     for bundle, feeds in ((tracker_bundle, tracker_inputs(200, seed=5)), (planner_bundle, planner_inputs(50, seed=5))):
         m = GoldenModel(bundle)
         gold = m.run_codes(m.quantize_inputs(feeds))
-        out = run_onnx(qdq_model(bundle), {f"{k}.real": v for k, v in feeds.items()})
+        out = run_onnx(qdq_model(bundle), {k: v for k, v in feeds.items()})
         for k, codes in gold.items():
             lsb_diff = np.abs(out[k] * 2.0 ** m.fracs[k] - codes)
             assert np.all(np.abs(lsb_diff - np.round(lsb_diff)) < 1e-3)  # QDQ output is on the int16 grid
