@@ -12,6 +12,9 @@ Choices (and why)
   killed node leaves no orphan that keeps computing.
 - Ray retries a task whose worker or node died (`max_retries`); a command that fails (non-zero
   exit, no JSON) is not retried: it is recorded as failed with its error and the rest go on.
+- The trial writes its result.json where it runs, and the driver writes the record it received
+  into its own out/trials/<trial>/ as well, so resuming works on a cluster without a shared
+  disk (a failed trial's record carries the tail of its log).
 - A trial is finished when its result.json exists, parses and says status ok for the same
   command line. Failed trials run again on the next invocation.
 - OMP_NUM_THREADS (and MKL's, torch's intra-op pool follows it) is the trial's CPU count, so
@@ -36,6 +39,7 @@ from edgeflight_cli.sweep.spec import SweepSpec, Trial
 __all__ = ["load_finished", "run_trials", "trial_record", "write_json_atomic"]
 
 RESULT = "result.json"
+LOG_TAIL = 20  # lines of a failed trial's stderr kept in its record (the node's log.txt may be out of reach)
 
 
 def write_json_atomic(path: Path, obj) -> None:
@@ -79,7 +83,10 @@ def trial_record(trial: Trial, command: str) -> dict:
 def execute_trial(record: dict, trial_dir: str, cwd: str, threads: int, timeout_s: float | None) -> dict:
     """Run one trial in a subprocess and write its result.json (the body of the Ray task)."""
     folder = Path(trial_dir)
-    folder.mkdir(parents=True, exist_ok=True)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError:  # a cluster node that cannot write the driver's folder: keep the files locally
+        folder = Path(tempfile.mkdtemp(prefix=f"edgeflight-{record['trial']}-"))
     with open(folder / "attempts.log", "a", encoding="utf-8") as f:  # one line per start (retries show)
         f.write(f"{time.time():.3f} pid {os.getpid()}\n")
     env = dict(os.environ)
@@ -103,6 +110,7 @@ def execute_trial(record: dict, trial_dir: str, cwd: str, threads: int, timeout_
         stderr_text = (folder / "log.txt").read_text(encoding="utf-8", errors="replace")
         if proc.returncode != 0:
             out["error"] = _error_line(stderr_text, proc.returncode)
+            out["log_tail"] = stderr_text.splitlines()[-LOG_TAIL:]
         else:
             lines = [ln for ln in proc.stdout.splitlines() if ln.strip()]
             try:
@@ -206,7 +214,8 @@ def run_trials(spec: SweepSpec, address: str | None = None, num_cpus: int | None
                         first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
                         result = {**rec, "status": "failed", "result": None,
                                   "error": f"{type(exc).__name__}: {first}"}
-                        write_json_atomic(trials_dir / rec["trial"] / RESULT, result)
+                    # the driver keeps every result too: on a cluster the node's copy may be on another disk
+                    write_json_atomic(trials_dir / rec["trial"] / RESULT, result)
                     records[i] = result
                     if result["status"] != "ok":
                         failed += 1
