@@ -1,4 +1,4 @@
-"""The `hwr` command line: synth, train, eval, recognize.
+"""The `hwr` command line: synth, compose, train, eval, recognize.
 
 Owns: argument parsing (typer), progress bars and tables on stderr (rich), one JSON object
 on stdout with --json, and the exit-status contract: bad input (`hwr.errors.InputError`,
@@ -132,34 +132,94 @@ def eval_cmd(words: Annotated[int, typer.Option("--words", help="evaluation word
 
 @app.command()
 @_guard
-def recognize(images: Annotated[list[Path], typer.Argument(help="word images (PNG, JPEG, ...)")],
+def recognize(images: Annotated[list[Path], typer.Argument(help="word images (PNG, JPEG, ...), any height, "
+                                                               "dark on light or light on dark, grey or colour")],
               top: Annotated[int, typer.Option(help="candidates to show")] = 10,
-              model: Annotated[Path | None, typer.Option(help="checkpoint")] = None,
+              line: Annotated[bool, typer.Option("--line", help="each image is a line: split it at word gaps")] = False,
+              model: Annotated[Path | None, typer.Option(help="checkpoint (default: the shipped model)")] = None,
+              dictionary: Annotated[Path | None, typer.Option(
+                  help="word list, one word per line (default: the shipped dictionary)")] = None,
               as_json: Annotated[bool, typer.Option("--json", help="print results as one JSON object")] = False,
               ) -> None:
     """Recognize word images: ranked candidate words with scores (Table 2.1)."""
     import torch
 
     from hwr.recognize import WordRecognizer
-    from hwr.synth import read_word_image
+    from hwr.synth import read_word_image, split_line
 
     if top <= 0:
         raise InputError("--top must be positive")
+    if model is not None and not model.is_file():
+        raise InputError(f"model file not found: {model}")
+    if dictionary is not None and not dictionary.is_file():
+        raise InputError(f"dictionary not found: {dictionary}")
     torch.set_num_threads(1)
     inks = [read_word_image(p) for p in images]  # validate every input before loading the model
-    wr = WordRecognizer.load(str(model) if model else None)
+    words = [split_line(ink) if line else [ink] for ink in inks]
+    wr = WordRecognizer.load(str(model) if model else None, str(dictionary) if dictionary else None)
     results = []
-    for p, ink in zip(images, inks):
-        c = wr.recognize(ink)
-        results.append({"image": str(p), "candidates": [
-            {"word": w, "score": float(s)} for w, s in zip(c.words[:top], c.scores[:top])],
-            "n_candidates": len(c.words), "n_observations": c.n_observations})
+    with Progress(console=err, transient=True, disable=sum(map(len, words)) < 50) as bar:
+        task = bar.add_task("hwr recognize", total=sum(map(len, words)))
+        for p, pieces in zip(images, words):
+            found = []
+            for ink in pieces:
+                c = wr.recognize(ink)
+                found.append({"candidates": [{"word": w, "score": float(s)} for w, s in zip(c.words[:top],
+                                                                                           c.scores[:top])],
+                              "n_candidates": len(c.words), "n_observations": c.n_observations})
+                bar.advance(task)
+            results.append({"image": str(p), **(found[0] if not line else {"words": found})})
     if as_json:
         print(json.dumps({"results": results}))
-    else:
-        for r in results:
+        return
+    for r in results:
+        parts = r["words"] if line else [r]
+        if line:
+            print(f"{r['image']}: " + " ".join(w["candidates"][0]["word"] if w["candidates"] else "?" for w in parts))
+        else:
             best = ", ".join(f"{c['word']} ({c['score']:.2f})" for c in r["candidates"])
             print(f"{r['image']}: {best or '(no candidate)'}")
+
+
+@app.command()
+@_guard
+def compose(folder: Annotated[Path, typer.Argument(help="folder of <letter>/<n>.png letter images")],
+            out: Annotated[Path, typer.Option("--out", help="output folder")] = Path("hwr_composed"),
+            words: Annotated[int, typer.Option("--words", help="number of words")] = 300,
+            seed: Annotated[int, typer.Option(help="random seed")] = 0,
+            height: Annotated[int, typer.Option(help="word height in px")] = 28,
+            writers: Annotated[str | None, typer.Option(
+                help="use only files with these numbers, e.g. 17-20 (same number = same writer)")] = None,
+            tail: Annotated[float | None, typer.Option(
+                help="use only the last fraction of each letter's files in number order, e.g. 0.2")] = None,
+            dictionary: Annotated[Path | None, typer.Option(help="word list (default: the shipped one)")] = None,
+            as_json: Annotated[bool, typer.Option("--json", help="print a JSON summary")] = False) -> None:
+    """Compose dictionary words from letter images (neighbours may touch) and write PNGs + labels.csv."""
+    from hwr import letters
+    from hwr.data import load_words
+
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out exists and is not a folder: {out}")
+    if writers is not None and tail is not None:
+        raise InputError("give --writers or --tail, not both")
+    if tail is not None and not 0 < tail <= 1:
+        raise InputError(f"--tail must be in (0, 1], got {tail}")
+    files = letters.scan_folder(folder)
+    pool = letters.select(files, letters.parse_writers(writers) if writers else None,
+                          (1.0 - tail, 1.0) if tail else None)
+    if not pool:
+        raise InputError(f"no letter files in {folder} match the selection")
+    vocab = load_words(str(dictionary) if dictionary else None)
+    with Progress(console=err, transient=True) as bar:
+        task = bar.add_task("hwr compose", total=words)
+        rows = letters.compose_dataset(pool, out, words, seed, vocab, height, root=folder,
+                                       progress=lambda: bar.advance(task))
+    summary = {"out": str(out), "images": len(rows), "labels": str(out / "labels.csv"),
+               "letters": "".join(sorted(pool)), "letter_files": sum(map(len, pool.values()))}
+    if as_json:
+        print(json.dumps(summary))
+    else:
+        err.print(f"wrote {len(rows)} images and labels.csv to {out}")
 
 
 def main() -> None:  # pragma: no cover

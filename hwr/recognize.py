@@ -18,6 +18,7 @@ import numpy as np
 from hwr import data as hd
 from hwr.errors import InputError
 from hwr.model import Recognizer, default_model_path, load_checkpoint
+from hwr.pens import normalize_ink
 from hwr.postprocess import LetterStats, gmm_log_ratio, length_bounds
 from hwr.rbp import BeliefNetwork, RBPParams
 from hwr.segment import Observation, column_profile, crop_glyphs, observations
@@ -95,6 +96,7 @@ class WordRecognizer:
         self.trie = trie
         self.net = BeliefNetwork(trie, recognizer.confusion, params or RBPParams())
         self.post = post
+        self.normalize = bool(recognizer.meta.get("normalized_ink", False))
         if letter_stats is None:
             ls = recognizer.meta.get("letter_stats")
             if not ls:
@@ -116,10 +118,15 @@ class WordRecognizer:
         return self.recognizer.char_width_px
 
     def observe(self, img: np.ndarray, segmentation: bool = True) -> Observed:
-        """Segment (or window) an ink image (28, W) and run LeNet on every observation."""
+        """Normalize an ink image (28, W) (slant, pen: hwr.pens.normalize_ink, when the model was trained
+        on normalized ink), segment (or window) it and run LeNet on every observation."""
         img = np.asarray(img, dtype=np.float32)
         if img.ndim != 2 or img.shape[0] < 2 or img.shape[1] < 2:
             raise InputError(f"word image must be 2-D (H, W) with H, W >= 2, got {img.shape}")
+        if not np.all(np.isfinite(img)):
+            raise InputError("word image has non-finite pixels")
+        if self.normalize:
+            img = normalize_ink(img, deslant=True)
         obs = observations(img, self.char_width, segmentation)
         glyphs, kept = crop_glyphs(img, obs)
         obs = [o for o, k in zip(obs, kept) if k]

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 from PIL import Image, UnidentifiedImageError
+from scipy import ndimage
 
 from hwr import ALPHABET
 from hwr import data as hd
@@ -26,9 +27,10 @@ from hwr.errors import InputError
 GAP_RANGE = (-3, 3)  # px, inclusive range of the space between adjacent letters
 MARGIN = 2  # px of blank on the left and right of a word image
 MAX_LETTER_WIDTH = 32  # px
-MAX_IMAGE_SIDE = 4096  # px, larger images are refused
-MAX_IMAGE_HEIGHT = 1024  # px
-ACCEPTED_MODES = {"1", "L", "LA", "P", "RGB", "RGBA", "I;16", "I", "F"}
+MAX_IMAGE_SIDE = 20000  # px, a longer side is refused
+MAX_IMAGE_PIXELS = 40_000_000  # px in all, larger images (decompression bombs) are refused
+ACCEPTED_MODES = {"1", "L", "LA", "P", "PA", "RGB", "RGBA", "I;16", "I", "F"}
+LINE_GAP_RATIO = 0.4  # x line height: a blank run at least this wide separates two words
 
 
 @dataclass(frozen=True)
@@ -110,13 +112,12 @@ def write_dataset(out_dir: str | Path, n_words: int, seed: int, images_per_word:
     return rows
 
 
-def read_word_image(path: str | Path) -> np.ndarray:
-    """Load a word picture as an ink image (28, W) float32, ink = 1.
+def load_grey(path: str | Path) -> np.ndarray:
+    """A picture file as grey levels (H, W) float64 in [0, 1] (transparency composited onto white).
 
-    Accepts greyscale/colour/palette pictures with dark ink on a light background (or light
-    on dark: the polarity follows the border colour), rescales to 28 px height. Raises
-    InputError (one line) for an unreadable file, an unsupported mode, an enormous image
-    or a blank image.
+    Raises InputError (one line) for a missing or unreadable file, an unsupported mode, a
+    picture over MAX_IMAGE_SIDE px or MAX_IMAGE_PIXELS in all (decompression bombs included)
+    or under 2 px on a side.
     """
     p = Path(path)
     if not p.is_file():
@@ -124,29 +125,64 @@ def read_word_image(path: str | Path) -> np.ndarray:
     try:
         with Image.open(p) as im:
             w, h = im.size
-            if w > MAX_IMAGE_SIDE or h > MAX_IMAGE_HEIGHT or w * h > 4_000_000:
+            if w > MAX_IMAGE_SIDE or h > MAX_IMAGE_SIDE or w * h > MAX_IMAGE_PIXELS:
                 raise InputError(f"image too large: {p} is {w} x {h} px "
-                                 f"(at most {MAX_IMAGE_SIDE} x {MAX_IMAGE_HEIGHT})")
+                                 f"(at most {MAX_IMAGE_SIDE} px a side, {MAX_IMAGE_PIXELS} px in all)")
             if im.mode not in ACCEPTED_MODES:
                 raise InputError(f"unsupported image mode {im.mode!r} in {p}")
             if w < 2 or h < 2:
                 raise InputError(f"image too small: {p} is {w} x {h} px")
             im.load()
-            grey = im.convert("LA") if im.mode in ("RGBA", "LA", "P") else None
+            grey = im.convert("LA") if im.mode in ("RGBA", "LA", "P", "PA") else None
             if grey is not None:  # composite transparency onto white
                 arr = np.asarray(grey, dtype=np.float64) / 255.0
                 g = arr[..., 0] * arr[..., 1] + (1.0 - arr[..., 1])
             elif im.mode in ("I;16", "I", "F"):
                 g = np.asarray(im, dtype=np.float64)
+                if not np.all(np.isfinite(g)):
+                    raise InputError(f"{p} has non-finite pixels")
                 span = g.max() - g.min()
                 g = (g - g.min()) / span if span > 0 else np.ones_like(g)
             else:
                 g = np.asarray(im.convert("L"), dtype=np.float64) / 255.0
     except InputError:
         raise
-    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:  # PIL's ways to fail on a bad file
+    except Image.DecompressionBombError:
+        raise InputError(f"image too large: {p} (a decompression bomb)") from None
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError, EOFError) as exc:  # PIL's ways to fail
         raise InputError(f"unreadable image file: {p} ({type(exc).__name__})") from None
-    return ink_image(g, str(p))
+    return g
+
+
+def read_word_image(path: str | Path) -> np.ndarray:
+    """Load a word picture as an ink image (28, W) float32, ink = 1 (see load_grey and ink_image)."""
+    return ink_image(load_grey(path), str(path))
+
+
+def split_line(ink: np.ndarray, gap_ratio: float = LINE_GAP_RATIO) -> list[np.ndarray]:
+    """Split an ink image of a line (28, W) at word gaps: blank runs of at least gap_ratio * height.
+
+    Each word is cropped to its own ink rows and brought back to 28 px height.
+    """
+    cols = ink.max(axis=0) > 0.1
+    min_gap = max(2, int(round(gap_ratio * ink.shape[0])))
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], cols.astype(np.int8), [0]])))
+    runs = list(zip(edges[::2], edges[1::2]))  # ink runs [a, b)
+    words, start = [], runs[0][0] if runs else 0
+    for (_a0, b0), (a1, _) in zip(runs[:-1], runs[1:]):
+        if a1 - b0 >= min_gap:
+            words.append((start, b0))
+            start = a1
+    if runs:
+        words.append((start, runs[-1][1]))
+    out = []
+    for a, b in words:
+        piece = ink[:, max(a - 1, 0): b + 1]
+        if (piece > 0.2).sum() >= 4:
+            out.append(ink_image(1.0 - piece, "word of the line"))
+    if not out:
+        raise InputError("line is blank (no ink found)")
+    return out
 
 
 def ink_image(grey: np.ndarray, name: str = "image") -> np.ndarray:
@@ -165,6 +201,14 @@ def ink_image(grey: np.ndarray, name: str = "image") -> np.ndarray:
     nw = max(1, int(round(w * hd.WORD_HEIGHT / h)))
     if nw > MAX_IMAGE_SIDE:
         raise InputError(f"{name} is too wide for its height ({w} x {h} px)")
+    f = h / hd.WORD_HEIGHT
+    if f > 2:  # a pen thinner than one output pixel is thickened first, so that it survives the reduction
+        from hwr.segment import stroke_width
+
+        pen = stroke_width(ink)
+        if pen < f:
+            ink = ndimage.maximum_filter(ink, size=max(2, int(round(f / max(pen, 1.0)))))
     out = np.asarray(Image.fromarray(ink.astype(np.float32)).resize((nw, hd.WORD_HEIGHT), Image.BILINEAR),
                      dtype=np.float32)
-    return np.clip(out, 0, 1)
+    out = np.clip(out, 0, 1)
+    return out / max(float(out.max()), 1e-6)

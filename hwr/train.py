@@ -25,9 +25,10 @@ from torch import nn
 
 from hwr import ALPHABET
 from hwr import data as hd
+from hwr import trainset as ts
 from hwr.model import LeNet, LeNetConfig, Recognizer
 from hwr.postprocess import letter_statistics
-from hwr.synth import GAP_RANGE, MAX_LETTER_WIDTH, synth_word
+from hwr.synth import GAP_RANGE, MAX_LETTER_WIDTH
 
 
 @dataclass
@@ -36,8 +37,9 @@ class TrainConfig:
 
     epochs: int = 30
     """passes over the augmented training stream"""
-    copies_per_epoch: int = 2
-    """augmented renderings of every training sample per epoch"""
+    real_copies: int = 3
+    """renderings per epoch of every real training letter (omniglot_latin, emnist_sample); Chars74K
+    samples and font glyphs are drawn once per epoch"""
     batch_size: int = 64
     """minibatch size"""
     lr: float = 2e-3
@@ -49,12 +51,16 @@ class TrainConfig:
     confusion_words: int = 300
     """validation-writer words whose observations give the confusion statistics"""
     window_strings: int = 400
-    """random letter strings per epoch drawn as words (training writers), from which
-    T_w-wide windows centred near each letter are cut: the views the sliding window gives"""
+    """random letter strings per epoch composed from training letters with one pen each, from
+    which T_w-wide windows near each letter and Algorithm 1 segments are cut (the word views)"""
     seed: int = 0
     """seed of augmentation, initialisation and shuffling"""
     threads: int = 1
     """torch CPU threads (the development machines share 2 cores)"""
+    checkpoint_every: int = 0
+    """with partial_out: save the model every this many epochs (0: never)"""
+    partial_out: str = ""
+    """where the partial checkpoints go"""
 
 
 def default_letter_stats():
@@ -64,62 +70,6 @@ def default_letter_stats():
                 for i in hd.split_indices("train")] for c in ALPHABET}
     g = np.arange(GAP_RANGE[0], GAP_RANGE[1] + 1, dtype=np.float64)
     return letter_statistics(imgs, float(g.mean()), float(g.var()))
-
-
-def mean_char_width(strokes: dict) -> float:
-    """T_w: mean width (px) of the training writers' letters drawn 28 px high (§2.2.3)."""
-    widths = [hd.render_strokes(strokes[c][i], max_width=MAX_LETTER_WIDTH).shape[1]
-              for c in ALPHABET for i in hd.split_indices("train")]
-    return float(np.mean(widths))
-
-
-def _epoch_images(strokes: dict, fonts: tuple, cfg: TrainConfig,
-                  rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    imgs, labels = [], []
-    base = []
-    for k, c in enumerate(ALPHABET):
-        for i in hd.split_indices("train"):
-            base.append((c, i, k))
-    for _ in range(cfg.copies_per_epoch):
-        rendered = [(hd.render_strokes(strokes[c][i], style=hd.random_style(rng),
-                                       max_width=MAX_LETTER_WIDTH), k) for c, i, k in base]
-        rendered += [(g, k) for g, k in fonts]
-        pool = [r for r, _ in rendered]
-        for r, k in rendered:
-            imgs.append(hd.augmented_glyph(r, rng, neighbours=pool))
-            labels.append(k)
-    return np.stack(imgs), np.asarray(labels, np.int64)
-
-
-def _window_images(strokes: dict, cfg: TrainConfig, char_width: float,
-                   rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    tw = int(round(char_width))
-    imgs, labels = [], []
-    for _ in range(cfg.window_strings):
-        word = "".join(rng.choice(list(ALPHABET), size=int(rng.integers(2, 7))))
-        wi = synth_word(word, rng, "train", strokes)
-        for c, (a, b) in zip(word, wi.boxes):
-            centre = (a + b) / 2 + rng.uniform(-0.15, 0.15) * tw
-            x0 = int(round(centre - tw / 2))
-            crop = wi.image[:, max(x0, 0): max(x0 + tw, 1)]
-            if crop.max() <= 0.05:
-                continue
-            imgs.append(hd.normalize_glyph(crop))
-            labels.append(ALPHABET.index(c))
-    return np.stack(imgs), np.asarray(labels, np.int64)
-
-
-def styled_split(strokes: dict, split: str, n_styles: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """Glyphs of a split, each sample drawn plainly and in n_styles random styles."""
-    rng = np.random.default_rng(seed)
-    imgs, labels = [], []
-    for k, c in enumerate(ALPHABET):
-        for i in hd.split_indices(split):
-            styles = [hd.StrokeStyle()] + [hd.random_style(rng) for _ in range(n_styles)]
-            for st in styles:
-                imgs.append(hd.normalize_glyph(hd.render_strokes(strokes[c][i], style=st)))
-                labels.append(k)
-    return np.stack(imgs), np.asarray(labels, np.int64)
 
 
 def confusion_matrix(probs: np.ndarray, labels: np.ndarray, smoothing: float = 0.02) -> np.ndarray:
@@ -145,32 +95,6 @@ def topi_per_class(probs: np.ndarray, labels: np.ndarray, max_i: int = 6) -> np.
     return out
 
 
-def observation_confusion(rec: Recognizer, n_words: int, seed: int, split: str = "val") -> np.ndarray:
-    """Confusion statistics at the level of the word recognizer's observations.
-
-    Draws n_words random dictionary words from the writers of `split`, segments them as the
-    word recognizer does (segments and sliding windows), labels every observation with the
-    letter whose box overlaps its columns most, and returns confusion_matrix of the
-    recognizer outputs against these labels: the links of the interpretation neurons.
-    """
-    from hwr.segment import crop_glyphs, observations
-
-    rng = np.random.default_rng(seed)
-    words = hd.load_words()
-    probs, labels = [], []
-    for w in (words[int(i)] for i in rng.choice(len(words), n_words)):
-        wi = synth_word(w, rng, split)
-        obs = observations(wi.image, rec.char_width_px)
-        glyphs, kept = crop_glyphs(wi.image, obs)
-        obs = [o for o, k in zip(obs, kept) if k]
-        boxes = np.array(wi.boxes)
-        for o in obs:
-            overlap = np.minimum(boxes[:, 1], o.x1) - np.maximum(boxes[:, 0], o.x0)
-            labels.append(ALPHABET.index(w[int(np.argmax(overlap))]))
-        probs.append(rec.probabilities(glyphs))
-    return confusion_matrix(np.concatenate(probs), np.asarray(labels))
-
-
 def train_recognizer(cfg: TrainConfig | None = None, model_config: LeNetConfig | None = None,
                      progress: bool = True) -> tuple[Recognizer, dict]:
     """Train LeNet (defaults: TrainConfig(), LeNetConfig()); returns the recognizer and a report
@@ -180,18 +104,23 @@ def train_recognizer(cfg: TrainConfig | None = None, model_config: LeNetConfig |
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
-    strokes = hd.load_strokes()
     fonts = hd.font_glyphs() if cfg.use_fonts else ()
+    fonts = tuple((np.pad(g, 2), k) for g, k in fonts)
+    pool = ts.letter_pool("train")
+    pool_by_class = ts.by_class(pool)
     model = LeNet(model_config)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    char_width = mean_char_width(strokes)
-    n_per_epoch = cfg.copies_per_epoch * (26 * len(hd.split_indices("train")) + len(fonts)) \
-        + int(cfg.window_strings * 4.5)
-    steps = cfg.epochs * int(np.ceil(1.2 * n_per_epoch / cfg.batch_size))  # headroom: windows vary
+    char_width = ts.mean_char_width(pool)
+    n_real = sum(src != "chars74k" for _, _, src in pool)
+    n_per_epoch = len(pool) + (cfg.real_copies - 1) * n_real + len(fonts) + int(cfg.window_strings * 6)
+    steps = cfg.epochs * int(np.ceil(1.3 * n_per_epoch / cfg.batch_size))  # headroom: views vary
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=steps,
                                                 pct_start=0.15, anneal_strategy="cos")
     loss_fn = nn.CrossEntropyLoss()
-    val_x, val_y = styled_split(strokes, "val", 2, cfg.seed + 1)
+    vrng = np.random.default_rng(cfg.seed + 1)
+    val_pool = ts.letter_pool("val")
+    val_x = np.stack([ts.glyph(img, vrng) for img, _, _ in val_pool])
+    val_y = np.asarray([k for _, k, _ in val_pool], np.int64)
     t0 = time.perf_counter()
     history = []
     cols = [TextColumn("[bold]hwr train"), BarColumn(), TextColumn("epoch {task.completed}/{task.total}"),
@@ -200,15 +129,17 @@ def train_recognizer(cfg: TrainConfig | None = None, model_config: LeNetConfig |
                   redirect_stdout=False, redirect_stderr=False) as bar:
         task = bar.add_task("train", total=cfg.epochs, info="")
         for epoch in range(cfg.epochs):
-            x, y = _epoch_images(strokes, fonts, cfg, rng)
+            x, y = ts.epoch_glyphs(pool, fonts, rng, cfg.real_copies)
             if cfg.window_strings:
-                xw, yw = _window_images(strokes, cfg, char_width, rng)
+                xw, yw = ts.word_views(pool_by_class, cfg.window_strings, char_width, rng)
                 x, y = np.concatenate([x, xw]), np.concatenate([y, yw])
             order = rng.permutation(len(y))
             xt, yt = torch.from_numpy(x[order])[:, None], torch.from_numpy(y[order])
             model.train()
             total = 0.0
             for s in range(0, len(yt), cfg.batch_size):
+                if sched.last_epoch + 1 >= steps:
+                    break
                 opt.zero_grad()
                 loss = loss_fn(model(xt[s: s + cfg.batch_size]), yt[s: s + cfg.batch_size])
                 loss.backward()
@@ -217,30 +148,43 @@ def train_recognizer(cfg: TrainConfig | None = None, model_config: LeNetConfig |
                 total += float(loss.detach()) * len(yt[s: s + cfg.batch_size])
             rec = Recognizer(model, np.eye(26), 0.0, {})
             val_acc = float((rec.probabilities(val_x).argmax(1) == val_y).mean())
-            history.append({"epoch": epoch + 1, "loss": total / len(yt), "val_top1": val_acc})
+            history.append({"epoch": epoch + 1, "loss": total / len(yt), "val_top1": val_acc,
+                            "n_images": int(len(yt)), "seconds": time.perf_counter() - t0})
             bar.update(task, advance=1, info=f"loss {total / len(yt):.3f} val {val_acc:.3f}")
+            if cfg.checkpoint_every and (epoch + 1) % cfg.checkpoint_every == 0 and cfg.partial_out:
+                from hwr.model import save_checkpoint
+                save_checkpoint(cfg.partial_out, Recognizer(model, np.eye(26), char_width, {"epoch": epoch + 1}))
     train_s = time.perf_counter() - t0
     rec = Recognizer(model, np.eye(26), char_width, {})
-    confusion = observation_confusion(rec, cfg.confusion_words, cfg.seed + 2)
-    test_x, test_y = hd.glyph_dataset("test", strokes)
-    test_probs = rec.probabilities(test_x)
-    topi = topi_per_class(test_probs, test_y)
+    cx, cy = ts.validation_observations(char_width, cfg.confusion_words, cfg.seed + 2)
+    confusion = confusion_matrix(rec.probabilities(cx), cy)
+    test = {}
+    for src in ts.SOURCES:  # the LeNet alone on the test writers' letters, as drawn (no random pen)
+        tp = ts.letter_pool("test", (src,))
+        tx = np.stack([ts.glyph(img, None) for img, _, _ in tp])
+        ty = np.asarray([k for _, k, _ in tp], np.int64)
+        test[src] = (rec.probabilities(tx), ty)
+    topi = topi_per_class(*test["chars74k"])
     report = {
         "train_seconds": train_s,
         "threads": cfg.threads,
         "n_train_per_epoch": n_per_epoch,
         "n_font_glyphs": len(fonts),
+        "n_train_letters": {src: sum(s == src for _, _, s in pool) for src in ts.SOURCES},
+        "char_width_px": char_width,
         "val_top1": history[-1]["val_top1"],
         "test_top1": float(np.nanmean(topi[:, 0])),
+        "test_top1_by_source": {src: float((p.argmax(1) == y).mean()) for src, (p, y) in test.items()},
         "test_topi_mean": [float(v) for v in np.nanmean(topi, axis=0)],
         "test_topi_per_class": {c: [float(v) for v in topi[k]] for k, c in enumerate(ALPHABET)},
         "history": history,
         "train_config": asdict(cfg),
     }
     meta = {k: report[k] for k in ("train_seconds", "val_top1", "test_top1", "test_topi_mean",
-                                   "n_font_glyphs", "train_config")}
+                                   "test_top1_by_source", "n_train_letters", "n_font_glyphs", "train_config")}
     meta["test_topi_per_class"] = report["test_topi_per_class"]
     meta["letter_stats"] = default_letter_stats().to_dict()
+    meta["normalized_ink"] = True  # trained on hwr.pens.normalize_ink'd glyphs
     return Recognizer(model, confusion, char_width, meta), report
 
 

@@ -1,0 +1,188 @@
+"""Pens: how ink looks on a page, and the normalization that makes every pen look alike.
+
+Owns: a numpy Zhang-Suen thinning (ink -> one-pixel skeleton), re-stroking a skeleton with a
+pen of a chosen width (constant, or pressure-like: a smooth random width field), the random
+pen of training (width from hairline to about 20 % of the letter height, pressure, blur, ink
+bleed, binarization, elastic distortion, slant), the slant estimate (the shear that makes
+the column profile sharpest) and `normalize_ink`, the recognition-time normalization of a
+word image (slant removed, strokes thinned and redrawn with the canonical pen of
+CANONICAL_PEN px), applied alike to training glyphs and to every recognized image.
+
+Must not: import any UAV package or torch. Images are (H, W) float32 arrays in [0, 1], ink = high.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from PIL import Image
+from scipy import ndimage
+
+CANONICAL_PEN = 2.4  # px at 28 px height: the pen every image is redrawn with before recognition
+MAX_SLANT = 0.6  # largest shear |dx/dy| the slant estimate considers
+SLANT_STEPS = 13  # shears tried between -MAX_SLANT and +MAX_SLANT
+MIN_SLANT = 0.1  # a smaller estimated shear is left alone
+
+
+def _zhang_suen_tables() -> tuple[np.ndarray, np.ndarray]:
+    """For each 8-neighbourhood code (bit i = neighbour p2..p9, clockwise from north), whether
+    Zhang-Suen's first / second sub-iteration deletes the centre pixel."""
+    tables = []
+    for step in (0, 1):
+        t = np.zeros(256, bool)
+        for code in range(256):
+            p = [(code >> i) & 1 for i in range(8)]  # p2, p3, p4, p5, p6, p7, p8, p9
+            b = sum(p)
+            a = sum(p[i] == 0 and p[(i + 1) % 8] == 1 for i in range(8))
+            p2, p4, p6, p8 = p[0], p[2], p[4], p[6]
+            cond = (p2 * p4 * p6 == 0 and p4 * p6 * p8 == 0) if step == 0 else \
+                (p2 * p4 * p8 == 0 and p2 * p6 * p8 == 0)
+            t[code] = 2 <= b <= 6 and a == 1 and cond
+        tables.append(t)
+    return tables[0], tables[1]
+
+
+_ZS_TABLES = _zhang_suen_tables()
+
+
+def thin(mask: np.ndarray) -> np.ndarray:
+    """Zhang-Suen thinning of a boolean mask (H, W) to a one-pixel-wide skeleton (bool)."""
+    img = np.pad(np.asarray(mask, dtype=np.uint8), 1)
+    changed = True
+    while changed:
+        changed = False
+        for table in _ZS_TABLES:
+            ring = (img[:-2, 1:-1], img[:-2, 2:], img[1:-1, 2:], img[2:, 2:],
+                    img[2:, 1:-1], img[2:, :-2], img[1:-1, :-2], img[:-2, :-2])
+            code = ring[0].copy()
+            for i in range(1, 8):
+                code |= ring[i] << i
+            kill = table[code] & (img[1:-1, 1:-1] == 1)
+            if kill.any():
+                img[1:-1, 1:-1][kill] = 0
+                changed = True
+    return img[1:-1, 1:-1].astype(bool)
+
+
+def restroke(skeleton: np.ndarray, radius: float | np.ndarray) -> np.ndarray:
+    """Draw a skeleton with a round pen of `radius` px (a number or a per-pixel field), anti-aliased."""
+    if not skeleton.any():
+        return np.zeros(skeleton.shape, np.float32)
+    d, (iy, ix) = ndimage.distance_transform_edt(~skeleton, return_indices=True)
+    r = radius[iy, ix] if np.ndim(radius) == 2 else radius  # the pen width at the nearest skeleton pixel
+    return np.clip(r + 0.5 - d, 0.0, 1.0).astype(np.float32)
+
+
+def _resize(img: np.ndarray, h: int, w: int) -> np.ndarray:
+    return np.asarray(Image.fromarray(np.asarray(img, np.float32)).resize((max(1, w), max(1, h)), Image.BILINEAR),
+                      dtype=np.float32)
+
+
+def skeleton_at(img: np.ndarray, scale: float, level: float = 0.35) -> np.ndarray:
+    """Skeleton of an ink image resized by `scale` (bilinear), ink = above level * max."""
+    h, w = img.shape
+    big = _resize(img, int(round(h * scale)), int(round(w * scale))) if scale != 1 else np.asarray(img, np.float32)
+    m = big.max()
+    if m <= 0:
+        return np.zeros(big.shape, bool)
+    return thin(big > level * m)
+
+
+def shear(img: np.ndarray, s: float) -> np.ndarray:
+    """Shear x by -s * (y - centre): removes a slant s (dx per unit of height, top to the right)."""
+    h, w = img.shape
+    pad = int(np.ceil(abs(s) * h / 2)) + 1
+    src = np.pad(img, ((0, 0), (pad, pad)))
+    yy, xx = np.mgrid[0:h, 0: w + 2 * pad].astype(np.float64)
+    out = ndimage.map_coordinates(src, [yy, xx - s * (h / 2.0 - yy)], order=1, mode="constant")
+    cols = np.flatnonzero(out.max(axis=0) > 0.05)
+    return out[:, cols[0]: cols[-1] + 1].astype(np.float32) if cols.size else out.astype(np.float32)
+
+
+def estimate_slant(img: np.ndarray) -> float:
+    """Slant (dx per unit of height, top to the right): the shear whose column profile is sharpest."""
+    ys, xs = np.nonzero(img > 0.3)
+    if xs.size < 4:
+        return 0.0
+    v = img[ys, xs]
+    h = img.shape[0]
+    best, best_s = -1.0, 0.0
+    for s in np.linspace(-MAX_SLANT, MAX_SLANT, SLANT_STEPS):
+        x = np.round(xs - s * (h / 2.0 - ys)).astype(np.int64)
+        prof = np.bincount(x - x.min(), weights=v)
+        score = float((prof ** 2).sum()) - (1e-3 * abs(s))  # ties go to the smaller shear
+        if score > best:
+            best, best_s = score, float(s)
+    return best_s
+
+
+def normalize_ink(img: np.ndarray, deslant: bool = True, pen: float = CANONICAL_PEN) -> np.ndarray:
+    """The recognition-time normalization of an ink image (28 px high, any width).
+
+    Removes the slant (when deslant and the estimate is at least MIN_SLANT), then thins the
+    strokes at twice the resolution and redraws them with a round pen `pen` px wide, so a
+    hairline, a marker and a blotted fountain pen all reach the recognizer as the same line.
+    """
+    img = np.asarray(img, np.float32)
+    if deslant:
+        s = estimate_slant(img)
+        if abs(s) >= MIN_SLANT:
+            img = shear(img, s)
+    h, w = img.shape
+    skel = skeleton_at(img, 2.0)
+    out = restroke(skel, pen)  # at 2x: radius = pen / 2 * 2
+    return np.clip(_resize(out, h, w), 0.0, 1.0)
+
+
+def _smooth_field(shape: tuple[int, int], rng: np.random.Generator, sigma: float) -> np.ndarray:
+    f = ndimage.gaussian_filter(rng.standard_normal(shape), sigma)
+    return f / max(float(f.std()), 1e-9)
+
+
+def random_pen_width(rng: np.random.Generator, height: int = 28) -> float:
+    """A pen width (px at `height`), log-uniform from a hairline (0.6 px) to 20 % of the height."""
+    return float(np.exp(rng.uniform(np.log(0.6), np.log(0.2 * height))))
+
+
+def random_pen(img: np.ndarray, rng: np.random.Generator, height: int = 28, width: float | None = None,
+               geometric: bool = True) -> np.ndarray:
+    """Redraw an ink image (a letter or a word, any resolution) as a random pen would, `height` px high.
+
+    The pen: `width` px (default: random_pen_width), pressure-like
+    variation (a smooth random width field, up to +-45 %), then with some probability
+    blur, ink bleed, binarization; with geometric, elastic distortion and a slant come first.
+    """
+    img = np.asarray(img, np.float32)
+    h, w = img.shape
+    hi = 2 * height
+    f = hi / h
+    img = _resize(img, hi, int(round(w * f)))
+    if geometric and rng.random() < 0.7:
+        img = shear(img, float(rng.uniform(-0.4, 0.4)))
+    if geometric and rng.random() < 0.6:
+        img = np.pad(img, 4)
+        hh, ww = img.shape
+        a, sig = float(rng.uniform(1.0, 4.0)), 6.0
+        dx = ndimage.gaussian_filter(rng.uniform(-1, 1, (hh, ww)), sig) * a * sig
+        dy = ndimage.gaussian_filter(rng.uniform(-1, 1, (hh, ww)), sig) * a * sig
+        yy, xx = np.mgrid[0:hh, 0:ww]
+        img = ndimage.map_coordinates(img, [yy + dy, xx + dx], order=1, mode="constant").astype(np.float32)
+    skel = thin(img > 0.35 * max(float(img.max()), 1e-6))
+    width = random_pen_width(rng, height) if width is None else width  # px at `height`
+    r = np.full(skel.shape, width, np.float64)  # radius at 2x resolution = width
+    if rng.random() < 0.5:
+        r = r * np.exp(float(rng.uniform(0.1, 0.45)) * np.clip(_smooth_field(skel.shape, rng, 8.0), -2, 2))
+    ink = restroke(skel, np.maximum(r, 0.3))
+    if rng.random() < 0.3:  # ink bleed: the ink spreads into the paper
+        ink = np.clip(ndimage.gaussian_filter(ink, float(rng.uniform(1.0, 2.5))) * float(rng.uniform(1.5, 2.5)), 0, 1)
+    if rng.random() < 0.3:
+        ink = ndimage.gaussian_filter(ink, float(rng.uniform(0.5, 2.0)))
+    rows = np.flatnonzero(ink.max(axis=1) > 0.05)
+    cols = np.flatnonzero(ink.max(axis=0) > 0.05)
+    if rows.size == 0:
+        return np.zeros((height, 1), np.float32)
+    ink = ink[rows[0]: rows[-1] + 1, cols[0]: cols[-1] + 1]
+    ih, iw = ink.shape
+    out = _resize(ink, height, int(round(iw * height / ih)))
+    if rng.random() < 0.25:  # binarized scan
+        out = (out > float(rng.uniform(0.3, 0.6)) * max(float(out.max()), 1e-6)).astype(np.float32)
+    return np.clip(out, 0.0, 1.0)

@@ -1,0 +1,158 @@
+"""The training material of the character recognizer: letter pools of every source, pens, views.
+
+Owns: the letter pools of a split (Chars74K pen strokes drawn as hairlines at 56 px, the real
+letters of omniglot_latin and emnist_sample, Debian handwriting-font glyphs for training only),
+one epoch of training glyphs (every pool letter redrawn by a random pen (hwr.pens), then the
+recognition-time normalization, then the canonical 28 x 28 crop; real letters oversampled),
+the word views (random letter strings composed with one pen per word and touching neighbours;
+T_w-wide windows centred near each letter and Algorithm 1 segments lying mostly inside one
+letter, labelled with that letter: the views the word recognizer gives its LeNet), and the
+labelled observations of composed validation words from which the confusion statistics come.
+
+Must not: import any UAV package or torch; use test writers.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hwr import ALPHABET, pens
+from hwr import data as hd
+from hwr import letters as hl
+
+SOURCES = ("chars74k", "omniglot_latin", "emnist_sample")
+
+
+def letter_pool(split: str, sources: tuple[str, ...] = SOURCES) -> list[tuple[np.ndarray, int, str]]:
+    """[(ink crop at its own resolution, class index, source)] of the writers of a split."""
+    out = []
+    if "chars74k" in sources:
+        strokes = hd.load_strokes()
+        thin = hd.StrokeStyle(thickness=1.0)
+        for k, c in enumerate(ALPHABET):
+            for i in hd.split_indices(split):
+                out.append((hd.render_strokes(strokes[c][i], 56, thin, max_width=64), k, "chars74k"))
+    for name in (s for s in sources if s in hl.LETTER_SETS):
+        for c, paths in hl.split_files(name, split).items():
+            out += [(hl.letter_ink(p), ALPHABET.index(c), name) for p in paths]
+    return out
+
+
+def glyph(img: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
+    """28 x 28 recognizer input of a letter crop: random pen (if rng), normalization, canonical crop."""
+    ink = pens.random_pen(img, rng) if rng is not None else hl.fit_height(img, 28)
+    return hd.normalize_glyph(pens.normalize_ink(ink, deslant=False))
+
+
+def epoch_glyphs(pool: list, fonts: tuple, rng: np.random.Generator, real_copies: int = 3,
+                 neighbour_p: float = 0.25) -> tuple[np.ndarray, np.ndarray]:
+    """One epoch of isolated training glyphs: Chars74K and fonts once, real letters real_copies times."""
+    items = []
+    for img, k, src in pool:
+        items += [(img, k)] * (1 if src == "chars74k" else real_copies)
+    items += list(fonts)
+    xs, ys = [], []
+    for img, k in items:
+        ink = pens.random_pen(img, rng)
+        if rng.random() < neighbour_p:  # fragments of neighbours at the edges, as a window sees them
+            parts = [ink]
+            for side in (0, 1):
+                if rng.random() < 0.6:
+                    nb = pens.random_pen(items[int(rng.integers(len(items)))][0], rng)
+                    cut = max(1, int(nb.shape[1] * rng.uniform(0.1, 0.3)))
+                    frag = nb[:, -cut:] if side == 0 else nb[:, :cut]
+                    parts = [frag] + parts if side == 0 else parts + [frag]
+            ink = np.concatenate(parts, axis=1)
+        xs.append(hd.normalize_glyph(pens.normalize_ink(ink, deslant=False)))
+        ys.append(k)
+    return np.stack(xs), np.asarray(ys, np.int64)
+
+
+def composed_string(pool_by_class: dict[int, list[np.ndarray]], word: list[int], rng: np.random.Generator):
+    """A word image of classes `word` from the pool, one pen for all letters; (28, W), boxes."""
+    width = pens.random_pen_width(rng)
+    glyphs = [pens.random_pen(pool_by_class[k][int(rng.integers(len(pool_by_class[k])))], rng, 28, width,
+                              geometric=True) for k in word]
+    img, boxes = hl.place(glyphs, rng, 28)
+    return pens.normalize_ink(img, deslant=False), boxes
+
+
+def by_class(pool: list) -> dict[int, list[np.ndarray]]:
+    out: dict[int, list[np.ndarray]] = {k: [] for k in range(26)}
+    for img, k, _ in pool:
+        out[k].append(img)
+    return out
+
+
+def labelled_observations(img: np.ndarray, boxes, word: list[int], char_width: float,
+                          min_share: float = 0.0) -> tuple[list, list[int]]:
+    """The word recognizer's observations of a composed word, each labelled with the letter box it
+    overlaps most; with min_share > 0 only observations with at least that share of their columns
+    inside that box."""
+    from hwr.segment import observations
+
+    obs = observations(img, char_width)
+    b = np.array(boxes)
+    kept, labels = [], []
+    for o in obs:
+        ov = np.minimum(b[:, 1], o.x1) - np.maximum(b[:, 0], o.x0)
+        j = int(np.argmax(ov))
+        if ov[j] >= min_share * (o.x1 - o.x0):
+            kept.append(o)
+            labels.append(word[j])
+    return kept, labels
+
+
+def word_views(pool_by_class: dict, n_strings: int, char_width: float, rng: np.random.Generator,
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Windows centred near each letter and segments mostly inside one letter, of random strings."""
+    from hwr.segment import crop_glyphs
+
+    tw = int(round(char_width))
+    xs, ys = [], []
+    for _ in range(n_strings):
+        word = [int(k) for k in rng.integers(0, 26, size=int(rng.integers(2, 7)))]
+        img, boxes = composed_string(pool_by_class, word, rng)
+        for k, (a, b) in zip(word, boxes):
+            x0 = int(round((a + b) / 2 + rng.uniform(-0.15, 0.15) * tw - tw / 2))
+            crop = img[:, max(x0, 0): max(x0 + tw, 1)]
+            if crop.max() > 0.05:
+                xs.append(hd.normalize_glyph(crop))
+                ys.append(k)
+        obs, labels = labelled_observations(img, boxes, word, char_width, min_share=0.7)
+        segs = [(o, y) for o, y in zip(obs, labels) if o.kind == "segment"]
+        if segs:
+            g, kept = crop_glyphs(img, [o for o, _ in segs])
+            xs += list(g)
+            ys += [y for (_, y), k in zip(segs, kept) if k]
+    return np.stack(xs), np.asarray(ys, np.int64)
+
+
+def validation_observations(char_width: float, n_words: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Glyphs (N, 28, 28) and labels of the observations of n_words validation-writer words per
+    letter source, composed from dictionary words with random pens (the confusion statistics)."""
+    from hwr.segment import crop_glyphs
+
+    rng = np.random.default_rng(seed)
+    words = hd.load_words()
+    xs, ys = [], []
+    for src in SOURCES:
+        pool = by_class(letter_pool("val", (src,)))
+        for _ in range(n_words):
+            w = words[int(rng.integers(len(words)))]
+            word = [ALPHABET.index(c) for c in w]
+            if any(not pool[k] for k in word):
+                continue
+            img, boxes = composed_string(pool, word, rng)
+            obs, labels = labelled_observations(img, boxes, word, char_width)
+            g, kept = crop_glyphs(img, obs)
+            xs += list(g)
+            ys += [y for y, k in zip(labels, kept) if k]
+    if not xs:
+        return np.zeros((0, 28, 28), np.float32), np.zeros(0, np.int64)
+    return np.stack(xs), np.asarray(ys, np.int64)
+
+
+def mean_char_width(pool: list) -> float:
+    """T_w: mean width (px) of the pool's letters scaled to 28 px height (§2.2.3)."""
+    return float(np.mean([hl.fit_height(img, 28).shape[1] for img, _, _ in pool]))
