@@ -69,7 +69,7 @@ class SitlServer:
             "commands": 0, "commands_accepted": 0, "commands_denied": 0, "commands_unsupported": 0,
             "setpoints": 0, "setpoints_rejected": 0, "params_set": 0, "params_rejected": 0, "param_unknown": 0,
             "messages_ignored": 0, "not_for_us": 0, "lockstep_frames": 0, "lockstep_timeouts": 0,
-            "realtime_overruns": 0, "reboots": 0, "statustext": 0,
+            "realtime_overruns": 0, "reboots": 0, "statustext": 0, "collisions": 0,
         }
         self.links: list = []
         key = cfg.signing_key

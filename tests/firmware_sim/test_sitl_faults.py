@@ -111,7 +111,14 @@ _FLOOD = textwrap.dedent("""
 
 
 def _flood_while_flying(seconds: float):
-    with running_sitl() as (server, port), gcs_for(port) as gcs:
+    with running_sitl() as (server, port):
+        flood_while_flying(server, port, seconds)
+
+
+def flood_while_flying(server, port: int, seconds: float):
+    """Fly `server` (its vehicle sends to `port`), flood its offboard port with malformed
+    packets at 10,000/s for `seconds`; it must keep flying and answering."""
+    with gcs_for(port) as gcs:
         ap = server.autopilot
         assert gcs.heartbeat(timeout=30)
         assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, timeout=30) == M.MAV_RESULT_ACCEPTED
@@ -134,7 +141,7 @@ def _flood_while_flying(seconds: float):
                 commands += 1
                 if gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION, timeout=0.5) == 0:
                     acks += 1
-                gcs.wait("HEARTBEAT", lambda m: m.get_srcSystem() == 1, timeout=0.2)
+                gcs.wait("HEARTBEAT", lambda m: m.get_srcSystem() == server.system_id, timeout=0.2)
             sent = int(flood.communicate(timeout=120)[0].strip())
         finally:
             if flood.poll() is None:
@@ -148,7 +155,7 @@ def _flood_while_flying(seconds: float):
             if gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION, timeout=1.0) == 0:
                 break
             assert time.monotonic() < deadline, "no answer after the flood"
-        assert gcs.wait("HEARTBEAT", lambda m: m.get_srcSystem() == 1, timeout=30) is not None
+        assert gcs.wait("HEARTBEAT", lambda m: m.get_srcSystem() == server.system_id, timeout=30) is not None
         with server.lock:
             received = server.offboard_link.counters.rx_datagrams - before
             sim_advance = server.t - sim0

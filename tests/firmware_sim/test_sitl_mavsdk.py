@@ -48,66 +48,72 @@ def _metres_north(home, north, east):
 
 def test_mavsdk_connect_telemetry_arm_takeoff_offboard_mission_land():
     with running_sitl(speed=2.0) as (server, port):
-        sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
-        try:
-            sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
-            system = sdk.first_autopilot(60.0)
-            assert system is not None and system.is_connected()
-            telemetry, action, offboard, mission, param = (Telemetry(system), Action(system), Offboard(system),
-                                                           Mission(system), Param(system))
-            assert _until(telemetry.health_all_ok, 10.0), telemetry.health()
-            pos = telemetry.position()
-            assert pos.latitude_deg == pytest.approx(server.home.latitude_deg, abs=1e-5)
-            assert abs(pos.relative_altitude_m) < 0.3
-            assert telemetry.flight_mode() == FlightMode.HOLD and not telemetry.armed() and not telemetry.in_air()
-            assert telemetry.home().absolute_altitude_m == pytest.approx(server.home.altitude_m, abs=0.01)
-            # parameters (PX4 names, bytewise ints)
-            assert param.get_param_float("MIS_TAKEOFF_ALT") == pytest.approx(2.5)
-            param.set_param_float("MIS_TAKEOFF_ALT", 3.0)  # returns on the vehicle's PARAM_VALUE echo
-            assert server.params["MIS_TAKEOFF_ALT"] == pytest.approx(3.0)
-            assert param.get_param_int("COM_OBL_RC_ACT") == 0
-            assert action.get_takeoff_altitude() == pytest.approx(3.0)
-            # arm + takeoff
-            action.arm()
-            assert _until(telemetry.armed, 3.0)
-            action.takeoff()
-            assert _until(lambda: telemetry.position().relative_altitude_m > 2.7, 15.0)
-            assert _until(telemetry.in_air, 2.0)
-            # offboard position control
-            offboard.set_position_ned(PositionNedYaw(3.0, -2.0, -4.0, 0.0))
-            offboard.start()
-            assert _until(lambda: telemetry.flight_mode() == FlightMode.OFFBOARD, 3.0) and offboard.is_active()
+        mavsdk_scenario(server, port)
 
-            def at_target():
-                p = telemetry.position_velocity_ned().position
-                return math.dist((p.north_m, p.east_m, p.down_m), (3.0, -2.0, -4.0)) < 0.3
 
-            assert _until(at_target, 15.0)
-            offboard.stop()
-            assert _until(lambda: telemetry.flight_mode() == FlightMode.HOLD, 3.0)
-            # mission: two waypoints, then done
-            lat1, lon1 = _metres_north(server.home, 8.0, -2.0)
-            lat2, lon2 = _metres_north(server.home, 8.0, 4.0)
-            mission.upload_mission(MissionPlan([_item(lat1, lon1, 4.0), _item(lat2, lon2, 5.0)]))
-            assert server.missions.counters["uploads"] == 1
-            seen = []
-            mission.subscribe_mission_progress(lambda progress, _ud: seen.append((progress.current, progress.total)))
-            mission.start_mission()
-            assert _until(lambda: telemetry.flight_mode() == FlightMode.MISSION, 3.0)
-            assert _until(mission.is_mission_finished, 30.0)
-            assert mission.mission_progress().current == mission.mission_progress().total == 2
-            assert _until(lambda: (2, 2) in seen, 2.0), seen
-            with server.lock:
-                p = server.vehicle.position
-            assert math.dist(p, (8.0, 4.0, -5.0)) < 2.5
-            # land
-            action.land()
-            assert _until(lambda: not telemetry.in_air(), 25.0)
-            assert _until(lambda: not telemetry.armed(), 10.0)
-            with server.lock:
-                assert server.counters["setpoints_rejected"] == 0 and not server.autopilot.crashed
-        finally:
-            sdk.destroy()
+def mavsdk_scenario(server, port: int):
+    """MAVSDK (sync API) connects to the vehicle that sends to `port` and flies the whole job:
+    telemetry, parameters, arm, takeoff, offboard position, a mission, land."""
+    sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    try:
+        sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        system = sdk.first_autopilot(60.0)
+        assert system is not None and system.is_connected()
+        telemetry, action, offboard, mission, param = (Telemetry(system), Action(system), Offboard(system),
+                                                       Mission(system), Param(system))
+        assert _until(telemetry.health_all_ok, 10.0), telemetry.health()
+        pos = telemetry.position()
+        assert pos.latitude_deg == pytest.approx(server.home.latitude_deg, abs=1e-5)
+        assert abs(pos.relative_altitude_m) < 0.3
+        assert telemetry.flight_mode() == FlightMode.HOLD and not telemetry.armed() and not telemetry.in_air()
+        assert telemetry.home().absolute_altitude_m == pytest.approx(server.home.altitude_m, abs=0.01)
+        # parameters (PX4 names, bytewise ints)
+        assert param.get_param_float("MIS_TAKEOFF_ALT") == pytest.approx(2.5)
+        param.set_param_float("MIS_TAKEOFF_ALT", 3.0)  # returns on the vehicle's PARAM_VALUE echo
+        assert server.params["MIS_TAKEOFF_ALT"] == pytest.approx(3.0)
+        assert param.get_param_int("COM_OBL_RC_ACT") == 0
+        assert action.get_takeoff_altitude() == pytest.approx(3.0)
+        # arm + takeoff
+        action.arm()
+        assert _until(telemetry.armed, 3.0)
+        action.takeoff()
+        assert _until(lambda: telemetry.position().relative_altitude_m > 2.7, 15.0)
+        assert _until(telemetry.in_air, 2.0)
+        # offboard position control
+        offboard.set_position_ned(PositionNedYaw(3.0, -2.0, -4.0, 0.0))
+        offboard.start()
+        assert _until(lambda: telemetry.flight_mode() == FlightMode.OFFBOARD, 3.0) and offboard.is_active()
+
+        def at_target():
+            p = telemetry.position_velocity_ned().position
+            return math.dist((p.north_m, p.east_m, p.down_m), (3.0, -2.0, -4.0)) < 0.3
+
+        assert _until(at_target, 15.0)
+        offboard.stop()
+        assert _until(lambda: telemetry.flight_mode() == FlightMode.HOLD, 3.0)
+        # mission: two waypoints, then done
+        lat1, lon1 = _metres_north(server.home, 8.0, -2.0)
+        lat2, lon2 = _metres_north(server.home, 8.0, 4.0)
+        mission.upload_mission(MissionPlan([_item(lat1, lon1, 4.0), _item(lat2, lon2, 5.0)]))
+        assert server.missions.counters["uploads"] == 1
+        seen = []
+        mission.subscribe_mission_progress(lambda progress, _ud: seen.append((progress.current, progress.total)))
+        mission.start_mission()
+        assert _until(lambda: telemetry.flight_mode() == FlightMode.MISSION, 3.0)
+        assert _until(mission.is_mission_finished, 30.0)
+        assert mission.mission_progress().current == mission.mission_progress().total == 2
+        assert _until(lambda: (2, 2) in seen, 2.0), seen
+        with server.lock:
+            p = server.vehicle.position
+        assert math.dist(p, (8.0, 4.0, -5.0)) < 2.5
+        # land
+        action.land()
+        assert _until(lambda: not telemetry.in_air(), 25.0)
+        assert _until(lambda: not telemetry.armed(), 10.0)
+        with server.lock:
+            assert server.counters["setpoints_rejected"] == 0 and not server.autopilot.crashed
+    finally:
+        sdk.destroy()
 
 
 @pytest.mark.slow
