@@ -200,8 +200,8 @@ def run_trials(spec: SweepSpec, address: str | None = None, num_cpus: int | None
 
             def show():
                 running = min(len(pending), slots)
-                bar.update(job, description=f"sweep {command}: {len(todo) - len(pending) - failed} ok, "
-                                            f"{running} running, {failed} failed")
+                bar.update(job, description=f"sweep {command}: {len(todo) - len(pending)} done, {running} running, "
+                                            f"{failed} failed")
 
             show()
             while pending:
