@@ -363,35 +363,55 @@ def room_world(batch: int, seed, size: int = DEFAULT_SIZE, walls=(1, 3), doors_p
     if size < 4:
         raise InputError(f"room worlds need size >= 4, got {size}")
     rng = np.random.default_rng(seed)
-    idx = np.arange(size)
 
     def make(rng, n):
-        occ = np.zeros((n, size, size, size), dtype=bool)
         n_walls = _draw_range(rng, walls, n, "walls")
-        n_doors_max = int(np.max(doors_per_wall))
-        for w in range(int(n_walls.max()) if n else 0):
-            active = w < n_walls
-            axis = rng.integers(0, 2, size=n)  # 0: plane x = c, 1: plane y = c
-            pos = rng.integers(1, size - 1, size=n)
-            n_doors = _draw_range(rng, doors_per_wall, n, "doors_per_wall")
-            wall = np.broadcast_to((idx[None, :] == pos[:, None])[:, :, None], (n, size, size)).copy()
-            # wall[b, u, v]: u runs along the wall's normal axis, v along the wall (the other
-            # horizontal axis); every layer k is filled, doorways are cut below.
-            hole = np.zeros((n, size, size), dtype=bool)  # (b, v, k)
-            for d in range(n_doors_max):
-                wd = _draw_range(rng, door_width, n, "door_width")
-                hd = _draw_range(rng, door_height, n, "door_height")
-                v0 = np.floor(rng.random(n) * (size - wd + 1)).astype(np.int64)
-                in_v = (idx[None, :] >= v0[:, None]) & (idx[None, :] < (v0 + wd)[:, None])
-                in_k = idx[None, :] >= (size - hd)[:, None]
-                hole |= (d < n_doors)[:, None, None] & in_v[:, :, None] & in_k[:, None, :]
-            plane = wall[:, :, :, None] & ~hole[:, None, :, :]  # (b, u, v, k)
-            plane &= active[:, None, None, None]
-            occ |= np.where((axis == 0)[:, None, None, None], plane, plane.transpose(0, 2, 1, 3))
+        occ, _, _ = wall_planes(rng, n, size, n_walls, doors_per_wall, door_width, door_height, margin=1)
         counts = _draw_range(rng, obstacles, n, "obstacles")
         return occ | _random_cells(rng, counts, size)
 
     return _place_endpoints(rng, make, batch, size, guarantee_path, min_distance)
+
+
+def wall_planes(rng, n: int, size: int, n_walls: np.ndarray, doors_per_wall, door_width, door_height,
+                margin: int = 1):
+    """Full-height walls with doorways standing on the floor, for n worlds (the buildings of
+    `room_world` and of the 'rooms' world family).
+
+    World b gets n_walls[b] walls; each at a random axis (0: the plane x = c, 1: y = c) and
+    position c in [margin, N - 1 - margin], pierced by `doors_per_wall` doorways (int or
+    inclusive range) of `door_width` cells along the wall by `door_height` cells up from the
+    floor (layer k = N - 1). Draws, per wall: axis, position, door count, then per door its
+    width, height and offset (a fixed order, so a seeded generator repeats).
+    Returns (occupancy (n, N, N, N) bool, axes (W, n), positions (W, n)) with W = max n_walls;
+    rows of walls a world does not have are meaningless there.
+    """
+    idx = np.arange(size)
+    occ = np.zeros((n, size, size, size), dtype=bool)
+    n_doors_max = int(np.max(doors_per_wall))
+    axes, positions = [], []
+    for w in range(int(n_walls.max()) if n else 0):
+        active = w < n_walls
+        axis = rng.integers(0, 2, size=n)  # 0: plane x = c, 1: plane y = c
+        pos = rng.integers(margin, size - margin, size=n)
+        n_doors = _draw_range(rng, doors_per_wall, n, "doors_per_wall")
+        wall = np.broadcast_to((idx[None, :] == pos[:, None])[:, :, None], (n, size, size)).copy()
+        # wall[b, u, v]: u runs along the wall's normal axis, v along the wall (the other
+        # horizontal axis); every layer k is filled, doorways are cut below.
+        hole = np.zeros((n, size, size), dtype=bool)  # (b, v, k)
+        for d in range(n_doors_max):
+            wd = _draw_range(rng, door_width, n, "door_width")
+            hd = _draw_range(rng, door_height, n, "door_height")
+            v0 = np.floor(rng.random(n) * (size - wd + 1)).astype(np.int64)
+            in_v = (idx[None, :] >= v0[:, None]) & (idx[None, :] < (v0 + wd)[:, None])
+            in_k = idx[None, :] >= (size - hd)[:, None]
+            hole |= (d < n_doors)[:, None, None] & in_v[:, :, None] & in_k[:, None, :]
+        plane = wall[:, :, :, None] & ~hole[:, None, :, :]  # (b, u, v, k)
+        plane &= active[:, None, None, None]
+        occ |= np.where((axis == 0)[:, None, None, None], plane, plane.transpose(0, 2, 1, 3))
+        axes.append(axis)
+        positions.append(pos)
+    return occ, np.array(axes).reshape(-1, n), np.array(positions).reshape(-1, n)
 
 
 # --- scenario files --------------------------------------------------------------------

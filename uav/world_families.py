@@ -13,7 +13,8 @@ Families (N = cells per axis; z points down, k = N - 1 is the floor; difficulty 
            `uav.world.tier_scenarios('thesis')` (the same scenarios for the same seed).
 - dense:   random cells at a density drawn from [0.10 d, 0.20 d]; d = 1 is exactly
            `tier_scenarios('dense')`.
-- rooms:   full-height walls (planes x = c or y = c) with doorways standing on the floor;
+- rooms:   full-height walls (planes x = c or y = c) with doorways standing on the floor
+           (`uav.world.wall_planes`, the walls of `uav.world.room_world`);
            1..1 + round(2 d) walls, max(1, round(3 - 2 d)) doorways per wall, doorways
            narrower (3 -> 1-2 cells) and lower (N - 2 -> 2-3 cells) as d grows. Start and
            target lie on opposite sides of the first wall.
@@ -53,7 +54,7 @@ import numpy as np
 from scipy import ndimage
 
 from uav.errors import InputError
-from uav.world import DEFAULT_SIZE, TIERS, Scenarios, check_occupancy, generate_scenarios
+from uav.world import DEFAULT_SIZE, TIERS, Scenarios, check_occupancy, generate_scenarios, wall_planes
 
 __all__ = ["FAMILIES", "MIN_SIZE", "family_scenarios", "face_labels", "is_face_connected"]
 
@@ -148,23 +149,9 @@ def _rooms(d: float, size: int):
     height = (round(2 + (1 - d) * (size - 4)), round(3 + (1 - d) * (size - 5)))
 
     def make(rng, n):
-        occ = np.zeros((n, size, size, size), dtype=bool)
         n_walls = _ints(rng, 1, n_walls_hi, n)
-        first_axis = first_pos = None
-        for w in range(n_walls_hi):
-            axis = rng.integers(0, 2, size=n)  # 0: plane x = c, 1: plane y = c
-            pos = rng.integers(2, size - 2, size=n)
-            hole = np.zeros((n, size, size), dtype=bool)  # (b, along the wall, k)
-            for _ in range(n_doors):
-                wd = _ints(rng, *width, n)
-                hd = _ints(rng, *height, n)
-                v0 = np.floor(rng.random(n) * (size - wd + 1)).astype(np.int64)
-                hole |= _interval(v0, v0 + wd, size)[:, :, None] & _interval(size - hd, np.full(n, size), size)[:, None]
-            normal = _axis(size)[None, :] == pos[:, None]  # (b, u)
-            plane = normal[:, :, None, None] & ~hole[:, None] & (w < n_walls)[:, None, None, None]
-            occ |= np.where((axis == 0)[:, None, None, None], plane, plane.transpose(0, 2, 1, 3))
-            if w == 0:
-                first_axis, first_pos = axis, pos
+        occ, axes, positions = wall_planes(rng, n, size, n_walls, n_doors, width, height, margin=2)
+        first_axis, first_pos = axes[0], positions[0]  # every world has this wall
         before = _axis(size)[None, :] < first_pos[:, None]  # (b, u): the side u < pos of the first wall
         after = _axis(size)[None, :] > first_pos[:, None]
         x_side = (first_axis == 0)[:, None, None, None]
