@@ -183,6 +183,8 @@ def parse_spec(data, root_command, out: str | Path | None = None, where: str = "
         words = words.split()
     if not words or not all(isinstance(w, str) for w in words):
         raise InputError(f"{where}: 'command' must name an edgeflight command, e.g. 'eval planner'")
+    if words[0] == "sweep":
+        raise InputError(f"{where}: a sweep runs other commands, not 'sweep' itself")
     cmd = _find_command(root_command, list(words))
     command = " ".join(words)
     options = _options(cmd)

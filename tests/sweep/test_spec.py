@@ -44,6 +44,7 @@ def test_trials_list_instead_of_a_grid_and_dashed_names():
 @pytest.mark.parametrize("change, message", [
     ({"command": "eval nothing"}, "unknown command 'eval nothing'"),
     ({"command": "eval"}, "is a group"),
+    ({"command": "sweep"}, "not 'sweep' itself"),
     ({"args": {}, "grid": {"scenarios": ["many"]}}, "Invalid value for '--scenarios'"),
     ({"grid": {"w_max": [0]}}, "'--w-max'"),
     ({"grid": {"planner": []}}, "non-empty list"),
