@@ -59,6 +59,7 @@ from uav.controllers import (
 from uav.dynamics import QuadrotorParams
 from uav.errors import InputError
 from uav.metrics import finite_mean, flight_metrics
+from uav.mismatch import Conditions
 from uav.references import SHAPES, References, training_set
 from uav.rollout import fly
 
@@ -125,6 +126,25 @@ class TrackerConfig:
     bc_weight: float = 1.0
     """Weight of the behaviour-cloning term in the actor loss (the Q term has weight 1 after
     normalisation by mean |Q|, TD3+BC)."""
+    # --- domain randomization, shaping, curriculum (train/tracker_env.py)
+    mismatch: float = 0.0
+    """Model mismatch F trained on (uav.mismatch); 0: the nominal vehicle."""
+    noise: bool = False
+    """Train on the noisy state estimate (uav.sensor_noise)."""
+    gust_rate: float = 0.0
+    """Per-step, per-vehicle probability of a 5-step gust during training."""
+    gust_max: float = 40.0
+    """Largest training gust [N]."""
+    protocol_starts: float = 0.0
+    """Fraction of episodes that start like an evaluation flight (the joining transient)."""
+    shaping: float = 0.0
+    """Weight of the potential-based distance shaping added to eq. 4.1."""
+    curriculum_steps: int = 0
+    """TD3 steps over which the randomization grows linearly from 0 to full (pre-training
+    runs at full randomization); 0: full from the start."""
+    validate_robust: bool = False
+    """Also validate under `--mismatch 0.2 --noise --gust large` (a validation split) and
+    select the actor on the mean of the nominal and robust scores."""
     # --- validation, budget
     val_per_shape: int = 8
     """Held-out training references per shape used for validation flights (10 s each)."""
@@ -268,20 +288,32 @@ def split_references(seed: int, val_per_shape: int, n_samples: int = 1000) -> tu
     return full[train], full[np.asarray(val, dtype=int)]
 
 
-def validate(actor: Actor, refs: References, seed: int, params: QuadrotorParams) -> dict:
-    """Evaluation-protocol flights (`uav.rollout`) on validation references."""
+ROBUST = Conditions(mismatch=0.2, noise=True, gust="large")
+"""The robust evaluation conditions (validation flights use them on held-out references)."""
+
+
+def validate(actor: Actor, refs: References, seed: int, params: QuadrotorParams, robust: bool = False) -> dict:
+    """Evaluation-protocol flights (`uav.rollout`) on validation references; with `robust`
+    also under ROBUST (keys prefixed robust_)."""
     ctrl = PolicyController(policy_function(actor.eval()), TrackerObservation(extended=actor.obs_dim > 36),
                             params=params)
-    m = flight_metrics(fly(ctrl, refs, seed=seed + 12345))
+    out = {}
+    for prefix, cond in (("", None), ("robust_", ROBUST))[:2 if robust else 1]:
+        m = flight_metrics(fly(ctrl, refs, seed=seed + 12345, conditions=cond))
+        out |= {prefix + k: finite_mean(m[k]) for k in ("pos_err_l1", "vel_err_l1", "track_time", "power")}
+        out[prefix + "crashed"] = float(m["crashed"].mean())
     actor.train()
-    return {k: finite_mean(m[k]) for k in ("pos_err_l1", "vel_err_l1", "track_time", "power")} | {
-        "crashed": float(m["crashed"].mean())}
+    return out
 
 
 def _score(v: dict) -> float:
-    """Validation score: position error, with crashes counted as 1 m each."""
-    pe = v["pos_err_l1"] if np.isfinite(v["pos_err_l1"]) else 1.0
-    return pe * (1 - v["crashed"]) + 1.0 * v["crashed"]
+    """Validation score: position error, with crashes counted as 1 m each (with robust
+    flights: the mean of the nominal and the robust score)."""
+    def one(prefix):
+        pe = v[prefix + "pos_err_l1"] if np.isfinite(v[prefix + "pos_err_l1"]) else 1.0
+        return pe * (1 - v[prefix + "crashed"]) + 1.0 * v[prefix + "crashed"]
+
+    return 0.5 * (one("") + one("robust_")) if "robust_pos_err_l1" in v else one("")
 
 
 # ====================================================================== training
@@ -304,8 +336,10 @@ def train_tracker(cfg: TrackerConfig, out_path=None, resume: str | None = None,
     rng = np.random.default_rng(cfg.seed)
     torch.manual_seed(cfg.seed)
     train_refs, val_refs = split_references(cfg.seed, cfg.val_per_shape)
-    env = TrackerEnv(train_refs, EnvConfig(n_envs=cfg.n_envs, extended=cfg.extended,
-                                           episode_steps=cfg.episode_steps), params, seed=cfg.seed)
+    env = TrackerEnv(train_refs, EnvConfig(n_envs=cfg.n_envs, extended=cfg.extended, episode_steps=cfg.episode_steps,
+                                           mismatch=cfg.mismatch, noise=cfg.noise, gust_rate=cfg.gust_rate,
+                                           gust_max=cfg.gust_max, protocol_starts=cfg.protocol_starts,
+                                           shaping=cfg.shaping, gamma=cfg.gamma), params, seed=cfg.seed)
     obs_dim = env.observation.size
     expert = GeometricController(params)
     actor = Actor(obs_dim, cfg.hidden)
@@ -346,7 +380,7 @@ def train_tracker(cfg: TrackerConfig, out_path=None, resume: str | None = None,
 
     def consider(tag: str) -> None:
         nonlocal best
-        v = validate(actor, val_refs, cfg.seed, params)
+        v = validate(actor, val_refs, cfg.seed, params, robust=cfg.validate_robust)
         v.update(phase=tag, wall_s=time.time() - t_start, round=state["round"], td3_step=state["td3_step"])
         curves["validation"].append(v)
         if _score(v) < state["best_score"]:
@@ -421,6 +455,8 @@ def train_tracker(cfg: TrackerConfig, out_path=None, resume: str | None = None,
     last_ckpt = time.time()
     stats = {"reward": [], "crashed": 0, "critic_loss": [], "actor_q": []}
     while state["td3_step"] < cfg.td3_steps and time.time() - t_start < cfg.time_budget_s:
+        if cfg.curriculum_steps:
+            env.set_difficulty(state["td3_step"] / cfg.curriculum_steps)
         label = env.expert_output(expert)
         y = np.clip(policy(obs) + rng.normal(0.0, cfg.exploration_noise, (cfg.n_envs, 4)), -0.05, 1.05)
         next_obs, reward, terminated, truncated, info = env.step(y)

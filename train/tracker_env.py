@@ -13,7 +13,20 @@ attitude within `start_tilt` rad, body rate within `start_rate` rad/s of it; uni
 draws, magnitudes uniform in [0, max]) and flies `episode_steps` control periods (an
 episode never runs past the end of its reference). Crash (terminated, no bootstrap): farther than
 `crash_distance` from the reference, below the ground (z > 0), upside down, or a
-non-finite state. Autoreset is SAME_STEP: the returned observation of a finished vehicle
+non-finite state.
+
+Domain randomization (all off by default; `EnvConfig` fields): `mismatch` F draws each
+episode's mass and inertia factors, motor lag and one-step delay (`uav.mismatch.Plant`);
+`noise` makes the observation the noisy state estimate (`uav.sensor_noise.EstimatorNoise`)
+while reward, crashes and the expert's labels use the true state (a privileged teacher);
+`gust_rate` starts, per step and vehicle, a 5-step horizontal gust of up to `gust_max` N.
+`set_difficulty(level)` scales F, the noise levels and the gust force by level in [0, 1]
+(the curriculum of train/td3.py). `protocol_starts` is the fraction of episodes that start
+like an evaluation flight (at rest, 0.5 m from p_d(0), R_d(0)), so the joining transient
+is trained on. Reward: eq. 4.1 plus, with `shaping` w > 0, the potential-based term
+w (gamma Phi(s') - Phi(s)), Phi = -|p - p_d|_2 (Ng et al. 1999: it leaves the optimal
+policy unchanged and gives the far-from-reference transient, where eq. 4.1 is flat, a
+gradient). Autoreset is SAME_STEP: the returned observation of a finished vehicle
 is already its next episode's first one; ``info["final_obs"]`` holds the true next
 observation of every vehicle (use it for the replay buffer).
 """
@@ -27,9 +40,11 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 
 from uav.controllers import Controller, ReferenceSample, TrackerObservation, command_from_output, output_from_command
-from uav.dynamics import Quadrotor, QuadrotorParams, QuadState
+from uav.dynamics import QuadrotorParams, QuadState
 from uav.errors import InputError
+from uav.mismatch import Plant
 from uav.references import References
+from uav.sensor_noise import EstimatorNoise, SensorNoise
 from uav.so3 import expm_so3
 
 REWARD_PEAK = 1.0 / np.sqrt(2.0 * np.pi)  # eq. 4.1 at zero error
@@ -67,6 +82,20 @@ class EnvConfig:
     """Largest initial body-rate error [rad/s]."""
     crash_distance: float = 2.0
     """Distance to the reference [m] that ends an episode as a crash."""
+    mismatch: float = 0.0
+    """Model mismatch F of `uav.mismatch.Plant` (0: the nominal vehicle)."""
+    noise: bool = False
+    """Observe the noisy state estimate (`uav.sensor_noise`)."""
+    gust_rate: float = 0.0
+    """Probability per step and vehicle that a 5-step gust starts."""
+    gust_max: float = 40.0
+    """Largest gust force [N] (uniform in [0, gust_max], horizontal)."""
+    protocol_starts: float = 0.0
+    """Fraction of episodes that start like an evaluation flight (rest, 0.5 m off, t = 0)."""
+    shaping: float = 0.0
+    """Weight w of the potential-based shaping term (module docstring)."""
+    gamma: float = 0.98
+    """Discount used by the shaping term (the learner's)."""
 
 
 def take(state: QuadState, rows) -> QuadState:
@@ -91,7 +120,11 @@ class TrackerEnv(VectorEnv):
         self.config = config or EnvConfig()
         self.params = params or QuadrotorParams()
         self.dt = refs.dt
-        self.quad = Quadrotor(self.params)
+        self.plant = Plant(int(self.config.n_envs), self.params, self.config.mismatch, rng=seed)
+        self.level = 1.0
+        self.noise = EstimatorNoise(int(self.config.n_envs), self.dt, [seed, 13]) if self.config.noise else None
+        self.gust_left = np.zeros(int(self.config.n_envs), dtype=int)
+        self.gust_force = np.zeros((int(self.config.n_envs), 3))
         self.observation = TrackerObservation(extended=self.config.extended, dt=self.dt)
         self.num_envs = n = int(self.config.n_envs)
         d = self.observation.size
@@ -107,6 +140,21 @@ class TrackerEnv(VectorEnv):
         self.state = QuadState.hover(n)
 
     # ------------------------------------------------------------------ helpers
+    def set_difficulty(self, level: float) -> None:
+        """Scale mismatch F, noise levels and gust force by `level` in [0, 1] (new episodes
+        draw their vehicles at the current level; noise changes at once)."""
+        self.level = float(np.clip(level, 0.0, 1.0))
+        self.plant.mismatch = self.config.mismatch * self.level
+        if self.noise is not None:
+            self.noise.noise = SensorNoise().scaled(self.level)
+
+    def seen(self, state: QuadState | None = None, draw: bool = True) -> QuadState:
+        """What the controller observes: the state, or its noisy estimate with `noise`."""
+        state = self.state if state is None else state
+        if self.noise is None:
+            return state
+        return self.noise.observe(state) if draw else self.noise.peek(state)
+
     def reference(self, offset: int = 0) -> ReferenceSample:
         """Current (offset=0) or next (offset=1) reference sample of every vehicle."""
         return ReferenceSample.at(self.refs, self.steps + offset, self.rows)
@@ -132,12 +180,27 @@ class TrackerEnv(VectorEnv):
         self.state.velocity[idx] = ref.vel + _random_vectors(rng, m, c.start_velocity)
         self.state.rotation[idx] = ref.rotation @ expm_so3(_random_vectors(rng, m, c.start_tilt))
         self.state.body_rate[idx] = ref.body_rate + _random_vectors(rng, m, c.start_rate)
+        if c.protocol_starts > 0:  # some episodes start like an evaluation flight
+            proto = idx[rng.uniform(0.0, 1.0, m) < c.protocol_starts]
+            if proto.size:
+                self.steps[proto] = 0
+                r0 = ReferenceSample.at(self.refs, self.steps[proto], self.rows[proto])
+                d = rng.normal(size=(proto.size, 3))
+                self.state.position[proto] = r0.pos + 0.5 * d / np.linalg.norm(d, axis=1, keepdims=True)
+                self.state.velocity[proto] = 0.0
+                self.state.rotation[proto] = r0.rotation
+                self.state.body_rate[proto] = 0.0
+        self.plant.mismatch = c.mismatch * self.level
+        self.plant.restart(mask, rng)
+        if self.noise is not None:
+            self.noise.restart(mask)
+        self.gust_left[idx] = 0
 
     def _first_observation(self, mask: np.ndarray) -> np.ndarray:
         """Observation of freshly started vehicles. Their acceleration estimate starts as if
         they had been flying the reference (a = a_d); later ones are backward differences."""
         ref = ReferenceSample.at(self.refs, self.steps[mask], self.rows[mask])
-        sub = take(self.state, mask)
+        sub = take(self.seen(draw=False), mask)
         self.observation.set_previous_velocity(sub.velocity, rows=mask)
         return self.observation.build(sub, ref, ref.acc)
 
@@ -154,17 +217,23 @@ class TrackerEnv(VectorEnv):
         y = np.asarray(actions, dtype=float)
         if y.shape != (self.num_envs, 4) or not np.isfinite(y).all():
             raise InputError(f"actions must be a finite ({self.num_envs}, 4) array of actor outputs, got {y.shape}")
+        c = self.config
         thrust, torque = command_from_output(y, self.params)
-        self.state = self.quad.step(self.state, thrust, torque, self.dt)
+        force = self._gust_force()
+        dist0 = np.linalg.norm(self.state.position - self.reference().pos, axis=1)
+        self.state, _, _ = self.plant.step(self.state, thrust, torque, self.dt, force=force)
         self.steps += 1
         self.age += 1
         ref = self.reference()
-        final_obs = self.observation(self.state, ref)
+        final_obs = self.observation(self.seen(), ref)
         delta = tracking_delta(self.state, ref)
         dist = np.linalg.norm(self.state.position - ref.pos, axis=1)
-        bad = (~self.state.is_finite()) | (dist > self.config.crash_distance) | (self.state.position[:, 2] > 0) \
+        bad = (~self.state.is_finite()) | (dist > c.crash_distance) | (self.state.position[:, 2] > 0) \
             | (self.state.rotation[:, 2, 2] < 0)
-        reward = np.where(bad, 0.0, tracking_reward(np.nan_to_num(delta, nan=1e3)))
+        reward = tracking_reward(np.nan_to_num(delta, nan=1e3))
+        if c.shaping > 0:  # potential-based: w (gamma Phi(s') - Phi(s)), Phi = -distance
+            reward = reward + c.shaping * (dist0 - c.gamma * np.nan_to_num(dist, nan=c.crash_distance))
+        reward = np.where(bad, 0.0, reward)
         truncated = (self.age >= self.config.episode_steps) & ~bad
         done = bad | truncated
         obs = final_obs.copy()
@@ -179,3 +248,20 @@ class TrackerEnv(VectorEnv):
         info = {"final_obs": np.nan_to_num(final_obs, nan=0.0, posinf=0.0, neginf=0.0), "delta": delta,
                 "crashed": bad}
         return obs, reward, bad, truncated, info
+
+    def _gust_force(self) -> np.ndarray | None:
+        """World-frame gust forces (N, 3) of this step, or None when gusts are off."""
+        c = self.config
+        if c.gust_rate <= 0:
+            return None
+        rng = self._rng
+        start = (self.gust_left == 0) & (rng.uniform(0.0, 1.0, self.num_envs) < c.gust_rate)
+        if start.any():
+            m = int(start.sum())
+            ang = rng.uniform(0.0, 2 * np.pi, m)
+            mag = rng.uniform(0.0, c.gust_max * self.level, m)
+            self.gust_force[start] = np.stack([mag * np.cos(ang), mag * np.sin(ang), np.zeros(m)], axis=1)
+            self.gust_left[start] = 5
+        force = np.where((self.gust_left > 0)[:, None], self.gust_force, 0.0)
+        self.gust_left = np.maximum(self.gust_left - 1, 0)
+        return force

@@ -33,6 +33,7 @@ import numpy as np
 from uav.constants import E3, GRAVITY
 from uav.dynamics import QuadrotorParams, QuadState
 from uav.errors import InputError
+from uav.rate_control import RATE_DEFAULTS, BatchRateController, rates_from_output
 from uav.references import References, differential_flatness
 from uav.so3 import vee
 
@@ -49,6 +50,7 @@ __all__ = [
     "output_scaling",
     "command_from_output",
     "output_from_command",
+    "ACTIONS",
     "CONTROLLERS",
 ]
 
@@ -219,6 +221,19 @@ class GeometricController(Controller):
                 raise InputError(f"{name} must be a positive finite number, got {getattr(self, name)}")
 
     def _control(self, t, state, ref):
+        thrust, er, ew, w, jw, ff, _ = self._terms(state, ref)
+        torque = -self.kr * er - self.kw * ew + np.cross(w, jw) - self._j * ff
+        return thrust, torque
+
+    def rates_command(self, state: QuadState, ref: ReferenceSample, attitude_gain: float | None = None):
+        """The same law as collective thrust + body rates (the CTBR teacher): thrust (B,) [N]
+        and rate setpoint W = R^T R_c W_c - k_att e_R (B, 3) [rad/s], with k_att the PX4
+        attitude gain MC_ROLL_P (6.5 1/s) by default; a rate loop then makes the torque."""
+        thrust, er, _, _, _, _, wc_body = self._terms(state, ref)
+        k = 6.5 if attitude_gain is None else float(attitude_gain)
+        return np.clip(thrust, self.params.thrust_min, self.params.thrust_max), wc_body - k * er
+
+    def _terms(self, state, ref):
         m = self.params.mass
         r, w = state.rotation, state.body_rate
         ex = state.position - ref.pos
@@ -241,8 +256,7 @@ class GeometricController(Controller):
         ew = w - wc_body
         jw = self._j * w
         ff = np.cross(w, wc_body) - _mat_vec(rtrc, flat.body_acc)  # hat(W) R^T R_c W_c - R^T R_c dW_c
-        torque = -self.kr * er - self.kw * ew + np.cross(w, jw) - self._j * ff
-        return thrust, torque
+        return thrust, er, ew, w, jw, ff, wc_body
 
 
 # ====================================================================== cascaded PID
@@ -527,33 +541,51 @@ def output_from_command(thrust: np.ndarray, torque: np.ndarray, params: Quadroto
     return (u - offset) / gain
 
 
+ACTIONS = ("torque", "rates")
+"""Action spaces of the neural tracker: collective thrust + body torques, or collective
+thrust + body rates (CTBR) turned into torques by the PX4 rate loop (`uav.rate_control`)."""
+
+
 class PolicyController(Controller):
     """Any policy y = policy(obs) flown as a Controller (the neural tracker's adapter).
 
     policy: callable (B, D) float64 observation -> (B, 4) actor outputs y (after the
-    output LeakyReLU); observation: a `TrackerObservation` (D = its size). The command is
-    `command_from_output(y)`. The torch actor (train/td3.py), the int16 golden model and
-    the RTL simulation all plug in here.
+    output LeakyReLU); observation: a `TrackerObservation` (D = its size). With action
+    "torque" the command is `command_from_output(y)`; with "rates" y is collective thrust
+    + body rates (`rates_from_output`) and the PX4 rate loop (`uav.rate_control`, once per
+    control period, on the observed body rate) makes the torque. The torch actor
+    (train/td3.py), the int16 golden model and the RTL simulation all plug in here.
     """
 
     name = "actor"
 
     def __init__(self, policy: Callable[[np.ndarray], np.ndarray], observation: TrackerObservation,
-                 params: QuadrotorParams | None = None, name: str = "actor"):
+                 params: QuadrotorParams | None = None, name: str = "actor", action: str = "torque",
+                 rate_params=None):
         super().__init__(params, observation.dt)
+        if action not in ACTIONS:
+            raise InputError(f"unknown action space {action!r}; choose one of {ACTIONS}")
         self.policy = policy
         self.observation = observation
         self.name = name
+        self.action = action
+        self.rate_params = dict(rate_params or RATE_DEFAULTS)
+        self.rate_loop = BatchRateController(self.params.torque_max, self.rate_params) if action == "rates" else None
 
     def reset(self, batch: int) -> None:
         super().reset(batch)
         self.observation.reset()
+        if self.rate_loop is not None:
+            self.rate_loop.reset(batch)
 
     def _control(self, t, state, ref):
         y = np.asarray(self.policy(self.observation(state, ref)), dtype=float)
         if y.shape != (state.batch_size, 4):
             raise InputError(f"policy must return shape ({state.batch_size}, 4), got {y.shape}")
-        return command_from_output(y, self.params)
+        if self.action == "torque":
+            return command_from_output(y, self.params)
+        thrust, rates = rates_from_output(y, self.params, self.rate_params)
+        return thrust, self.rate_loop.step(rates, state.body_rate, self.dt)
 
 
 CONTROLLERS = {"pid": CascadedPID, "geometric": GeometricController}

@@ -19,6 +19,13 @@ Protocol (the same for every controller, trajectory and seed):
 - Gusts (`gust="small"|"large"` or a force in N, `uav.disturbances.GustSchedule`, 5 steps,
   horizontal, onset uniform in [GUST_EARLIEST, T - 100]); the metrics they feed are in
   `uav.metrics`.
+- Conditions (`uav.mismatch.Conditions`): model mismatch (per-flight mass and inertia
+  factors, motor lag, one-step control delay: `uav.mismatch.Plant`, drawn from
+  np.random.default_rng([seed, 11])) and estimator noise (`uav.sensor_noise.EstimatorNoise`,
+  from np.random.default_rng([seed, 13])): the controller computes its command from the
+  noisy estimate, while errors, crashes and power are measured on the true state and the
+  applied command. The streams depend on the seed only, so every controller flown with one
+  seed meets the same vehicles, noise and gusts.
 """
 
 from __future__ import annotations
@@ -30,8 +37,10 @@ from uav.disturbances import GustSchedule
 from uav.dynamics import Quadrotor, QuadrotorParams, QuadState
 from uav.errors import InputError
 from uav.metrics import Flight, flight_metrics, summarize
+from uav.mismatch import Conditions, Plant
 from uav.power import rotor_power
 from uav.references import References
+from uav.sensor_noise import EstimatorNoise
 
 __all__ = ["INITIAL_OFFSET", "CRASH_DISTANCE", "GUST_EARLIEST", "initial_state", "control_step", "fly", "evaluate"]
 
@@ -65,10 +74,18 @@ def control_step(controller: Controller, quad: Quadrotor, n: int, dt: float, sta
 
 
 def fly(controller: Controller, refs: References, seed: int = 0, gust: str | float | None = None,
-        offset: float = INITIAL_OFFSET, record: bool = False, params: QuadrotorParams | None = None) -> Flight:
-    """Fly `controller` along all K references at once (see the module docstring)."""
+        offset: float = INITIAL_OFFSET, record: bool = False, params: QuadrotorParams | None = None,
+        conditions: Conditions | None = None) -> Flight:
+    """Fly `controller` along all K references at once (see the module docstring).
+
+    `conditions` adds mismatch and noise (and a gust, if `gust` is not given)."""
     params = params or controller.params
-    quad = Quadrotor(params)
+    cond = conditions or Conditions()
+    if gust is None:
+        gust = cond.gust
+    k = len(refs)
+    plant = Plant(k, params, cond.mismatch, rng=np.random.default_rng([seed, 11]))
+    noise = EstimatorNoise(k, refs.dt, np.random.default_rng([seed, 13])) if cond.noise else None
     k, t_len = refs.pos.shape[:2]
     dt = refs.dt
     if abs(dt - controller.dt) > 1e-12:
@@ -104,7 +121,9 @@ def fly(controller: Controller, refs: References, seed: int = 0, gust: str | flo
             state.rotation[newly] = ref.rotation[newly]
             state.body_rate[newly] = ref.body_rate[newly]
         force = schedule.force_at(n) if schedule is not None else None
-        state, thrust, torque = control_step(controller, quad, n, dt, state, ref, force=force)
+        seen = noise.observe(state) if noise is not None else state
+        thrust, torque = controller.update(n * dt, seen, ref)
+        state, thrust, torque = plant.step(state, thrust, torque, dt, force=force)
         out["power"][:, n] = rotor_power(thrust, torque, params)
     return Flight(**out, crashed=~alive, crash_step=crash_step, dt=dt, positions=positions,
                   gust_onset=None if schedule is None else schedule.onset_steps,
@@ -112,7 +131,7 @@ def fly(controller: Controller, refs: References, seed: int = 0, gust: str | flo
 
 
 def evaluate(controller: Controller, refs: References, seed: int = 0, gust: str | float | None = None,
-             record: bool = False) -> tuple[dict, Flight]:
+             record: bool = False, conditions: Conditions | None = None) -> tuple[dict, Flight]:
     """Fly and summarize: (summary dict per shape + mean, the Flight)."""
-    flight = fly(controller, refs, seed=seed, gust=gust, record=record)
+    flight = fly(controller, refs, seed=seed, gust=gust, record=record, conditions=conditions)
     return summarize(flight_metrics(flight), np.asarray(refs.shape)), flight

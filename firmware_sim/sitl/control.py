@@ -2,8 +2,8 @@
 
 Owns `Controller` (position P -> velocity PID -> tilt-limited thrust vector -> geometric
 attitude P -> rate PID -> normalized torque, with PX4's parameter names and meanings: the
-roles of PX4's mc_pos_control, mc_att_control and mc_rate_control), its integrator and
-derivative-filter state, the yaw setpoint, and what it last produced (telemetry:
+roles of PX4's mc_pos_control, mc_att_control and mc_rate_control; the rate loop's law has its
+one home in `uav.rate_control`), its integrator and derivative-filter state, the yaw setpoint, and what it last produced (telemetry:
 ATTITUDE_TARGET, POSITION_TARGET_LOCAL_NED). Also the types it consumes: `NavTarget` (what
 the navigator asks for this step) and `OffboardSetpoint` (a validated offboard setpoint).
 `SET_ACTUATOR_CONTROL_TARGET` maps normalized controls to the physics directly: thrust =
@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 from uav.constants import GRAVITY
 from uav.dynamics import QuadrotorParams
+from uav.rate_control import derivative_alpha, rate_control
 
 __all__ = ["Controller", "NavTarget", "OffboardSetpoint", "GROUND_IDLE", "wrap_angle"]
 
@@ -103,7 +104,7 @@ class Controller:
         """Gyro and velocity derivatives (first-order low-pass, ~30 Hz), for the D terms;
         once per step, armed or not."""
         gyro = estimate.body_rate
-        alpha = min(1.0, dt * 2.0 * math.pi * 30.0)
+        alpha = derivative_alpha(dt)
         for i in range(3):
             self._dgyro[i] += alpha * ((gyro[i] - self._gyro_prev[i]) / dt - self._dgyro[i])
             self._dvel[i] += alpha * ((estimate.velocity[i] - self._vel_prev[i]) / dt - self._dvel[i])
@@ -211,24 +212,10 @@ class Controller:
         return w
 
     def rate_control(self, rate_sp, gyro, dt: float, landed: bool) -> tuple:
-        """PX4 rate loop: normalized torque = P e + I int(e) - D d(gyro)/dt, times the axis limit
-        (the integrator holds while landed)."""
-        p = self.params
-        gains = ((p["MC_ROLLRATE_P"], p["MC_ROLLRATE_I"], p["MC_ROLLRATE_D"]),
-                 (p["MC_PITCHRATE_P"], p["MC_PITCHRATE_I"], p["MC_PITCHRATE_D"]),
-                 (p["MC_YAWRATE_P"], p["MC_YAWRATE_I"], 0.0))
-        lim = p["MC_RR_INT_LIM"]
-        out = []
+        """PX4 rate loop (`uav.rate_control.rate_control`, its one home): normalized torque =
+        P e + I int(e) - D d(gyro)/dt, times the axis limit (the integrator holds while landed)."""
         self.target_rate = tuple(rate_sp)
-        for i in range(3):
-            kp, ki, kd = gains[i]
-            err = rate_sp[i] - gyro[i]
-            if not landed:
-                self._rate_int[i] = max(-lim, min(lim, self._rate_int[i] + ki * err * dt))
-            u = kp * err + self._rate_int[i] - kd * self._dgyro[i]
-            u = max(-1.0, min(1.0, u))
-            out.append(u * self.torque_max[i])
-        return (out[0], out[1], out[2])
+        return rate_control(rate_sp, gyro, self._dgyro, self._rate_int, self.params, self.torque_max, dt, landed)
 
     def offboard_low_level(self, sp: OffboardSetpoint, est, dt: float, landed: bool) -> tuple[float, tuple]:
         """Attitude / rate / actuator offboard setpoints -> thrust, torque."""

@@ -1,7 +1,7 @@
 """Sensor models of the simulated vehicle: IMU, magnetometer, barometer, GPS and the
 autopilot's own state estimate, all seeded.
 
-Owns `SensorNoise` (the noise levels) and `Sensors`, which turns the true state of the
+Owns `Sensors` (the noise levels, `SensorNoise`, live in `uav.sensor_noise`), which turns the true state of the
 physics into what an autopilot would see:
 - IMU (every physics step): accelerometer = specific force in the body frame,
   R^T (a - g e3) [m/s^2] (reads (0, 0, -9.81) at rest, z down), gyroscope = body rate plus
@@ -28,6 +28,7 @@ import numpy as np
 
 from uav.constants import GRAVITY
 from uav.errors import InputError
+from uav.sensor_noise import SensorNoise  # the noise figures' one home (shared with tracker evaluation)
 
 __all__ = ["SensorNoise", "Sensors", "ImuSample", "GpsSample", "Estimate", "EARTH_FIELD_NED", "isa_pressure_hpa"]
 
@@ -37,58 +38,6 @@ EARTH_FIELD_NED = (0.21, 0.01, 0.43)  # gauss, roughly Zurich (PX4 SITL home)
 def isa_pressure_hpa(altitude_m: float) -> float:
     """ISA static pressure [hPa] at an altitude AMSL [m] (troposphere)."""
     return 1013.25 * (1.0 - 2.25577e-5 * altitude_m) ** 5.25588
-
-
-@dataclass(frozen=True)
-class SensorNoise:
-    """Noise levels (standard deviations per sample unless noted)."""
-
-    accel_std: float = 0.05
-    """Accelerometer white noise [m/s^2]."""
-    gyro_std: float = 0.003
-    """Gyroscope white noise [rad/s]."""
-    gyro_bias_std: float = 0.001
-    """Std of the constant gyro bias drawn at start [rad/s]."""
-    mag_std: float = 0.002
-    """Magnetometer white noise [gauss]."""
-    baro_std: float = 0.1
-    """Barometric altitude white noise [m]."""
-    gps_horizontal_std: float = 0.3
-    """Stationary std of the GPS horizontal position error [m]."""
-    gps_vertical_std: float = 0.5
-    """Stationary std of the GPS vertical position error [m]."""
-    gps_velocity_std: float = 0.05
-    """GPS velocity white noise [m/s]."""
-    gps_tau: float = 10.0
-    """Correlation time of the GPS position error [s]."""
-    position_std: float = 0.05
-    """Stationary std of the estimate's position error (LOCAL_POSITION_NED) [m]."""
-    velocity_std: float = 0.03
-    """Stationary std of the estimate's velocity error [m/s]."""
-    attitude_std: float = 0.002
-    """Stationary std of the estimate's attitude error per axis [rad] (0.11 deg)."""
-    estimate_tau: float = 1.0
-    """Correlation time of the estimate errors [s]."""
-
-    def __post_init__(self):
-        for name in self.__dataclass_fields__:
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise InputError(f"sensor noise {name} must be a finite number >= 0, got {value!r}")
-        if self.gps_tau <= 0 or self.estimate_tau <= 0:
-            raise InputError("gps_tau and estimate_tau must be > 0 s")
-
-    @classmethod
-    def none(cls) -> SensorNoise:
-        """No noise at all (tests that compare against the truth)."""
-        return cls(**{name: 0.0 for name in cls.__dataclass_fields__ if not name.endswith("tau")})
-
-    def scaled(self, factor: float) -> SensorNoise:
-        """Every standard deviation times `factor` (correlation times unchanged)."""
-        if not (math.isfinite(factor) and factor >= 0):
-            raise InputError(f"noise scale must be a finite number >= 0, got {factor!r}")
-        return SensorNoise(**{name: (getattr(self, name) if name.endswith("tau") else getattr(self, name) * factor)
-                              for name in self.__dataclass_fields__})
 
 
 @dataclass
