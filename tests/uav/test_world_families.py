@@ -171,3 +171,25 @@ def test_bugtrap_blocks_the_straight_line_and_opens_towards_the_start():
 def test_thousand_worlds_per_family_generate():
     for family in FAMILIES:
         assert len(family_scenarios(family, 1000, seed=9)) == 1000
+
+
+def test_world_command_takes_every_family(tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from edgeflight_cli.main import app
+
+    runner = CliRunner()
+    for family in ("gaps", "bugtrap"):
+        res = runner.invoke(app, ["world", "--tier", family, "--scenarios", "5", "--seed", "3", "--difficulty", "0.5",
+                                  "--out", str(tmp_path / f"{family}.npz"), "--json"])
+        assert res.exit_code == 0, res.output
+        info = json.loads(res.stdout.strip().splitlines()[-1])
+        assert info["tier"] == family and info["difficulty"] == 0.5 and info["solvable_fraction"] == 1.0
+        back = world.load_scenario_file(tmp_path / f"{family}.npz")
+        want = family_scenarios(family, 5, seed=3, difficulty=0.5)
+        assert np.array_equal(back.occupancy, want.occupancy) and np.array_equal(back.start, want.start)
+    for args in (["--tier", "caves"], ["--tier", "maze", "--difficulty", "2"], ["--tier", "maze", "--rooms"]):
+        res = runner.invoke(app, ["world", *args])
+        assert res.exit_code == 2, res.output
