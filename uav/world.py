@@ -1,10 +1,10 @@
 """Occupancy-grid worlds of the waypoint planner (§3.2.1) and the trajectory collision test.
 
 Owns: the N x N x N grid convention, the state encoding of §3.2.1, the 26 neighbour actions
-(which of them are legal moves is `uav.moves`), the grid and cell input checks, seeded
-scenario generators (random cells, boxes, a 'dense' tier, rooms with doorways), the
-26-connected solvability check, the user scenario file format (.npz) and the test of which
-cells a generated trajectory passes through (G(W_i, W_j) in eq. 3.3).
+(which are legal is `uav.moves`), grid and cell input checks, seeded scenario generators
+(random cells, boxes, the 'thesis' and 'dense' tiers, walls with doorways; the world families
+built on them are `uav.world_families`), the 26-connected solvability check, the scenario file
+format (.npz) and which cells a trajectory passes through (G(W_i, W_j) in eq. 3.3).
 Input checks raise `uav.errors.InputError`.
 Must not: plan, generate trajectories (that is `uav.trajectory`) or import anything but
 numpy, scipy and `uav.errors`.
@@ -341,7 +341,7 @@ TIERS = {
 
 
 def tier_scenarios(tier: str, batch: int, seed, size: int = DEFAULT_SIZE) -> Scenarios:
-    """Solvable scenarios of a named evaluation tier ('thesis' or 'dense', see TIERS)."""
+    """Solvable scenarios of a tier of TIERS (every family: `uav.world_families.family_scenarios`)."""
     if tier not in TIERS:
         raise InputError(f"unknown tier {tier!r}; choose one of {sorted(TIERS)}")
     return generate_scenarios(batch, seed, size=size, guarantee_path=True, **TIERS[tier])
@@ -350,19 +350,13 @@ def tier_scenarios(tier: str, batch: int, seed, size: int = DEFAULT_SIZE) -> Sce
 def room_world(batch: int, seed, size: int = DEFAULT_SIZE, walls=(1, 3), doors_per_wall=(1, 2),
                door_width=(1, 2), door_height=(2, 3), obstacles=0, guarantee_path: bool = True,
                min_distance: float = 1.0) -> Scenarios:
-    """Buildings: vertical walls (full-height planes x = c or y = c) with doorways (Fig. 3.13).
-
-    Each world gets `walls` walls (int or inclusive range), each at a random axis (x or y)
-    and position c in [1, N - 2]; parallel walls two cells apart form a one-cell corridor.
-    Each wall is pierced by `doors_per_wall` doorways of `door_width` cells (along the wall)
-    by `door_height` cells, standing on the floor (z down: the floor is layer k = N - 1).
-    `obstacles` random cells (int or range) may be added as furniture. Other arguments as in
+    """Buildings (Fig. 3.13): `walls` (int or inclusive range) `wall_planes` at c in [1, N - 2]
+    (parallel walls two cells apart form a one-cell corridor) with their doorways, plus
+    `obstacles` random cells (int or range) as furniture. Other arguments as in
     `generate_scenarios`. Crossing walls can seal rooms; with guarantee_path the start and
-    target are still connected.
-    """
+    target are still connected."""
     if size < 4:
         raise InputError(f"room worlds need size >= 4, got {size}")
-    rng = np.random.default_rng(seed)
 
     def make(rng, n):
         n_walls = _draw_range(rng, walls, n, "walls")
@@ -370,22 +364,17 @@ def room_world(batch: int, seed, size: int = DEFAULT_SIZE, walls=(1, 3), doors_p
         counts = _draw_range(rng, obstacles, n, "obstacles")
         return occ | _random_cells(rng, counts, size)
 
-    return _place_endpoints(rng, make, batch, size, guarantee_path, min_distance)
+    return _place_endpoints(np.random.default_rng(seed), make, batch, size, guarantee_path, min_distance)
 
 
 def wall_planes(rng, n: int, size: int, n_walls: np.ndarray, doors_per_wall, door_width, door_height,
                 margin: int = 1):
-    """Full-height walls with doorways standing on the floor, for n worlds (the buildings of
-    `room_world` and of the 'rooms' world family).
+    """Full-height walls with floor doorways for n worlds (`room_world`, the 'rooms' family).
 
-    World b gets n_walls[b] walls; each at a random axis (0: the plane x = c, 1: y = c) and
-    position c in [margin, N - 1 - margin], pierced by `doors_per_wall` doorways (int or
-    inclusive range) of `door_width` cells along the wall by `door_height` cells up from the
-    floor (layer k = N - 1). Draws, per wall: axis, position, door count, then per door its
-    width, height and offset (a fixed order, so a seeded generator repeats).
-    Returns (occupancy (n, N, N, N) bool, axes (W, n), positions (W, n)) with W = max n_walls;
-    rows of walls a world does not have are meaningless there.
-    """
+    World b gets n_walls[b] walls, each at a random axis (0: plane x = c, 1: y = c) and c in
+    [margin, N - 1 - margin], pierced by `doors_per_wall` doorways (int or inclusive range) of
+    `door_width` cells along the wall by `door_height` cells up from the floor (k = N - 1).
+    Returns (occupancy (n, N, N, N) bool, axes (W, n), positions (W, n)), W = max n_walls."""
     idx = np.arange(size)
     occ = np.zeros((n, size, size, size), dtype=bool)
     n_doors_max = int(np.max(doors_per_wall))
@@ -395,9 +384,8 @@ def wall_planes(rng, n: int, size: int, n_walls: np.ndarray, doors_per_wall, doo
         axis = rng.integers(0, 2, size=n)  # 0: plane x = c, 1: plane y = c
         pos = rng.integers(margin, size - margin, size=n)
         n_doors = _draw_range(rng, doors_per_wall, n, "doors_per_wall")
+        # wall[b, u, v]: u along the wall's normal, v along the wall; doorways are cut below
         wall = np.broadcast_to((idx[None, :] == pos[:, None])[:, :, None], (n, size, size)).copy()
-        # wall[b, u, v]: u runs along the wall's normal axis, v along the wall (the other
-        # horizontal axis); every layer k is filled, doorways are cut below.
         hole = np.zeros((n, size, size), dtype=bool)  # (b, v, k)
         for d in range(n_doors_max):
             wd = _draw_range(rng, door_width, n, "door_width")
@@ -427,10 +415,8 @@ def save_scenario_file(path, scenarios: Scenarios) -> None:
 
 def _file_int_array(arrays: dict, key: str, path) -> np.ndarray:
     arr = arrays[key]
-    if arr.dtype.kind == "f":
-        if np.isnan(arr).any():
-            raise InputError(f"{path}: '{key}' contains NaN")
-        raise InputError(f"{path}: '{key}' must be an integer array, got {arr.dtype}")
+    if arr.dtype.kind == "f" and np.isnan(arr).any():
+        raise InputError(f"{path}: '{key}' contains NaN")
     if arr.dtype.kind not in "iub":
         raise InputError(f"{path}: '{key}' must be an integer array, got {arr.dtype}")
     return arr
@@ -438,13 +424,11 @@ def _file_int_array(arrays: dict, key: str, path) -> np.ndarray:
 
 def load_scenario_file(path) -> Scenarios:
     """Read user worlds from .npz: `grids` (K, N, N, N) int8 with 1 = obstacle, 0 = free;
-    `starts` and `targets` (K, 3) integer cell indices (i, j, k).
-
-    Any integer dtype is accepted for the arrays; every problem (unreadable file, missing
-    key, float/object dtype, NaN, wrong shape, grid values other than 0/1, start or target
-    outside the grid, inside an obstacle, or start == target) raises InputError with one line
-    naming the file and what is wrong. Unsolvable scenarios are allowed (see `is_solvable`).
-    """
+    `starts` and `targets` (K, 3) integer cell indices (i, j, k). Any integer dtype is accepted;
+    every problem (unreadable file, missing key, float/object dtype, NaN, wrong shape, grid
+    values other than 0/1, start or target outside the grid, inside an obstacle, or start ==
+    target) raises InputError with one line naming the file and what is wrong. Unsolvable
+    scenarios are allowed (see `is_solvable`)."""
     if not os.path.isfile(path):
         raise InputError(f"{path}: no such file")
     try:
@@ -586,10 +570,8 @@ def trajectory_collides(occupancy: np.ndarray, positions: np.ndarray, cell_size:
     samples is missed, and the default does not count a diagonal that only grazes an
     obstacle's edge or corner. A path lying exactly in a face plane is assigned to the cell
     on its + side (module docstring), so running along the grid's upper boundary face counts
-    as leaving the grid while running along the lower one does not.
-    Batched over all segments at once: segments are grouped by their number of plane
-    crossings (a few groups, not a loop over segments).
-    """
+    as leaving the grid while running along the lower one does not. Batched: segments are
+    grouped by their number of plane crossings (a few groups, not a loop over segments)."""
     occ = check_occupancy(occupancy)
     b, n = occ.shape[0], occ.shape[1]
     pos = np.asarray(positions, dtype=float)
