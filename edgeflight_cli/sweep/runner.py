@@ -36,7 +36,7 @@ from pathlib import Path
 
 from edgeflight_cli.sweep.spec import SweepSpec, Trial
 
-__all__ = ["load_finished", "run_trials", "trial_record", "write_json_atomic"]
+__all__ = ["load_finished", "run_trials", "start_ray", "trial_record", "write_json_atomic"]
 
 RESULT = "result.json"
 LOG_TAIL = 20  # lines of a failed trial's stderr kept in its record (the node's log.txt may be out of reach)
@@ -138,8 +138,13 @@ def load_finished(trial_dir: Path, record: dict) -> dict | None:
     return data
 
 
-def _init_ray(address: str | None, num_cpus: int | None) -> bool:
-    """Start or join Ray; True when this call started it (and so shuts it down)."""
+def start_ray(address: str | None, num_cpus: int | None, attempts: int = 3) -> bool:
+    """Start a local Ray (`num_cpus`, default this machine's cores) or join `address`; True when
+    this call started or joined it (the caller shuts it down), False when Ray was already up.
+
+    Ray gives a new local node a fixed 30 s to register; on a machine that is busy with other
+    work it can miss that window, so a failed local start is tried again (`attempts` in all).
+    """
     import ray
 
     if ray.is_initialized():
@@ -148,9 +153,16 @@ def _init_ray(address: str | None, num_cpus: int | None) -> bool:
     kwargs = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
     if address:
         ray.init(address=address, **kwargs)
-    else:
-        ray.init(num_cpus=num_cpus or os.cpu_count() or 1, **kwargs)
-    return True
+        return True
+    for attempt in range(attempts):
+        try:
+            ray.init(num_cpus=num_cpus or os.cpu_count() or 1, **kwargs)
+            return True
+        except Exception as exc:  # Ray raises a bare Exception when its node does not come up in time
+            ray.shutdown()
+            if "timed out during startup" not in str(exc) or attempt == attempts - 1:
+                raise
+    return True  # pragma: no cover - the loop returns or raises
 
 
 def run_trials(spec: SweepSpec, address: str | None = None, num_cpus: int | None = None, show_progress: bool = True,
@@ -184,7 +196,7 @@ def run_trials(spec: SweepSpec, address: str | None = None, num_cpus: int | None
         return records, timing  # type: ignore[return-value]
 
     t0 = time.perf_counter()
-    started = _init_ray(address, num_cpus)
+    started = start_ray(address, num_cpus)
     timing["ray_start_s"] = time.perf_counter() - t0
     try:
         threads = max(1, int(round(spec.num_cpus)))

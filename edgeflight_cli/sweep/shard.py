@@ -17,7 +17,6 @@ metrics are computed once, from the concatenated arrays, by the same function. T
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -48,14 +47,9 @@ def map_shards(fn: Callable, shards: Sequence, address: str | None = None, num_c
         return [fn(shards[0])]
     import ray
 
-    started = not ray.is_initialized()
-    if started:
-        os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-        kwargs = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
-        if address:
-            ray.init(address=address, **kwargs)
-        else:
-            ray.init(num_cpus=num_cpus or max(len(shards), 1), **kwargs)
+    from edgeflight_cli.sweep.runner import start_ray
+
+    started = start_ray(address, num_cpus or len(shards))
     try:
         task = ray.remote(fn).options(num_cpus=1, max_retries=3)  # Ray sets OMP_NUM_THREADS=1 for a 1-CPU task
         return ray.get([task.remote(ray.put(s)) for s in shards])
