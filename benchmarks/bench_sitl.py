@@ -26,6 +26,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _results  # noqa: E402
 from _results import write  # noqa: E402
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -111,10 +112,12 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def bench_physics_only(integrator: str, sim_seconds: float) -> dict:
+def bench_physics_only(integrator: str, sim_seconds: float, batched: bool = False) -> dict:
     server = SitlServer(SitlConfig(offboard_port=_free_port(), offboard_local_port=0, gcs_port=None,
                                    integrator=integrator))
     try:
+        if batched:  # the batched uav.dynamics path (B = 1) instead of uav.quad_scalar
+            _use_batched_physics(server)
         server.autopilot.arm()
         server.autopilot.takeoff()
         steps = int(sim_seconds * server.vehicle.rate_hz)
@@ -124,15 +127,30 @@ def bench_physics_only(integrator: str, sim_seconds: float) -> dict:
         wall, cpu = time.perf_counter() - t0, time.thread_time() - c0
     finally:
         server.close()
-    return {"what": "physics + autopilot, no MAVLink", "integrator": integrator, "sim_s": sim_seconds,
+    path = "batched uav.dynamics (B = 1)" if batched else "scalar uav.quad_scalar"
+    return {"what": f"physics + autopilot, no MAVLink, {path}", "integrator": integrator, "sim_s": sim_seconds,
             "wall_s": wall, "x_real_time": sim_seconds / wall, "steps_per_s": steps / wall,
             "cpu_s": cpu, "x_per_cpu": sim_seconds / cpu}
 
 
-def bench_lockstep(integrator: str, sim_seconds: float, lockstep_hz: float = 125.0, lean: bool = False) -> dict:
+def _use_batched_physics(server) -> None:
+    """Replace the vehicle by one on the batched uav.dynamics path (B = 1), for comparison."""
+    from firmware_sim.sitl.vehicle import Vehicle
+
+    cfg = server.config
+    server.vehicle = Vehicle(cfg.quad, server.params, cfg.rate_hz, cfg.integrator, cfg.seed, cfg.wind, cfg.noise,
+                             server.home.altitude_m, batched=True)
+    server.autopilot.observe(server.vehicle.sensors.estimate)
+
+
+def bench_lockstep(integrator: str, sim_seconds: float, lockstep_hz: float = 125.0, lean: bool = False,
+                   batched: bool = False) -> dict:
     port = _free_port()
     server = SitlServer(SitlConfig(offboard_port=port, offboard_local_port=0, gcs_port=None, lockstep=True,
-                                   lockstep_hz=lockstep_hz, integrator=integrator)).start()
+                                   lockstep_hz=lockstep_hz, integrator=integrator))
+    if batched:
+        _use_batched_physics(server)
+    server.start()
     frames = int(sim_seconds * lockstep_hz)
     try:
         proc = subprocess.run([sys.executable, "-c", _CONTROLLER, str(port), str(frames), "lean" if lean else "all"],
@@ -144,12 +162,49 @@ def bench_lockstep(integrator: str, sim_seconds: float, lockstep_hz: float = 125
         server.stop()
     status = server.status()
     sim = (frames - 1) / lockstep_hz
-    what = "lockstep, controller process" + (" (unread streams off)" if lean else " (default streams)")
+    what = "lockstep, controller process" + (" (unread streams off)" if lean else " (default streams)") + \
+        (", batched uav.dynamics (B = 1)" if batched else "")
     return {"what": what, "integrator": integrator, "sim_s": sim, "wall_s": wall,
             "x_real_time": sim / wall, "frames_per_s": (frames - 1) / wall, "lockstep_hz": lockstep_hz,
             "z_end_m": status["position_ned"][2], "target_x": LOCKSTEP_TARGET,
             "cpu_s": status["cpu_time_s"] + controller_cpu, "vehicle_cpu_s": status["cpu_time_s"],
             "controller_cpu_s": controller_cpu, "x_per_cpu": sim / (status["cpu_time_s"] + controller_cpu)}
+
+
+def bench_lockstep_fly(integrator: str, timeout_s: float = 570.0) -> dict:
+    """Lockstep with `edgeflight fly --lockstep` (the int16 tracker actor, golden backend, the
+    shipped bundles) flying its default mission, in its own process."""
+    import resource
+    import tempfile
+
+    port = _free_port()
+    server = SitlServer(SitlConfig(offboard_port=port, offboard_local_port=0, gcs_port=None, lockstep=True,
+                                   integrator=integrator)).start()
+    try:
+        with tempfile.TemporaryDirectory() as out:
+            before = resource.getrusage(resource.RUSAGE_CHILDREN)
+            fly = str(Path(sys.executable).with_name("edgeflight"))
+            proc = subprocess.run([fly, "fly", "--lockstep", "--backend", "golden", "--connect",
+                                   f"udpin://127.0.0.1:{port}", "--out", out, "--json"],
+                                  capture_output=True, text=True, timeout=timeout_s)
+            after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        if proc.returncode != 0:
+            raise RuntimeError(f"edgeflight fly failed: {proc.stderr.strip()[-300:]}")
+        import json
+
+        flight = json.loads(proc.stdout)
+    finally:
+        server.stop()
+    status = server.status()
+    controller_cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    sim, wall = flight["duration_s"], flight["wall_s"]
+    loop_cpu = flight["loop_cpu_ms_p50"] * 1e-3 * flight["control_steps"]
+    return {"what": "lockstep, edgeflight fly --lockstep (int16 actor, golden)", "integrator": integrator,
+            "sim_s": sim, "wall_s": wall, "x_real_time": sim / wall, "outcome": flight["outcome"],
+            "cpu_s": status["cpu_time_s"] + controller_cpu, "vehicle_cpu_s": status["cpu_time_s"],
+            "controller_cpu_s": controller_cpu, "controller_loop_cpu_p50_s": loop_cpu,
+            "x_per_cpu": sim / (status["cpu_time_s"] + controller_cpu),
+            "x_per_vehicle_cpu": status["sim_time_s"] / status["cpu_time_s"], "target_x": LOCKSTEP_TARGET}
 
 
 def bench_inbound(seconds: float) -> dict:
@@ -219,32 +274,58 @@ def bench_commands(n: int) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="short runs (smoke test of the script)")
+    parser.add_argument("--parts", default="lockstep,fly,messages", help="comma-separated: lockstep, fly, messages")
     args = parser.parse_args()
+    if args.quick:
+        _results.use_quick()
+    parts = set(args.parts.split(","))
     sim = 4.0 if args.quick else 20.0
     rows = []
-    for integrator in ("rkmk4", "lie_euler"):
-        rows.append(bench_physics_only(integrator, sim / 2))
-        print(f"physics only {integrator}: {rows[-1]['x_real_time']:.1f}x", file=sys.stderr)
-        for lean in (False, True):
-            rows.append(bench_lockstep(integrator, sim, lean=lean))
-            print(f"{rows[-1]['what']} {integrator}: {rows[-1]['x_real_time']:.1f}x real time", file=sys.stderr)
-    best = max(r["x_real_time"] for r in rows if r["what"].startswith("lockstep"))
-    best_cpu = max(r["x_per_cpu"] for r in rows if r["what"].startswith("lockstep"))
+    if "lockstep" in parts:
+        for integrator in ("rkmk4", "lie_euler"):
+            for batched in (True, False):
+                rows.append(bench_physics_only(integrator, sim / 2, batched))
+                print(f"{rows[-1]['what']} {integrator}: {rows[-1]['x_per_cpu']:.1f}x per CPU s", file=sys.stderr)
+            for lean, batched in ((False, True), (False, False), (True, False)):
+                rows.append(bench_lockstep(integrator, sim, lean=lean, batched=batched))
+                print(f"{rows[-1]['what']} {integrator}: {rows[-1]['x_real_time']:.1f}x real time", file=sys.stderr)
+    if "fly" in parts:
+        rows.append(bench_lockstep_fly("rkmk4"))
+        print(f"{rows[-1]['what']}: {rows[-1]['x_real_time']:.1f}x real time, {rows[-1]['x_per_cpu']:.1f}x per CPU s",
+              file=sys.stderr)
+    if rows:
+        _write_lockstep(rows)
+    if "messages" in parts:
+        _messages(args.quick)
+
+
+def _write_lockstep(rows: list) -> None:
+    lock = [r for r in rows if r["what"].startswith("lockstep")]
+    best = max((r["x_real_time"] for r in lock), default=float("nan"))
+    best_cpu = max((r["x_per_cpu"] for r in lock), default=float("nan"))
+    fly = [r for r in lock if "int16" in r["what"]]
     load = os.getloadavg()
+    fly_note = (f"With the int16 actor (edgeflight fly --lockstep, its own process; its CPU includes its start-up and "
+                f"planner): {fly[0]['x_real_time']:.1f}x wall, {fly[0]['x_per_cpu']:.1f}x per CPU s, the vehicle "
+                f"alone {fly[0]['x_per_vehicle_cpu']:.1f}x per vehicle CPU s. " if fly else "")
     write("sitl_lockstep", "SITL lockstep speed (multiple of real time)", rows,
           [("what", "what"), ("integrator", "integrator"), ("sim_s", "sim s"), ("wall_s", "wall s"),
            ("x_real_time", "x real time (wall)"), ("cpu_s", "CPU s"), ("x_per_cpu", "sim s per CPU s")],
-          notes=f"Physics 250 Hz, lockstep frames at 125 Hz (2 physics steps per frame), one controller process "
-                f"answering each frame with SET_ACTUATOR_CONTROL_TARGET (hover PD). Target >= {LOCKSTEP_TARGET:g}x; "
-                f"best lockstep measured {best:.1f}x wall-clock ({'met' if best >= LOCKSTEP_TARGET else 'MISSED'}); "
-                f"CPU-bound speed (sim s per CPU s of vehicle thread + controller process, i.e. what an idle "
-                f"machine would reach without scheduling latency) {best_cpu:.1f}x. "
+          notes=f"Physics 250 Hz, lockstep frames at 125 Hz (2 physics steps per frame). Controller processes: a "
+                f"hover PD answering each frame with SET_ACTUATOR_CONTROL_TARGET, and edgeflight fly. "
+                f"Target >= {LOCKSTEP_TARGET:g}x wall on an idle machine, >= 40x sim s per CPU s; "
+                f"best lockstep measured {best:.1f}x wall-clock, {best_cpu:.1f}x sim s per CPU s (vehicle thread + "
+                f"controller process). {fly_note}"
                 f"Load average when done: {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (1/5/15 min) on "
-                f"{os.cpu_count()} cores: other work on the machine slows every number here.",
-          extra={"target_x_real_time": LOCKSTEP_TARGET, "best_lockstep_x": best, "best_lockstep_x_per_cpu": best_cpu,
-                 "load_average": load})
-    msg_rows = [bench_inbound(2.0 if args.quick else 5.0), bench_telemetry(2.0 if args.quick else 5.0),
-                bench_commands(200 if args.quick else 1000)]
+                f"{os.cpu_count()} cores: the machine was shared with other work, which slows every wall-clock "
+                f"number here; the CPU-time columns are the load-independent cost.",
+          extra={"target_x_real_time": LOCKSTEP_TARGET, "target_x_per_cpu": 40.0, "best_lockstep_x": best,
+                 "best_lockstep_x_per_cpu": best_cpu, "load_average": load})
+
+
+def _messages(quick: bool) -> None:
+    msg_rows = [bench_inbound(2.0 if quick else 5.0), bench_telemetry(2.0 if quick else 5.0),
+                bench_commands(200 if quick else 1000)]
     for r in msg_rows:
         print(r, file=sys.stderr)
     write("sitl_messages", "SITL message handling", msg_rows,

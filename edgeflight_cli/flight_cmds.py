@@ -1,11 +1,16 @@
-"""Flight-side commands: `edgeflight sitl` (the simulated MAVLink vehicle).
+"""Flight-side commands: `edgeflight sitl` (the simulated MAVLink vehicle, or several).
 
 Owns: the options of `edgeflight sitl` (they are `firmware_sim.sitl.SitlConfig`'s fields,
-checked by tests/cli) and parsing them into that config.
+checked by tests/cli), parsing them into that config, and the progress shown on stderr
+for a run longer than 5 s (the --json object on stdout is the same with or without it).
 Must not: import firmware_sim at module level (it loads inside the command); import torch.
 """
 
 from __future__ import annotations
+
+import contextlib
+import threading
+import time
 
 import typer
 
@@ -70,7 +75,10 @@ def sitl(
     no_drag: bool = typer.Option(False, "--no-drag", help="No aerodynamic drag."),
     noise_scale: float = typer.Option(1.0, help="Multiply every sensor noise level (0: perfect sensors)."),
     signing_key: str = typer.Option("", help="MAVLink 2 signing: 64 hex digits or a passphrase (SHA-256)."),
-    system_id: int = typer.Option(1, help="MAVLink system id."),
+    system_id: int = typer.Option(1, help="MAVLink system id (of the first instance)."),
+    instances: int = typer.Option(1, help="Vehicles in this process, PX4 multi-instance: instance i has system id "
+                                          "+i and every port +i (docs/sitl.md)."),
+    instance_spacing: float = typer.Option(3.0, help="Distance between consecutive instances' homes, east [m]."),
     param: list[str] = typer.Option(None, "--param", help="Parameter override NAME=VALUE (repeatable)."),
     duration: float = typer.Option(0.0, help="Stop after this many sim seconds (0: run until Ctrl-C)."),
     json_out: bool = typer.Option(False, "--json", help="At exit print one JSON object with the counters."),
@@ -93,30 +101,74 @@ def sitl(
                             gust_period_s=gust_period, gust_duration_s=gust_duration, drag=not no_drag),
             noise=SensorNoise().scaled(noise_scale),
             signing_key=signing_key_from_text(signing_key) if signing_key else None,
-            system_id=system_id, params=_parse_params(param))
+            system_id=system_id, params=_parse_params(param), instances=instances,
+            instance_spacing=instance_spacing)
+        if cfg.instances > 1:
+            from firmware_sim.sitl.fleet import Fleet
+
+            return Fleet(cfg)
         return SitlServer(cfg)
 
-    server = build()
-    links = ", ".join(
-        f"{link.name}: {link.slave_path} @ {link.baud} baud" if link.kind == "pty"
-        else f"{link.name}: 127.0.0.1:{link.local_port} -> 127.0.0.1:{link.remote[1]}"
-        for link in server.links)
+    runner = build()
+    servers = getattr(runner, "servers", [runner])
     mode = f"lockstep at {lockstep_hz:g} Hz frames" if lockstep else f"real time x{speed:g}"
-    stderr.print(f"edgeflight sitl: {mode}, physics {rate_hz:g} Hz ({integrator}), seed {seed}; {links}",
-                 highlight=False, soft_wrap=True)
-    try:
-        server.run(duration=duration or None)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        server.close()
-    info = server.status()
+    stderr.print(f"edgeflight sitl: {mode}, physics {rate_hz:g} Hz ({integrator}), seed {seed}"
+                 + (f", {len(servers)} vehicles" if len(servers) > 1 else ""), highlight=False, soft_wrap=True)
+    for server in servers:
+        links = ", ".join(
+            f"{link.name}: {link.slave_path} @ {link.baud} baud" if link.kind == "pty"
+            else f"{link.name}: 127.0.0.1:{link.local_port} -> 127.0.0.1:{link.remote[1]}"
+            for link in server.links)
+        stderr.print(f"  system {server.system_id}: {links}", highlight=False, soft_wrap=True)
+    with _progress_after(5.0, servers[0], duration or None):
+        try:
+            runner.run(duration=duration or None)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            runner.close()
+    info = runner.status()
     if json_out:
         emit_json(info)
-    else:
-        stderr.print(f"stopped after {info['sim_time_s']:.1f} sim s in {info['wall_time_s']:.1f} wall s; "
-                     f"commands {info['counters']['commands']}, setpoints {info['counters']['setpoints']} "
-                     f"({info['counters']['setpoints_rejected']} rejected)", highlight=False)
+        return
+    for server in servers:
+        s = server.status()
+        c = s["counters"]
+        stderr.print(f"system {server.system_id} stopped after {s['sim_time_s']:.1f} sim s in {s['wall_time_s']:.1f} "
+                     f"wall s; commands {c['commands']}, setpoints {c['setpoints']} ({c['setpoints_rejected']} "
+                     f"rejected)", highlight=False)
+    for hit in info.get("collisions", []) if len(servers) > 1 else []:
+        stderr.print(f"collision at {hit['t']:.2f} s: systems {hit['systems'][0]} and {hit['systems'][1]}, "
+                     f"{hit['distance_m']:.2f} m apart", highlight=False)
+
+
+@contextlib.contextmanager
+def _progress_after(delay_s: float, server, duration: float | None):
+    """Progress on stderr for a run longer than `delay_s` wall seconds: sim seconds of
+    `duration` (a bar), or, for a run until Ctrl-C, the sim time and real-time factor."""
+    from edgeflight_cli.common import progress
+
+    done = threading.Event()
+
+    def show():
+        if done.wait(delay_s):
+            return
+        t0, sim0 = time.monotonic(), server.t
+        with progress() as bar:
+            task = bar.add_task("sitl (sim s)", total=duration)
+            while not done.wait(0.5):
+                t, wall = server.t, time.monotonic() - t0
+                rate = (t - sim0) / wall if wall > 0 else 0.0
+                label = f"sitl (sim s, {rate:.1f}x real time)"
+                bar.update(task, completed=round(t, 1) if duration is None else min(t, duration), description=label)
+
+    thread = threading.Thread(target=show, name="sitl-progress", daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        done.set()
+        thread.join(2.0)
 
 
 def register(app: typer.Typer, groups: dict) -> None:

@@ -57,6 +57,11 @@ class SitlConfig:
     params: dict = field(default_factory=dict)
     """Parameter overrides {name: value} applied at start."""
     quad: QuadrotorParams = field(default_factory=QuadrotorParams)
+    instances: int = 1
+    """Vehicles in this process (PX4 multi-instance: instance i has system id system_id + i and
+    ports + i; see `fleet.py`)."""
+    instance_spacing: float = 3.0
+    """Distance between the homes of consecutive instances, east [m] (>= 1.5)."""
 
     def __post_init__(self):
         if not (isinstance(self.rate_hz, (int, float)) and math.isfinite(self.rate_hz)
@@ -72,5 +77,11 @@ class SitlConfig:
         if abs(ratio - round(ratio)) > 1e-9:
             raise InputError(f"physics rate {self.rate_hz:g} Hz must be a multiple of the lockstep rate "
                              f"{self.lockstep_hz:g} Hz")
+        if isinstance(self.instances, bool) or not isinstance(self.instances, int) or not 1 <= self.instances <= 250:
+            raise InputError(f"instances must be an integer in 1..250, got {self.instances!r}")
+        if self.system_id + self.instances - 1 > 250:
+            raise InputError(f"system ids {self.system_id}..{self.system_id + self.instances - 1} exceed 250")
+        if not (math.isfinite(self.instance_spacing) and self.instance_spacing >= 1.5):
+            raise InputError(f"spacing between vehicles must be >= 1.5 m, got {self.instance_spacing!r}")
         if not (math.isfinite(self.lockstep_timeout_s) and self.lockstep_timeout_s >= 0):
             raise InputError("lockstep timeout must be a finite number of seconds >= 0")

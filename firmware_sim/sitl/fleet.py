@@ -50,8 +50,10 @@ MAX_INSTANCES = 250  # MAVLink system ids 1..250
 _BATCH = 50
 
 
-def instance_config(base: SitlConfig, index: int, spacing: float = 3.0) -> SitlConfig:
-    """The config of instance `index` of a fleet built from `base` (PX4's convention)."""
+def instance_config(base: SitlConfig, index: int, spacing: float | None = None) -> SitlConfig:
+    """The config of instance `index` of a fleet built from `base` (PX4's convention), a
+    single vehicle (instances = 1)."""
+    spacing = base.instance_spacing if spacing is None else spacing
 
     def port(p: int | None) -> int | None:
         return None if p is None else (p + index if p else 0)
@@ -61,7 +63,7 @@ def instance_config(base: SitlConfig, index: int, spacing: float = 3.0) -> SitlC
         lat, lon, alt = base.home.to_geodetic(0.0, spacing * index, 0.0)
         home = Home(lat, lon, alt)
     return dataclasses.replace(
-        base, system_id=base.system_id + index, seed=base.seed + index, home=home,
+        base, instances=1, system_id=base.system_id + index, seed=base.seed + index, home=home,
         offboard_port=port(base.offboard_port), offboard_local_port=port(base.offboard_local_port),
         gcs_local_port=port(base.gcs_local_port))
 
@@ -70,7 +72,9 @@ class Fleet:
     """N simulated vehicles in one world. `run()` blocks, `start()` runs it in a thread,
     `stop()` ends it; `status()` is a dict with every vehicle's status and the collisions."""
 
-    def __init__(self, base: SitlConfig, instances: int, spacing: float = 3.0):
+    def __init__(self, base: SitlConfig, instances: int | None = None, spacing: float | None = None):
+        instances = base.instances if instances is None else instances
+        spacing = base.instance_spacing if spacing is None else spacing
         if isinstance(instances, bool) or not isinstance(instances, int) or not 1 <= instances <= MAX_INSTANCES:
             raise InputError(f"instances must be an integer in 1..{MAX_INSTANCES}, got {instances!r}")
         if base.system_id + instances - 1 > 250:

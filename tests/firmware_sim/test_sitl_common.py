@@ -80,7 +80,7 @@ class Gcs:
     def command(self, command: int, *params, timeout: float = 30.0):
         """COMMAND_LONG -> the COMMAND_ACK result (None: no ack)."""
         p = list(params) + [0.0] * (7 - len(params))
-        self.mav.command_long_send(1, 1, command, 0, *p)
+        self.mav.command_long_send(self.conn.target_system or 1, 1, command, 0, *p)  # the heartbeat's system
         ack = self.wait("COMMAND_ACK", lambda m: m.command == command, timeout)
         return None if ack is None else ack.result
 
