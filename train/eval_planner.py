@@ -57,6 +57,7 @@ from train.planner_env import (
 )
 from train.planning_baselines import BASELINES, PLANNERS, fly_paths, plan_all
 from uav.errors import InputError
+from uav.moves import N_ACTIONS
 from uav.planner_policy import POLICIES, heading_q, make_policy, masked_argmax, raw_argmax
 from uav.world import Scenarios, load_scenario_file
 from uav.world_families import FAMILIES, family_scenarios
@@ -135,15 +136,16 @@ def env_config_of(ck: dict, **overrides) -> PlannerEnvConfig:
 
 
 def dqn_q(net):
-    """Q function of a network for `rollout`: (obs, env) -> (B, 26) numpy Q values."""
+    """Q function of a network for `rollout`: (obs, env, rows) -> (len(rows), 26) numpy Q values
+    of the episodes `rows` (the network sees only their observations)."""
     from train.dqn import q_values
 
-    return lambda obs, env: q_values(net, obs)
+    return lambda obs, env, rows: q_values(net, {"grid": obs["grid"][rows], "state": obs["state"][rows]})
 
 
-def heading_q_fn(obs, env) -> np.ndarray:
+def heading_q_fn(obs, env, rows) -> np.ndarray:
     """Q function of the no-learning heading rule (`uav.planner_policy.heading_q`) for `rollout`."""
-    return heading_q(env.cell, env.target)
+    return heading_q(env.cell[rows], env.target[rows])
 
 
 def policy_env_config(env_config: PlannerEnvConfig, policy: str) -> PlannerEnvConfig:
@@ -158,15 +160,18 @@ def rollout(q_fn, scenarios: Scenarios, env_config: PlannerEnvConfig, policy: st
             seed: int = 0, loops_are_failures: bool = True) -> dict:
     """Fly a Q-value rule on all scenarios under the decision rule `policy` (see the module docstring).
 
-    q_fn(obs, env) -> (B, 26) Q values (`dqn_q(net)`, `heading_q_fn`). The decisions are
-    `uav.planner_policy.make_policy(policy, ...)`'s ('masked' is the rule the flying planner uses).
-    env_config's collision handling is set from the policy (`policy_env_config`).
+    q_fn(obs, env, rows) -> (len(rows), 26) Q values of the running episodes `rows` (`dqn_q(net)`,
+    `heading_q_fn`); finished episodes get no Q values and their (ignored) decisions are made on
+    zeros. The decisions are `uav.planner_policy.make_policy(policy, ...)`'s ('masked' is the rule
+    the flying planner uses). env_config's collision handling is set from the policy
+    (`policy_env_config`); the reward is not computed (reward='thrust', the cheap one: no reward
+    changes an outcome, a path or a thrust cost).
     Returns per-scenario arrays: outcome, waypoints (moves flown), thrust_cost (N), decisions,
     failures (collided moves), paths (list of visited cells per scenario).
     """
     rng = np.random.default_rng(seed)
     k = len(scenarios)
-    env = BatchedPlannerEnv(k, policy_env_config(env_config, policy))
+    env = BatchedPlannerEnv(k, replace(policy_env_config(env_config, policy), reward="thrust"))
     obs, info = env.reset(scenarios=scenarios)
     mask = info["action_mask"]
     decider = make_policy(policy, scenarios.start, scenarios.size, top_m, rng, loops_are_failures=loops_are_failures)
@@ -175,7 +180,10 @@ def rollout(q_fn, scenarios: Scenarios, env_config: PlannerEnvConfig, policy: st
     thrust = np.zeros(k)
     paths = [[tuple(c)] for c in scenarios.start]
     while (outcome == RUNNING).any():
-        action = decider.decide(q_fn(obs, env), mask)
+        rows = np.flatnonzero(outcome == RUNNING)
+        q = np.zeros((k, N_ACTIONS), dtype=np.float32)
+        q[rows] = q_fn(obs, env, rows)
+        action = decider.decide(q, mask)
         before = env.cell.copy()
         obs, _, term, trunc, info = env.step(action)
         live = outcome == RUNNING

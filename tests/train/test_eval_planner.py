@@ -37,9 +37,9 @@ def test_raw_ends_the_flight_at_the_first_collision_masked_rejects_it():
 def test_masked_recovers_where_the_q_values_point_into_an_obstacle():
     sc = family_scenarios("gaps", 20, seed=1, difficulty=0.0)  # one wall with a 4 x 4 gap
 
-    def into_the_wall(obs, env):  # heading, but the first move is always +x into whatever is there
-        q = heading_q_fn(obs, env)
-        q[env.steps == 0, 25] = 10.0  # action 25 = (1, 1, 1)
+    def into_the_wall(obs, env, rows):  # heading, but the first move is always +x into whatever is there
+        q = heading_q_fn(obs, env, rows)
+        q[env.steps[rows] == 0, 25] = 10.0  # action 25 = (1, 1, 1)
         return q
 
     cfg = PlannerEnvConfig(max_failures=5)
