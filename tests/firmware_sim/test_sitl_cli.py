@@ -18,7 +18,8 @@ def _run(*args, timeout=300):
 
 @pytest.mark.parametrize("args", [
     ("--rate-hz", "100"), ("--home", "95,0,0"), ("--param", "NO_SUCH=1"), ("--param", "MPC_XY_CRUISE=nan"),
-    ("--lockstep-hz", "120"), ("--turbulence", "hurricane"),
+    ("--lockstep-hz", "120"), ("--turbulence", "hurricane"), ("--instances", "0"), ("--instances", "251"),
+    ("--instances", "3", "--system-id", "249"), ("--instance-spacing", "0.5"),
 ])
 def test_bad_input_is_one_line_and_exit_2(args):
     proc = _run(*args, "--offboard-local-port", "0", "--gcs-local-port", "0")
@@ -46,3 +47,13 @@ def test_timed_run_prints_one_json_object():
     assert info["sim_time_s"] == pytest.approx(1.0) and info["steps"] == 250  # on time, even on a busy machine
     assert info["mode"] == "HOLD" and info["armed"] is False
     assert info["links"]["offboard"]["tx_messages"] > 0
+
+
+def test_timed_run_of_several_instances_prints_one_json_object():
+    proc = _run("--instances", "2", "--duration", "1", "--json", "--offboard-port", str(free_udp_port()),
+                "--offboard-local-port", "0", "--no-gcs")
+    assert proc.returncode == 0, proc.stderr
+    info = json.loads(proc.stdout)
+    assert info["instances"] == 2 and info["collisions"] == []
+    assert [v["steps"] for v in info["vehicles"]] == [250, 250]
+    assert "system 1: offboard" in proc.stderr and "system 2: offboard" in proc.stderr
