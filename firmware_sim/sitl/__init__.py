@@ -6,8 +6,8 @@ Modules, each owning one thing (PX4's roles in brackets):
 - `params`: the PX4-named parameter table and its wire encoding;
 - `geodesy`: local NED <-> latitude/longitude around home;
 - `sensors`: seeded IMU, GPS, barometer, magnetometer and state-estimate models;
-- `vehicle`: physics from `uav.dynamics`, ground contact, wind from `uav.disturbances`,
-  battery;
+- `vehicle`: physics (`uav.quad_scalar`, the scalar twin of `uav.dynamics`), ground
+  contact, wind from `uav.disturbances`, battery;
 - `autopilot`: arming, the flight-mode state machine and commands (commander);
 - `navigator`: what to track in each mode, missions, RTL (navigator);
 - `failsafe`: offboard / data-link / battery failsafes, auto-disarm, land detector;
@@ -20,6 +20,8 @@ Modules, each owning one thing (PX4's roles in brackets):
   (mavlink_receiver, commander's command handling);
 - `setpoints`: offboard setpoint validation;
 - `loop`: the event loop (real time or lockstep);
+- `ftp`: the read-only MAVLink FTP server (mavlink_ftp);
+- `fleet`: several vehicles in one process on PX4's multi-instance convention, collisions;
 - `server`: `SitlServer`, the vehicle's state, lifecycle, sending, status, and the
   lock / snapshot / `wait_for` other threads use.
 PX4 flight modes and their custom_mode encoding live in `uav.px4`.
