@@ -296,8 +296,9 @@ def bench_families(args, thesis: dict | None = None) -> None:
     (`thesis`: bench_eval's per-scenario results on the same thesis scenarios, reused)."""
     net, ck = load_planner(Path(args.model))
     rows, results = [], {}
-    counts = {f: (args.scenarios if f == "thesis" else args.family_scenarios) for f in FAMILIES}
-    for k, family in enumerate(FAMILIES):
+    families = args.families
+    counts = {f: (args.scenarios if f == "thesis" else args.family_scenarios) for f in families}
+    for k, family in enumerate(families):
         t0 = time.perf_counter()
         sc = family_scenarios(family, counts[family], args.seed)
         if family == "thesis" and thesis is not None:  # the same scenarios and seeds as planner_eval
@@ -309,7 +310,7 @@ def bench_families(args, thesis: dict | None = None) -> None:
         results[family] = {"scenarios": len(sc), "summaries": summaries, "waypoints_vs_astar": ratios}
         for name in per:
             rows.append({"family": family, "scenarios": len(sc), **_table_row(name, summaries[name], ratios[name])})
-        print(f"[{k + 1}/{len(FAMILIES)}] {family}: {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+        print(f"[{k + 1}/{len(families)}] {family}: {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
     notes = "\n".join([
         f"Every family of uav.world_families at difficulty 1 (what `edgeflight eval planner --tier FAMILY` "
         f"evaluates), {args.family_scenarios} scenarios each ({args.scenarios} for 'thesis'), evaluation seed "
@@ -389,6 +390,7 @@ def main() -> None:
     p.add_argument("--scenarios", type=int, default=1000)
     p.add_argument("--seed", type=int, default=2026)
     p.add_argument("--family-scenarios", type=int, default=200, help="scenarios per world family")
+    p.add_argument("--families", default=",".join(FAMILIES), help="comma-separated world families (--tier names)")
     p.add_argument("--skip-eval", action="store_true", help="skip the tier-thesis comparison (planner_eval)")
     p.add_argument("--skip-families", action="store_true", help="skip the per-family table (planner_families)")
     p.add_argument("--baselines-only", action="store_true", help="only run (and cache) the classical planners")
@@ -398,6 +400,10 @@ def main() -> None:
     p.add_argument("--ablation-scenarios", type=int, default=300)
     p.add_argument("--quick", action="store_true", help="reduced sizes (see the module docstring) into results/quick/")
     args = p.parse_args()
+    args.families = [f.strip() for f in args.families.split(",") if f.strip()]
+    unknown = [f for f in args.families if f not in FAMILIES]
+    if unknown:
+        p.error(f"unknown world families {', '.join(unknown)}; choose among {', '.join(FAMILIES)}")
     if args.quick:
         _results.use_quick()
         args.scenarios, args.family_scenarios = 50, 20

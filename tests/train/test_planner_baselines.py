@@ -174,3 +174,17 @@ def test_bad_input():
         plan("nope", occ, (0, 0, 0), (2, 2, 2))
     with pytest.raises(InputError):
         astar(occ[0], (0, 0, 0), (2, 2, 2))
+
+
+def test_baselines_list_heading_next_to_astar_and_astar_solves_every_family():
+    from train.planning_baselines import BASELINES, Q_RULES
+    from uav.world_families import FAMILIES, family_scenarios
+
+    assert BASELINES[:2] == ("astar", "heading") and set(BASELINES) == set(PLANNERS) | set(Q_RULES)
+    with pytest.raises(InputError):
+        plan("heading", np.zeros((4, 4, 4), dtype=bool), (0, 0, 0), (3, 3, 3))  # not a plan-then-fly planner
+    for family in FAMILIES:  # the families' guarantee: a path of legal moves exists, A* finds it
+        sc = family_scenarios(family, 4, seed=21)
+        for occ, s, t in zip(sc.occupancy, sc.start, sc.target):
+            path = plan("astar", occ, s, t, fallback=False)
+            assert path is not None and tuple(path[0]) == tuple(s) and tuple(path[-1]) == tuple(t)
