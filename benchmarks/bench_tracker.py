@@ -1,29 +1,37 @@
-"""Tracker benchmark: the actor, the tuned cascaded PID and the geometric controller side by
-side on the same 800 test trajectories, seeds and dynamics; gusts; a user-supplied family;
-36-dim vs extended state; MACs per decision; the dissertation's targets; Fig. 4.5 / 4.10.
+"""Tracker benchmark: the torque actor, the CTBR (rates) actor, the tuned cascaded PID, the
+geometric controller and its CTBR form side by side on the same test trajectories, seeds and
+vehicles, nominal and under realistic conditions; the dissertation's protocol row (four shapes,
+36-dim and extended state); int16 closed loop vs float; a user-supplied family; Fig. 4.5 / 4.10.
 
 Usage: python benchmarks/bench_tracker.py [--model artifacts/tracker.pt]
-       [--basic-model runs/tracker_basic.pt] [--seed 0] [--trajectories 800] [--quick]
-Writes benchmarks/results/tracker.{json,md}, tracker_paths.png (Fig. 4.5-like),
-tracker_gusts.png (Fig. 4.10-like). --quick: 40 test trajectories (10 per shape) and 10
-figure eights, written to benchmarks/results/quick/. The 36-dim row needs a basic-state
-actor (`edgeflight train tracker --state basic --out runs/tracker_basic.pt`); without one it
-is left out.
+       [--rates-model artifacts/tracker_rates.pt] [--basic-model runs/tracker_basic.pt]
+       [--seed 0] [--trajectories 800] [--quick] [--no-cache]
+Writes benchmarks/results/tracker.{json,md}, tracker_paths.png (Fig. 4.5-like) and
+tracker_gusts.png (Fig. 4.10-like). Condition sets: nominal (the §4.3 protocol) and robust
+(`--mismatch 0.2 --noise --gust large`: per-flight mass/inertia factors in [0.8, 1.2], 20-50 ms
+motor lag, one-step delay, the SITL's estimator noise, a 40 N gust). --quick: 40 trajectories,
+into benchmarks/results/quick/. The model-based controllers' results are cached in
+runs/bench_cache, keyed by the protocol and a hash of the uav sources that fly them
+(--no-cache recomputes). The 36-dim row needs a basic-state actor (left out without one).
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
+import json
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 
 from train import eval_tracker as ev  # noqa: E402
-from uav.metrics import TRACK_THRESHOLD, relative_change  # noqa: E402
+from uav.metrics import TRACK_THRESHOLD  # noqa: E402
+from uav.mismatch import Conditions  # noqa: E402
 from uav.references import SHAPES, from_positions, test_set  # noqa: E402
 from uav.rollout import INITIAL_OFFSET, evaluate  # noqa: E402
 
@@ -31,6 +39,11 @@ import _results  # noqa: E402
 from _results import write  # noqa: E402
 
 METRIC_COLS = ("pos_err_l1", "vel_err_l1", "steady_pos_err_l1", "steady_vel_err_l1", "track_time", "power", "crashed")
+CONDITIONS = {"nominal": Conditions(), "robust": Conditions(mismatch=0.2, noise=True, gust="large"),
+              "small_gust": Conditions(gust="small"), "large_gust": Conditions(gust="large")}
+BASELINES = ("pid", "geometric", "geometric-rates")
+FLIGHT_SOURCES = ("rollout", "mismatch", "sensor_noise", "controllers", "ctbr", "dynamics", "rate_control",
+                  "references", "metrics", "disturbances", "power", "so3")
 
 
 def figure_eights(n: int, seed: int):
@@ -48,26 +61,86 @@ def figure_eights(n: int, seed: int):
     return from_positions(t, np.stack(pd), shape="figure8")
 
 
-def targets(res: dict, gust: dict) -> list[dict]:
-    """The dissertation's targets, measured."""
-    a, p, g = res["actor"]["mean"], res["pid"]["mean"], res["geometric"]["mean"]
+def targets(res: dict) -> list[dict]:
+    """The issue's and the dissertation's targets, measured (res[condition][controller] = summary)."""
     rows = []
+    nom, rob = res["nominal"], res["robust"]
+
+    def best(cond, key):
+        return min(cond["pid"]["mean"][key], cond["geometric"]["mean"][key])
+
+    a = nom["actor"]["mean"]
+    p = nom["pid"]["mean"]
+    rows.append({"target": "nominal: actor pos_err_l1 <= 1.0x the better of PID and geometric",
+                 "measured": f"{a['pos_err_l1'] / best(nom, 'pos_err_l1'):.3f}x",
+                 "met": bool(a["pos_err_l1"] <= best(nom, "pos_err_l1"))})
+    rows.append({"target": "nominal: actor track_time <= PID's", "measured": f"{a['track_time']:.3f} vs "
+                 f"{p['track_time']:.3f} s", "met": bool(a["track_time"] <= p["track_time"])})
+    rows.append({"target": "nominal: actor power <= 0.9x PID", "measured": f"{a['power'] / p['power']:.3f}x",
+                 "met": bool(a["power"] <= 0.9 * p["power"])})
+    r = rob["actor"]["mean"]
+    rows.append({"target": "robust: actor pos_err_l1 <= 0.8x the better of PID and geometric",
+                 "measured": f"{r['pos_err_l1'] / best(rob, 'pos_err_l1'):.3f}x",
+                 "met": bool(r["pos_err_l1"] <= 0.8 * best(rob, "pos_err_l1"))})
+    fewest = min(rob["pid"]["mean"]["crashed"], rob["geometric"]["mean"]["crashed"])
+    rows.append({"target": "robust: actor crashes no more than PID's or geometric's",
+                 "measured": f"{r['crashed']:.3f} vs {fewest:.3f}", "met": bool(r["crashed"] <= fewest)})
+    rows.append({"target": "robust: actor power <= PID", "measured": f"{r['power']:.0f} vs "
+                 f"{rob['pid']['mean']['power']:.0f} W", "met": bool(r["power"] <= rob["pid"]["mean"]["power"])})
+    if "actor-rates" in nom:
+        for cond_name, cond in (("nominal", nom), ("robust", rob)):
+            ar, gr = cond["actor-rates"]["mean"], cond["geometric-rates"]["mean"]
+            rows.append({"target": f"(extra) {cond_name}: rates actor pos_err_l1 vs its teacher geometric-rates",
+                         "measured": f"{ar['pos_err_l1']:.4f} vs {gr['pos_err_l1']:.4f}",
+                         "met": bool(ar["pos_err_l1"] <= gr["pos_err_l1"])})
     for key, want in (("pos_err_l1", 0.58), ("vel_err_l1", 0.80), ("track_time", 0.09), ("power", 0.21)):
-        got = relative_change(a[key], p[key])
-        rows.append({"target": f"actor vs PID: {key} at least {want:.0%} lower", "measured": f"{got:+.1%}",
-                     "met": bool(got >= want)})
-    for key in ("steady_pos_err_l1", "steady_vel_err_l1"):  # not a target: tracking once joined
-        got = relative_change(a[key], p[key])
-        rows.append({"target": f"(extra) actor vs PID: {key} lower", "measured": f"{got:+.1%}", "met": bool(got > 0)})
-    ratio = a["pos_err_l1"] / g["pos_err_l1"]
-    rows.append({"target": "actor pos_err_l1 within 1.2x of geometric", "measured": f"{ratio:.3f}x",
-                 "met": bool(ratio <= 1.2)})
-    for size in ("small", "large"):
-        ga, gg = gust[size]["actor"]["mean"], gust[size]["geometric"]["mean"]
-        for key in ("peak_deviation", "recovery_time"):
-            rows.append({"target": f"{size} gust: actor {key} below geometric",
-                         "measured": f"{ga[key]:.4f} vs {gg[key]:.4f}", "met": bool(ga[key] < gg[key])})
+        got = (p[key] - a[key]) / p[key]
+        rows.append({"target": f"(dissertation) nominal: actor {key} at least {want:.0%} below PID",
+                     "measured": f"{got:+.1%}", "met": bool(got >= want)})
     return rows
+
+
+def source_hash() -> str:
+    """Hash of the uav modules that fly and score a controller (the baseline cache key)."""
+    h = hashlib.sha256()
+    for name in FLIGHT_SOURCES:
+        h.update((ROOT / "uav" / f"{name}.py").read_bytes())
+    return h.hexdigest()[:16]
+
+
+def cached_evaluate(name: str, ctrl, refs, seed: int, cond_name: str, use_cache: bool, record: bool = False):
+    """evaluate() for a model-based controller, through the cache (summaries only; flights recomputed
+    when `record` asks for traces)."""
+    key = f"{name}_{cond_name}_{seed}_{len(refs)}_{source_hash()}"
+    path = ROOT / "runs" / "bench_cache" / f"tracker_{key}.json"
+    if use_cache and not record and path.is_file():
+        return json.loads(path.read_text()), None
+    summary, flight = evaluate(ctrl, refs, seed=seed, conditions=CONDITIONS[cond_name], record=record)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(summary, default=float))
+    return summary, flight
+
+
+def int16_closed_loop(ckpt: str, bundle: str, refs, seed: int) -> dict:
+    """The actor in float32 torch and as its int16 bundle (golden integer model), same flights."""
+    from export.golden import GoldenModel
+    from train.checkpoint import load_checkpoint
+    from train.td3 import build_actor, policy_function
+    from uav.controllers import PolicyController, TrackerObservation
+
+    data = load_checkpoint(ckpt, kind="tracker_actor")
+    cfg = data["config"]
+    model = GoldenModel.load(bundle)
+    out = {"model": ckpt, "bundle": bundle, "flights": len(refs)}
+    for label, policy in (("float", policy_function(build_actor(cfg, data["state_dict"]))),
+                          ("int16", lambda obs: model.predict_raw({"state": obs})["action"])):
+        ctrl = PolicyController(policy, TrackerObservation(extended=cfg["input"]["extended"], dt=cfg["input"]["dt"]),
+                                action=cfg.get("action", "torque"))
+        m = evaluate(ctrl, refs, seed=seed)[0]["mean"]
+        out[label] = {k: m[k] for k in ("pos_err_l1", "vel_err_l1", "track_time", "power", "crashed")}
+    out["pos_err_rel_diff"] = abs(out["int16"]["pos_err_l1"] - out["float"]["pos_err_l1"]) / out["float"]["pos_err_l1"]
+    out["within_1pct"] = bool(out["pos_err_rel_diff"] <= 0.01)
+    return out
 
 
 def plot_paths(flights: dict, refs, path: Path) -> None:
@@ -130,11 +203,13 @@ def plot_gusts(gust_flights: dict, path: Path) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--model", default="artifacts/tracker.pt")
+    ap.add_argument("--rates-model", default="artifacts/tracker_rates.pt", help="CTBR actor (if present)")
     ap.add_argument("--basic-model", default="runs/tracker_basic.pt", help="36-dim actor to compare (if present)")
-    ap.add_argument("--extended-model", default=None, help="extended actor if --model is not it")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--trajectories", type=int, default=800)
     ap.add_argument("--quick", action="store_true", help="40 trajectories, 10 figure eights, into results/quick/")
+    ap.add_argument("--no-cache", action="store_true", help="recompute the model-based controllers too")
+    ap.add_argument("--baselines-only", action="store_true", help="fill the baseline cache and stop")
     args = ap.parse_args()
     if args.quick:
         _results.use_quick()
@@ -147,29 +222,49 @@ def main() -> None:
     full = test_set(args.seed)
     per = args.trajectories // 4
     refs = full[np.concatenate([np.flatnonzero(full.shape == s)[:per] for s in SHAPES])]
-    ctrls = {"actor": ev.make_controller(model=args.model), "pid": ev.make_controller("pid"),
-             "geometric": ev.make_controller("geometric")}
-    res, flights, wall = {}, {}, {}
-    for name, c in ctrls.items():
-        t0 = time.time()
-        res[name], flights[name] = evaluate(c, refs, seed=args.seed, record=True)
-        wall[name] = time.time() - t0
-        print(f"{name}: {res[name]['mean']}", file=sys.stderr)
-    gust, gust_flights = {}, {}
-    for size in ("small", "large"):
-        gust[size], gust_flights[size] = {}, {}
+    few = full[np.concatenate([np.flatnonzero(full.shape == s)[:max(1, min(per, 10))] for s in SHAPES])]
+    use_cache = not args.no_cache
+    ctrls = {name: ev.make_controller(name=name) for name in BASELINES}
+    actors = {}
+    if not args.baselines_only:
+        actors["actor"] = ev.make_controller(model=args.model)
+        if args.rates_model and Path(args.rates_model).is_file():
+            actors["actor-rates"] = ev.make_controller(model=args.rates_model)
+    ctrls = {**actors, **ctrls}
+    res, wall = {}, {}
+    for cond_name in CONDITIONS:
+        res[cond_name] = {}
         for name, c in ctrls.items():
-            gust[size][name], gust_flights[size][name] = evaluate(c, refs, seed=args.seed, gust=size)
-            print(f"{size} gust {name}: {gust[size][name]['mean']}", file=sys.stderr)
+            t0 = time.time()
+            if name in BASELINES:
+                res[cond_name][name], _ = cached_evaluate(name, c, refs, args.seed, cond_name, use_cache)
+            else:
+                res[cond_name][name], _ = evaluate(c, refs, seed=args.seed, conditions=CONDITIONS[cond_name])
+            wall[f"{cond_name}/{name}"] = time.time() - t0
+            print(f"{cond_name} {name}: {res[cond_name][name]['mean']}", file=sys.stderr, flush=True)
+    if args.baselines_only:
+        return
+    # figures from a subset (10 per shape): paths (cf. Fig. 4.5) and gust responses (cf. Fig. 4.10)
+    shown = ("actor", "pid", "geometric")
+    paths = {n: evaluate(ctrls[n], few, seed=args.seed, record=True)[1] for n in shown}
+    gust_flights = {size: {n: evaluate(ctrls[n], few, seed=args.seed, conditions=CONDITIONS[f"{size}_gust"])[1]
+                           for n in shown} for size in ("small", "large")}
     eights = figure_eights(10 if args.quick else 100, args.seed + 99)
-    user = {name: evaluate(c, eights, seed=args.seed)[0]["mean"] for name, c in ctrls.items()}
+    user = {n: evaluate(ctrls[n], eights, seed=args.seed)[0]["mean"] for n in ctrls}
     variants = {}
-    for label, path in (("extended", args.extended_model or args.model), ("basic", args.basic_model)):
+    for label, path in (("extended", args.model), ("basic", args.basic_model)):
         if path and Path(path).is_file():
             c = ev.make_controller(model=path)
+            summary = res["nominal"]["actor"] if path == args.model else evaluate(c, refs, seed=args.seed)[0]
             variants[label] = {"model": path, "input_dim": load_checkpoint(path)["config"]["input_dim"],
-                               **evaluate(c, refs, seed=args.seed)[0]["mean"]}
-            print(f"variant {label}: {variants[label]}", file=sys.stderr)
+                               "per_shape": summary}
+    closed = {}
+    cl_refs = full[np.concatenate([np.flatnonzero(full.shape == s)[:min(per, 25)] for s in SHAPES])]
+    for label, path in (("actor", args.model), ("actor-rates", args.rates_model)):
+        bundle = Path(path).with_suffix(".ef16") if path else None
+        if bundle is not None and bundle.is_file() and Path(path).is_file():
+            closed[label] = int16_closed_loop(path, str(bundle), cl_refs, args.seed)
+            print(f"int16 {label}: {closed[label]}", file=sys.stderr)
     cfg = load_checkpoint(args.model)["config"]
     actor = ctrls["actor"]
     obs = np.zeros((1, actor.observation.size))
@@ -179,66 +274,88 @@ def main() -> None:
     per_decision_us = (time.perf_counter() - t0) / 2000 * 1e6
 
     rows = []
-    for name in ctrls:
-        for shape, row in res[name].items():
-            rows.append({"controller": name, "shape": shape, **{k: row[k] for k in METRIC_COLS}})
-    tg = targets(res, gust)
-    gust_lines = ["| gust | controller | peak deviation [m] | recovery time [s] | recovered | pos_err_l1 [m] |",
-                  "|---|---|---|---|---|---|"]
+    for cond_name in ("nominal", "robust"):
+        for name in ctrls:
+            for shape, row in res[cond_name][name].items():
+                rows.append({"conditions": cond_name, "controller": name, "shape": shape,
+                             **{k: row[k] for k in METRIC_COLS}})
+    tg = targets(res)
+    gust_lines = ["| gust | controller | peak deviation [m] | recovery time [s] | recovered | pos_err_l1 [m] "
+                  "| crashed |",
+                  "|---|---|---|---|---|---|---|"]
     for size in ("small", "large"):
         for name in ctrls:
-            m = gust[size][name]["mean"]
+            m = res[f"{size}_gust"][name]["mean"]
             gust_lines.append(f"| {size} | {name} | {m['peak_deviation']:.4f} | {m['recovery_time']:.3f} | "
-                              f"{m['recovered']:.3f} | {m['pos_err_l1']:.4f} |")
+                              f"{m['recovered']:.3f} | {m['pos_err_l1']:.4f} | {m['crashed']:.3f} |")
     target_lines = ["| target | measured | met |", "|---|---|---|"] + [
         f"| {r['target']} | {r['measured']} | {'yes' if r['met'] else 'no'} |" for r in tg]
-    var_lines = ["| state | input dim | pos_err_l1 [m] | vel_err_l1 [m/s] | track_time [s] | power [W] | crashed |",
-                 "|---|---|---|---|---|---|---|"] + [
-        f"| {k} | {v['input_dim']} | {v['pos_err_l1']:.4f} | {v['vel_err_l1']:.4f} | {v['track_time']:.3f} | "
-        f"{v['power']:.1f} | {v['crashed']:.3f} |" for k, v in variants.items()]
+    var_lines = ["| state | input dim | shape | pos_err_l1 [m] | vel_err_l1 [m/s] | track_time [s] | power [W] "
+                 "| crashed |",
+                 "|---|---|---|---|---|---|---|---|"]
+    for k, v in variants.items():
+        for shape in (*SHAPES, "mean"):
+            m = v["per_shape"][shape]
+            var_lines.append(f"| {k} | {v['input_dim']} | {shape} | {m['pos_err_l1']:.4f} | {m['vel_err_l1']:.4f} | "
+                             f"{m['track_time']:.3f} | {m['power']:.1f} | {m['crashed']:.3f} |")
     user_lines = ["| controller | pos_err_l1 [m] | vel_err_l1 [m/s] | track_time [s] | power [W] | crashed |",
                   "|---|---|---|---|---|---|"] + [
         f"| {k} | {v['pos_err_l1']:.4f} | {v['vel_err_l1']:.4f} | {v['track_time']:.3f} | {v['power']:.1f} | "
         f"{v['crashed']:.3f} |" for k, v in user.items()]
+    cl_lines = ["| actor | flights | float pos_err_l1 [m] | int16 pos_err_l1 [m] | relative difference | within 1 % |",
+                "|---|---|---|---|---|---|"] + [
+        f"| {k} | {v['flights']} | {v['float']['pos_err_l1']:.5f} | {v['int16']['pos_err_l1']:.5f} | "
+        f"{v['pos_err_rel_diff']:.2%} | {'yes' if v['within_1pct'] else 'no'} |" for k, v in closed.items()]
     notes = f"""
 Protocol: {len(refs)} test trajectories (`uav.references.test_set({args.seed})`, {per} per shape, 10 s at
 100 Hz), each flight starting at rest {INITIAL_OFFSET} m from p_d(0) (seeded direction), RKMK4
-dynamics, the same seeds for every controller. pos/vel errors are time means of L1 norms; track_time is
-the time until |p - p_d| stays below {TRACK_THRESHOLD} m; power is momentum-theory rotor power
-(`uav.power`). Actor: `{args.model}`, {cfg['input_dim']}-dim input, {cfg['macs_per_decision']:,} MACs
-per decision (weights; {sum(l['out'] for l in cfg['layers'])} bias adds), {per_decision_us:.0f} us per
-decision in torch on one core (batch 1).
+dynamics, the same seeds (start offsets, vehicles, noise, gusts) for every controller. pos/vel errors
+are time means of L1 norms; track_time is the time until |p - p_d| stays below {TRACK_THRESHOLD} m;
+power is momentum-theory rotor power of the applied command (`uav.power`); crashed is the fraction of
+flights that crashed (left out of the other means). Conditions: nominal = the §4.3 protocol; robust =
+`--mismatch 0.2 --noise --gust large` ({CONDITIONS['robust'].label()}). actor: `{args.model}`
+({cfg['input_dim']}-dim input, thrust + torques, {cfg['macs_per_decision']:,} MACs per decision,
+{per_decision_us:.0f} us per decision in torch on one core); actor-rates: `{args.rates_model}` (thrust +
+body rates through the PX4 rate loop); geometric-rates: the geometric controller's CTBR form through the
+same rate loop (the rates actor's teacher).
 
-Gusts (`uav.disturbances.GustSchedule`, 10 N / 40 N horizontal for 5 steps, onset after 3 s):
-
-{chr(10).join(gust_lines)}
-
-Targets of the dissertation (actor vs PID and geometric on the means above; "measured" for the PID
-rows is the fraction by which the actor's value is lower than the PID's, negative = higher):
+Targets (the issue's, then the dissertation's, measured on the means above):
 
 {chr(10).join(target_lines)}
 
-State variants (the 36-dim state of §4.2.1 has no body rate):
+Gusts alone (`uav.disturbances.GustSchedule`, 10 N / 40 N horizontal for 5 steps, onset after 3 s):
+
+{chr(10).join(gust_lines)}
+
+Dissertation protocol row, both states (nominal, per shape; the 36-dim state of §4.2.1 has no body rate;
+a row is missing when no such actor was given):
 
 {chr(10).join(var_lines)}
+
+int16 closed loop: the same {len(cl_refs)} nominal flights with the float32 actor and its int16 bundle
+(`edgeflight export`, golden integer model):
+
+{chr(10).join(cl_lines)}
 
 Generalization: {eights.pos.shape[0]} random figure eights (not a training shape) given as positions only
 (`uav.references.from_positions`, what `--reference-file` does):
 
 {chr(10).join(user_lines)}
 
-Plots: tracker_paths.png (cf. Fig. 4.5), tracker_gusts.png (cf. Fig. 4.10).
+Plots (from {len(few)} of the trajectories): tracker_paths.png (cf. Fig. 4.5), tracker_gusts.png (cf. Fig. 4.10).
 """
-    write("tracker", "Trajectory tracker: actor vs cascaded PID vs geometric (per shape and mean)", rows,
-          [("controller", "controller"), ("shape", "shape"), ("pos_err_l1", "pos_err_l1 [m]"),
-           ("vel_err_l1", "vel_err_l1 [m/s]"), ("steady_pos_err_l1", "from 3 s: pos [m]"),
-           ("steady_vel_err_l1", "from 3 s: vel [m/s]"), ("track_time", "track_time [s]"), ("power", "power [W]"),
-           ("crashed", "crashed")], notes=notes,
-          extra={"nominal": res, "gusts": gust, "targets": tg, "state_variants": variants, "figure_eights": user,
+    write("tracker", "Trajectory tracker: actors vs cascaded PID vs geometric, nominal and robust (per shape and mean)",
+          rows, [("conditions", "conditions"), ("controller", "controller"), ("shape", "shape"),
+                 ("pos_err_l1", "pos_err_l1 [m]"), ("vel_err_l1", "vel_err_l1 [m/s]"),
+                 ("steady_pos_err_l1", "from 3 s: pos [m]"), ("steady_vel_err_l1", "from 3 s: vel [m/s]"),
+                 ("track_time", "track_time [s]"), ("power", "power [W]"), ("crashed", "crashed")], notes=notes,
+          extra={"results": res, "conditions": {k: c.as_dict() for k, c in CONDITIONS.items()}, "targets": tg,
+                 "state_variants": variants, "figure_eights": user, "int16_closed_loop": closed,
                  "macs_per_decision": cfg["macs_per_decision"], "actor_us_per_decision": per_decision_us,
-                 "model": args.model, "seed": args.seed, "eval_wall_s": wall})
+                 "model": args.model, "rates_model": args.rates_model if "actor-rates" in ctrls else None,
+                 "seed": args.seed, "trajectories": len(refs), "eval_wall_s": wall})
     out = _results.results_dir()
-    plot_paths(flights, refs, out / "tracker_paths.png")
+    plot_paths(paths, few, out / "tracker_paths.png")
     plot_gusts(gust_flights, out / "tracker_gusts.png")
     print((out / "tracker.md").read_text())
 

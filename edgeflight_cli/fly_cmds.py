@@ -16,6 +16,7 @@ from edgeflight_cli.common import InputError, emit_json, input_file, stderr, use
 
 DEFAULT_PLANNER = shipped("planner.ef16")
 DEFAULT_TRACKER = shipped("tracker.ef16")
+DEFAULT_RATES_TRACKER = shipped("tracker_rates.ef16")
 
 
 def _int_range(text: str, what: str):
@@ -83,6 +84,10 @@ def fly(
                                            f"'astar': the classical fallback)."),
     setpoints: bool = typer.Option(False, "--setpoints",
                                    help="Send position/velocity/acceleration setpoints instead of actuator controls."),
+    offboard: str = typer.Option("actuator", help="Low-level offboard message: actuator (SET_ACTUATOR_CONTROL_TARGET, "
+                                                  "thrust + torques) or rates (SET_ATTITUDE_TARGET, body rates + "
+                                                  "thrust, attitude ignored: PX4 v1.14+). rates needs a rates actor "
+                                                  f"(default {DEFAULT_RATES_TRACKER.name}) or --backend geometric."),
     scenario_file: Path = typer.Option(None, help="Worlds .npz (uav.world format: grids, starts, targets)."),
     scenario_index: int = typer.Option(0, help="Which scenario of the file."),
     world_seed: int = typer.Option(0, help="Seed of the generated world."),
@@ -129,16 +134,24 @@ def fly(
         elif planner != "astar":
             input_file(planner, "planner bundle")
             planner_path = planner
+        if offboard not in ("actuator", "rates"):
+            raise InputError(f"--offboard must be actuator or rates, got {offboard!r}")
+        if offboard == "rates" and setpoints:
+            raise InputError("--offboard rates and --setpoints exclude each other")
+        if offboard == "rates" and backend == "pid":
+            raise InputError("the pid backend gives torques; --offboard rates flies a rates actor or "
+                             "--backend geometric")
         tracker_path = None
         if backend in ("golden", "rtl") and not setpoints:
-            tracker_path = tracker or (DEFAULT_TRACKER if DEFAULT_TRACKER.is_file() else None)
+            default = DEFAULT_RATES_TRACKER if offboard == "rates" else DEFAULT_TRACKER
+            tracker_path = tracker or (default if default.is_file() else None)
             if tracker_path is None:
                 raise InputError(f"the {backend} backend needs a tracker bundle: pass --tracker FILE.ef16 "
-                                 f"({DEFAULT_TRACKER} does not exist) or use --backend geometric / pid")
+                                 f"({default} does not exist) or use --backend geometric / pid")
             input_file(tracker_path, "tracker bundle")
         cfg = FlightConfig(world=world, connect=connect, lockstep=lockstep, lockstep_hz=lockstep_hz, rate_hz=rate_hz,
                            backend=backend, tracker=str(tracker_path) if tracker_path else None, planner=planner_path,
-                           setpoints=setpoints, floor_clearance=floor_clearance, settle_s=settle,
+                           setpoints=setpoints, offboard=offboard, floor_clearance=floor_clearance, settle_s=settle,
                            estimate_timeout_s=estimate_timeout, hold_time_s=hold_time, link_timeout_s=link_timeout,
                            connect_timeout_s=connect_timeout, max_restarts=max_restarts, max_duration_s=max_duration,
                            rtl_lanes=rtl_lanes, rtl_sim=rtl_sim, seed=seed, out_dir=str(out), plots=not no_plots)
@@ -150,7 +163,8 @@ def fly(
         stderr.print("[yellow]planner:[/] no planner bundle, flying the A* fallback (named in the metrics)",
                      highlight=False)
     stderr.print(f"edgeflight fly: {cfg.connect}, {'lockstep' if cfg.lockstep else 'real time'}, "
-                 f"{'setpoints' if cfg.setpoints else 'backend ' + cfg.backend}; world {origin}", highlight=False,
+                 f"{'setpoints' if cfg.setpoints else f'backend {cfg.backend}, offboard {cfg.offboard}'}; "
+                 f"world {origin}", highlight=False,
                  soft_wrap=True)
     try:
         metrics = run_flight(cfg, flight)

@@ -42,11 +42,16 @@ def _summary_table(title: str, results: dict) -> None:
 
 def eval_tracker(
     model: Path | None = typer.Option(None, "--model", help="Tracker checkpoint (.pt) to evaluate."),
-    controller: list[str] | None = typer.Option(None, "--controller", help="pid or geometric (repeatable)."),
+    controller: list[str] | None = typer.Option(None, "--controller",
+                                                help="pid, geometric or geometric-rates (repeatable)."),
     trajectories: int = typer.Option(800, min=1, help="Test trajectories (a multiple of 4, at most 800; "
                                                       "with --reference-file: the first N of the file)."),
     seed: int = typer.Option(0, help="Seed of the test set, the start offsets and the gusts."),
     gust: str | None = typer.Option(None, help="Gust of §4.3.4: small (10 N) or large (40 N), 5 steps."),
+    mismatch: float = typer.Option(0.0, help="Model error F: per-flight mass and inertia factors in [1-F, 1+F], "
+                                             "a 20-50 ms motor lag and a one-step control delay (0: none)."),
+    noise: bool = typer.Option(False, "--noise", help="Fly on the state estimate with the SITL's estimator noise "
+                                                      "(position, velocity, attitude, gyro)."),
     reference_file: Path | None = typer.Option(None, "--reference-file",
                                                   help=".npz with t (T,) s and pd (K, T, 3) m (yaw optional)."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object."),
@@ -62,6 +67,7 @@ def eval_tracker(
 
     from train import eval_tracker as ev
     from uav import metrics, rollout
+    from uav.mismatch import Conditions
     from uav.references import load_reference_file, test_set
 
     names = list(controller or [])
@@ -69,6 +75,9 @@ def eval_tracker(
         raise InputError("give --model PATH and/or --controller pid|geometric")
     if gust is not None and gust not in ("small", "large"):
         raise InputError(f"--gust must be small or large, got {gust!r}")
+    if not (0.0 <= mismatch < 0.9):
+        raise InputError(f"--mismatch must be a fraction in [0, 0.9), got {mismatch!r}")
+    conditions = Conditions(mismatch=mismatch, noise=noise, gust=gust)
     if model is not None:
         input_file(model, "model")
     if reference_file is not None:
@@ -92,9 +101,10 @@ def eval_tracker(
         task = bar.add_task("flying", total=len(controllers))
         for ctrl in controllers:
             label = ctrl.name if ctrl.name not in results else f"{ctrl.name}#{len(results)}"
-            results[label], _ = rollout.evaluate(ctrl, refs, seed=seed, gust=gust)
+            results[label], _ = rollout.evaluate(ctrl, refs, seed=seed, conditions=conditions)
             bar.advance(task)
-    info = {"trajectories": len(refs), "seed": seed, "gust": gust, "samples": int(refs.t.size), "dt": refs.dt,
+    info = {"trajectories": len(refs), "seed": seed, "gust": gust, "conditions": conditions.as_dict(),
+            "samples": int(refs.t.size), "dt": refs.dt,
             "reference_file": str(reference_file) if reference_file else None,
             "track_threshold_m": metrics.TRACK_THRESHOLD, "initial_offset_m": rollout.INITIAL_OFFSET}
     if len(results) == 1:
@@ -111,7 +121,7 @@ def eval_tracker(
     if json_out:
         emit_json(payload)
     else:
-        _summary_table(f"tracker evaluation ({len(refs)} trajectories, seed {seed}, gust {gust})", results)
+        _summary_table(f"tracker evaluation ({len(refs)} trajectories, seed {seed}, {conditions.label()})", results)
 
 
 def train_tracker_cmd(
@@ -123,6 +133,11 @@ def train_tracker_cmd(
     preset: str = typer.Option("default", help="'default' (the shipped actor) or 'ci' (about a minute)."),
     pretrain_rounds: int | None = typer.Option(None, min=1, help="Override: DAgger rounds."),
     td3_steps: int | None = typer.Option(None, min=0, help="Override: TD3 environment steps."),
+    action: str = typer.Option("torque", help="Action space: torque (thrust + body torques) or rates (thrust + "
+                                              "body rates through the PX4 rate loop)."),
+    mismatch: float | None = typer.Option(None, help="Override: domain randomization of the model error F."),
+    noise: bool | None = typer.Option(None, "--noise/--no-noise", help="Override: train on the noisy estimate."),
+    gust_rate: float | None = typer.Option(None, help="Override: per-step probability of a training gust."),
     resume: Path | None = typer.Option(None, help="Continue from this checkpoint's training state."),
     curves: Path | None = typer.Option(None, help="Write training curves to this PNG."),
     strip: Path | None = typer.Option(None, help="Also write a small artifact without the training state."),
@@ -131,6 +146,12 @@ def train_tracker_cmd(
     """Train the actor-critic tracker: DAgger pre-training from the geometric controller, then TD3."""
     if state not in ("extended", "basic"):
         raise InputError(f"--state must be 'extended' or 'basic', got {state!r}")
+    if action not in ("torque", "rates"):
+        raise InputError(f"--action must be torque or rates, got {action!r}")
+    if mismatch is not None and not (0.0 <= mismatch < 0.9):
+        raise InputError(f"--mismatch must be a fraction in [0, 0.9), got {mismatch!r}")
+    if gust_rate is not None and not (0.0 <= gust_rate <= 1.0):
+        raise InputError(f"--gust-rate must be a probability, got {gust_rate!r}")
     if preset not in ("default", "ci"):
         raise InputError(f"--preset must be 'default' or 'ci', got {preset!r}")
     if resume is not None:
@@ -140,7 +161,10 @@ def train_tracker_cmd(
     from train.td3 import TrackerConfig, ci_config, strip_checkpoint, train_tracker
 
     cfg = ci_config() if preset == "ci" else TrackerConfig()
-    cfg = replace(cfg, seed=seed, extended=state == "extended", time_budget_s=minutes * 60.0)
+    cfg = replace(cfg, seed=seed, extended=state == "extended", time_budget_s=minutes * 60.0, action=action)
+    for name, value in (("mismatch", mismatch), ("noise", noise), ("gust_rate", gust_rate)):
+        if value is not None:
+            cfg = replace(cfg, **{name: value})
     if pretrain_rounds is not None:
         cfg = replace(cfg, pretrain_rounds=pretrain_rounds)
     if td3_steps is not None:

@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from uav.controllers import CONTROLLERS, CascadedPID, Controller, PIDGains
+from uav.controllers import CascadedPID, Controller, PIDGains
+from uav.ctbr import ALL_CONTROLLERS as CONTROLLERS
 from uav.dynamics import QuadrotorParams
 from uav.errors import InputError
 from uav.metrics import finite_mean, flight_metrics
@@ -22,7 +23,7 @@ from uav.rollout import fly
 
 def make_controller(name: str | None = None, model: str | None = None, params: QuadrotorParams | None = None,
                     dt: float = 0.01) -> Controller:
-    """A controller by CLI name ('pid', 'geometric') or a tracker checkpoint path."""
+    """A controller by CLI name ('pid', 'geometric', 'geometric-rates') or a tracker checkpoint path."""
     if (name is None) == (model is None):
         raise InputError("give exactly one of --controller or --model")
     if model is not None:

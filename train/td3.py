@@ -60,6 +60,7 @@ from uav.dynamics import QuadrotorParams
 from uav.errors import InputError
 from uav.metrics import finite_mean, flight_metrics
 from uav.mismatch import Conditions
+from uav.rate_control import RATE_DEFAULTS, rate_limits, rates_output_scaling
 from uav.references import SHAPES, References, training_set
 from uav.rollout import fly
 
@@ -142,6 +143,9 @@ class TrackerConfig:
     curriculum_steps: int = 0
     """TD3 steps over which the randomization grows linearly from 0 to full (pre-training
     runs at full randomization); 0: full from the start."""
+    action: str = "torque"
+    """Action space: 'torque' (thrust + body torques) or 'rates' (thrust + body rates, CTBR,
+    through the PX4 rate loop; labels from the geometric controller's CTBR form)."""
     validate_robust: bool = False
     """Also validate under `--mismatch 0.2 --noise --gust large` (a validation split) and
     select the actor on the mean of the nominal and robust scores."""
@@ -205,7 +209,8 @@ class Critic(nn.Module):
         return self.trunk(s + self.action_branch((y - 0.5) * 2.0)).squeeze(-1)
 
 
-def actor_config(obs_dim: int, extended: bool, hidden, params: QuadrotorParams, dt: float) -> dict:
+def actor_config(obs_dim: int, extended: bool, hidden, params: QuadrotorParams, dt: float,
+                 action: str = "torque") -> dict:
     """The plain-data description of the actor that export/ rebuilds it from."""
     widths = [obs_dim, *hidden, 4]
     layers = []
@@ -218,6 +223,19 @@ def actor_config(obs_dim: int, extended: bool, hidden, params: QuadrotorParams, 
         layers.append(layer)
     offset, gain = output_scaling(params)
     t = list(map(float, params.torque_max))
+    scaling = {"formula": "command = clip(offset + gain * y, low, high)",
+               "names": ["thrust", "torque_x", "torque_y", "torque_z"], "units": ["N", "N m", "N m", "N m"],
+               "offset": offset.tolist(), "gain": gain.tolist(),
+               "low": [float(params.thrust_min)] + [-v for v in t], "high": [float(params.thrust_max)] + t}
+    extra = {}
+    if action == "rates":
+        offset, gain = rates_output_scaling(params)
+        r = list(map(float, rate_limits()))
+        scaling = {"formula": "command = clip(offset + gain * y, low, high)",
+                   "names": ["thrust", "rate_x", "rate_y", "rate_z"], "units": ["N", "rad/s", "rad/s", "rad/s"],
+                   "offset": offset.tolist(), "gain": gain.tolist(),
+                   "low": [float(params.thrust_min)] + [-v for v in r], "high": [float(params.thrust_max)] + r}
+        extra = {"rate_control": {"law": "uav.rate_control (PX4 mc_rate_control)", "params": dict(RATE_DEFAULTS)}}
     return {
         "network": "mlp",
         "input_dim": obs_dim,
@@ -226,11 +244,9 @@ def actor_config(obs_dim: int, extended: bool, hidden, params: QuadrotorParams, 
         "input": {"units": "SI (m, m/s, m/s^2, rotation entries, rad/s)", "normalization": "folded into net.0",
                   "extended": bool(extended), "dt": dt, "frame": "heading frame of the vehicle, centred at it",
                   "layout": [[n, a, b] for n, a, b in OBSERVATION_LAYOUT if b <= obs_dim]},
-        "output_scaling": {"formula": "command = clip(offset + gain * y, low, high)",
-                           "names": ["thrust", "torque_x", "torque_y", "torque_z"], "units": ["N", "N m", "N m", "N m"],
-                           "offset": offset.tolist(), "gain": gain.tolist(),
-                           "low": [float(params.thrust_min)] + [-v for v in t],
-                           "high": [float(params.thrust_max)] + t},
+        "action": action,
+        "output_scaling": scaling,
+        **extra,
         "vehicle": {"mass": params.mass, "inertia": list(params.inertia), "thrust_max": params.thrust_max,
                     "torque_max": t},
         "macs_per_decision": macs_per_decision(widths),
@@ -274,8 +290,10 @@ def load_actor_controller(path, params: QuadrotorParams | None = None) -> Policy
         raise InputError(f"{path}: tracker checkpoint config/state do not match ({type(exc).__name__})") from None
     if obs.size != cfg["input_dim"]:
         raise InputError(f"{path}: input_dim {cfg['input_dim']} does not match the observation size {obs.size}")
-    name = "actor-extended" if obs.extended else "actor-36"
-    return PolicyController(policy_function(net), obs, params=params, name=name)
+    action = cfg.get("action", "torque")
+    name = ("actor-extended" if obs.extended else "actor-36") + ("-rates" if action == "rates" else "")
+    return PolicyController(policy_function(net), obs, params=params, name=name, action=action,
+                            rate_params=cfg.get("rate_control", {}).get("params"))
 
 
 # ====================================================================== data helpers
@@ -292,11 +310,12 @@ ROBUST = Conditions(mismatch=0.2, noise=True, gust="large")
 """The robust evaluation conditions (validation flights use them on held-out references)."""
 
 
-def validate(actor: Actor, refs: References, seed: int, params: QuadrotorParams, robust: bool = False) -> dict:
+def validate(actor: Actor, refs: References, seed: int, params: QuadrotorParams, robust: bool = False,
+             action: str = "torque") -> dict:
     """Evaluation-protocol flights (`uav.rollout`) on validation references; with `robust`
     also under ROBUST (keys prefixed robust_)."""
     ctrl = PolicyController(policy_function(actor.eval()), TrackerObservation(extended=actor.obs_dim > 36),
-                            params=params)
+                            params=params, action=action)
     out = {}
     for prefix, cond in (("", None), ("robust_", ROBUST))[:2 if robust else 1]:
         m = flight_metrics(fly(ctrl, refs, seed=seed + 12345, conditions=cond))
@@ -339,7 +358,8 @@ def train_tracker(cfg: TrackerConfig, out_path=None, resume: str | None = None,
     env = TrackerEnv(train_refs, EnvConfig(n_envs=cfg.n_envs, extended=cfg.extended, episode_steps=cfg.episode_steps,
                                            mismatch=cfg.mismatch, noise=cfg.noise, gust_rate=cfg.gust_rate,
                                            gust_max=cfg.gust_max, protocol_starts=cfg.protocol_starts,
-                                           shaping=cfg.shaping, gamma=cfg.gamma), params, seed=cfg.seed)
+                                           shaping=cfg.shaping, gamma=cfg.gamma, action=cfg.action), params,
+                     seed=cfg.seed)
     obs_dim = env.observation.size
     expert = GeometricController(params)
     actor = Actor(obs_dim, cfg.hidden)
@@ -375,12 +395,12 @@ def train_tracker(cfg: TrackerConfig, out_path=None, resume: str | None = None,
         extra = {"train_state": {"actor": actor.state_dict(), "critics": [c.state_dict() for c in critics],
                                  "best_actor": best_actor.state_dict(), "label_scale": label_scale,
                                  "state": dict(state), "curves": curves}}
-        save_checkpoint(out_path, KIND, actor_config(obs_dim, cfg.extended, cfg.hidden, params, env.dt),
+        save_checkpoint(out_path, KIND, actor_config(obs_dim, cfg.extended, cfg.hidden, params, env.dt, cfg.action),
                         best_actor.folded_state_dict(), meta, extra)
 
     def consider(tag: str) -> None:
         nonlocal best
-        v = validate(actor, val_refs, cfg.seed, params, robust=cfg.validate_robust)
+        v = validate(actor, val_refs, cfg.seed, params, robust=cfg.validate_robust, action=cfg.action)
         v.update(phase=tag, wall_s=time.time() - t_start, round=state["round"], td3_step=state["td3_step"])
         curves["validation"].append(v)
         if _score(v) < state["best_score"]:

@@ -39,10 +39,19 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 
-from uav.controllers import Controller, ReferenceSample, TrackerObservation, command_from_output, output_from_command
+from uav.controllers import (
+    ACTIONS,
+    Controller,
+    GeometricController,
+    ReferenceSample,
+    TrackerObservation,
+    command_from_output,
+    output_from_command,
+)
 from uav.dynamics import QuadrotorParams, QuadState
 from uav.errors import InputError
 from uav.mismatch import Plant
+from uav.rate_control import BatchRateController, output_from_rates, rate_limits, rates_from_output
 from uav.references import References
 from uav.sensor_noise import EstimatorNoise, SensorNoise
 from uav.so3 import expm_so3
@@ -96,6 +105,9 @@ class EnvConfig:
     """Weight w of the potential-based shaping term (module docstring)."""
     gamma: float = 0.98
     """Discount used by the shaping term (the learner's)."""
+    action: str = "torque"
+    """'torque': y is thrust + body torques; 'rates': thrust + body rates (CTBR), turned into
+    torques by the PX4 rate loop (`uav.rate_control`) on the observed body rate."""
 
 
 def take(state: QuadState, rows) -> QuadState:
@@ -125,6 +137,10 @@ class TrackerEnv(VectorEnv):
         self.noise = EstimatorNoise(int(self.config.n_envs), self.dt, [seed, 13]) if self.config.noise else None
         self.gust_left = np.zeros(int(self.config.n_envs), dtype=int)
         self.gust_force = np.zeros((int(self.config.n_envs), 3))
+        if self.config.action not in ACTIONS:
+            raise InputError(f"unknown action space {self.config.action!r}; choose one of {ACTIONS}")
+        self.rate_loop = BatchRateController(self.params.torque_max) if self.config.action == "rates" else None
+        self.gyro = np.zeros((int(self.config.n_envs), 3))  # body rate the rate loop sees next step
         self.observation = TrackerObservation(extended=self.config.extended, dt=self.dt)
         self.num_envs = n = int(self.config.n_envs)
         d = self.observation.size
@@ -160,7 +176,14 @@ class TrackerEnv(VectorEnv):
         return ReferenceSample.at(self.refs, self.steps + offset, self.rows)
 
     def expert_output(self, controller: Controller) -> np.ndarray:
-        """Labels: what a (memoryless) model-based controller commands now, as y (N, 4)."""
+        """Labels: what a (memoryless) model-based controller commands now, as y (N, 4), from
+        the true state. Rates action: the geometric controller's CTBR form (thrust + rates)."""
+        if self.rate_loop is not None:
+            if not isinstance(controller, GeometricController):
+                raise InputError("the rates action space takes its labels from a GeometricController")
+            f, w = controller.rates_command(self.state, self.reference())
+            lim = np.asarray(rate_limits())
+            return output_from_rates(f, np.clip(w, -lim, lim), self.params)
         f, tau = controller.update(0.0, self.state, self.reference())
         return output_from_command(f, tau, self.params)
 
@@ -201,6 +224,9 @@ class TrackerEnv(VectorEnv):
         they had been flying the reference (a = a_d); later ones are backward differences."""
         ref = ReferenceSample.at(self.refs, self.steps[mask], self.rows[mask])
         sub = take(self.seen(draw=False), mask)
+        self.gyro[mask] = sub.body_rate
+        if self.rate_loop is not None:
+            self.rate_loop.reset(self.num_envs, rows=mask)
         self.observation.set_previous_velocity(sub.velocity, rows=mask)
         return self.observation.build(sub, ref, ref.acc)
 
@@ -210,6 +236,8 @@ class TrackerEnv(VectorEnv):
             self._rng = np.random.default_rng(seed)
         everyone = np.ones(self.num_envs, dtype=bool)
         self.observation.set_previous_velocity(np.zeros((self.num_envs, 3)))
+        if self.rate_loop is not None:
+            self.rate_loop.reset(self.num_envs)
         self._start(everyone)
         return self._first_observation(everyone), {}
 
@@ -218,14 +246,20 @@ class TrackerEnv(VectorEnv):
         if y.shape != (self.num_envs, 4) or not np.isfinite(y).all():
             raise InputError(f"actions must be a finite ({self.num_envs}, 4) array of actor outputs, got {y.shape}")
         c = self.config
-        thrust, torque = command_from_output(y, self.params)
+        if self.rate_loop is None:
+            thrust, torque = command_from_output(y, self.params)
+        else:
+            thrust, rates = rates_from_output(y, self.params)
+            torque = self.rate_loop.step(rates, self.gyro, self.dt)
         force = self._gust_force()
         dist0 = np.linalg.norm(self.state.position - self.reference().pos, axis=1)
         self.state, _, _ = self.plant.step(self.state, thrust, torque, self.dt, force=force)
         self.steps += 1
         self.age += 1
         ref = self.reference()
-        final_obs = self.observation(self.seen(), ref)
+        seen = self.seen()
+        self.gyro = seen.body_rate.copy()
+        final_obs = self.observation(seen, ref)
         delta = tracking_delta(self.state, ref)
         dist = np.linalg.norm(self.state.position - ref.pos, axis=1)
         bad = (~self.state.is_finite()) | (dist > c.crash_distance) | (self.state.position[:, 2] > 0) \

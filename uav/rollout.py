@@ -131,7 +131,11 @@ def fly(controller: Controller, refs: References, seed: int = 0, gust: str | flo
 
 
 def evaluate(controller: Controller, refs: References, seed: int = 0, gust: str | float | None = None,
-             record: bool = False, conditions: Conditions | None = None) -> tuple[dict, Flight]:
-    """Fly and summarize: (summary dict per shape + mean, the Flight)."""
+             record: bool = False, conditions: Conditions | None = None, mismatch: float = 0.0,
+             noise: bool = False) -> tuple[dict, Flight]:
+    """Fly and summarize: (summary dict per shape + mean, the Flight). The conditions are
+    `conditions`, or else those of `mismatch` and `noise` (with `gust`)."""
+    if conditions is None and (mismatch or noise):
+        conditions = Conditions(mismatch=mismatch, noise=noise)
     flight = fly(controller, refs, seed=seed, gust=gust, record=record, conditions=conditions)
     return summarize(flight_metrics(flight), np.asarray(refs.shape)), flight

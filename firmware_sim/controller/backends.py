@@ -26,6 +26,7 @@ import numpy as np
 from uav.controllers import CascadedPID, GeometricController, TrackerObservation, command_from_output
 from uav.dynamics import QuadrotorParams
 from uav.errors import InputError
+from uav.rate_control import rate_limits, rates_from_output
 
 __all__ = ["TrackerBackend", "ControllerBackend", "ActorBackend", "BACKENDS", "make_backend", "normalized_controls",
            "load_tracker_model"]
@@ -55,11 +56,18 @@ class TrackerBackend:
     def reset(self) -> None:
         pass
 
+    action = "torque"
+    """What `command` gives: 'torque' (thrust + body torques) or 'rates' (thrust + body rates)."""
+
     def command(self, t, state, ref, acceleration):
         raise NotImplementedError
 
+    def rates_command(self, t, state, ref, acceleration):
+        """(thrust N, body-rate setpoint (3,) rad/s) for SET_ATTITUDE_TARGET (CTBR offboard)."""
+        raise InputError(f"the {self.name} tracker gives torques, not body rates: fly it with --offboard actuator")
+
     def info(self) -> dict:
-        return {"backend": self.name, "inferences": self.calls}
+        return {"backend": self.name, "inferences": self.calls, "action": self.action}
 
 
 class ControllerBackend(TrackerBackend):
@@ -77,6 +85,14 @@ class ControllerBackend(TrackerBackend):
         self.calls += 1
         thrust, torque = self.controller.update(t, state, ref)
         return float(thrust[0]), torque[0]
+
+    def rates_command(self, t, state, ref, acceleration):
+        if not isinstance(self.controller, GeometricController):
+            return super().rates_command(t, state, ref, acceleration)
+        self.calls += 1
+        thrust, rates = self.controller.rates_command(state, ref)
+        lim = np.asarray(rate_limits())
+        return float(thrust[0]), np.clip(rates[0], -lim, lim)
 
 
 def load_tracker_model(path):
@@ -113,6 +129,8 @@ class ActorBackend(TrackerBackend):
         size = int(model.shapes[self.input][0])
         self.observation = TrackerObservation(extended=size == 42, dt=dt)
         self.name = "golden" if rtl is None else "rtl"
+        source = model.bundle.meta.get("source_config", {}) if isinstance(model.bundle.meta, dict) else {}
+        self.action = source.get("action", "torque") if isinstance(source, dict) else "torque"
         self.rtl = None
         self.mismatches = 0
         self.rtl_cycles: list[int] = []
@@ -156,8 +174,18 @@ class ActorBackend(TrackerBackend):
         self.calls += 1
         obs = self.observation.build(state, ref, np.asarray(acceleration, dtype=float).reshape(1, 3))
         y = self.infer(obs)
+        if self.action != "torque":
+            raise InputError("this tracker bundle is a rates (CTBR) actor: fly it with --offboard rates")
         thrust, torque = command_from_output(y, self.params)
         return float(thrust[0]), torque[0]
+
+    def rates_command(self, t, state, ref, acceleration):
+        if self.action != "rates":
+            return super().rates_command(t, state, ref, acceleration)
+        self.calls += 1
+        obs = self.observation.build(state, ref, np.asarray(acceleration, dtype=float).reshape(1, 3))
+        thrust, rates = rates_from_output(self.infer(obs), self.params)
+        return float(thrust[0]), rates[0]
 
     def info(self) -> dict:
         out = super().info()

@@ -37,6 +37,10 @@ class FlightConfig:
     setpoints: bool = False
     """Send SET_POSITION_TARGET_LOCAL_NED (position, velocity, acceleration, yaw) instead of
     actuator controls; the vehicle's own controller tracks them."""
+    offboard: str = "actuator"
+    """Low-level offboard message of the tracker: 'actuator' (SET_ACTUATOR_CONTROL_TARGET,
+    thrust + torques; PX4 before v1.14 and this SITL) or 'rates' (SET_ATTITUDE_TARGET with
+    body rates + collective thrust, attitude ignored: what PX4 v1.14+ and ArduPilot accept)."""
     rate_hz: float = 100.0
     """Control rate in real-time mode [Hz]."""
     lockstep_hz: float = 125.0
@@ -88,5 +92,7 @@ class FlightConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
                 raise InputError(f"{name.replace('_', '-')} must be in [{lo:g}, {hi:g}], got {v!r}")
+        if self.offboard not in ("actuator", "rates"):
+            raise InputError(f"offboard must be actuator or rates, got {self.offboard!r}")
         if int(self.max_restarts) < 0:
             raise InputError("max-restarts must be >= 0")

@@ -14,12 +14,14 @@ vehicle state (estimator: IMU prediction, position update; attitude and body rat
 ATTITUDE_QUATERNION), then runs a control step
 - lockstep (`lockstep=True`, PX4 / `edgeflight sitl --lockstep`): on every HIGHRES_IMU, the
   last message of the vehicle's frame, answered with a setpoint stamped with the frame time
-  (SET_ACTUATOR_CONTROL_TARGET.time_usec = the IMU's time_usec, or
+  (SET_ACTUATOR_CONTROL_TARGET.time_usec = the IMU's time_usec, or SET_ATTITUDE_TARGET /
   SET_POSITION_TARGET_LOCAL_NED.time_boot_ms); a repeated frame gets the same answer again;
 - real time: every 1 / rate_hz wall seconds on the latest estimate,
 and then advances the phase machine. takeoff/mission/settle/hold run the tracker (or send
-position/velocity/acceleration setpoints with `setpoints=True`); the other phases send an
-idle setpoint (zero controls, or the current position) to keep the lockstep clock going and
+position/velocity/acceleration setpoints with `setpoints=True`; with `offboard="rates"` the
+tracker's collective thrust and body rates go out as SET_ATTITUDE_TARGET with the attitude
+ignored, as PX4 v1.14+ offboard takes them); the other phases send an
+idle setpoint (zero controls or zero rates and thrust, or the current position) to keep the lockstep clock going and
 the offboard stream fresh.
 
 Link faults
@@ -56,6 +58,7 @@ from uav.trajectory import TrajectoryGenerator
 __all__ = ["FlightConfig", "Flight", "Phase", "prepare", "fly"]
 
 M = mavlink
+_RATES_MASK = M.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE  # body rates + thrust (CTBR), attitude ignored
 _SETPOINT_MASK = M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE  # position + velocity + acceleration + yaw
 _HOLD_MASK = (M.POSITION_TARGET_TYPEMASK_VX_IGNORE | M.POSITION_TARGET_TYPEMASK_VY_IGNORE
               | M.POSITION_TARGET_TYPEMASK_VZ_IGNORE | M.POSITION_TARGET_TYPEMASK_AX_IGNORE
@@ -210,7 +213,12 @@ class Flight(PhaseMachine):
 
     # ------------------------------------------------------------------ control
     def _send_setpoint(self, kind: str, stamp_us: int, controls=None, pos=None, vel=None, acc=None, yaw=0.0):
-        if kind == "actuator":
+        if kind == "rates":  # controls = [roll, pitch, yaw rate rad/s, thrust 0..1]; attitude ignored
+            msg = M.MAVLink_set_attitude_target_message(
+                (stamp_us // 1000) & 0xFFFFFFFF, self.link.target_system or 1, self.link.target_component or 1,
+                _RATES_MASK, [1.0, 0.0, 0.0, 0.0], float(controls[0]), float(controls[1]), float(controls[2]),
+                float(controls[3]))
+        elif kind == "actuator":
             msg = M.MAVLink_set_actuator_control_target_message(stamp_us, 0, self.link.target_system or 1,
                                                                 self.link.target_component or 1, controls)
         else:
@@ -247,6 +255,13 @@ class Flight(PhaseMachine):
                 thrust, torque = float("nan"), np.full(3, np.nan)
                 controls = [float("nan")] * 4
                 msg = self._send_setpoint("position", stamp_us, pos=pos, vel=vel, acc=acc, yaw=self.traj.yaw)
+            elif self.cfg.offboard == "rates":
+                ref = self.traj.reference(t, hold=hold)
+                thrust, rates = self.backend.rates_command(v.vt, v.quad_state(), ref, v.nav.acceleration)
+                torque = np.full(3, np.nan)  # the vehicle's rate loop makes the torque
+                controls = [float(rates[0]), float(rates[1]), float(rates[2]),
+                            float(np.clip(thrust / self.params.thrust_max, 0.0, 1.0))]
+                msg = self._send_setpoint("rates", stamp_us, controls=controls)
             else:
                 ref = self.traj.reference(t, hold=hold)
                 thrust, torque = self.backend.command(v.vt, v.quad_state(), ref, v.nav.acceleration)
@@ -270,6 +285,8 @@ class Flight(PhaseMachine):
             return self._send_setpoint("position", stamp_us, pos=v.nav.position, yaw=v.yaw())
         if v.armed and self.phase not in (Phase.LANDING, Phase.LANDED, Phase.ABORTED):
             return None  # zero thrust is never an idle command for a vehicle in the air
+        if self.cfg.offboard == "rates":
+            return self._send_setpoint("rates", stamp_us, controls=[0.0] * 4)
         return self._send_setpoint("actuator", stamp_us, controls=[0.0] * 8)
 
     # ------------------------------------------------------------------ the loop

@@ -40,7 +40,7 @@ def flight_results(flight) -> dict:
         "final_phase": flight.phase.value,
         "final_error_m": flight.final_error,
         "crashed": v.crashed,
-        "mode": "setpoints" if flight.cfg.setpoints else "actuator",
+        "mode": "setpoints" if flight.cfg.setpoints else flight.cfg.offboard,
         "lockstep": flight.cfg.lockstep,
         "backend": info.pop("backend"),
         "backend_info": info,

@@ -72,3 +72,35 @@ def test_env_crash_terminates_and_restarts(refs):
     with pytest.raises(InputError, match="actions"):
         env.step(np.zeros((3, 4)))
 
+
+
+def test_rates_env_flies_the_ctbr_teacher(refs):
+    env = TrackerEnv(refs, EnvConfig(n_envs=8, extended=True, episode_steps=150, action="rates"), seed=3)
+    env.reset(seed=4)
+    expert = GeometricController()
+    dist = []
+    for _ in range(149):
+        _, _, term, _, _ = env.step(env.expert_output(expert))
+        assert not term.any()
+        dist.append(np.linalg.norm(env.state.position - env.reference().pos, axis=1).mean())
+    assert np.mean(dist[-10:]) < 0.3 * np.mean(dist[:5])
+    with pytest.raises(InputError):
+        TrackerEnv(refs, EnvConfig(n_envs=2, action="wrench"))
+
+
+def test_domain_randomization_shaping_and_protocol_starts(refs):
+    cfg = EnvConfig(n_envs=64, extended=True, episode_steps=100, mismatch=0.2, noise=True, gust_rate=0.05,
+                    protocol_starts=1.0, shaping=1.0)
+    env = TrackerEnv(refs, cfg, seed=1)
+    obs, _ = env.reset(seed=2)
+    assert np.all(env.steps == 0)  # every episode starts like an evaluation flight
+    ref = env.reference()
+    np.testing.assert_allclose(np.linalg.norm(env.state.position - ref.pos, axis=1), 0.5)
+    assert env.plant.mass_factor.std() > 0.05 and env.noise is not None
+    expert = GeometricController()
+    y = env.expert_output(expert)
+    _, r, _, _, info = env.step(y)
+    # the noisy observation differs from the truth; reward = eq. 4.1 + w (d - gamma d') on the true state
+    assert np.all(np.isfinite(r)) and r.max() > 0
+    env.set_difficulty(0.0)
+    assert env.plant.mismatch == 0.0 and env.noise.noise.position_std == 0.0
