@@ -1,5 +1,6 @@
-"""Commands of the export stage: `edgeflight export` (checkpoint -> int16 bundle, ONNX, C,
-memory images, loss report) and `edgeflight inspect` (a bundle's layer table).
+"""Commands of the export stage: `edgeflight export` (checkpoint, ONNX model or torch.export
+program -> int16 bundle, ONNX, C, memory images, loss report) and `edgeflight inspect` (a
+bundle's layer table).
 
 Owns: the options of these two commands and their human-readable tables.
 Must not: import export/ (or torch, for reading checkpoints) at module level: they load
@@ -16,7 +17,8 @@ from edgeflight_cli.common import emit_json, input_file, stderr, user_errors
 
 
 def export(
-    checkpoint: Path = typer.Argument(..., help="Checkpoint file (planner_dqn or tracker_actor) from training."),
+    checkpoint: Path = typer.Argument(..., help="Model: an edgeflight checkpoint (planner_dqn, tracker_actor), "
+                                                "an ONNX file (.onnx, opsets 13-21) or a torch.export program (.pt2)."),
     out: Path = typer.Option(..., "--out", help="Output folder for the bundle and the other files."),
     calib: Path = typer.Option(None, "--calib",
                                help="Recorded states (.npz, one array per model input) for calibration."),
@@ -26,17 +28,26 @@ def export(
     samples: int = typer.Option(512, "--samples", min=1,
                                 help="Synthetic calibration samples when no states are given."),
     seed: int = typer.Option(0, "--seed", help="Seed of synthetic calibration data and random check vectors."),
+    precision: Path = typer.Option(None, "--precision",
+                                   help="Per-layer precision config (YAML or JSON: default + per-layer weight/bias/"
+                                        "activation bits 2..16 and rounding)."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ) -> None:
-    """Quantize a checkpoint to an int16 .ef16 bundle (+ ONNX, C kernel, $readmemh images) and report what was lost."""
+    """Quantize a model to an int16 .ef16 bundle (+ ONNX, C kernel, $readmemh images) and report what was lost."""
     from export.pipeline import export_checkpoint, parse_formats
 
     fmts = parse_formats(formats)
-    input_file(checkpoint, "checkpoint")
+    input_file(checkpoint, "model file")
     if calib is not None:
         input_file(calib, "calibration file")
+    prec = None
+    if precision is not None:
+        from export.precision import load_precision
+
+        prec = load_precision(input_file(precision, "precision config"))
     summary = export_checkpoint(checkpoint, out, calib=calib, formats=fmts, headroom=headroom, samples=samples,
-                                seed=seed, log=None if json_out else (lambda m: stderr.print(m, highlight=False)))
+                                seed=seed, log=None if json_out else (lambda m: stderr.print(m, highlight=False)),
+                                precision=prec)
     if json_out:
         summary = dict(summary)
         summary.pop("inspect", None)

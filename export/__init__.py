@@ -5,3 +5,19 @@ Reads checkpoints from disk (never train's Python objects); its bundles are the 
 hdl and firmware_sim. The golden model and the bundle reader run on numpy alone.
 Must not import hdl, firmware_sim or hwr.
 """
+
+
+def from_torch(module, example_inputs, **kwargs):
+    """A torch module -> float `export.graph.Graph` (see `export.torch_import.from_torch`).
+
+    Imported lazily: `import export` never loads torch or onnx."""
+    from export.torch_import import from_torch as _from_torch
+
+    return _from_torch(module, example_inputs, **kwargs)
+
+
+def export_graph(graph, out_dir, **kwargs) -> dict:
+    """Calibrate, quantize and write a Graph's bundle and files (see `export.pipeline.export_graph`)."""
+    from export.pipeline import export_graph as _export_graph
+
+    return _export_graph(graph, out_dir, **kwargs)

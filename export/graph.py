@@ -488,6 +488,8 @@ def isolate_affine(graph: Graph) -> Graph:
             node = affine_node(node.name, node.inputs[0], node.output, shapes[node.inputs[0]], node.attrs["value"], 0)
         elif node.op == "batchnorm":
             src, _ = _through_pools(node, producer, uses)
+            while src is not None and src.op == "batchnorm" and uses.get(src.output, 0) == 1:
+                src, _ = _through_pools(src, producer, uses)  # a BatchNorm after a BatchNorm folds after it
             if not (src is not None and src.op in COMPUTE_OPS and uses.get(src.output, 0) == 1
                     and uses.get(node.inputs[0], 0) == 1):
                 p = node.arrays

@@ -41,6 +41,30 @@ def load_onnx(path):
         raise InputError(f"{path} is not a readable ONNX model ({type(exc).__name__})") from None
 
 
+def infer_shapes(model, strict: bool = True):
+    """onnx's shape inference; for a model with QONNX custom ops (Quant), qonnx's InferShapes,
+    which runs onnx's inference with those ops stood in for by ones onnx knows."""
+    import onnx
+
+    if any(n.domain in QONNX_DOMAINS for n in model.graph.node):
+        from qonnx.core.modelwrapper import ModelWrapper
+        from qonnx.transformation.infer_shapes import InferShapes
+
+        return ModelWrapper(onnx.ModelProto.FromString(model.SerializeToString())).transform(InferShapes()).model
+    return onnx.shape_inference.infer_shapes(model, strict_mode=strict)
+
+
+def _fold_opset(node, opset: list) -> list:
+    """The opsets a one-node model is evaluated with. The reference evaluator implements
+    Quantize/DequantizeLinear from opset 19 on; their per-tensor and per-axis semantics are the
+    same in 13-21, so those two are evaluated as opset 21."""
+    from onnx import helper
+
+    if node.op_type in ("QuantizeLinear", "DequantizeLinear"):
+        return [o for o in opset if o.domain not in ("", "ai.onnx")] + [helper.make_opsetid("", 21)]
+    return opset
+
+
 def first_unsupported(model) -> None:
     """InputError naming the first node that is neither supported nor computable from constants
     alone (those fold away). Cheap: one pass over the node list, no evaluation."""
@@ -81,7 +105,7 @@ def fold_constants(model):
 
     g = model.graph
     consts = {i.name: numpy_helper.to_array(i) for i in g.initializer}
-    inferred = onnx.shape_inference.infer_shapes(model)
+    inferred = infer_shapes(model, strict=False)
     dims = {}
     for vi in list(inferred.graph.value_info) + list(inferred.graph.input) + list(inferred.graph.output):
         t = vi.type.tensor_type
@@ -104,8 +128,9 @@ def fold_constants(model):
                 from qonnx.custom_op.general.quant import quant
 
                 a = attrs(node)
+                mode = a.get("rounding_mode", "ROUND")
                 consts[node.output[0]] = quant(*(consts[s] for s in ins[:4]), a.get("signed", 1), a.get("narrow", 0),
-                                               a.get("rounding_mode", "ROUND")).astype(np.float32)
+                                               mode.decode() if isinstance(mode, bytes) else mode).astype(np.float32)
                 folded += 1
                 continue
             if node.op_type == "Quant" or any(s not in consts for s in ins):
@@ -114,7 +139,9 @@ def fold_constants(model):
         if all(s in consts for s in ins) and (ins or node.op_type == "Constant"):
             sub = helper.make_model(helper.make_graph(
                 [node], "fold", [], [helper.make_tensor_value_info(o, onnx.TensorProto.UNDEFINED, None)
-                                     for o in node.output]), opset_imports=opset)
+                                     for o in node.output],
+                initializer=[numpy_helper.from_array(np.asarray(consts[s]), s) for s in dict.fromkeys(ins)]),
+                opset_imports=_fold_opset(node, opset))
             try:
                 res = ReferenceEvaluator(sub).run(None, {})
             except Exception as exc:  # noqa: BLE001 - the evaluator raises what the operator raises
@@ -139,7 +166,6 @@ def graph_from_onnx(model_or_path, name: str | None = None) -> Graph:
     """An ONNX model (ModelProto or path) -> float Graph; InputError naming the first node that
     cannot be represented. graph.meta gets `onnx_shapes` (inputs and outputs, batch axis first),
     `value_frac` (formats imported from QDQ/Quant) and `import_notes`."""
-    import onnx
     from onnx import numpy_helper
 
     model = model_or_path if hasattr(model_or_path, "graph") else load_onnx(model_or_path)
@@ -149,7 +175,7 @@ def graph_from_onnx(model_or_path, name: str | None = None) -> Graph:
     first_unsupported(model)  # refuse fast, before any folding work
     model, n_folded = fold_constants(model)
     try:
-        model = onnx.shape_inference.infer_shapes(model, strict_mode=True)
+        model = infer_shapes(model, strict=True)
     except Exception as exc:  # noqa: BLE001 - onnx raises InferenceError and friends
         raise InputError(f"ONNX shape inference failed: {str(exc).splitlines()[0] if str(exc) else exc}") from None
     b = Builder(model, name)

@@ -223,11 +223,15 @@ def _pool(b: Builder, node, a: dict, op: str) -> None:
 def _reshape(b: Builder, node) -> None:
     x, out = node.input[0], node.output[0]
     s, t = b.shapes[x], b.shapes[out]
+    if len(t) == 2 and len(s) >= 2:  # (B, N): N is the per-sample size whatever the batch dimension did
+        if len(s) == 2:
+            b.alias[out] = b.v(node, x)
+        else:
+            b.emit("flatten", node, [x])
+        b.shapes[out] = [s[0], int(np.prod(s[1:]))]
+        return
     if any(d < 1 for d in t[1:]):
         raise fail(node, f"its output shape {t} is not static after the batch axis")
-    if len(t) == 2 and len(s) > 2:
-        b.emit("flatten", node, [x])
-        return
     if len(t) >= 2 and len(s) >= 2 and int(np.prod(s[1:])) == int(np.prod(t[1:])):
         try:
             same = canon(s, "input") == canon(t, "output")

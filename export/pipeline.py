@@ -217,6 +217,7 @@ def export_graph(graph: Graph, out_dir, calib=None, formats=FORMATS, headroom: f
     the graph's float forward with onnxruntime."""
     say = log or (lambda msg: None)
     formats = tuple(formats)
+    reference = reference if reference is not None else getattr(graph, "source_onnx", None)
     if Path(out_dir).exists() and not Path(out_dir).is_dir():
         raise InputError(f"--out {out_dir} exists and is not a folder")
     if isinstance(calib, dict):

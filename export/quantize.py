@@ -14,8 +14,18 @@ import math
 import numpy as np
 
 from export.bundle import Bundle, validate
-from export.fixedpoint import FRAC_MIN, INT16_MAX, INT32_MAX, MAX_SHIFT, frac_bits_for, quantize, weight_frac_bits
+from export.fixedpoint import (
+    FRAC_MIN,
+    INT16_MAX,
+    INT32_MAX,
+    MAX_SHIFT,
+    WEIGHT_FRAC_MAX,
+    frac_bits_for,
+    quantize,
+    weight_frac_bits,
+)
 from export.graph import COMPUTE_OPS, Graph, prepare
+from export.precision import layer_precision, unknown_layers
 from uav.errors import InputError
 
 INPUT_FRAC_MAX = 14  # an input whose calibration range is ~0 still gets a usable format
@@ -153,6 +163,24 @@ def _post_fields(layer: dict, node, shift: int, fy: int, notes: list, pin: dict 
         raise InputError(f"layer {node.name!r}: needs a shift of {shift} bits, more than {MAX_SHIFT}")
 
 
+def _frac_within(w: np.ndarray, limit: int) -> int:
+    """Largest weight frac_bits f <= WEIGHT_FRAC_MAX with round(max|w| 2^f) <= limit."""
+    m = float(np.max(np.abs(w))) if np.size(w) else 0.0
+    f = frac_bits_for(m, 1.0, limit, lo=-64, hi=WEIGHT_FRAC_MAX)
+    while f > -64 and math.floor(m * 2.0**f + 0.5) > limit:
+        f -= 1
+    return f
+
+
+def _quant(x: np.ndarray, frac: int, bits: int, rounding: str, limit: int) -> tuple[np.ndarray, int]:
+    """Codes of x at `frac` within +-limit (half_up: nearest, ties up; floor: truncation)."""
+    if rounding == "half_up" and limit == (INT16_MAX if bits == 16 else INT32_MAX):
+        return quantize(x, frac, bits=bits)
+    scaled = np.floor(np.ldexp(np.asarray(x, dtype=np.float64), int(frac)) + (0.5 if rounding == "half_up" else 0.0))
+    n_sat = int(np.count_nonzero((scaled < -limit) | (scaled > limit)))
+    return np.clip(scaled, -limit, limit).astype(np.int16 if bits == 16 else np.int32), n_sat
+
+
 def _code(v: float, frac: int) -> int:
     """A real bound -> the nearest int16 code at `frac` (infinite bounds -> the int16 ends)."""
     if not np.isfinite(v):
@@ -211,6 +239,8 @@ def quantize_graph(graph: Graph, calib: dict, headroom: float = DEFAULT_HEADROOM
         pin = g.meta.get("value_frac", {}).get(name)
         fracs[name] = int(pin["frac"]) if pin else frac_bits_for(ranges[name], headroom, hi=INPUT_FRAC_MAX)
     shifts = element_shifts(g, calib, fracs) if per_element_inputs else {}
+    for name in g.meta.get("value_frac", {}):
+        shifts.pop(name, None)  # an imported input format stays exactly as imported
     if shifts:
         g = apply_element_shifts(g, shifts)
     tensors, tensor_frac, layers, notes = {}, {}, [], []
@@ -218,7 +248,7 @@ def quantize_graph(graph: Graph, calib: dict, headroom: float = DEFAULT_HEADROOM
 
     notes += list(g.meta.get("import_notes", []))
 
-    def out_frac(name: str, cap: int) -> int:
+    def out_frac(name: str, cap: int, bits: int = 16) -> int:
         if name in pins:
             f = int(pins[name]["frac"])
             if f <= cap:
@@ -227,28 +257,37 @@ def quantize_graph(graph: Graph, calib: dict, headroom: float = DEFAULT_HEADROOM
                          f"re-quantized to 2^-{cap}")
             pins.pop(name)
             return cap
-        return min(frac_bits_for(ranges[name], headroom), cap)
+        return min(frac_bits_for(ranges[name], headroom, limit=2 ** (bits - 1) - 1), cap)
 
     for node in g.nodes:
         fx = [fracs[s] for s in node.inputs]
         layer = {"name": node.name, "op": node.op, "inputs": list(node.inputs), "output": node.output}
+        prec = layer_precision(precision, node.name)
+        abits = prec["activation_bits"]
+        if abits < 16 and node.output not in pins:  # a narrower activation: its codes are clipped to abits
+            alim = 2 ** (abits - 1) - 1
+            pins_clip = {"min": -alim, "max": alim}
+        else:
+            pins_clip = pins.get(node.output)
         if node.op in COMPUTE_OPS:
             w, b = node.arrays["weight"], node.arrays["bias"]
-            fw = weight_frac_bits(w)
-            while fw > FRAC_MIN - 32 and np.max(np.abs(b), initial=0.0) * 2.0 ** (fw + fx[0]) + 0.5 > INT32_MAX:
+            wlim, blim = 2 ** (prec["weight_bits"] - 1) - 1, 2 ** (prec["bias_bits"] - 1) - 1
+            fw = weight_frac_bits(w) if wlim == INT16_MAX else _frac_within(w, wlim)
+            while fw > FRAC_MIN - 32 and np.max(np.abs(b), initial=0.0) * 2.0 ** (fw + fx[0]) + 0.5 > min(blim,
+                                                                                                         INT32_MAX):
                 fw -= 1
             facc = fw + fx[0]
-            fy = out_frac(node.output, facc)
+            fy = out_frac(node.output, facc, abits)
             shift = facc - fy
-            wq, n_w = quantize(w, fw)
-            bq, n_b = quantize(b, facc, bits=32)
+            wq, n_w = _quant(w, fw, 16, prec["rounding"], wlim)
+            bq, n_b = _quant(b, facc, 32, prec["rounding"], blim)
             if n_w or n_b:
                 raise InputError(f"layer {node.name!r}: weights or bias overflow their format")
             wname, bname = f"{node.name}.weight", f"{node.name}.bias"
             tensors[wname], tensor_frac[wname] = wq, fw
             tensors[bname], tensor_frac[bname] = bq, facc
             layer.update(weight=wname, bias=bname, shift=int(shift))
-            _post_fields(layer, node, shift, fy, notes, pins.get(node.output))
+            _post_fields(layer, node, shift, fy, notes, pins_clip)
             if node.op == "conv3d":
                 layer.update(stride=list(node.attrs["stride"]), padding=list(node.attrs["padding"]))
             fracs[node.output] = fy
@@ -257,9 +296,9 @@ def quantize_graph(graph: Graph, calib: dict, headroom: float = DEFAULT_HEADROOM
             if fc - min(fx) > ADD_ALIGN_MAX:
                 raise InputError(f"layer {node.name!r}: the formats of the added values differ by {fc - min(fx)} "
                                  f"bits, more than {ADD_ALIGN_MAX}")
-            fy = out_frac(node.output, fc)
+            fy = out_frac(node.output, fc, abits)
             layer.update(align=[int(fc - f) for f in fx], shift=int(fc - fy))
-            _post_fields(layer, node, fc - fy, fy, notes, pins.get(node.output))
+            _post_fields(layer, node, fc - fy, fy, notes, pins_clip)
             fracs[node.output] = fy
         elif node.op == "maxpool3d":
             layer.update(kernel=list(node.attrs["kernel"]), stride=list(node.attrs["stride"]),
@@ -268,17 +307,18 @@ def quantize_graph(graph: Graph, calib: dict, headroom: float = DEFAULT_HEADROOM
         elif node.op == "avgpool3d":
             k = int(np.prod(node.attrs["kernel"]))
             c = (k - 1).bit_length()  # ceil(log2 k)
-            fy = out_frac(node.output, fx[0] + AVG_MULT_BITS + c)
+            fy = out_frac(node.output, fx[0] + AVG_MULT_BITS + c, abits)
             layer.update(kernel=list(node.attrs["kernel"]), stride=list(node.attrs["stride"]),
                          multiplier=int(round(2.0 ** (AVG_MULT_BITS + c) / k)),
                          shift=int(AVG_MULT_BITS + c - (fy - fx[0])))
             fracs[node.output] = fy
         elif node.op == "lut":
-            table, in_shift, lo = lut_table(node.attrs["function"], fx[0], LUT_OUT_FRAC)
+            fy = LUT_OUT_FRAC - (16 - abits)
+            table, in_shift, lo = lut_table(node.attrs["function"], fx[0], fy)
             tname = f"{node.name}.table"
-            tensors[tname], tensor_frac[tname] = table, LUT_OUT_FRAC
+            tensors[tname], tensor_frac[tname] = table, fy
             layer.update(function=node.attrs["function"], table=tname, in_shift=int(in_shift), index_min=int(lo))
-            fracs[node.output] = LUT_OUT_FRAC
+            fracs[node.output] = fy
         elif node.op == "flatten":
             fracs[node.output] = fx[0]
         elif node.op == "concat":
@@ -288,6 +328,10 @@ def quantize_graph(graph: Graph, calib: dict, headroom: float = DEFAULT_HEADROOM
         else:  # prepare() leaves only the ops above
             raise InputError(f"layer {node.name!r}: op {node.op!r} cannot be quantized")
         layers.append(layer)
+    bad = unknown_layers(precision, [layer["name"] for layer in layers])
+    if bad:
+        raise InputError(f"precision config names layer(s) {bad} that the bundle does not have; its layers are "
+                         f"{[layer['name'] for layer in layers]}")
     values = {k: {"shape": list(shapes[k]), "frac_bits": int(fracs[k])} for k in shapes}
     inputs = [{"name": k, "shape": list(shapes[k]), "frac_bits": int(fracs[k])} for k in g.inputs]
     for it in inputs:
@@ -299,7 +343,8 @@ def quantize_graph(graph: Graph, calib: dict, headroom: float = DEFAULT_HEADROOM
         outputs.append({"name": o.name, "shape": list(shapes[o.name]), "frac_bits": int(fracs[o.name]),
                         "scale": [float(v) for v in (o.scale if o.scale is not None else np.ones(n))],
                         "offset": [float(v) for v in (o.offset if o.offset is not None else np.zeros(n))]})
-    meta = {"headroom": float(headroom), "calibration_samples": int(np.asarray(calib[next(iter(g.inputs))]).shape[0]),
+    meta = {"headroom": float(headroom), **({"precision": precision} if precision is not None else {}),
+            "calibration_samples": int(np.asarray(calib[next(iter(g.inputs))]).shape[0]),
             "calibration_max_abs": {k: float(ranges[k]) for k in shapes}, "notes": notes,
             **{k: v for k, v in g.meta.items() if k != "input_bounds"}}
     bundle = Bundle(name=g.name, kind=g.kind, inputs=inputs, outputs=outputs, values=values, layers=layers,
