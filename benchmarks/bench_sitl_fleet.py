@@ -198,8 +198,8 @@ def main() -> None:
     for n, sdk in ((10, False), (10, have_mavsdk)):
         rows.append(bench_realtime(n, seconds, sdk))
         print(rows[-1], file=sys.stderr)
-    for n in (10, 100):
-        rows.append(bench_lockstep(n, 1.0 if args.quick else 4.0))
+    for n, sim in ((10, 4.0), (100, 2.0)):
+        rows.append(bench_lockstep(n, 1.0 if args.quick else sim))
         print(rows[-1], file=sys.stderr)
     load = os.getloadavg()
     write("sitl_fleet", "SITL: several vehicles in one process", rows,
