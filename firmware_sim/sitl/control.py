@@ -3,9 +3,10 @@
 Owns `Controller` (position P -> velocity PID -> tilt-limited thrust vector -> geometric
 attitude P -> rate PID -> normalized torque, with PX4's parameter names and meanings: the
 roles of PX4's mc_pos_control, mc_att_control and mc_rate_control; the rate loop's law has its
-one home in `uav.rate_control`), its integrator and derivative-filter state, the yaw setpoint, and what it last produced (telemetry:
-ATTITUDE_TARGET, POSITION_TARGET_LOCAL_NED). Also the types it consumes: `NavTarget` (what
-the navigator asks for this step) and `OffboardSetpoint` (a validated offboard setpoint).
+one home in `uav.rate_control`), its integrator and derivative-filter state, the yaw
+setpoint, and what it last produced (telemetry: ATTITUDE_TARGET, POSITION_TARGET_LOCAL_NED).
+Also the types it consumes: `NavTarget` (what the navigator asks for this step) and
+`OffboardSetpoint` (a validated offboard setpoint).
 `SET_ACTUATOR_CONTROL_TARGET` maps normalized controls to the physics directly: thrust =
 controls[3] * thrust_max, torque_i = controls[i] * torque_max[i] (i = roll, pitch, yaw),
 i.e. the tracker actor's own outputs.
