@@ -26,6 +26,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 import _results
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -66,7 +68,9 @@ def run_cli_sweep(spec_text: str, folder: Path) -> dict:
             "overhead_s": inner - ran / cpus if inner is not None else None, "summary": obj["summary"]}
 
 
-def shard_run(scenarios: int, planner: str, seed: int) -> dict:
+def shard_run(scenarios: int, planner: str, seed: int, repeats: int) -> dict:
+    """1 process vs 2 Ray workers, alternated `repeats` times on one warm Ray (the machine's
+    other load changes from minute to minute; alternating spreads it over both)."""
     import ray
 
     from edgeflight_cli.sweep.runner import start_ray
@@ -75,19 +79,28 @@ def shard_run(scenarios: int, planner: str, seed: int) -> dict:
     t0 = time.perf_counter()
     start_ray(None, 2)
     start = time.perf_counter() - t0
+    drop = set(TIMING_KEYS) | {"workers"}
+    one_s, two_s, identical = [], [], True
     try:
         evaluate_planner(planner, scenarios=20, seed=seed + 1, workers=2)  # warm the two workers (imports)
-        t0 = time.perf_counter()
-        one = evaluate_planner(planner, scenarios=scenarios, seed=seed, workers=1)
-        t1 = time.perf_counter()
-        two = evaluate_planner(planner, scenarios=scenarios, seed=seed, workers=2)
-        t2 = time.perf_counter()
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            one = evaluate_planner(planner, scenarios=scenarios, seed=seed, workers=1)
+            t1 = time.perf_counter()
+            two = evaluate_planner(planner, scenarios=scenarios, seed=seed, workers=2)
+            t2 = time.perf_counter()
+            one_s.append(t1 - t0)
+            two_s.append(t2 - t1)
+            identical &= {k: v for k, v in one.items() if k not in drop} == {k: v for k, v in two.items()
+                                                                             if k not in drop}
     finally:
         ray.shutdown()
-    drop = set(TIMING_KEYS) | {"workers"}
-    identical = {k: v for k, v in one.items() if k not in drop} == {k: v for k, v in two.items() if k not in drop}
-    return {"planner": planner, "scenarios": scenarios, "seed": seed, "one_worker_s": t1 - t0,
-            "two_workers_s": t2 - t1, "speedup": (t1 - t0) / (t2 - t1), "identical": identical,
+    ratios = sorted(a / b for a, b in zip(one_s, two_s, strict=True))
+    speedup = float(np.median(ratios))
+    return {"planner": planner, "scenarios": scenarios, "seed": seed, "repeats": repeats,
+            "one_worker_s": float(np.median(one_s)), "two_workers_s": float(np.median(two_s)),
+            "one_worker_runs_s": one_s, "two_workers_runs_s": two_s, "speedups": ratios, "speedup": speedup,
+            "speedup_text": f"{speedup:.3f} (runs {', '.join(f'{r:.3f}' for r in ratios)})", "identical": identical,
             "success_rate": one["success_rate"], "ray_start_s": start}
 
 
@@ -96,11 +109,13 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="reduced size into benchmarks/results/quick/")
     ap.add_argument("--scenarios", type=int, default=2000, help="scenarios of the sharded evaluation")
     ap.add_argument("--planner", default="astar", help="classical planner of the sharded evaluation")
+    ap.add_argument("--repeats", type=int, default=3, help="alternated 1-worker / 2-worker runs (median)")
     ap.add_argument("--skip-example", action="store_true", help="only the sharded evaluation")
     args = ap.parse_args()
     if args.quick:
         _results.use_quick()
         args.scenarios = min(args.scenarios, 200)
+        args.repeats = 1
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 
     if not args.skip_example:
@@ -126,13 +141,15 @@ def main() -> None:
                   "machine is shared: see the load average above.",
             extra={"spec": spec, "summary": first["summary"], "targets": {"ray_start_s_max": 10.0,
                                                                           "readme_example_s_max": 300.0}})
-    shard = shard_run(args.scenarios, args.planner, seed=0)
+    shard = shard_run(args.scenarios, args.planner, seed=0, repeats=args.repeats)
     _results.write(
         "sweep_shard", f"Sharded eval planner: {shard['scenarios']} scenarios, 2 Ray workers vs 1 process", [shard],
         [("planner", "planner"), ("scenarios", "scenarios"), ("one_worker_s", "1 worker s"),
-         ("two_workers_s", "2 workers s"), ("speedup", "speedup"), ("identical", "identical metrics"),
+         ("two_workers_s", "2 workers s"), ("speedup_text", "speedup (median of the runs)"),
+         ("identical", "identical metrics"),
          ("success_rate", "success rate")],
-        notes="Side by side in one run on one Ray (started before timing; its start is `ray_start_s` in the JSON). "
+        notes="Median of alternated runs (1 process, then 2 Ray workers), side by side in one run on one Ray "
+              "(started before timing; its start is `ray_start_s` in the JSON). "
               "Identical: every metric equal except the measured latencies. Target: speedup >= 1.7.",
         extra={"targets": {"speedup_min": 1.7}})
     print(json.dumps({"shard": shard}, indent=1))

@@ -9,6 +9,7 @@ import typer.main
 
 from edgeflight_cli.main import app
 from edgeflight_cli.sweep.driver import run_sweep
+from edgeflight_cli.sweep.runner import start_ray
 from edgeflight_cli.sweep.spec import parse_spec
 
 ray = pytest.importorskip("ray")
@@ -19,7 +20,7 @@ ROOT = typer.main.get_command(app)
 def local_ray():
     if ray.is_initialized():
         ray.shutdown()
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    start_ray(None, 2)  # local Ray on 2 CPUs (tried again if a busy machine makes it miss Ray's start window)
     yield
     ray.shutdown()
 
