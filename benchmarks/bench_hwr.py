@@ -1,24 +1,34 @@
-"""Benchmark of the handwriting recognizer (hwr): speed, accuracy, baselines, ablation.
+"""Benchmark of the handwriting recognizer (hwr) on real handwriting of writers outside training.
 
-Measures, on this machine with one torch thread:
-- trie construction time for the full 58k-word dictionary (median of 5 builds),
-- the word-level evaluation of `hwr eval` (full system, grammar graph, lexicon search,
-  ablation) on synthetic words from the 13 unseen test writers,
-- the shipped recognizer's per-class top-i character accuracy (from its checkpoint).
+Two parts, each writing a JSON file and a markdown table with benchmarks/_results.py:
 
-Writes benchmarks/results/hwr_bench.json, hwr_bench.md and plots hwr_ablation.png,
-hwr_topk.png, hwr_char_topi.png; with --quick (20 words, one trie build) the same files in
-benchmarks/results/quick/. Usage: python benchmarks/bench_hwr.py [--words 200] [--seed 0] [--quick]
+- `--tune` (hwr_tuning): eq. 2.1's parameters on validation writers only (omniglot_latin
+  writers 13-16, emnist_sample's validation files, Chars74K samples 32-41), composed into
+  words in memory: eq. 2.1 as written, the gated reading and the log-domain reading over a
+  grid of (B, alpha, iterations, p0, theta); the chosen setting maximizes top-20 among those with
+  at most 39 mean candidates.
+- the benchmark (hwr_real): `hwr compose` writes N dictionary words (default 300) from the
+  held-out test writers of each letter set (omniglot_latin writers 17-20: `--writers 17-20`;
+  emnist_sample: the last 20 % of each letter's files: `--tail 0.2`), 28 px high, neighbours
+  touching possible; the PNGs are read back as a user's files would be, and eq. 2.1 (the
+  default network), the recursion variant, the grammar graph and the lexicon search run on the
+  same observations: top-1/5/10/20, expected rank, mean candidates, ms/word (median, one torch
+  thread, model loading excluded); then one `hwr recognize` call on each set's 300 PNGs
+  (wall time, model loading included).
+
+Usage: python benchmarks/bench_hwr.py [--tune] [--words 300] [--seed 0] [--quick]
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import json
-import os
-import platform
+import subprocess
 import sys
+import tempfile
 import time
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -26,164 +36,161 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from hwr import ALPHABET  # noqa: E402
-from hwr import data as hd  # noqa: E402
-from hwr.evaluate import ABLATION, evaluate  # noqa: E402
+from hwr.data import data_dir  # noqa: E402
+from hwr.eq21 import EqParams  # noqa: E402
+from hwr.evaluate import composed_words, evaluate_images, metrics  # noqa: E402
 from hwr.recognize import WordRecognizer  # noqa: E402
-from hwr.trie import build_trie  # noqa: E402
+from hwr.synth import read_word_image  # noqa: E402
 
 import _results  # noqa: E402
 
-TARGETS = {"expected_rank": 5.91, "mean_candidates": 39, "ms_per_word": 50, "trie_seconds": 5}
+TARGETS = {"top20": 0.80, "top1": 0.50, "expected_rank": 5.91, "mean_candidates": 39, "ms_per_word": 50,
+           "recognize_300_seconds": 25.0, "top20_gain_points": 5.8}
+TEST_SETS = {"omniglot_latin": ["--writers", "17-20"], "emnist_sample": ["--tail", "0.2"]}
+SYSTEM_NAMES = {"rbp": "eq. 2.1 (default)", "rbp_recursion": "recursion variant",
+                "grammar_graph": "grammar graph", "lexicon_search": "lexicon search"}
 
 
-def trie_seconds(repeats: int = 5) -> tuple[float, int]:
-    words = hd.load_words()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        t = build_trie(words)
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times)), t.n_nodes
+def hwr_cmd() -> list[str]:
+    return [sys.executable, "-c", "from hwr.cli import main; main()"]
 
 
-def markdown(res: dict) -> str:
-    cfg = res["eval"]["config"]
-    lines = [
-        "# hwr benchmark",
-        "",
-        f"{cfg['words']} words x {cfg['images_per_word']} image(s), seed {cfg['seed']}, test writers "
-        f"(13 per letter, unseen in training), dictionary {cfg['dictionary_words']} words, "
-        f"trie {cfg['trie_nodes']} neurons; {res['machine']}, 1 torch thread, "
-        f"1-min load average {res['load_average']:.1f} on 2 shared cores (wall times are inflated "
-        "by other work; CPU times are not).",
-        "",
-        "| system | top-1 | top-5 | top-10 | top-20 | mean candidates | expected rank | MRR "
-        "| ms/word wall | ms/word CPU |",
-        "|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    rows = dict(res["eval"]["systems"]) | {f"ablation: {k}": v for k, v in res["eval"].get("ablation", {}).items()}
-    for name, m in rows.items():
-        er = "-" if m["expected_rank"] is None else f"{m['expected_rank']:.2f}"
-        lines.append(f"| {name} | {m['top1']:.3f} | {m['top5']:.3f} | {m['top10']:.3f} | {m['top20']:.3f} | "
-                     f"{m['mean_candidates']:.1f} | {er} | {m['mrr']:.3f} | {m['ms_per_word']:.1f} | "
-                     f"{m['cpu_ms_per_word']:.1f} |")
-    g = res["eval"].get("gain_over_grammar_graph", {})
-    full = res["eval"]["systems"]["rbp"]
-    red = g.get("candidate_reduction_percent")
-    cand = ("n/a" if red is None else f"{red:.1f} % fewer candidates" if red >= 0
-            else f"{-red:.1f} % more candidates")
-    lines += [
-        "",
-        "Gain of the full system over the grammar graph: "
-        f"{g.get('top20_accuracy_points', float('nan')):+.1f} points top-20, "
-        f"{g.get('top1_accuracy_points', float('nan')):+.1f} points top-1, {cand} "
-        "(dissertation: +5.8 % accuracy, 15.2 % fewer candidates).",
-        "",
-        "| target (dissertation) | value | measured | met |",
-        "|---|---|---|---|",
-        f"| expected rank (Fig. 2.11) | <= {TARGETS['expected_rank']} | {full['expected_rank'] or float('nan'):.2f} | "
-        f"{'yes' if (full['expected_rank'] or np.inf) <= TARGETS['expected_rank'] else 'no'} |",
-        f"| mean candidates (Fig. 2.12) | <= {TARGETS['mean_candidates']} | {full['mean_candidates']:.1f} | "
-        f"{'yes' if full['mean_candidates'] <= TARGETS['mean_candidates'] else 'no'} |",
-        f"| ms per word, median (CPU time; wall {full['ms_per_word']:.1f} at load {res['load_average']:.1f}) "
-        f"| <= {TARGETS['ms_per_word']} | {full['cpu_ms_per_word']:.1f} | "
-        f"{'yes' if full['cpu_ms_per_word'] <= TARGETS['ms_per_word'] else 'no'} |",
-        f"| trie construction, s | <= {TARGETS['trie_seconds']} | {res['trie_seconds']:.3f} | "
-        f"{'yes' if res['trie_seconds'] <= TARGETS['trie_seconds'] else 'no'} |",
-        "",
-        "Character recognizer (artifacts/hwr_lenet.pt), test writers, true letter within the i highest scores:",
-        "",
-        "| i | 1 | 2 | 3 | 4 | 5 | 6 |",
-        "|---|---|---|---|---|---|---|",
-        "| mean over letters | " + " | ".join(f"{v:.3f}" for v in res["char_topi_mean"]) + " |",
-        "",
-        f"Training time of the shipped model: {res['train_seconds']:.0f} s (1 thread, shared 2-core machine).",
-        "",
-    ]
-    return "\n".join(lines)
+def tune(n_words: int, seed: int) -> None:
+    wr = WordRecognizer.load()
+    items = []
+    for k, src in enumerate(("omniglot_latin", "emnist_sample", "chars74k")):
+        items += composed_words(src, "val", n_words, seed + k, wr.trie.words)
+    observed = [(wr.observe(img), w) for img, w in items]
+    rows = []
+    wide = replace(wr.eq_post, theta=1e9, max_candidates=100)
+
+    def score(params: EqParams, n_items: int | None = None, thetas=(3.0, 5.0, 8.0, 12.0)) -> list[dict]:
+        wr.eq21.params = params
+        wr.eq_post = wide
+        ranked = [(wr.recognize(observed=o), w) for o, w in observed[:n_items]]
+        out = []
+        for th in thetas:
+            ranks, cands = [], []
+            for c, w in ranked:
+                keep = int(min(np.sum(c.scores >= c.scores[0] - th), 100)) if len(c.scores) else 0
+                r = c.rank_of(w)
+                ranks.append(r if r is not None and r <= keep else None)
+                cands.append(keep)
+            m = metrics(ranks, cands, [0.0] * len(ranks))
+            out.append({**asdict(params), "theta": th, "images": len(ranks),
+                        **{k: m[k] for k in ("top1", "top20", "expected_rank", "mean_candidates")}})
+        return out
+
+    n_dense = min(len(observed), 12)  # the dense readings cost ~1 s per word: a few words show them
+    for variant in ("as_written", "gated"):
+        for b in (0.0, 1.0, 3.0):
+            for p0 in (0.01, 0.1):
+                rows += score(EqParams(bandgap=b, p0=p0, alpha=0.5, variant=variant), n_dense, (5.0,))
+    for b in (0.5, 1.0, 1.5, 2.0):
+        for alpha in (0.2, 0.5, 0.8):
+            for it in (1, 2):
+                rows += score(EqParams(bandgap=b, alpha=alpha, iterations=it, variant="log_domain"))
+    for p0 in (0.01, 0.3):  # p0 cancels in the log-domain reading: the same numbers
+        rows += score(EqParams(bandgap=1.0, alpha=0.5, p0=p0, variant="log_domain"), None, (5.0,))
+    ok = [r for r in rows if r["variant"] == "log_domain" and r["mean_candidates"] <= TARGETS["mean_candidates"]]
+    best = max(ok, key=lambda r: (r["top20"], r["top1"]))
+    _results.write("hwr_tuning", "hwr: eq. 2.1 parameters on validation writers", rows,
+                   [("variant", "variant"), ("bandgap", "B"), ("alpha", "alpha"), ("p0", "p0"),
+                    ("iterations", "iterations"), ("theta", "theta"), ("images", "words"), ("top1", "top-1"),
+                    ("top20", "top-20"), ("expected_rank", "E[rank]"), ("mean_candidates", "candidates")],
+                   notes=f"Validation writers only ({len(observed)} composed words: omniglot_latin writers 13-16, "
+                         "emnist_sample validation files, Chars74K samples 32-41). Chosen (highest top-20 with "
+                         f"at most 39 candidates): B={best['bandgap']}, alpha={best['alpha']}, "
+                         f"iterations={best['iterations']}, theta={best['theta']}.",
+                   extra={"chosen": best, "validation_words": len(observed)})
+    print(json.dumps({"chosen": best}))
 
 
-def plots(res: dict, out: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    abl = res["eval"]["ablation"]
-    names = list(abl)
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.4))
-    for ax, key, title in zip(axes, ("top20", "expected_rank", "mean_candidates"),
-                              ("top-20 accuracy", "expected rank (within top 20)", "mean candidates")):
-        vals = [abl[n][key] if abl[n][key] is not None else np.nan for n in names]
-        ax.bar(range(len(names)), vals, color="#4477aa")
-        ax.set_xticks(range(len(names)), names, rotation=20, fontsize=8)
-        ax.set_title(title, fontsize=10)
-    fig.suptitle("hwr ablation (cf. Fig. 2.10-2.12)", fontsize=11)
-    fig.tight_layout()
-    fig.savefig(out / "hwr_ablation.png", dpi=110)
-    plt.close(fig)
-
-    fig, ax = plt.subplots(figsize=(5, 3.4))
-    for name, m in res["eval"]["systems"].items():
-        ax.plot([1, 5, 10, 20], [m[f"top{k}"] for k in (1, 5, 10, 20)], marker="o", label=name)
-    ax.set_xlabel("k")
-    ax.set_ylabel("top-k word accuracy")
-    ax.set_ylim(0, 1)
-    ax.legend(fontsize=8)
-    ax.set_title("full system vs baselines (cf. Fig. 2.13)", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(out / "hwr_topk.png", dpi=110)
-    plt.close(fig)
-
-    per = res["char_topi_per_class"]
-    arr = np.array([per[c] for c in ALPHABET])
-    fig, ax = plt.subplots(figsize=(10, 3.2))
-    for i in range(arr.shape[1] - 1, -1, -1):
-        ax.bar(range(26), arr[:, i], label=f"top-{i + 1}", color=plt.cm.viridis(i / arr.shape[1]))
-    ax.set_xticks(range(26), list(ALPHABET))
-    ax.set_ylim(0, 1.02)
-    ax.set_ylabel("test accuracy")
-    ax.legend(fontsize=7, ncol=6, loc="lower right")
-    ax.set_title("LeNet per-class test accuracy: true letter within the i highest scores (cf. Fig. 2.9)",
-                 fontsize=10)
-    fig.tight_layout()
-    fig.savefig(out / "hwr_char_topi.png", dpi=110)
-    plt.close(fig)
+def run_set(name: str, flags: list[str], n_words: int, seed: int, wr: WordRecognizer, tmp: Path) -> dict:
+    folder = tmp / name
+    subprocess.run(hwr_cmd() + ["compose", str(data_dir() / "letters" / name), "--out", str(folder), "--words",
+                                str(n_words), "--seed", str(seed), "--height", "28", *flags],
+                   check=True, capture_output=True, text=True)
+    rows = list(csv.DictReader(open(folder / "labels.csv")))
+    items = [(read_word_image(folder / r["file"]), r["word"]) for r in rows]
+    ev = evaluate_images(items, wr, systems=tuple(SYSTEM_NAMES))
+    files = [str(folder / r["file"]) for r in rows]
+    t0 = time.perf_counter()
+    res = subprocess.run(hwr_cmd() + ["recognize", *files, "--json", "--top", "20"], capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    ok = res.returncode == 0
+    top1 = None
+    if ok:
+        got = json.loads(res.stdout)["results"]
+        top1 = float(np.mean([bool(g["candidates"]) and g["candidates"][0]["word"] == r["word"]
+                              for g, r in zip(got, rows)]))
+    return {"eval": ev, "recognize_seconds": wall, "recognize_ok": ok, "recognize_top1": top1,
+            "compose_flags": " ".join(flags), "words": len(rows)}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--words", type=int, default=200)
-    ap.add_argument("--images-per-word", type=int, default=1)
+    ap.add_argument("--words", type=int, default=300, help="composed words per letter set")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--quick", action="store_true", help="20 words and one trie build, into results/quick/")
+    ap.add_argument("--tune", action="store_true", help="tune eq. 2.1 on validation writers (hwr_tuning)")
+    ap.add_argument("--quick", action="store_true", help="20 words per set, into results/quick/")
     args = ap.parse_args()
     if args.quick:
         _results.use_quick()
         args.words = 20
-    out = _results.results_dir()
-    t_trie, nodes = trie_seconds(1 if args.quick else 5)
+    if args.tune:
+        tune(10 if args.quick else 60, args.seed + 100)
+        return
     wr = WordRecognizer.load()
-    t0 = time.perf_counter()
-    ev = evaluate(args.words, args.images_per_word, args.seed, wr, ablation=True)
-    res = {
-        "machine": f"{platform.machine()} {platform.processor() or ''}".strip()
-        + f", Python {platform.python_version()}",
-        "trie_seconds": t_trie,
-        "load_average": float(os.getloadavg()[0]),
-        "trie_nodes": nodes,
-        "eval_seconds": time.perf_counter() - t0,
-        "eval": ev,
-        "char_topi_mean": wr.recognizer.meta["test_topi_mean"],
-        "char_topi_per_class": wr.recognizer.meta["test_topi_per_class"],
-        "train_seconds": wr.recognizer.meta["train_seconds"],
-        "ablation_stages": {k: v.__dict__ for k, v in ABLATION.items()},
-    }
-    (out / "hwr_bench.json").write_text(json.dumps(res, indent=1))
-    (out / "hwr_bench.md").write_text(markdown(res))
-    plots(res, out)
-    print(json.dumps({"trie_seconds": t_trie, "rbp": ev["systems"]["rbp"]}))
+    rows, sets = [], {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, flags in TEST_SETS.items():
+            r = run_set(name, flags, args.words, args.seed, wr, Path(tmp))
+            sets[name] = r
+            for s, m in r["eval"]["systems"].items():
+                rows.append({"letters": name, "system": SYSTEM_NAMES[s], **m})
+            print(f"{name}: done", file=sys.stderr)
+    checks = {}
+    for name, r in sets.items():
+        m, gg = r["eval"]["systems"]["rbp"], r["eval"]["systems"]["grammar_graph"]
+        checks[name] = {
+            "top20": m["top20"] >= TARGETS["top20"], "top1": m["top1"] >= TARGETS["top1"],
+            "expected_rank": m["expected_rank"] is not None and m["expected_rank"] <= TARGETS["expected_rank"],
+            "mean_candidates": m["mean_candidates"] <= TARGETS["mean_candidates"],
+            "ms_per_word": m["ms_per_word"] <= TARGETS["ms_per_word"],
+            "top20_gain_points": 100 * (m["top20"] - gg["top20"]),
+            "gain_met": 100 * (m["top20"] - gg["top20"]) >= TARGETS["top20_gain_points"]
+            and m["mean_candidates"] <= gg["mean_candidates"],
+            "recognize_300_seconds": r["recognize_seconds"],
+            "recognize_met": r["recognize_ok"] and r["recognize_seconds"] <= TARGETS["recognize_300_seconds"],
+        }
+    meta = wr.recognizer.meta
+    notes = "\n".join([
+        f"{args.words} dictionary words per letter set composed by `hwr compose` from held-out writers "
+        "(omniglot_latin writers 17-20; emnist_sample: the last 20 % of each letter's files), 28 px high, gaps "
+        "-3..+3 px; one torch thread; ms/word = median wall time per word, model loading excluded.",
+        "",
+        "| letters | `hwr recognize` on all words, one call (s) | its top-1 | target 25 s |",
+        "|---|---|---|---|",
+        *[f"| {n} | {r['recognize_seconds']:.1f} | {r['recognize_top1']} | "
+          f"{'met' if checks[n]['recognize_met'] else 'not met'} |" for n, r in sets.items()],
+        "",
+        "eq. 2.1 minus grammar graph, top-20 points: " + ", ".join(
+            f"{n} {c['top20_gain_points']:+.1f}" for n, c in checks.items()),
+        "",
+        f"LeNet alone, top-1 on the test writers' letters: {meta.get('test_top1_by_source')}",
+    ])
+    _results.write("hwr_real", "hwr on real handwriting of held-out writers", rows,
+                   [("letters", "letters"), ("system", "system"), ("top1", "top-1"), ("top5", "top-5"),
+                    ("top20", "top-20"), ("expected_rank", "E[rank]"), ("mean_candidates", "candidates"),
+                    ("ms_per_word", "ms/word"), ("cpu_ms_per_word", "CPU ms/word")],
+                   notes=notes,
+                   extra={"targets": TARGETS, "checks": checks, "eq21_params": asdict(wr.eq21.params),
+                          "sets": {n: {k: v for k, v in r.items() if k != "eval"} | {"config": r["eval"]["config"]}
+                                   for n, r in sets.items()},
+                          "model": {k: meta.get(k) for k in ("test_top1_by_source", "val_top1", "train_seconds",
+                                                             "n_train_letters", "train_config")}})
+    print(json.dumps({"checks": checks}))
 
 
 if __name__ == "__main__":

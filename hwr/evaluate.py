@@ -57,7 +57,24 @@ def metrics(ranks: list[int | None], n_candidates: list[int], seconds: list[floa
     return out
 
 
-SYSTEMS = ("rbp", "grammar_graph", "lexicon_search")
+SYSTEMS = ("rbp", "rbp_recursion", "grammar_graph", "lexicon_search")
+
+
+def composed_words(source: str, split: str, n_words: int, seed: int, words: list[str]) -> list[tuple]:
+    """n_words (image (28, W), word) of a letter source's writers of a split: 'chars74k' (hwr synth)
+    or a letter set of hwr.letters (composed as `hwr compose` does)."""
+    from hwr import letters
+
+    rng = np.random.default_rng(seed)
+    if source == "chars74k":
+        return [(synth.synth_word(w, rng, split).image, w) for w in synth.pick_words(words, n_words, rng)]
+    pool = letters.split_files(source, split)
+    usable = [w for w in words if set(w) <= set(pool)]
+    out = []
+    for _ in range(n_words):
+        w = usable[int(rng.integers(len(usable)))]
+        out.append((letters.compose_word(w, pool, rng)[0], w))
+    return out
 
 
 def evaluate(n_words: int, images_per_word: int, seed: int, recognizer: WordRecognizer | None = None,
@@ -67,16 +84,28 @@ def evaluate(n_words: int, images_per_word: int, seed: int, recognizer: WordReco
 
     systems: a subset of SYSTEMS ('rbp' is always run); the ablation rows are added with ablation.
     """
-    unknown = set(systems) - set(SYSTEMS)
-    if unknown:
-        raise InputError(f"unknown systems {sorted(unknown)}; expected a subset of {list(SYSTEMS)}")
     if n_words <= 0 or images_per_word <= 0:
         raise InputError("--words and --images-per-word must be positive")
-    torch.set_num_threads(1)
     wr = recognizer or WordRecognizer.load()
     rng = np.random.default_rng(seed)
     words = synth.pick_words(wr.trie.words, n_words, rng)
-    images = [synth.synth_word(w, rng, split) for w in words for _ in range(images_per_word)]
+    items = [(synth.synth_word(w, rng, split).image, w) for w in words for _ in range(images_per_word)]
+    out = evaluate_images(items, wr, ablation, progress, systems)
+    out["config"].update({"words": n_words, "images_per_word": images_per_word, "seed": seed, "split": split})
+    return out
+
+
+def evaluate_images(items: list[tuple], recognizer: WordRecognizer, ablation: bool = False, progress=None,
+                    systems: tuple[str, ...] = SYSTEMS) -> dict:
+    """Run the systems on (ink image, true word) pairs; returns a JSON-able dict (see the module docstring).
+
+    'rbp' is the recognizer's default belief network (eq. 2.1), 'rbp_recursion' the recursion variant.
+    """
+    unknown = set(systems) - set(SYSTEMS)
+    if unknown:
+        raise InputError(f"unknown systems {sorted(unknown)}; expected a subset of {list(SYSTEMS)}")
+    torch.set_num_threads(1)
+    wr = recognizer
     systems = ["rbp"] + [s for s in SYSTEMS if s in systems and s != "rbp"]
     if ablation:
         systems += list(ABLATION)
@@ -84,22 +113,24 @@ def evaluate(n_words: int, images_per_word: int, seed: int, recognizer: WordReco
     cands = {s: [] for s in systems}
     secs = {s: [] for s in systems}
     cpu = {s: [] for s in systems}
-    for wi in images:
+    for image, word in items:
         t0, c0 = time.perf_counter(), time.process_time()
-        seg = wr.observe(wi.image, segmentation=True)
+        seg = wr.observe(image, segmentation=True)
         t_seg, c_seg = time.perf_counter() - t0, time.process_time() - c0
         noseg, t_noseg, c_noseg = None, 0.0, 0.0
         if ablation:
             t0, c0 = time.perf_counter(), time.process_time()
-            noseg = wr.observe(wi.image, segmentation=False)
+            noseg = wr.observe(image, segmentation=False)
             t_noseg, c_noseg = time.perf_counter() - t0, time.process_time() - c0
         for s in systems:
             t0, c0 = time.perf_counter(), time.process_time()
             cbase = c_seg
             if s == "rbp":
                 c, base = wr.recognize(observed=seg), t_seg
+            elif s == "rbp_recursion":
+                c, base = wr.recognize(observed=seg, network="recursion"), t_seg
             elif s == "grammar_graph":
-                graph = with_merged_arcs(wi.image, seg, wr.recognizer, wr.char_width)
+                graph = with_merged_arcs(image, seg, wr.recognizer, wr.char_width)
                 c, base = grammar_graph_decode(graph, wr.trie, wr.char_width), t_seg
             elif s == "lexicon_search":
                 c, base = lexicon_search(seg, wr.trie), t_seg
@@ -111,13 +142,13 @@ def evaluate(n_words: int, images_per_word: int, seed: int, recognizer: WordReco
                 cbase = c_seg if st.segmentation else c_noseg
             secs[s].append(time.perf_counter() - t0 + base)
             cpu[s].append(time.process_time() - c0 + cbase)
-            ranks[s].append(c.rank_of(wi.word))
+            ranks[s].append(c.rank_of(word))
             cands[s].append(len(c.words))
         if progress is not None:
             progress()
     res = {s: metrics(ranks[s], cands[s], secs[s], cpu[s]) for s in systems}
     out = {
-        "config": {"words": n_words, "images_per_word": images_per_word, "seed": seed, "split": split,
+        "config": {"images": len(items), "network": wr.network,
                    "dictionary_words": len(wr.trie.words), "trie_nodes": wr.trie.n_nodes,
                    "char_width_px": wr.char_width, "torch_threads": 1},
         "systems": {s: res[s] for s in systems if s in SYSTEMS},

@@ -88,7 +88,8 @@ def skeleton_at(img: np.ndarray, scale: float, level: float = 0.35) -> np.ndarra
 
 
 def shear(img: np.ndarray, s: float) -> np.ndarray:
-    """Shear x by -s * (y - centre): removes a slant s (dx per unit of height, top to the right)."""
+    """Shear x by s * (centre - y): adds a slant s (dx per unit of height, top to the right);
+    shear(img, -estimate_slant(img)) removes the slant."""
     h, w = img.shape
     pad = int(np.ceil(abs(s) * h / 2)) + 1
     src = np.pad(img, ((0, 0), (pad, pad)))
@@ -126,7 +127,7 @@ def normalize_ink(img: np.ndarray, deslant: bool = True, pen: float = CANONICAL_
     if deslant:
         s = estimate_slant(img)
         if abs(s) >= MIN_SLANT:
-            img = shear(img, s)
+            img = shear(img, -s)
     h, w = img.shape
     skel = skeleton_at(img, 2.0)
     out = restroke(skel, pen)  # at 2x: radius = pen / 2 * 2

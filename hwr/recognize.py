@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hwr import data as hd
+from hwr.eq21 import Eq21Network, EqParams
 from hwr.errors import InputError
 from hwr.model import Recognizer, default_model_path, load_checkpoint
 from hwr.pens import normalize_ink
@@ -24,6 +25,8 @@ from hwr.rbp import BeliefNetwork, RBPParams
 from hwr.segment import Observation, column_profile, crop_glyphs, observations
 from hwr.trie import Trie, build_trie
 
+NETWORKS = ("eq21", "recursion")
+DEFAULT_NETWORK = "eq21"
 MERGE_GAP = 0.25  # x T_w: segments at most this far apart may be one split letter
 MERGE_WIDTH = 1.6  # x T_w: ... if together they are at most this wide
 
@@ -52,6 +55,10 @@ class PostParams:
     """lambda of the GMM adjustment"""
     pre_gmm: int = 300
     """candidates handed to the GMM (best by excitation)"""
+
+
+EQ21_POST = PostParams(theta=5.0, max_candidates=100, gmm_weight=0.0, pre_gmm=300)
+"""Candidate selection for eq. 2.1's levels (tuned on validation-writer words)."""
 
 
 @dataclass
@@ -91,11 +98,18 @@ class WordRecognizer:
     """The full system of §2.2 around a trained recognizer and a dictionary trie."""
 
     def __init__(self, recognizer: Recognizer, trie: Trie, params: RBPParams | None = None,
-                 post: PostParams = PostParams(), letter_stats: LetterStats | None = None):
+                 post: PostParams = PostParams(), letter_stats: LetterStats | None = None,
+                 network: str = DEFAULT_NETWORK, eq_params: EqParams | None = None,
+                 eq_post: PostParams = EQ21_POST):
+        if network not in NETWORKS:
+            raise InputError(f"unknown belief network {network!r}; expected one of {list(NETWORKS)}")
         self.recognizer = recognizer
         self.trie = trie
-        self.net = BeliefNetwork(trie, recognizer.confusion, params or RBPParams())
+        self.net = BeliefNetwork(trie, recognizer.confusion, params or RBPParams())  # the recursion variant
+        self.eq21 = Eq21Network(trie, recognizer.confusion, eq_params or EqParams())
+        self.network = network
         self.post = post
+        self.eq_post = eq_post
         self.normalize = bool(recognizer.meta.get("normalized_ink", False))
         if letter_stats is None:
             ls = recognizer.meta.get("letter_stats")
@@ -159,8 +173,15 @@ class WordRecognizer:
         return out
 
     def recognize(self, img: np.ndarray | None = None, stages: Stages = Stages(),
-                  observed: Observed | None = None) -> Candidates:
-        """Ranked candidates for an ink image (or for precomputed recognizer outputs)."""
+                  observed: Observed | None = None, network: str | None = None) -> Candidates:
+        """Ranked candidates for an ink image (or for precomputed recognizer outputs).
+
+        network: 'eq21' (eq. 2.1, hwr.eq21) or 'recursion' (hwr.rbp); default: self.network.
+        """
+        network = network or self.network
+        if network not in NETWORKS:
+            raise InputError(f"unknown belief network {network!r}; expected one of {list(NETWORKS)}")
+        net, post = (self.eq21, self.eq_post) if network == "eq21" else (self.net, self.post)
         if observed is None:
             observed = self.observe(img, stages.segmentation)
         ink_cols = np.flatnonzero(observed.profile > 0.5)
@@ -169,17 +190,17 @@ class WordRecognizer:
             min_len, max_len = length_bounds(ink_width, self.char_width)
         else:
             min_len, max_len = 1, None
-        ids, el = self.net.run(observed.probs, start_end=stages.constraints,
-                               max_len=max_len, min_len=min_len, merged_probs=observed.merged_probs)
+        ids, el = net.run(observed.probs, start_end=stages.constraints,
+                          max_len=max_len, min_len=min_len, merged_probs=observed.merged_probs)
         words = [self.trie.words[i] for i in ids]
         if stages.gmm and words:
-            m = min(len(words), self.post.pre_gmm)
+            m = min(len(words), post.pre_gmm)
             words, el = words[:m], el[:m]
             nc = ink_width / self.char_width
-            el = el + self.post.gmm_weight * nc * gmm_log_ratio(observed.profile, words, self.letter_stats)
+            el = el + post.gmm_weight * nc * gmm_log_ratio(observed.profile, words, self.letter_stats)
             order = np.argsort(-el, kind="stable")
             words, el = [words[i] for i in order], el[order]
         if len(el):
-            keep = int(min(np.sum(el >= el[0] - self.post.theta), self.post.max_candidates))
+            keep = int(min(np.sum(el >= el[0] - post.theta), post.max_candidates))
             words, el = words[:keep], el[:keep]
         return Candidates(words, np.asarray(el), len(observed.observations))
