@@ -121,9 +121,10 @@ def run_rules(net, ck, scenarios, seed: int, latency: bool = True) -> dict:
                  "params": count_params(ck["config"]) if is_dqn else 0,
                  "flops": count_flops(ck["config"]) if is_dqn else None}
             if latency:
-                lat = decision_latency_ms(net if is_dqn else None, scenarios, cfg, repeats=LATENCY_REPEATS,
-                                          policy=policy)
+                lat, cpu = (decision_latency_ms(net if is_dqn else None, scenarios, cfg, repeats=LATENCY_REPEATS,
+                                                policy=policy, clock=clock) for clock in ("wall", "cpu"))
                 r.update({"latency_ms_p50": float(np.median(lat)), "latency_ms_p99": float(np.percentile(lat, 99)),
+                          "cpu_ms_p50": float(np.median(cpu)), "cpu_ms_p99": float(np.percentile(cpu, 99)),
                           "plan_ms_p50": float(np.median(roll["decisions"]) * np.median(lat))})
             per[name] = r
     return per
@@ -208,8 +209,8 @@ def _summaries(per: dict, sc) -> dict:
     out = {}
     for name, r in per.items():
         s = summarize(r["outcome"], r["waypoints"], r["thrust"], sc.distance)
-        s.update({k: r.get(k) for k in ("policy", "latency_ms_p50", "latency_ms_p99", "plan_ms_p50", "params",
-                                        "flops")})
+        s.update({k: r.get(k) for k in ("policy", "latency_ms_p50", "latency_ms_p99", "cpu_ms_p50", "cpu_ms_p99",
+                                        "plan_ms_p50", "params", "flops")})
         out[name] = s
     return out
 
@@ -232,6 +233,8 @@ def bench_eval(args) -> dict:
     for name, s in summaries.items():
         row = _table_row(name, s, ratios[name])
         row.update({"latency_ms_p50": s["latency_ms_p50"], "latency_ms_p99": s["latency_ms_p99"],
+                    "cpu_ms_p50": s["cpu_ms_p50"] if s["cpu_ms_p50"] is not None else "-",
+                    "cpu_ms_p99": s["cpu_ms_p99"] if s["cpu_ms_p99"] is not None else "-",
                     "plan_ms_p50": s["plan_ms_p50"], "params": s["params"] if s["params"] is not None else "-",
                     "flops": s["flops"] if s["flops"] is not None else "-"})
         rows.append(row)
@@ -265,7 +268,9 @@ def bench_eval(args) -> dict:
         "Theta*'s any-angle legs are split into sub-moves of at most sqrt(3) m (one segment each).",
         RULES_NOTE,
         "latency: DQN and heading = one decision (batch 1, 1 torch thread, p50 / p99 of "
-        f"{LATENCY_REPEATS - 10} timed decisions); baselines = one full plan. "
+        f"{LATENCY_REPEATS - 10} timed decisions), wall time and (CPU columns) the thread's CPU time, which other "
+        "processes sharing the 2 cores (see the load average above) do not inflate; baselines = wall time of one "
+        "full plan. "
         "full plan p50: full plan for all (DQN, heading: median decisions x decision latency p50).",
         "The classical planners' per-scenario results are cached per scenario set (runs/bench_cache); their "
         "timings come from the run that filled the cache.",
@@ -277,6 +282,7 @@ def bench_eval(args) -> dict:
             ("waypoint_ratio_vs_astar", "waypoints / A*"), ("both_reached", "n"),
             ("avg_thrust_cost", "thrust cost (N)"),
             ("latency_ms_p50", "latency p50 (ms)"), ("latency_ms_p99", "latency p99 (ms)"),
+            ("cpu_ms_p50", "CPU p50 (ms)"), ("cpu_ms_p99", "CPU p99 (ms)"),
             ("plan_ms_p50", "full plan p50 (ms)"), ("params", "params"), ("flops", "FLOPs/decision")]
     write("planner_eval", "Waypoint planners on tier 'thesis'", rows, cols, notes=notes,
           extra={"summaries": summaries, "waypoints_vs_astar": ratios, "dqn_vs_baselines": cmp_rows,

@@ -32,9 +32,10 @@ Protocol
 - avg_waypoints (moves flown) and avg_thrust_cost (N, sum of the flown segments' thrust cost
   `uav.trajectory.thrust_cost`) average over the reached scenarios; by_distance splits them by
   the start-target Euclidean distance (cells) into (0,4], (4,8], (8,12], (12,16].
-- latency_ms_p50 / _p99: DQN and heading: the median / 99th percentile time of one decision
-  (Q on one state, batch 1, one torch thread, plus the policy's choice); baselines: of one full
-  plan. plan_ms_p50 is the full plan for all (for a Q rule: median decisions x p50).
+- latency_ms_p50 / _p99: DQN and heading: the median / 99th percentile wall time of one decision
+  (Q on one state, batch 1, one torch thread, plus the policy's choice); cpu_ms_p50 / _p99 the
+  same decisions' thread CPU time (unaffected by other processes on the cores); baselines: wall
+  time of one full plan. plan_ms_p50 is the full plan for all (Q rules: median decisions x p50).
 """
 
 from __future__ import annotations
@@ -209,19 +210,24 @@ def rollout_dqn(net, scenarios: Scenarios, env_config: PlannerEnvConfig, top_m: 
 
 
 def decision_latency_ms(net, scenarios: Scenarios, env_config: PlannerEnvConfig, repeats: int = 200,
-                        policy: str = "masked") -> np.ndarray:
+                        policy: str = "masked", clock: str = "wall") -> np.ndarray:
     """Times (ms) of single decisions (batch 1): observation -> Q -> the policy's choice
-    (masked argmax, or the plain argmax for 'raw'). `net` None times the heading rule."""
+    (masked argmax, or the plain argmax for 'raw'). `net` None times the heading rule.
+    clock 'wall': elapsed time (what a flight waits for; inflated when other processes share the
+    cores); 'cpu': this thread's CPU time (the decision's own compute, one torch thread)."""
     import torch
 
     if policy not in POLICIES:
         raise InputError(f"unknown policy {policy!r}; choose one of {', '.join(POLICIES)}")
+    if clock not in ("wall", "cpu"):
+        raise InputError(f"clock must be 'wall' or 'cpu', got {clock!r}")
+    now = time.perf_counter_ns if clock == "wall" else time.thread_time_ns
     env = BatchedPlannerEnv(1, env_config)
     times = []
     with torch.no_grad():
         for r in range(repeats):
             env.reset_envs(np.arange(1), scenarios[r % len(scenarios)])
-            t0 = time.perf_counter()
+            t0 = now()
             if net is None:
                 q = heading_q(env.cell, env.target)
             else:
@@ -231,7 +237,7 @@ def decision_latency_ms(net, scenarios: Scenarios, env_config: PlannerEnvConfig,
                 raw_argmax(q)
             else:
                 masked_argmax(q, env.action_mask())
-            times.append(1e3 * (time.perf_counter() - t0))
+            times.append(1e-6 * (now() - t0))
     return np.array(times[10:] if repeats > 20 else times)
 
 
@@ -252,19 +258,21 @@ def evaluate_model(path, scenarios: Scenarios, w_max: int = 100, max_failures: i
         roll = rollout_dqn(net, scenarios, env_cfg, top_m=top_m, seed=seed, policy=policy)
         wall = time.perf_counter() - t0
         lat = decision_latency_ms(net, scenarios, env_cfg, policy=policy)
+        cpu = decision_latency_ms(net, scenarios, env_cfg, policy=policy, clock="cpu")
     out = {"planner": "dqn", "model": str(path)}
-    out.update(_rollout_metrics(roll, scenarios, lat, wall, env_cfg, policy, w_max, max_failures, top_m))
+    out.update(_rollout_metrics(roll, scenarios, lat, cpu, wall, env_cfg, policy, w_max, max_failures, top_m))
     out.update({"params": count_params(cfg), "flops": count_flops(cfg)})
     return out
 
 
-def _rollout_metrics(roll, scenarios, lat, wall, env_cfg, policy, w_max, max_failures, top_m) -> dict:
+def _rollout_metrics(roll, scenarios, lat, cpu, wall, env_cfg, policy, w_max, max_failures, top_m) -> dict:
     out = {"policy": policy}
     out.update(summarize(roll["outcome"], roll["waypoints"], roll["thrust_cost"], scenarios.distance))
     p50 = float(np.median(lat))
     out.update({
         "avg_decisions": float(np.mean(roll["decisions"])), "collided_moves": int(roll["failures"].sum()),
         "latency_ms_p50": p50, "latency_ms_p99": float(np.percentile(lat, 99)),
+        "cpu_ms_p50": float(np.median(cpu)), "cpu_ms_p99": float(np.percentile(cpu, 99)),
         "plan_ms_p50": float(np.median(roll["decisions"]) * p50), "eval_wall_s": wall,
         "env": {"reward": env_cfg.reward, "state_frame": env_cfg.state_frame, "mask": env_cfg.mask,
                 "on_collision": env_cfg.on_collision, "w_max": w_max,
@@ -287,8 +295,9 @@ def evaluate_heading(scenarios: Scenarios, w_max: int = 100, max_failures: int =
         roll = rollout(heading_q_fn, scenarios, env_cfg, policy=policy, top_m=top_m, seed=seed)
         wall = time.perf_counter() - t0
         lat = decision_latency_ms(None, scenarios, env_cfg, policy=policy)
+        cpu = decision_latency_ms(None, scenarios, env_cfg, policy=policy, clock="cpu")
     out = {"planner": "heading"}
-    out.update(_rollout_metrics(roll, scenarios, lat, wall, env_cfg, policy, w_max, max_failures, top_m))
+    out.update(_rollout_metrics(roll, scenarios, lat, cpu, wall, env_cfg, policy, w_max, max_failures, top_m))
     out.update({"params": 0, "flops": None})
     return out
 

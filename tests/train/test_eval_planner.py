@@ -62,7 +62,7 @@ def test_evaluate_says_which_policy_and_tier_ran():
     res = evaluate(planner="heading", policy="raw", tier="bugtrap", scenarios=8, seed=2)
     assert res["planner"] == "heading" and res["policy"] == "raw" and res["tier"] == "bugtrap"
     assert res["env"]["on_collision"] == "terminate" and res["outcomes"]["collision"] == 8
-    assert res["latency_ms_p99"] >= res["latency_ms_p50"] > 0
+    assert res["latency_ms_p99"] >= res["latency_ms_p50"] > 0 and res["cpu_ms_p99"] >= res["cpu_ms_p50"] >= 0
     res = evaluate(model=str(shipped("planner.pt")), policy="raw", tier="maze", scenarios=6, seed=2)
     assert res["planner"] == "dqn" and res["policy"] == "raw" and sum(res["outcomes"].values()) == 6
     assert res["outcomes"]["recovered"] == 0
