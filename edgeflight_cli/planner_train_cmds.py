@@ -18,7 +18,8 @@ from edgeflight_cli.common import emit_json, progress, stderr, user_errors
 def train_planner(
     out: Path = typer.Option(Path("runs/planner"), help="Run directory: checkpoint.pt, curves.json, curves.png."),
     preset: str = typer.Option("default",
-                               help="Network/budget preset: 'default' (2 CPU cores) or 'thesis' (Table 5.1)."),
+                               help="Network/budget preset: 'default' (2 CPU cores), 'thesis' (Table 5.1) or "
+                                    "'plan' (value propagation + learned Q head, world families)."),
     episodes: int | None = typer.Option(None, min=1, help="Training episodes (default: the preset's)."),
     minutes: float = typer.Option(0.0, min=0.0, help="Stop after this wall time with a checkpoint (0 = no limit)."),
     seed: int | None = typer.Option(None, help="Seed of init, exploration and training worlds."),
@@ -29,6 +30,12 @@ def train_planner(
                                            help="Controlled environment (+5 obstacles per stage)."),
     reinit: bool | None = typer.Option(None, "--reinit/--no-reinit",
                                        help="Stochastic action reinitialization after failures."),
+    demos: bool | None = typer.Option(None, "--demos/--no-demos",
+                                      help="'plan': the A* demonstration stage (DQfD) on or off "
+                                           "(default: the preset's)."),
+    stop_after: int | None = typer.Option(None, min=1,
+                                          help="'plan': stop with a checkpoint after this many episodes "
+                                               "(resume later)."),
     resume: bool = typer.Option(True, "--resume/--no-resume", help="Continue from OUT/checkpoint.pt when it exists."),
     ship: Path | None = typer.Option(None,
                                      help="Also write the trained weights as a small model file "
@@ -38,26 +45,35 @@ def train_planner(
     """Train the DQN waypoint planner (checkpoints, resumes, writes curves and their plot)."""
 
     def run():
-        from train.dqn import preset_config, ship_model, train
+        from train.dqn import preset_config, ship_model
+        from train.dqn_plan import train_planner as train
 
         cfg = preset_config(preset, episodes=episodes, seed=seed, reward=reward, progressive=progressive,
-                            controlled=controlled, reinit=reinit, max_minutes=minutes or None)
+                            controlled=controlled, reinit=reinit, max_minutes=minutes or None,
+                            demo_episodes=None if demos is None or demos else 0)
         with progress(transient=False) as bar:
             task = bar.add_task("episodes", total=cfg.episodes)
 
             plain = not stderr.is_terminal  # a log file gets one line per curve point instead
 
             def on_progress(p):
+                if "episode" not in p:
+                    return
+                level = (f"difficulty {p['difficulty_cap']:.2f}" if "difficulty_cap" in p
+                         else f"obstacles {p['obstacles'][1]}")
                 text = (f"success {p['success']:.2f}  reward {p['return']:.2f}  Q {p['mean_q']:.2f}  "
-                        f"eps {p['epsilon']:.2f}  W_max {p['w_max']}  obstacles {p['obstacles'][1]}")
+                        f"eps {p['epsilon']:.2f}  W_max {p['w_max']}  {level}")
+                if "validation" in p:
+                    text += f"  validation {p['validation']:.3f}"
                 bar.update(task, completed=p["episode"], description=f"episodes  {text}")
                 if plain:
                     stderr.print(f"episode {p['episode']}  updates {p['updates']}  {p['wall_s']:.0f} s  {text}",
                                  highlight=False)
 
-            summary = train(cfg, out, resume=resume, on_progress=on_progress)
+            summary = train(cfg, out, resume=resume, on_progress=on_progress, stop_after=stop_after)
         if ship is not None:
-            ship_model(Path(out) / "checkpoint.pt", ship)
+            best = Path(out) / "best.pt"  # 'plan': the checkpoint chosen on validation
+            ship_model(best if summary.get("best") and best.is_file() else Path(out) / "checkpoint.pt", ship)
             summary["shipped"] = str(ship)
         return summary
 

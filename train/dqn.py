@@ -144,6 +144,40 @@ class DQNConfig:
     """Episodes between checkpoints."""
     threads: int = 1
     """torch threads (the machine's 2 cores are shared)."""
+    families: str = ""
+    """Comma-separated `uav.world_families` families to train on ('' = the random-obstacle worlds of
+    the curriculum above). Used by the 'plan' preset's trainer (train/dqn_plan.py)."""
+    holdout: str = ""
+    """Family left out of training entirely (validated, never trained on)."""
+    difficulty_start: float = 0.25
+    """Per-family curriculum: the difficulty cap starts here and grows linearly to 1 ..."""
+    difficulty_fraction: float = 0.5
+    """... over this fraction of the episodes; each world's difficulty is uniform in [0, cap]."""
+    collide_reward: float = -10.0
+    """R_p of a collision (eq. 3.4's -10). Raw acting needs a collision to cost more than any
+    wandering (about -1 per move, -1 / (1 - gamma) = -20 in total): the 'plan' preset uses -60."""
+    n_step: int = 1
+    """n-step returns (1 = one-step TD targets)."""
+    act_policy: str = "masked"
+    """Acting while training: 'masked' (legal moves, reinitialization) or 'raw' (argmax over all 26
+    moves, exploration over all 26; a collided move is a terminal transition)."""
+    demo_episodes: int = 0
+    """Demonstration stage (DQfD, Hester et al. 2018; 0 = none): A* plans (train/planning_baselines.py)
+    flown on this many training worlds fill a separate demonstration replay ..."""
+    demo_updates: int = 0
+    """... the head is pretrained on it for this many updates (TD + large-margin loss) ..."""
+    demo_ratio: float = 0.25
+    """... and this share of every later minibatch comes from it (with the margin loss)."""
+    demo_margin: float = 0.8
+    """Margin l(a_E, a) of the large-margin loss on demonstrated moves."""
+    demo_weight: float = 1.0
+    """Weight lambda of the large-margin loss."""
+    validate_every: int = 0
+    """Episodes between validation rollouts (raw and masked, per family; 0 = none)."""
+    val_scenarios: int = 40
+    """Validation scenarios per family (validation seeds, never the benchmark's test seed)."""
+    val_seed: int = 7
+    """Seed of the validation worlds (a SeedSequence stream apart from training and test seeds)."""
 
     def __post_init__(self):
         if self.loss not in ("huber", "mse"):
@@ -484,6 +518,12 @@ def config_from_dict(values: dict) -> DQNConfig:
 
 PRESETS = {
     "default": {},
+    "plan": {"preset": "plan", "episodes": 6_000, "num_envs": 32, "lr": 5e-4, "lr_decay_every": 20_000,
+             "batch_size": 128, "buffer_size": 60_000, "learning_starts": 2_000, "updates_per_step": 4,
+             "target_update": 250, "eps_fraction": 0.2, "w_max_start": 30, "w_max_final": 100,
+             "stage_fraction": 0.1, "reinit": False, "n_step": 3, "collide_reward": -60.0, "act_policy": "raw",
+             "families": "thesis,dense,rooms,maze,forest,bugtrap", "holdout": "gaps", "validate_every": 1_500,
+             "checkpoint_every": 500, "demo_episodes": 500, "demo_updates": 2_000},
     "thesis": {"preset": "thesis", "episodes": 50_000, "lr": 1e-4, "lr_decay_every": 100_000, "eps_fraction": 0.4,
                "w_max_start": 100, "w_max_final": 338, "stage_fraction": 0.1, "buffer_size": 100_000, "threads": 2},
 }

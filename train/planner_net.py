@@ -1,10 +1,11 @@
 """The DQN waypoint planner's Q-network (§3.2.2, Table 5.1) from plain data.
 
-Owns the architecture: Conv3d + batch norm + pooling on the grid, the 9-vector joined before
-the FC layers, 26 Q outputs in `uav.world.ACTIONS` order; its plain-data description (the
-checkpoint `config`, `network_config`), the module rebuilt from that data (`QNetwork`,
-`build_network`: torch alone, no other train code, so export/ can do the same), and its size
-(`count_params`, `count_flops`).
+Owns the architectures: 'default' / 'thesis' (Conv3d + batch norm + pooling on the grid, the
+9-vector joined before the FC layers) and 'plan' (a value-propagation stack at full grid
+resolution, see `plan_layers` and docs/planner-training.md), all with 26 Q outputs in
+`uav.world.ACTIONS` order; their plain-data description (the checkpoint `config`,
+`network_config`), the module rebuilt from that data (`QNetwork`, `build_network`: torch alone,
+no other train code, so export/ can do the same), and their size (`count_params`, `count_flops`).
 Must not: train, act or know the environment beyond its state and action sizes.
 """
 
@@ -12,11 +13,13 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 import torch.nn as nn
 
 from train.planner_env import N_ACTIONS, STATE_DIM
 from uav.errors import InputError
+from uav.world import ACTIONS
 
 BN_EPS = 1e-3  # batch-norm epsilon: bounds the gain on features that are nearly constant
 BN_MOMENTUM = 0.01  # running-statistics momentum: smooth statistics, slowly moving Q targets
@@ -32,12 +35,14 @@ def network_config(preset: str, size: int) -> dict:
     smaller than its kernel; the third conv's kernel covers the whole remaining map (2^3 for
     N = 10, as Table 5.1), so the features are (B, C3, 1, 1, 1).
     """
+    if preset == "plan":
+        return plan_config(size)
     if preset == "default":
         c1, c2, c3, fc = 16, 32, 64, (128, 128)
     elif preset == "thesis":
         c1, c2, c3, fc = 128, 256, 256, (512,)
     else:
-        raise InputError(f"unknown preset {preset!r}; choose 'default' or 'thesis'")
+        raise InputError(f"unknown preset {preset!r}; choose 'default', 'thesis' or 'plan'")
     if size < 3:
         raise InputError(f"the Q-network needs grids of at least 3 cells per axis, got {size}")
     layers = []
@@ -70,6 +75,199 @@ def network_config(preset: str, size: int) -> dict:
     }
 
 
+# ---------------------------------------------------------------------------------------
+# 'plan': value propagation at full grid resolution
+# ---------------------------------------------------------------------------------------
+PLAN_STEPS = 16  # wave steps K: arrival times are exact up to K moves from the target
+PLAN_BLOCK = 27  # obstacle weight of the wave step: more than the 27 cells a wave can count
+PLAN_GATE = 32.0  # gate offset: larger than every readout feature (arrival times <= K + 1)
+PLAN_FEATURE_SCALE = 0.125  # the gated features are scaled into [0, ~2] for the Q head
+PLAN_HIDDEN = 64  # hidden units of the per-move Q head (one copy per move, weights shared)
+PLAN_MOVE_INPUTS = 9  # per-move inputs of the head, see `TiedPlanHead`
+# readout feature order: arrival time at the 26 neighbours (ACTIONS order) and at the cell itself,
+# then 'free' (in the grid and not an obstacle) of the 26 neighbours
+PLAN_FEATURES = 2 * N_ACTIONS + 1
+
+
+def plan_config(size: int, steps: int = PLAN_STEPS) -> dict:
+    """'plan' preset: the Table 5.1 grid (unscaled: obstacle -10, target 10, UAV 1, free 0) ->
+
+    encode (1x1x1 convs + ReLU, integer weights): channels r (wave front, starts at the
+    target), free (1 in free in-grid cells; zero padding reads as blocked), u (the UAV cell
+    indicator relu(x) - 2 relu(x - 1) + relu(x - 2)), D (arrival time);
+    K wave steps (one 3^3 conv + ReLU and one 1x1x1 conv + ReLU each, weights shared across
+    the steps): a free cell joins the front one step after a cell of its 3^3 neighbourhood,
+    and D counts the steps it has been in it, so D = K + 1 - (moves to the target) within K
+    moves and 0 beyond (and on obstacles);
+    readout: a 3^3 conv brings D of the 27 cells around each cell and 'free' of its 26
+    neighbours into channels, a 1x1x1 conv gates them with the UAV indicator
+    (relu(f + G u - G): zero everywhere but at the UAV cell) and a max-pool over the whole
+    grid picks the UAV cell's features without indexing;
+    Q head: the features joined with the 9-vector, one hidden ReLU layer of PLAN_HIDDEN units
+    per move and one Q value per move, all 26 moves with the same weights on the same kind of
+    inputs (`TiedPlanHead`; plain dense layers once trained, block-structured).
+    The layers up to the pool are 'frozen' (weights set by construction, `plan_init`); the
+    trainer learns the head.
+    """
+    if size < 3:
+        raise InputError(f"the Q-network needs grids of at least 3 cells per axis, got {size}")
+    if int(steps) < 1:
+        raise InputError(f"the plan network needs at least one wave step, got {steps}")
+    conv = lambda cin, cout, k, init, **kw: dict(type="conv3d", in_channels=cin, out_channels=cout, kernel=k,  # noqa: E731
+                                                  stride=1, padding=k // 2, init=init, frozen=True, **kw)
+    layers = [conv(1, 5, 1, "plan_encode"), dict(type="relu"), conv(5, 4, 1, "plan_channels"), dict(type="relu")]
+    wave_at = step_at = None
+    for k in range(int(steps)):
+        last = k == steps - 1
+        wave = conv(4, 4, 3, "plan_wave")
+        if wave_at is not None:
+            wave["share"] = wave_at
+        else:
+            wave_at = len(layers)
+        layers += [wave, dict(type="relu")]
+        if last:
+            layers += [conv(4, 3, 1, "plan_last_step"), dict(type="relu")]
+        else:
+            step = conv(4, 4, 1, "plan_step")
+            if step_at is not None:
+                step["share"] = step_at
+            else:
+                step_at = len(layers)
+            layers += [step, dict(type="relu")]
+    layers += [conv(3, PLAN_FEATURES + 1, 3, "plan_readout"), dict(type="relu"),
+               conv(PLAN_FEATURES + 1, PLAN_FEATURES, 1, "plan_gate"), dict(type="relu"),
+               dict(type="maxpool3d", kernel=size, stride=size, ceil_mode=False, frozen=True),
+               dict(type="flatten"), dict(type="concat_state", features=STATE_DIM)]
+    width = PLAN_FEATURES + STATE_DIM
+    layers += [dict(type="linear", in_features=width, out_features=N_ACTIONS * PLAN_HIDDEN, tied="plan_moves_1"),
+               dict(type="relu"),
+               dict(type="linear", in_features=N_ACTIONS * PLAN_HIDDEN, out_features=N_ACTIONS, tied="plan_moves_2")]
+    return {
+        "preset": "plan",
+        "grid_size": size,
+        "steps": int(steps),
+        "inputs": {"grid": [1, size, size, size], "state": [STATE_DIM]},
+        "input_scale": {"grid": 1.0, "state": 1.0},
+        "layers": layers,
+        "outputs": N_ACTIONS,
+        "output": "Q values of the 26 actions (uav.world.ACTIONS order)",
+    }
+
+
+@torch.no_grad()
+def plan_init(conv: nn.Conv3d, init: str) -> None:
+    """Set a 'plan' conv's weights by construction (see `plan_config`; channels r, free, u, D)."""
+    w, b = conv.weight, conv.bias
+    w.zero_()
+    b.zero_()
+    c = (0, 0, 0) if w.shape[2] == 1 else (1, 1, 1)
+    if init == "plan_encode":  # x -> relu(x + 1), relu(x), relu(x - 1), relu(x - 2), relu(x - 9)
+        w[:, 0, 0, 0, 0] = 1.0
+        b.copy_(torch.tensor([1.0, 0.0, -1.0, -2.0, -9.0]))
+    elif init == "plan_channels":
+        w[0, 4, 0, 0, 0] = 1.0  # r = target
+        w[1, 0, 0, 0, 0], w[1, 1, 0, 0, 0] = 1.0, -1.0  # free = relu(x + 1) - relu(x)
+        w[2, 1, 0, 0, 0], w[2, 2, 0, 0, 0], w[2, 3, 0, 0, 0] = 1.0, -2.0, 1.0  # u: the hat at x = 1
+        w[3, 4, 0, 0, 0] = 1.0  # D = target
+    elif init == "plan_wave":  # z = relu(1 + B (1 - free) - sum of r over the 3^3 cells): 0 = reached
+        w[0, 0] = -1.0
+        w[0, 1][c] = -PLAN_BLOCK
+        b[0] = 1.0 + PLAN_BLOCK
+        for ch in (1, 2, 3):
+            w[ch, ch][c] = 1.0
+    elif init == "plan_step":  # r = relu(1 - z), D = relu(D + 1 - z); free, u carried
+        w[0, 0][c], b[0] = -1.0, 1.0
+        w[1, 1][c] = w[2, 2][c] = 1.0
+        w[3, 3][c], w[3, 0][c], b[3] = 1.0, -1.0, 1.0
+    elif init == "plan_last_step":  # free, u, D (the front is not needed any more)
+        w[0, 1][c] = w[1, 2][c] = 1.0
+        w[2, 3][c], w[2, 0][c], b[2] = 1.0, -1.0, 1.0
+    elif init == "plan_readout":  # in: free, u, D
+        for j, a in enumerate(ACTIONS):
+            i, k, m = (int(v) + 1 for v in a)
+            w[j, 2, i, k, m] = 1.0  # D of neighbour j
+            w[N_ACTIONS + 1 + j, 0, i, k, m] = 1.0  # free of neighbour j
+        w[N_ACTIONS, 2][c] = 1.0  # D of the cell itself
+        w[PLAN_FEATURES, 1][c] = 1.0  # u
+    elif init == "plan_gate":
+        s = PLAN_FEATURE_SCALE
+        for j in range(PLAN_FEATURES):
+            w[j, j][c], w[j, PLAN_FEATURES][c] = s, s * PLAN_GATE
+        b.fill_(-s * PLAN_GATE)
+    else:
+        raise InputError(f"unknown layer init {init!r} in the network config")
+
+
+def _move_inputs() -> tuple[torch.Tensor, torch.Tensor]:
+    """Per move a: P (26, M, F + 9) and C (26, M) with g_a = P_a [features, state] + C_a (see
+    `TiedPlanHead`; M = PLAN_MOVE_INPUTS)."""
+    from uav.moves import MOVE_BOXES
+
+    width = PLAN_FEATURES + STATE_DIM
+    P = torch.zeros(N_ACTIONS, PLAN_MOVE_INPUTS, width, dtype=torch.float64)
+    C = torch.zeros(N_ACTIONS, PLAN_MOVE_INPUTS, dtype=torch.float64)
+    index = {tuple(int(v) for v in a): j for j, a in enumerate(ACTIONS)}
+    s = PLAN_FEATURES
+    for j, a in enumerate(ACTIONS):
+        unit = torch.tensor(a, dtype=torch.float64) / float(np.linalg.norm(a))
+        P[j, 0, j], P[j, 0, N_ACTIONS] = 1.0, -1.0  # D(destination) - D(here)
+        P[j, 1, j] = 1.0  # D(destination)
+        for box in MOVE_BOXES[j]:  # blocked cells of the move's box: box size - free cells
+            P[j, 2, N_ACTIONS + 1 + index[box]] = -1.0
+        C[j, 2] = len(MOVE_BOXES[j]) * PLAN_FEATURE_SCALE
+        P[j, 3, s:s + 3] = unit  # position relative to the target, along the move
+        P[j, 4, s + 3:s + 6] = unit  # velocity along the move
+        P[j, 5, s + 6:s + 9] = unit  # acceleration along the move
+        C[j, 6] = 1.0
+        kind = int(np.abs(a).sum())  # 1 face, 2 edge diagonal, 3 corner diagonal
+        if kind > 1:
+            C[j, 5 + kind] = 1.0
+    return P.float(), C.float()
+
+
+class TiedPlanHead(nn.Module):
+    """The 'plan' Q head in training form: Q_a = w2 . relu(W g_a + b) + c_a for every move a,
+    with the same W, b, w2 for all 26 moves. g_a (PLAN_MOVE_INPUTS): the arrival-time gain of
+    the move D(a) - D(here), D(a), the blocked cells of its box (a move must not cut corners),
+    the position relative to the target, velocity and acceleration along the move, a constant
+    and the kind of move (edge or corner diagonal). Every g_a is affine in [features, state], so
+    the head is two dense layers (`dense_weights`), which the network config holds as plain
+    'linear' layers; the shared form lets what one move learns serve all 26."""
+
+    def __init__(self):
+        super().__init__()
+        P, C = _move_inputs()
+        self.register_buffer("P", P)
+        self.register_buffer("C", C)
+        self.W = nn.Parameter(torch.randn(PLAN_HIDDEN, PLAN_MOVE_INPUTS) * math.sqrt(2.0 / PLAN_MOVE_INPUTS))
+        self.b = nn.Parameter(torch.zeros(PLAN_HIDDEN))
+        self.w2 = nn.Parameter(torch.randn(PLAN_HIDDEN) * math.sqrt(1.0 / PLAN_HIDDEN))
+        self.c = nn.Parameter(torch.zeros(N_ACTIONS))
+
+    def dense_weights(self) -> dict:
+        """The two dense layers: w1 (26 H, F + 9), b1 (26 H), w2 (26, 26 H), b2 (26)."""
+        w1 = torch.einsum("hm,amk->ahk", self.W, self.P).reshape(N_ACTIONS * PLAN_HIDDEN, -1)
+        b1 = (torch.einsum("hm,am->ah", self.W, self.C) + self.b[None, :]).reshape(-1)
+        w2 = torch.block_diag(*([self.w2[None, :]] * N_ACTIONS))
+        return {"w1": w1, "b1": b1, "w2": w2, "b2": self.c}
+
+    def forward(self, features: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        """(features (B, F), state (B, 9)) -> Q (B, 26), without building the dense form."""
+        x = torch.cat([features, state], dim=1)
+        g = torch.einsum("amk,bk->bam", self.P, x) + self.C[None]  # (B, 26, M)
+        return torch.relu(g @ self.W.T + self.b) @ self.w2 + self.c
+
+    def load_into(self, net: QNetwork) -> None:
+        """Copy the dense form into a 'plan' QNetwork's last two linear layers."""
+        d = self.dense_weights()
+        lin = [m for m in net.layers if isinstance(m, nn.Linear)]
+        with torch.no_grad():
+            lin[-2].weight.copy_(d["w1"])
+            lin[-2].bias.copy_(d["b1"])
+            lin[-1].weight.copy_(d["w2"])
+            lin[-1].bias.copy_(d["b2"])
+
+
 class QNetwork(nn.Module):
     """Q-network rebuilt from `network_config` data; state-dict keys 'layers.<i>.<param>'."""
 
@@ -81,7 +279,9 @@ class QNetwork(nn.Module):
         mods = []
         for spec in config["layers"]:
             t = spec["type"]
-            if t == "conv3d":
+            if "share" in spec:  # the same module (weights shared across steps; unrolled in the state dict)
+                mods.append(mods[int(spec["share"])])
+            elif t == "conv3d":
                 mods.append(nn.Conv3d(spec["in_channels"], spec["out_channels"], spec["kernel"], spec["stride"],
                                       spec["padding"]))
             elif t == "batchnorm3d":
@@ -107,21 +307,52 @@ class QNetwork(nn.Module):
             elif isinstance(m, nn.BatchNorm3d):
                 # small BN gain: grid features start small next to the 9-vector, as without BN
                 nn.init.constant_(m.weight, BN_GAMMA_INIT)
+        for spec, mod in zip(config["layers"], mods):
+            if "init" in spec:
+                plan_init(mod, spec["init"])
+            if spec.get("frozen"):
+                mod.requires_grad_(False)
+        self.split = self.kinds.index("concat_state") if "concat_state" in self.kinds else len(self.kinds)
+
+    def frozen_features(self) -> bool:
+        """True when every layer before the state join is frozen (the trainer may then store features)."""
+        return all(not p.requires_grad for m in self.layers[:self.split] for p in m.parameters())
+
+    def plan_field(self, grid: torch.Tensor) -> torch.Tensor:
+        """'plan' networks: grid (B, N, N, N) -> the channels (free, u, D) (B, 3, N, N, N) that the
+        readout reads. free and D do not depend on where the UAV is (u only rides along)."""
+        stop = next(i for i, spec in enumerate(self.config["layers"]) if spec.get("init") == "plan_readout")
+        x = grid.unsqueeze(1) * self.grid_scale
+        for layer in self.layers[:stop]:
+            x = layer(x)
+        return x
+
+    def features(self, grid: torch.Tensor) -> torch.Tensor:
+        """grid (B, N, N, N) -> the flattened grid features the 9-vector is joined to."""
+        x = grid.unsqueeze(1) * self.grid_scale
+        for layer in self.layers[:self.split]:
+            x = layer(x)
+        return x
+
+    def head(self, features: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        """(features, state (B, 9)) -> Q (B, 26): the layers from the state join on."""
+        x = torch.cat([features, state * self.state_scale], dim=1)
+        for layer in self.layers[self.split + 1:]:
+            x = layer(x)
+        return x
 
     def forward(self, grid: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
         """grid (B, N, N, N) §3.2.1 encoding, state (B, 9) -> Q (B, 26)."""
-        x = grid.unsqueeze(1) * self.grid_scale
-        for kind, layer in zip(self.kinds, self.layers):
-            x = torch.cat([x, state * self.state_scale], dim=1) if kind == "concat_state" else layer(x)
-        return x
+        return self.head(self.features(grid), state)
 
 
 def build_network(config: dict) -> QNetwork:
     return QNetwork(config)
 
 
-def count_params(config: dict) -> int:
-    return sum(p.numel() for p in QNetwork(config).parameters())
+def count_params(config: dict, trainable_only: bool = False) -> int:
+    """Distinct parameters (shared weights counted once); trainable_only leaves frozen ones out."""
+    return sum(p.numel() for p in QNetwork(config).parameters() if p.requires_grad or not trainable_only)
 
 
 def count_flops(config: dict) -> int:
