@@ -14,6 +14,12 @@ actor of the tracker's shape (then the flight cannot fly -- it never lifts off a
 vehicle disarms it -- but every step still runs the full int16 pipeline, so the latency is
 that of the shipped network; the table says which it was).
 
+- CTBR (`--parts rates`): the same lockstep mission with `--offboard rates` (SET_ATTITUDE_TARGET,
+  body rates + thrust; the vehicle's PX4 rate loop makes the torques): the rates actor's bundle
+  (--rates-tracker, else artifacts/tracker_rates.ef16) on golden and, with --rtl, on the RTL
+  (rows compared one for one), and the geometric controller's CTBR form. Targets: reached
+  without collision, mean tracking error <= 0.2 m, golden and rtl identical row for row.
+  Writes fly_rates.{json,md}.
 - real time (`--parts realtime`): the same mission against a real-time vehicle process (no
   lockstep: the loop runs on each fresh IMU sample requested at 100 Hz), golden and
   geometric: the control rate achieved [>= 100 Hz] and the latency.
@@ -85,7 +91,7 @@ def _untrained_tracker(path: str) -> str:
 
 
 def _flight(backend: str, tracker: str | None, planner: str | None, out: str, setpoints: bool = False,
-            lockstep: bool = True) -> dict:
+            lockstep: bool = True, offboard: str = "actuator") -> dict:
     """One mission against a vehicle process (lockstep or real time); returns the metrics."""
     from firmware_sim.controller import FlightConfig, fly
 
@@ -97,7 +103,7 @@ def _flight(backend: str, tracker: str | None, planner: str | None, out: str, se
     try:
         cfg = FlightConfig(world=_world(), connect=f"udpin:127.0.0.1:{port}", lockstep=lockstep, backend=backend,
                            tracker=tracker, planner=planner, setpoints=setpoints, out_dir=out, max_wall_s=1800,
-                           connect_timeout_s=60)
+                           connect_timeout_s=60, offboard=offboard)
         return fly(cfg)
     finally:
         vehicle.terminate()
@@ -148,11 +154,12 @@ def main() -> None:
     ap.add_argument("--planner", help="planner bundle (.ef16); default artifacts/planner.ef16, else A*")
     ap.add_argument("--rtl", action="store_true", help="also fly the rtl backend (Verilator; minutes to build)")
     ap.add_argument("--quick", action="store_true", help="golden and geometric only")
-    ap.add_argument("--parts", default="lockstep,realtime", help="lockstep and/or realtime")
+    ap.add_argument("--parts", default="lockstep,realtime,rates", help="lockstep, realtime and/or rates")
+    ap.add_argument("--rates-tracker", help="rates (CTBR) actor bundle; default artifacts/tracker_rates.ef16")
     args = ap.parse_args()
     parts = {p.strip() for p in args.parts.split(",")}
-    if not parts <= {"lockstep", "realtime"}:
-        ap.error("--parts takes lockstep and/or realtime")
+    if not parts <= {"lockstep", "realtime", "rates"}:
+        ap.error("--parts takes lockstep, realtime and/or rates")
     os.chdir(ROOT)
     tmp = tempfile.mkdtemp(prefix="bench_fly_")
     tracker, tracker_kind = args.tracker, f"given: {args.tracker}"
@@ -164,6 +171,9 @@ def main() -> None:
                                if (ROOT / "artifacts" / "planner.ef16").is_file() else None)
     if "realtime" in parts:
         _realtime(tracker, tracker_kind, planner, tmp)
+    if "rates" in parts:
+        rates = args.rates_tracker or str(ROOT / "artifacts" / "tracker_rates.ef16")
+        _rates(rates if Path(rates).is_file() else None, planner, tmp, args.rtl)
     if "lockstep" not in parts:
         shutil.rmtree(tmp, ignore_errors=True)
         return
@@ -223,6 +233,55 @@ def main() -> None:
            ("rtf", "x real time"), ("rate_hz", "control [Hz]")],
           notes=notes, extra={"target_p99_ms": TARGET_P99_MS, "target_met": met})
     shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _csv_rows(path: str) -> list[list[str]]:
+    """A flight CSV without its timing columns (wall clock and CPU time differ between runs)."""
+    import csv
+
+    from firmware_sim.controller.flight_log import TIMING_COLUMNS
+
+    with open(path) as f:
+        rows = list(csv.reader(f))
+    keep = [i for i, name in enumerate(rows[0]) if name not in TIMING_COLUMNS]
+    return [[row[i] for i in keep] for row in rows]
+
+
+def _rates(tracker: str | None, planner: str | None, tmp: str, rtl: bool) -> None:
+    """The lockstep mission flown with --offboard rates (see the module docstring)."""
+    runs = [("geometric", None)] + ([("golden", tracker)] + ([("rtl", tracker)] if rtl else []) if tracker else [])
+    rows, outs = [], {}
+    for name, bundle in runs:
+        out = os.path.join(tmp, f"rates_{name}")
+        m = _flight(name, bundle, planner, out, offboard="rates")
+        outs[name] = out
+        rows.append({"backend": name, "tracker": bundle and os.path.relpath(bundle, ROOT) or "-",
+                     "outcome": m["outcome"], "reached": m["reached"], "collided": "yes" if m["collided"] else "no",
+                     "pos_err_l1_mean": m["pos_err_l1_mean"], "tracking_err_l1_mean": m.get("tracking_err_l1_mean"),
+                     "final_error_m": m.get("final_error_m"), "steps": m.get("tracking_steps"),
+                     "p99": m.get("loop_latency_ms_p99"), "rate_hz": m.get("control_rate_hz"),
+                     "mode": m.get("mode"), "info": m.get("backend_info")})
+        print(f"rates {name}: {m['outcome']}, |p-p_d|_1 {m['pos_err_l1_mean']}", file=sys.stderr, flush=True)
+    identical = None
+    if "rtl" in outs:
+        a, b = _csv_rows(os.path.join(outs["golden"], "flight.csv")), _csv_rows(os.path.join(outs["rtl"], "flight.csv"))
+        identical = a == b
+        rows[-1]["identical_to_golden"] = identical
+    for r in rows:
+        r["target_met"] = bool(r["reached"] and r["collided"] == "no" and r["pos_err_l1_mean"] is not None
+                               and r["pos_err_l1_mean"] <= 0.2)
+    notes = (f"Lockstep SITL mission of fly_latency (10^3 world), flown with `--offboard rates`: SET_ATTITUDE_TARGET "
+             f"with type_mask ATTITUDE_IGNORE, body rates [rad/s] and collective thrust / 85 N, at every 125 Hz "
+             f"frame; the vehicle's PX4-like rate loop (`uav.rate_control`, 250 Hz) turns the rates into torques. "
+             f"Rates actor: {tracker or 'none (no rates bundle; geometric only)'}. Target per flight: reached, no "
+             f"collision, mean |p - p_d|_1 (ground truth) <= 0.2 m (target_met). rtl vs golden CSV identical "
+             f"row for row (timing columns dropped): {identical if identical is not None else 'not run (no --rtl)'}.")
+    write("fly_rates", "CTBR offboard (--offboard rates) lockstep SITL flight", rows,
+          [("backend", "backend"), ("tracker", "tracker bundle"), ("outcome", "outcome"), ("collided", "collided"),
+           ("pos_err_l1_mean", "|p-p_d|_1 truth [m]"), ("tracking_err_l1_mean", "|p-p_d|_1 estimate [m]"),
+           ("final_error_m", "final error [m]"), ("steps", "steps"), ("p99", "latency p99 [ms]"),
+           ("rate_hz", "control [Hz]"), ("target_met", "target met")],
+          notes=notes, extra={"golden_rtl_identical": identical})
 
 
 def _realtime(tracker: str, tracker_kind: str, planner: str | None, tmp: str) -> None:

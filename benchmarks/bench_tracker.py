@@ -210,6 +210,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="40 trajectories, 10 figure eights, into results/quick/")
     ap.add_argument("--no-cache", action="store_true", help="recompute the model-based controllers too")
     ap.add_argument("--baselines-only", action="store_true", help="fill the baseline cache and stop")
+    ap.add_argument("--only", default=None, help="with --baselines-only: this baseline only (parallel cache fills)")
     args = ap.parse_args()
     if args.quick:
         _results.use_quick()
@@ -223,8 +224,11 @@ def main() -> None:
     per = args.trajectories // 4
     refs = full[np.concatenate([np.flatnonzero(full.shape == s)[:per] for s in SHAPES])]
     few = full[np.concatenate([np.flatnonzero(full.shape == s)[:max(1, min(per, 10))] for s in SHAPES])]
+    # gust-only condition sets fly a quarter of the trajectories (the gust figures need no more)
+    gust_refs = full[np.concatenate([np.flatnonzero(full.shape == s)[:max(1, per // 4)] for s in SHAPES])]
     use_cache = not args.no_cache
-    ctrls = {name: ev.make_controller(name=name) for name in BASELINES}
+    ctrls = {name: ev.make_controller(name=name) for name in BASELINES
+             if not (args.baselines_only and args.only) or name == args.only}
     actors = {}
     if not args.baselines_only:
         actors["actor"] = ev.make_controller(model=args.model)
@@ -234,12 +238,13 @@ def main() -> None:
     res, wall = {}, {}
     for cond_name in CONDITIONS:
         res[cond_name] = {}
+        cond_refs = gust_refs if cond_name.endswith("_gust") else refs
         for name, c in ctrls.items():
             t0 = time.time()
             if name in BASELINES:
-                res[cond_name][name], _ = cached_evaluate(name, c, refs, args.seed, cond_name, use_cache)
+                res[cond_name][name], _ = cached_evaluate(name, c, cond_refs, args.seed, cond_name, use_cache)
             else:
-                res[cond_name][name], _ = evaluate(c, refs, seed=args.seed, conditions=CONDITIONS[cond_name])
+                res[cond_name][name], _ = evaluate(c, cond_refs, seed=args.seed, conditions=CONDITIONS[cond_name])
             wall[f"{cond_name}/{name}"] = time.time() - t0
             print(f"{cond_name} {name}: {res[cond_name][name]['mean']}", file=sys.stderr, flush=True)
     if args.baselines_only:
@@ -249,7 +254,7 @@ def main() -> None:
     paths = {n: evaluate(ctrls[n], few, seed=args.seed, record=True)[1] for n in shown}
     gust_flights = {size: {n: evaluate(ctrls[n], few, seed=args.seed, conditions=CONDITIONS[f"{size}_gust"])[1]
                            for n in shown} for size in ("small", "large")}
-    eights = figure_eights(10 if args.quick else 100, args.seed + 99)
+    eights = figure_eights(10 if args.quick else 40, args.seed + 99)
     user = {n: evaluate(ctrls[n], eights, seed=args.seed)[0]["mean"] for n in ctrls}
     variants = {}
     for label, path in (("extended", args.model), ("basic", args.basic_model)):
@@ -266,6 +271,12 @@ def main() -> None:
             closed[label] = int16_closed_loop(path, str(bundle), cl_refs, args.seed)
             print(f"int16 {label}: {closed[label]}", file=sys.stderr)
     cfg = load_checkpoint(args.model)["config"]
+    training = {}
+    for label, path in (("actor", args.model), ("actor-rates", args.rates_model)):
+        if path and Path(path).is_file():
+            meta = load_checkpoint(path).get("meta", {})
+            training[label] = {k: meta.get(k) for k in ("config", "validation_best", "validation_pretrained",
+                                                        "trained_for_s")}
     actor = ctrls["actor"]
     obs = np.zeros((1, actor.observation.size))
     t0 = time.perf_counter()
@@ -323,7 +334,8 @@ Targets (the issue's, then the dissertation's, measured on the means above):
 
 {chr(10).join(target_lines)}
 
-Gusts alone (`uav.disturbances.GustSchedule`, 10 N / 40 N horizontal for 5 steps, onset after 3 s):
+Gusts alone (`uav.disturbances.GustSchedule`, 10 N / 40 N horizontal for 5 steps, onset after 3 s; the
+first {len(gust_refs)} trajectories, {len(gust_refs) // 4} per shape):
 
 {chr(10).join(gust_lines)}
 
@@ -350,7 +362,7 @@ Plots (from {len(few)} of the trajectories): tracker_paths.png (cf. Fig. 4.5), t
                  ("steady_pos_err_l1", "from 3 s: pos [m]"), ("steady_vel_err_l1", "from 3 s: vel [m/s]"),
                  ("track_time", "track_time [s]"), ("power", "power [W]"), ("crashed", "crashed")], notes=notes,
           extra={"results": res, "conditions": {k: c.as_dict() for k, c in CONDITIONS.items()}, "targets": tg,
-                 "state_variants": variants, "figure_eights": user, "int16_closed_loop": closed,
+                 "state_variants": variants, "figure_eights": user, "int16_closed_loop": closed, "training": training,
                  "macs_per_decision": cfg["macs_per_decision"], "actor_us_per_decision": per_decision_us,
                  "model": args.model, "rates_model": args.rates_model if "actor-rates" in ctrls else None,
                  "seed": args.seed, "trajectories": len(refs), "eval_wall_s": wall})

@@ -130,14 +130,15 @@ def train_tracker_cmd(
                                                "'basic' (the 36-dim state of §4.2.1)."),
     seed: int = typer.Option(0, help="Seed of references, environments, networks and noise."),
     minutes: float = typer.Option(55.0, min=0.1, help="Wall-clock budget; fine-tuning stops when spent."),
-    preset: str = typer.Option("default", help="'default' (the shipped actor) or 'ci' (about a minute)."),
+    preset: str = typer.Option("default", help="'default' (the nominal recipe), 'robust' (domain randomization, "
+                                               "shaping, curriculum: docs/tracker.md) or 'ci' (about a minute)."),
     pretrain_rounds: int | None = typer.Option(None, min=1, help="Override: DAgger rounds."),
     td3_steps: int | None = typer.Option(None, min=0, help="Override: TD3 environment steps."),
     action: str = typer.Option("torque", help="Action space: torque (thrust + body torques) or rates (thrust + "
                                               "body rates through the PX4 rate loop)."),
-    mismatch: float | None = typer.Option(None, help="Override: domain randomization of the model error F."),
-    noise: bool | None = typer.Option(None, "--noise/--no-noise", help="Override: train on the noisy estimate."),
-    gust_rate: float | None = typer.Option(None, help="Override: per-step probability of a training gust."),
+    mismatch: float = typer.Option(0.0, help="Domain randomization of the model error F (0: the preset's)."),
+    noise: bool = typer.Option(False, "--noise", help="Train on the noisy estimate (default: the preset's)."),
+    gust_rate: float = typer.Option(0.0, help="Per-step probability of a training gust (0: the preset's)."),
     resume: Path | None = typer.Option(None, help="Continue from this checkpoint's training state."),
     curves: Path | None = typer.Option(None, help="Write training curves to this PNG."),
     strip: Path | None = typer.Option(None, help="Also write a small artifact without the training state."),
@@ -148,22 +149,22 @@ def train_tracker_cmd(
         raise InputError(f"--state must be 'extended' or 'basic', got {state!r}")
     if action not in ("torque", "rates"):
         raise InputError(f"--action must be torque or rates, got {action!r}")
-    if mismatch is not None and not (0.0 <= mismatch < 0.9):
+    if not (0.0 <= mismatch < 0.9):
         raise InputError(f"--mismatch must be a fraction in [0, 0.9), got {mismatch!r}")
-    if gust_rate is not None and not (0.0 <= gust_rate <= 1.0):
+    if not (0.0 <= gust_rate <= 1.0):
         raise InputError(f"--gust-rate must be a probability, got {gust_rate!r}")
-    if preset not in ("default", "ci"):
-        raise InputError(f"--preset must be 'default' or 'ci', got {preset!r}")
+    if preset not in ("default", "robust", "ci"):
+        raise InputError(f"--preset must be 'default', 'robust' or 'ci', got {preset!r}")
     if resume is not None:
         input_file(resume, "checkpoint")
     from dataclasses import replace
 
-    from train.td3 import TrackerConfig, ci_config, strip_checkpoint, train_tracker
+    from train.td3 import TrackerConfig, ci_config, robust_config, strip_checkpoint, train_tracker
 
-    cfg = ci_config() if preset == "ci" else TrackerConfig()
+    cfg = {"ci": ci_config, "robust": robust_config, "default": TrackerConfig}[preset]()
     cfg = replace(cfg, seed=seed, extended=state == "extended", time_budget_s=minutes * 60.0, action=action)
     for name, value in (("mismatch", mismatch), ("noise", noise), ("gust_rate", gust_rate)):
-        if value is not None:
+        if value:  # an option left at its default keeps the preset's value
             cfg = replace(cfg, **{name: value})
     if pretrain_rounds is not None:
         cfg = replace(cfg, pretrain_rounds=pretrain_rounds)

@@ -547,6 +547,16 @@ def train_tracker(cfg: TrackerConfig, out_path=None, resume: str | None = None,
     return {"actor": final, "curves": curves, "state": state, "config": cfg}
 
 
+def robust_config(action: str = "torque") -> TrackerConfig:
+    """The domain-randomized recipe (`--preset robust`, docs/tracker.md): mismatch 0.2, noise,
+    gusts, protocol starts, distance shaping, a curriculum, lighter BC, selection on nominal +
+    robust validation; shorter pre-training (8 x 400 steps) so that TD3 gets most of the budget."""
+    return TrackerConfig(action=action, mismatch=0.2, noise=True, gust_rate=0.002, gust_max=40.0, protocol_starts=0.3,
+                         shaping=2.0, curriculum_steps=4000, validate_robust=True, val_per_shape=8,
+                         pretrain_rounds=8, pretrain_steps=400, bc_weight=0.5, actor_lr=5e-5, validate_every=1000,
+                         critic_warmup=2000, checkpoint_every_s=240.0)
+
+
 def ci_config() -> TrackerConfig:
     """A run of about a minute on one core (tests, `--preset ci`): small but real."""
     return TrackerConfig(n_envs=64, pretrain_rounds=4, pretrain_steps=150, pretrain_epochs=4, td3_steps=100,

@@ -353,6 +353,11 @@ def prepare(config: FlightConfig, on_phase: Callable[[Phase, Phase], None] | Non
     if not config.setpoints:
         backend = make_backend(config.backend, config.tracker, config.params, dt=config.control_dt,
                                rtl_lanes=config.rtl_lanes, rtl_sim=config.rtl_sim)
+        if backend.action == "rates" and config.offboard != "rates":
+            raise InputError(f"{config.tracker} is a rates (CTBR) actor: fly it with --offboard rates")
+        if config.offboard == "rates" and backend.action != "rates" and config.backend != "geometric":
+            raise InputError(f"--offboard rates needs a rates actor bundle or --backend geometric; the "
+                             f"{config.backend} tracker gives torques")
     planner = load_planner(config.planner, seed=config.seed) if config.planner else None
     out = Path(config.out_dir) if config.out_dir else None
     if out is not None:

@@ -114,3 +114,31 @@ def test_resume_continues_the_step_count(short_run, tmp_path):
     res2 = train_tracker(cfg, out_path=tmp_path / "resumed.pt", resume=str(path))
     assert res2["state"]["td3_step"] == cfg.td3_steps
     assert res2["state"]["round"] == ci_config().pretrain_rounds  # pre-training not repeated
+
+
+def test_rates_checkpoint_flies_through_the_rate_loop(tmp_path):
+    from train.checkpoint import save_checkpoint
+    from uav.controllers import ReferenceSample
+    from uav.dynamics import QuadState
+    from uav.rate_control import RATE_DEFAULTS, rate_limits
+
+    cfg = actor_config(42, True, (8, 8, 8), PARAMS, 0.01, action="rates")
+    assert cfg["action"] == "rates" and cfg["output_scaling"]["names"][1:] == ["rate_x", "rate_y", "rate_z"]
+    np.testing.assert_allclose(cfg["output_scaling"]["high"][1:], rate_limits())
+    assert cfg["rate_control"]["params"] == RATE_DEFAULTS
+    path = tmp_path / "rates.pt"
+    save_checkpoint(path, KIND, cfg, Actor(42, (8, 8, 8)).folded_state_dict(), {})
+    ctrl = load_actor_controller(path)
+    assert ctrl.action == "rates" and ctrl.name.endswith("-rates")
+    state = QuadState.hover(3, [0.0, 0.0, -1.0])
+    thrust, torque = ctrl.update(0.0, state, ReferenceSample.hover(3, [0.2, 0.0, -1.0]))
+    assert thrust.shape == (3,) and np.all(np.abs(torque) <= np.asarray(PARAMS.torque_max) + 1e-12)
+
+
+def test_robust_preset_randomizes_and_validates_robustly():
+    from train.td3 import robust_config
+
+    cfg = robust_config("rates")
+    assert cfg.action == "rates" and cfg.mismatch == 0.2 and cfg.noise and cfg.validate_robust
+    v = {"pos_err_l1": 0.04, "crashed": 0.0, "robust_pos_err_l1": 0.2, "robust_crashed": 0.5}
+    assert _score(v) == pytest.approx(0.5 * (0.04 + 0.5 * 0.2 + 0.5))
