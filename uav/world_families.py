@@ -59,7 +59,7 @@ from uav.world import DEFAULT_SIZE, TIERS, Scenarios, check_occupancy, generate_
 __all__ = ["FAMILIES", "MIN_SIZE", "family_scenarios", "face_labels", "is_face_connected"]
 
 FAMILIES = ("thesis", "dense", "rooms", "maze", "forest", "gaps", "bugtrap")
-MIN_SIZE = {"thesis": 2, "dense": 2, "rooms": 6, "maze": 5, "forest": 6, "gaps": 7, "bugtrap": 8}
+MIN_SIZE = {"thesis": 4, "dense": 4, "rooms": 6, "maze": 5, "forest": 6, "gaps": 9, "bugtrap": 8}
 CONNECTIVITY_6 = ndimage.generate_binary_structure(3, 1)  # face neighbours only
 
 
