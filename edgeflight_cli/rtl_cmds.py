@@ -32,6 +32,17 @@ def _compile(bundle_path: Path, lanes, weight_depth, act_depth, bias_depth, max_
     return bundle, compile_bundle(bundle, _config(lanes, weight_depth, act_depth, bias_depth, max_fan_in))
 
 
+def _compile_for_build(bundle_path: Path, build: Path):
+    """The bundle compiled against a build folder's sizes; one line if it does not fit them."""
+    from hdl.synth import read_build
+
+    hw, _, _ = read_build(build)
+    try:
+        return _compile_for_build_hw(bundle_path, hw)
+    except InputError as exc:
+        raise InputError(str(exc).replace("does not fit the build:", f"does not fit the build {build}:")) from None
+
+
 def _load_inputs(bundle, path: Path, count: int) -> dict:
     """Recorded inputs: .npy (one-input bundles) or .npz (one array per input name); float
     arrays are real values (quantized per docs/bundle-format.md 4.7), integer arrays codes."""
@@ -141,22 +152,30 @@ def verify_cmd(bundle: Path = typer.Argument(..., help="The .ef16 bundle."), lan
                seed: int = typer.Option(0, "--seed", help="Seed of the generated inputs."),
                vcd: Path | None = typer.Option(None, "--vcd", help="Write a VCD waveform of the whole run."),
                sim: str = typer.Option("amaranth", "--sim", help="amaranth (Python, slow) | verilator (fast)."),
+               build: Path | None = typer.Option(None, "--build", help="Run on this `rtl build` folder's generic "
+                                                 "array (its sizes; weights loaded over AXI4-Lite)."),
                weight_depth: int | None = WDEPTH, act_depth: int | None = ADEPTH,
                bias_depth: int | None = BDEPTH, max_fan_in: int = FANIN, json_out: bool = JSON) -> None:
-    """Simulate the RTL cycle by cycle (Amaranth) and compare every output with the golden model."""
+    """Simulate the RTL cycle by cycle and compare every output with the golden model."""
     if vectors < 1:
         raise InputError(f"--vectors must be >= 1, got {vectors}")
     if kind not in INPUT_KINDS:
         raise InputError(f"--kind must be one of {', '.join(INPUT_KINDS)}, got {kind!r}")
     from hdl.verify import verify
 
-    b, prog = _compile(bundle, lanes, weight_depth, act_depth, bias_depth, max_fan_in)
+    if build is not None:
+        b, prog = _compile_for_build(bundle, build)
+    else:
+        b, prog = _compile(bundle, lanes, weight_depth, act_depth, bias_depth, max_fan_in)
     feeds = _load_inputs(b, inputs, vectors) if inputs else _vectors(b, vectors, kind, seed)
     batch = next(iter(feeds.values())).shape[0]
     with progress() as bar:
-        task = bar.add_task("simulating", total=batch)
+        task = bar.add_task("building and simulating" if sim == "verilator" else "simulating", total=batch)
         report = verify(b, prog, feeds, vcd=str(vcd) if vcd else None, simulator=sim,
-                        progress=lambda done: bar.update(task, completed=done))
+                        progress=lambda done: bar.update(task, completed=done),
+                        build_dir=str(build) if build is not None else None)
+    if build is not None:
+        report["build"] = str(build)
     report["bundle"] = str(bundle)
     report["inputs"] = str(inputs) if inputs else kind
     if vcd:
@@ -237,9 +256,96 @@ def synth_cmd(bundle: Path = typer.Argument(..., help="The .ef16 bundle."), lane
         raise typer.Exit(code=1)
 
 
+def _default_sizes(lanes: int) -> dict:
+    """Sizes holding both shipped networks at `lanes` (each rounded up to a power of two)."""
+    from artifacts import shipped
+    from export.bundle import read_bundle
+    from hdl.compiler import compile_bundle
+    from hdl.params import ArrayConfig
+
+    sizes = {"weight_depth": 1, "act_depth": lanes, "bias_depth": lanes, "max_passes": 1}
+    for name in ("planner.ef16", "tracker.ef16"):
+        path = shipped(name)
+        if not path.exists():
+            continue
+        prog = compile_bundle(read_bundle(path), ArrayConfig(lanes=lanes))
+        for k in sizes:
+            sizes[k] = max(sizes[k], getattr(prog, k))
+    return sizes
+
+
+def build_cmd(lanes: int = LANES,
+              out: Path = typer.Option(..., "--out", help="Output folder (Verilog, build.json)."),
+              weight_words: int | None = typer.Option(None, "--weight-words",
+                                                      help="Weight words per lane W (default: both shipped networks)."),
+              act_slots: int | None = typer.Option(None, "--act-slots", help="Activation slots (default: as W)."),
+              bias_slots: int | None = typer.Option(None, "--bias-slots", help="Bias slots (default: as W)."),
+              max_passes: int | None = typer.Option(None, "--max-passes", help="Descriptor slots (default: as W)."),
+              max_fan_in: int = FANIN,
+              preload: Path | None = typer.Option(None, "--preload", help="Bundle whose images the memories load "
+                                                  "at elaboration ($readmemh of OUT/mem/*.hex)."),
+              lint: bool = typer.Option(True, "--lint/--no-lint", help="Run verilator --lint-only on the result."),
+              json_out: bool = JSON) -> None:
+    """Write one generic array: weights, biases and the layer program are loaded at run time over
+    AXI4-Lite (or from $readmemh images with --preload), so any bundle that fits runs on it."""
+    import subprocess
+
+    from hdl.params import Hardware
+    from hdl.synth import write_build
+
+    with progress() as bar:
+        task = bar.add_task("sizing from the shipped networks", total=None)
+        sizes = _default_sizes(lanes)
+        given = {"weight_depth": weight_words, "act_depth": act_slots, "bias_depth": bias_slots,
+                 "max_passes": max_passes}
+        sizes.update({k: v for k, v in given.items() if v is not None})
+        hw = Hardware(lanes=lanes, max_fan_in=max_fan_in, **sizes)
+        pre = None
+        if preload is not None:
+            bar.update(task, description="compiling the preloaded bundle")
+            _, pre = _compile_for_build_hw(preload, hw)
+        bar.update(task, description="writing Verilog")
+        info = write_build(hw, out, preload=pre)
+        if lint:
+            bar.update(task, description="verilator --lint-only")
+            try:
+                proc = subprocess.run(["verilator", "--lint-only", info["verilog"]], cwd=out, capture_output=True,
+                                      text=True)
+                info["lint_warnings"] = proc.stderr.count("%Warning")
+                info["lint_ok"] = proc.returncode == 0 and info["lint_warnings"] == 0
+            except FileNotFoundError:
+                info["lint_ok"] = None
+    info["out"] = str(out)
+    if json_out:
+        emit_json(info)
+    else:
+        h = info["hardware"]
+        stderr.print(f"wrote {out / info['verilog']} ({info['lines']} lines): {h['lanes']} lanes, W = "
+                     f"{h['weight_depth']} weight words per lane, {h['act_depth']} activation slots, "
+                     f"{h['bias_depth']} bias slots, {h['max_passes']} passes")
+
+
+def _compile_for_build_hw(bundle_path: Path, hw):
+    from export.bundle import read_bundle
+    from hdl import descriptor
+    from hdl.compiler import compile_bundle
+    from hdl.params import ArrayConfig
+
+    bundle = read_bundle(input_file(bundle_path, "bundle"))
+    try:
+        prog = compile_bundle(bundle, ArrayConfig(lanes=hw.lanes, weight_depth=hw.weight_depth, act_depth=hw.act_depth,
+                                                  bias_depth=hw.bias_depth, max_passes=hw.max_passes,
+                                                  max_fan_in=hw.max_fan_in))
+        descriptor.program_words(prog, hw)
+    except InputError as exc:
+        raise InputError(f"{bundle_path} does not fit the build: {exc}") from None
+    return bundle, prog
+
+
 def register(app: typer.Typer, groups) -> None:
     rtl = groups["rtl"]
     rtl.command("compile")(user_errors(compile_cmd))
+    rtl.command("build")(user_errors(build_cmd))
     rtl.command("verify")(user_errors(verify_cmd))
     rtl.command("verilog")(user_errors(verilog_cmd))
     rtl.command("synth")(user_errors(synth_cmd))

@@ -40,13 +40,15 @@ import numpy as np
 
 from export.bundle import Bundle, read_bundle, validate
 from export.fixedpoint import rshift, sat16
-from hdl.params import LANE_LATENCY, LAYER_SETUP, MEM_LATENCY, POST_LATENCY, ArrayConfig
+from export.ndops import pads
+from hdl.params import LANE_LATENCY, LAYER_SETUP, MEM_LATENCY, POST_LATENCY, ArrayConfig, Hardware
 from uav.errors import InputError
 
 LEVELS = 8
 CHANNELS = ("e", "wa", "o", "b", "d", "h", "w")
 GROUP, POS0, KER0, INNER = 0, 1, 4, 7
-SUPPORTED_OPS = ("dense", "conv3d", "maxpool3d", "flatten", "concat")
+SUPPORTED_OPS = ("dense", "conv3d", "maxpool3d", "avgpool3d", "add", "flatten", "concat")
+HW_ACTIVATIONS = ("none", "relu", "leaky_relu")  # what the post-processors implement
 
 
 def _roundup(n: int, a: int) -> int:
@@ -120,10 +122,17 @@ class Program:
     ideal_cycles: float
     bundle_name: str = ""
     meta: dict = field(default_factory=dict)
+    max_passes: int = 1
 
     @property
     def lanes(self) -> int:
         return self.config.lanes
+
+    @property
+    def hardware(self) -> Hardware:
+        """The array sizes this program was compiled for (a build sized to it runs it)."""
+        return Hardware(lanes=self.lanes, weight_depth=self.weight_depth, act_depth=self.act_depth,
+                        bias_depth=self.bias_depth, max_passes=self.max_passes, max_fan_in=self.config.max_fan_in)
 
     def input_slots(self, name: str) -> np.ndarray:
         return self.values[name].slots.reshape(-1)
@@ -140,7 +149,7 @@ class Program:
         return {
             "bundle": self.bundle_name, "lanes": self.lanes, "acc_bits": self.acc_bits,
             "max_fan_in": self.config.max_fan_in, "weight_depth": self.weight_depth,
-            "act_depth": self.act_depth, "bias_depth": self.bias_depth,
+            "act_depth": self.act_depth, "bias_depth": self.bias_depth, "max_passes": self.max_passes,
             "predicted_cycles": self.predicted_cycles, "ideal_cycles": self.ideal_cycles,
             "inputs": {n: {"shape": list(self.shapes[n]), "slots": self.input_slots(n).tolist()} for n in self.inputs},
             "outputs": {n: {"shape": list(self.shapes[n]), "slots": self.output_slots(n).tolist()}
@@ -244,6 +253,9 @@ class _Builder:
         return base
 
     def post_fields(self, layer) -> dict:
+        if layer["activation"] not in HW_ACTIVATIONS:
+            raise InputError(f"layer {layer['name']!r}: activation {layer['activation']!r} of op {layer['op']!r} is "
+                             f"not supported by the MAC array (it has {', '.join(HW_ACTIVATIONS)})")
         shift = int(layer["shift"])
         return dict(shift=min(shift, self.cfg.acc_bits), leaky_shift=int(layer.get("leaky_shift", 0)),
                     activation=layer["activation"], bias_en=True)
@@ -306,7 +318,7 @@ class _Builder:
         _, d_in, h_in, w_in = src.shape
         cs = src.cs
         sd, sh, sw = layer["stride"]
-        pd, ph, pw = layer["padding"]
+        (pd, ph, pw), end = pads(layer["padding"])  # the end padding only shapes the output
         od, oh, ow = self.shapes[layer["output"]][1:]
         groups = -(-m_out // n)
         t_steps = kd * kh * kw * c_in
@@ -335,7 +347,7 @@ class _Builder:
                 "d": -pd, "h": -ph, "w": -pw}
         self.ops.append(("conv3d", layer["name"], counts, strides, init,
                          dict(max_mode=False, split_log2=0, reduce_log2=0, dims=[d_in, h_in, w_in],
-                              pad_check=bool(pd or ph or pw), macs=m_out * od * oh * ow * t_steps,
+                              pad_check=bool(pd or ph or pw or any(end)), macs=m_out * od * oh * ow * t_steps,
                               **self.post_fields(layer))))
 
     def maxpool3d(self, layer):
@@ -350,6 +362,10 @@ class _Builder:
         kd, kh, kw = layer["kernel"]
         sd, sh, sw = layer["stride"]
         od, oh, ow = self.shapes[layer["output"]][1:]
+        for o, k, st, dim in zip((od, oh, ow), (kd, kh, kw), (sd, sh, sw), (d_in, h_in, w_in)):
+            if (o - 1) * st + k > dim:
+                raise InputError(f"layer {layer['name']!r}: op {layer['op']!r} with windows past the edge (ceil_mode) "
+                                 f"is not supported by the MAC array")
         cs = src.cs
         out = self.channels_last(layer["output"], (c, od, oh, ow), cs)
         self.place(out)
@@ -358,9 +374,49 @@ class _Builder:
         strides = {"e": [n, sd * hw * cs, sh * w_in * cs, sw * cs, hw * cs, w_in * cs, cs, 0],
                    "o": [n, oh * ow * cs, ow * cs, cs, 0, 0, 0, 0]}
         init = {"e": ("value", src), "o": ("value", out)}
+        if layer["op"] == "avgpool3d":
+            # a sum over the window times the multiplier: every lane's weight is the
+            # multiplier at every step (one weight word per lane), then the layer's shift
+            mult = int(layer["multiplier"])
+            wb = self.add_weights(np.full((n, 1), mult, dtype=np.int64))
+            strides["wa"] = [0] * LEVELS
+            init["wa"] = wb
+            self.ops.append(("avgpool3d", layer["name"], counts, strides, init,
+                             dict(max_mode=False, split_log2=self.cfg.log2_lanes, reduce_log2=0, dims=[1, 1, 1],
+                                  pad_check=False, macs=c * od * oh * ow * kd * kh * kw,
+                                  shift=min(int(layer["shift"]), self.cfg.acc_bits), leaky_shift=0,
+                                  activation="none", bias_en=False)))
+            return
         self.ops.append(("maxpool3d", layer["name"], counts, strides, init,
                          dict(max_mode=True, split_log2=self.cfg.log2_lanes, reduce_log2=0, dims=[1, 1, 1],
                               pad_check=False, macs=0, shift=0, leaky_shift=0, activation="none", bias_en=False)))
+
+    avgpool3d = maxpool3d
+
+    def add(self, layer):
+        """Residual add: acc = (a << align0) + (b << align1), then the layer's post-processing.
+        Each lane takes one element (N elements per group, the split read of N consecutive
+        slots), two steps: a with weight 2^align0, b with weight 2^align1."""
+        n = self.n
+        a, b = (self.values[v] for v in layer["inputs"])
+        if a.alias_of or b.alias_of or a.cs != b.cs or a.nslots != b.nslots or not np.array_equal(a.rel, b.rel):
+            raise InputError(f"layer {layer['name']!r}: op 'add' needs both inputs in the same memory layout "
+                             f"(computed values of one shape); {a.name!r} and {b.name!r} differ")
+        aligns = [int(v) for v in layer["align"]]
+        if max(aligns) > 14:
+            raise InputError(f"layer {layer['name']!r}: op 'add' alignment shift {max(aligns)} exceeds the 14 an "
+                             f"int16 weight 2^k holds")
+        wb = self.add_weights(np.array([[1 << aligns[0], 1 << aligns[1]]] * n, dtype=np.int64))
+        out = ValueLayout(layer["output"], self.shapes[layer["output"]], a.rel.copy(), a.nslots, cs=a.cs)
+        self.place(out)
+        groups = a.nslots // n
+        counts = [groups, 1, 1, 1, 1, 1, 1, 2]
+        strides = {"e": [n] + [0] * 6 + [("value_diff", b, a)], "wa": [0] * 7 + [1], "o": [n] + [0] * 7}
+        init = {"e": ("value", a), "wa": wb, "o": ("value", out)}
+        self.ops.append(("add", layer["name"], counts, strides, init,
+                         dict(max_mode=False, split_log2=self.cfg.log2_lanes, reduce_log2=0, dims=[1, 1, 1],
+                              pad_check=False, macs=2 * int(np.prod(self.shapes[layer["output"]])),
+                              **{**self.post_fields(layer), "bias_en": False})))
 
     def flatten(self, layer):
         src = self.values[layer["inputs"][0]]
@@ -451,6 +507,7 @@ def compile_bundle(bundle: Bundle, config: ArrayConfig | None = None) -> Program
         bias[:cat.size] = cat
     ops = []
     for kind, name, counts, strides, init, kw in bld.ops:
+        strides = {ch: [v[1].base - v[2].base if isinstance(v, tuple) else v for v in vs] for ch, vs in strides.items()}
         resolved = {}
         for ch, v in init.items():
             if isinstance(v, tuple):
@@ -460,13 +517,17 @@ def compile_bundle(bundle: Bundle, config: ArrayConfig | None = None) -> Program
         op = _make_op(name, kind, counts, strides, resolved, **kw)
         op.cycles = op_cycles(op.steps, op.reduce_log2)
         ops.append(op)
+    max_passes = config.max_passes or _pow2_ceil(len(ops))
+    if len(ops) > max_passes:
+        raise InputError(f"the program has {len(ops)} passes, more than the descriptor memory's {max_passes} "
+                         f"(max_passes)")
     macs = int(bundle.macs())
     predicted = sum(op.cycles for op in ops) + FINISH_CYCLES
     return Program(config=config, acc_bits=config.acc_bits, weight_depth=weight_depth, act_depth=act_depth,
                    bias_depth=bias_depth, layers=ops, weights=weights, bias=bias, values=bld.values,
                    inputs=[it["name"] for it in bundle.inputs], outputs=[it["name"] for it in bundle.outputs],
                    shapes={k: tuple(v) for k, v in bld.shapes.items()}, macs=macs, predicted_cycles=predicted,
-                   ideal_cycles=macs / n, bundle_name=bundle.name)
+                   ideal_cycles=macs / n, bundle_name=bundle.name, max_passes=max_passes)
 
 
 def compile_file(path, config: ArrayConfig | None = None) -> Program:

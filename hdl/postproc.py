@@ -19,6 +19,7 @@ from amaranth.hdl import Const, Module, Mux, Signal, signed
 from amaranth.lib import enum, wiring
 from amaranth.lib.wiring import In, Out
 
+from hdl.descriptor import LEAKY_BITS, SHIFT_BITS
 from hdl.params import BIAS_BITS, WORD_BITS
 from hdl.widths import equals, widen
 
@@ -30,8 +31,6 @@ class Activation(enum.Enum, shape=2):
 
 
 ACTIVATION_CODES = {"none": Activation.NONE, "relu": Activation.RELU, "leaky_relu": Activation.LEAKY_RELU}
-SHIFT_BITS = 6  # shift + leaky_shift <= 62 (docs/bundle-format.md 4.3)
-LEAKY_BITS = 4  # leaky_shift in [1, 15]
 
 
 class PostProcess(wiring.Component):

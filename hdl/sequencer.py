@@ -1,75 +1,70 @@
 """The sequencer ("resource allocator"): runs the layer program over the lanes.
 
-Owns: the program ROM (one descriptor per `LayerOp`, elaborated as constants), the 8-level
-loop nest that generates one step per cycle (read slot, weight address, output and bias
-slots, padding coordinates, first/last of each reduction), and the layer FSM with its cycle
-counter: IDLE -> SETUP0 (the descriptor register takes the layer's ROM entry) -> SETUP (the
-loop nest loads its initial values) -> RUN (one step per cycle) -> DRAIN (until the layer's
-last result is written) -> next layer ... -> FINISH -> IDLE.
-Must not: touch memories or arithmetic (that is `hdl.array` / `hdl.top`); its timing is
-the one `hdl.compiler.op_cycles` predicts, and a test checks they agree cycle for cycle.
+Owns: the descriptor memory (one descriptor per pass, `hdl.descriptor`'s layout; written by
+the host through `desc_*`, or initialised with a compiled program), the pass-count register,
+the 8-level loop nest that generates one step per cycle (read slot, weight address, output
+and bias slots, padding coordinates, first/last of each reduction), and the layer FSM with its
+cycle counter: IDLE -> SETUP0 (the descriptor memory reads the pass's entry) -> SETUP (the
+loop nest loads its initial values) -> RUN (one step per cycle) -> DRAIN (until the pass's
+last result is written) -> next pass ... -> FINISH -> IDLE.
+Must not: touch the other memories or arithmetic (that is `hdl.array` / `hdl.top`); its
+timing is the one `hdl.compiler.op_cycles` predicts, and a test checks they agree cycle for
+cycle. Register widths come from the `Hardware` sizes, never from a particular bundle.
 """
 
 from __future__ import annotations
 
-from amaranth.hdl import Const, Module, Signal, signed
+from amaranth.hdl import Module, Signal, signed, unsigned
 from amaranth.lib import wiring
+from amaranth.lib.memory import Memory
 from amaranth.lib.wiring import In, Out
 
-from hdl.compiler import CHANNELS, KER0, LEVELS, Program, layer_drain, loop_channels
-from hdl.postproc import ACTIVATION_CODES, LEAKY_BITS, SHIFT_BITS, Activation
+from hdl import descriptor
+from hdl.compiler import KER0, LEVELS, Program, loop_channels
+from hdl.descriptor import CHANNELS, DRAIN_BITS
+from hdl.params import COUNT_BITS, HOST_DATA_BITS, Hardware
+from hdl.postproc import LEAKY_BITS, SHIFT_BITS, Activation
 from hdl.widths import equals, is_zero
 
 IDLE, SETUP0, SETUP, RUN, DRAIN, FINISH = range(6)  # layer FSM states
 
 
-def _sbits(lo: int, hi: int) -> int:
-    """Signed width holding every integer in [lo, hi]."""
-    n = 1
-    while not (-(1 << (n - 1)) <= lo and hi < (1 << (n - 1))):
-        n += 1
-    return n
-
-
-def channel_widths(program: Program) -> dict:
-    """Signed register width of each loop-nest channel: enough for every value it takes
-    (jumps are added modulo 2^width, which lands on the right value because every step's
-    value fits)."""
-    lo = {ch: 0 for ch in CHANNELS}
-    hi = {ch: 1 for ch in CHANNELS}
-    for op in program.layers:
-        for ch in CHANNELS:
-            v0 = op.init[ch] + sum((c - 1) * s for c, s in zip(op.counts, op.strides[ch]) if s < 0)
-            v1 = op.init[ch] + sum((c - 1) * s for c, s in zip(op.counts, op.strides[ch]) if s > 0)
-            lo[ch] = min(lo[ch], v0)
-            hi[ch] = max(hi[ch], v1)
-    widths = {ch: _sbits(lo[ch], hi[ch]) for ch in CHANNELS}
-    # the padding compare needs room for the dimension itself
-    for ch, i in (("d", 0), ("h", 1), ("w", 2)):
-        dmax = max(op.dims[i] for op in program.layers)
-        widths[ch] = max(widths[ch], _sbits(0, dmax))
-    return widths
+def hardware_of(target) -> tuple:
+    """(Hardware, Program or None) from a Program (its own sizes) or a Hardware."""
+    if isinstance(target, Program):
+        return target.hardware, target
+    if isinstance(target, Hardware):
+        return target, None
+    raise TypeError("expected a hdl.compiler.Program or a hdl.params.Hardware")
 
 
 class Sequencer(wiring.Component):
-    """Step stream and layer configuration for the array.
+    """Step stream and pass configuration for the array.
 
-    Out, per cycle: `valid` (a step is issued), channel values `e`, `wa`, `o`, `b`,
-    `zero` (the step reads padding), `first`/`last` (reduction boundaries), and the current
-    layer's static fields (max_mode, split_log2, reduce_log2, shift, leaky_shift,
-    activation, bias_en), registered, stable from SETUP to one cycle after DRAIN. `busy`, `done` (sticky
-    until the next start), `cycles` (cycles since the last start, frozen when done), `layer`.
+    In: `start`; host writes of descriptor words (`desc_addr` = pass, `desc_word`, `desc_data`,
+    `desc_en`), honoured while idle. The program ends after the pass flagged `last_pass` (or
+    after the last descriptor slot).
+    Out, per cycle: `valid` (a step is issued), channel values `e`, `wa`, `o`, `b`, `zero`
+    (the step reads padding), `first`/`last` (reduction boundaries), and the current pass's
+    static fields (max_mode, split_log2, reduce_log2, shift, leaky_shift, activation,
+    bias_en), stable from SETUP to one cycle after DRAIN. `busy`, `done` (sticky until the next
+    start), `cycles` (cycles since the last start, frozen when done), `layer`.
     """
 
-    def __init__(self, program: Program):
-        self.program = program
-        self.widths = channel_widths(program)
-        n_layers = len(program.layers)
-        self.count_bits = max(1, max(max(c - 1 for c in op.counts) for op in program.layers).bit_length())
-        self.layer_bits = max(1, (n_layers - 1).bit_length())
-        lg = max(1, program.config.log2_lanes.bit_length())
+    def __init__(self, target):
+        self.hw, self.program = hardware_of(target)
+        hw = self.hw
+        self.widths = hw.channel_bits()
+        self.layout = descriptor.layout(hw)
+        self.words = descriptor.words(hw)
+        self.layer_bits = max(1, (hw.max_passes - 1).bit_length())
+        lg = descriptor.split_bits(hw)
         sig = {
             "start": In(1),
+            "desc_addr": In(self.layer_bits),
+            "desc_word": In(max(1, (self.words - 1).bit_length())),
+            "desc_data": In(HOST_DATA_BITS),
+            "desc_en": In(1),
             "valid": Out(1),
             "zero": Out(1),
             "first": Out(1),
@@ -90,64 +85,46 @@ class Sequencer(wiring.Component):
             sig[ch] = Out(signed(self.widths[ch]))
         super().__init__(sig)
 
+    def images(self) -> list:
+        """The descriptor memory rows (integers) of the program, or empty."""
+        if self.program is None:
+            return []
+        return [sum(word << (HOST_DATA_BITS * i) for i, word in enumerate(words))
+                for words in descriptor.program_words(self.program, self.hw)]
+
     def elaborate(self, platform):
         m = Module()
-        prog = self.program
-        ops = prog.layers
         w = self.widths
         layer = Signal(self.layer_bits)
+        rows = self.images()
+        width = self.words * HOST_DATA_BITS
+        m.submodules.desc = mem = Memory(shape=unsigned(width), depth=self.hw.max_passes, init=rows)
+        rd = mem.read_port()
+        wr = mem.write_port(granularity=HOST_DATA_BITS)
 
-        # --- program ROM (constants selected by the layer index), registered ----------
-        # The ROM is combinational in `layer`; every field is registered once (the descriptor
-        # register), so the wide constant decode is off the loop nest's critical path. SETUP0
-        # is the cycle in which the register takes the new layer's descriptor.
-        last_idx = [Signal(self.count_bits, name=f"last_idx{k}") for k in range(LEVELS)]
-        jump = {ch: [Signal(signed(w[ch]), name=f"jump_{ch}{k}") for k in range(LEVELS)] for ch in CHANNELS}
-        init = {ch: Signal(signed(w[ch]), name=f"init_{ch}") for ch in CHANNELS}
-        dims = [Signal(signed(w[c]), name=f"dim_{c}") for c in "dhw"]
-        pad_check = Signal()
-        drain = Signal(8)
-        fields = (last_idx + [j for ch in CHANNELS for j in jump[ch]] + [init[ch] for ch in CHANNELS] + dims
-                  + [pad_check, drain, self.max_mode, self.split_log2, self.reduce_log2, self.shift,
-                     self.leaky_shift, self.activation, self.bias_en])
-        rom = {id(f): Signal(f.shape(), name=f"rom{i}") for i, f in enumerate(fields)}
-        for f in fields:
-            m.d.sync += f.eq(rom[id(f)])
-
-        def put(f, value):
-            return rom[id(f)].eq(value)
-
-        with m.Switch(layer):
-            # every value of `layer` gets a case (the last pass repeated): a fully covered case
-            for i in range(1 << self.layer_bits):
-                op = ops[min(i, len(ops) - 1)]
-                with m.Case(i):
-                    for k in range(LEVELS):
-                        m.d.comb += put(last_idx[k], op.counts[k] - 1)
-                        for ch in CHANNELS:
-                            m.d.comb += put(jump[ch][k], Const(op.jumps[ch][k], signed(w[ch])))
-                    for ch in CHANNELS:
-                        m.d.comb += put(init[ch], Const(op.init[ch], signed(w[ch])))
-                    for c, dim in zip(dims, op.dims):
-                        m.d.comb += put(c, dim)
-                    m.d.comb += [
-                        put(pad_check, op.pad_check),
-                        put(drain, layer_drain(op.reduce_log2) - 1),
-                        put(self.max_mode, op.max_mode),
-                        put(self.split_log2, op.split_log2),
-                        put(self.reduce_log2, op.reduce_log2),
-                        put(self.shift, op.shift),
-                        put(self.leaky_shift, op.leaky_shift),
-                        put(self.activation, ACTIVATION_CODES[op.activation]),
-                        put(self.bias_en, op.bias_en),
-                    ]
+        # --- the descriptor: the memory's read register (address = the pass index, read every
+        # cycle: the new pass's entry appears in SETUP and holds until the next SETUP0) ---------
+        m.d.comb += rd.addr.eq(layer)
+        fields, pos = {}, 0
+        for name, bits, sgn in self.layout:
+            raw = rd.data[pos:pos + bits]
+            fields[name] = raw.as_signed() if sgn else raw
+            pos += bits
+        last_idx = [fields[f"last_idx{k}"] for k in range(LEVELS)]
+        jump = {ch: [fields[f"jump_{ch}{k}"] for k in range(LEVELS)] for ch in CHANNELS}
+        init = {ch: fields[f"init_{ch}"] for ch in CHANNELS}
+        dims = [fields[f"dim_{c}"] for c in "dhw"]
+        m.d.comb += [self.max_mode.eq(fields["max_mode"]), self.split_log2.eq(fields["split_log2"]),
+                     self.reduce_log2.eq(fields["reduce_log2"]), self.shift.eq(fields["shift"]),
+                     self.leaky_shift.eq(fields["leaky_shift"]), self.activation.eq(fields["activation"]),
+                     self.bias_en.eq(fields["bias_en"])]
 
         # --- loop nest ------------------------------------------------------------------
-        idx = [Signal(self.count_bits, name=f"idx{k}") for k in range(LEVELS)]
+        idx = [Signal(COUNT_BITS, name=f"idx{k}") for k in range(LEVELS)]
         val = {ch: Signal(signed(w[ch]), name=f"ch_{ch}") for ch in CHANNELS}
         at_max = [Signal(name=f"at_max{k}") for k in range(LEVELS)]
         for k in range(LEVELS):
-            m.d.comb += at_max[k].eq(idx[k] == last_idx[k])  # both count_bits wide
+            m.d.comb += at_max[k].eq(idx[k] == last_idx[k])  # both COUNT_BITS wide
         end = Signal()
         m.d.comb += end.eq(sum_all(at_max))
         load = Signal()
@@ -175,13 +152,13 @@ class Sequencer(wiring.Component):
         m.d.comb += inside.eq(sum_all([(val[c] >= 0) & (val[c] < d) for c, d in zip("dhw", dims)]))
         m.d.comb += [
             self.e.eq(val["e"]), self.wa.eq(val["wa"]), self.o.eq(val["o"]), self.b.eq(val["b"]),
-            self.zero.eq(pad_check & ~inside),
+            self.zero.eq(fields["pad_check"] & ~inside),
             self.first.eq(sum_all([is_zero(idx[k]) for k in range(KER0, LEVELS)])),
             self.last.eq(sum_all(at_max[KER0:])),
         ]
 
         # --- layer FSM and cycle counter -------------------------------------------------
-        count = Signal(8)
+        count = Signal(DRAIN_BITS)
         cycles = Signal(32)
         done = Signal()
         m.d.comb += [self.layer.eq(layer), self.cycles.eq(cycles), self.done.eq(done)]
@@ -192,6 +169,8 @@ class Sequencer(wiring.Component):
         # in some cases only would leave the generated `case` incomplete)
         m.d.comb += [self.busy.eq(~is_zero(state)), load.eq(equals(state, SETUP)), self.valid.eq(equals(state, RUN)),
                      advance.eq(equals(state, RUN))]
+        last_pass = Signal()
+        m.d.comb += last_pass.eq(fields["last_pass"] | equals(layer, self.hw.max_passes - 1))
         with m.Switch(state):
             with m.Case(IDLE):
                 with m.If(self.start):
@@ -203,11 +182,11 @@ class Sequencer(wiring.Component):
             with m.Case(RUN):
                 m.d.sync += cycles.eq(cycles + 1)
                 with m.If(end):
-                    m.d.sync += [count.eq(drain), state.eq(DRAIN)]
+                    m.d.sync += [count.eq(fields["drain"]), state.eq(DRAIN)]
             with m.Case(DRAIN):
                 m.d.sync += [cycles.eq(cycles + 1), count.eq(count - 1)]
                 with m.If(is_zero(count)):
-                    with m.If(equals(layer, len(ops) - 1)):
+                    with m.If(last_pass):
                         m.d.sync += state.eq(FINISH)
                     with m.Else():
                         m.d.sync += [layer.eq(layer + 1), state.eq(SETUP0)]
@@ -215,13 +194,19 @@ class Sequencer(wiring.Component):
                 # layer and count hold: assigned here so that every case drives them (a case
                 # without the assignment would leave the generated `case` incomplete)
                 m.d.sync += [cycles.eq(cycles + 1), done.eq(1), state.eq(IDLE), layer.eq(layer), count.eq(count)]
+
+        # --- host writes (idle only) -----------------------------------------------------
+        idle = is_zero(state)
+        m.d.comb += [wr.addr.eq(self.desc_addr), wr.data.eq(self.desc_data.replicate(self.words))]
+        for i in range(self.words):
+            m.d.comb += wr.en[i].eq(idle & self.desc_en & equals(self.desc_word, i))
         return m
 
 
 def sum_all(bits):
     """AND of a list of 1-bit values."""
-    out = Const(1, 1)
-    for b in bits:
+    out = bits[0] if bits else 1
+    for b in bits[1:]:
         out = out & b
     return out
 

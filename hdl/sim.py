@@ -29,6 +29,8 @@ class SimResult:
     sim_cycles: int  # clock cycles simulated in total (host accesses included)
     wall_s: float
     info: int
+    run_cycles: int | None = None  # cycles between start and irq only (Verilator harness)
+    run_wall_s: float | None = None
 
     @property
     def sim_cycles_per_s(self) -> float:

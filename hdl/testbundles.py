@@ -120,3 +120,35 @@ def recorded_tracker_codes(bundle: Bundle, count: int, seed: int = 0) -> dict:
     name = bundle.inputs[0]["name"]
     states = flown_tracker(_InputsOnly({"state": tuple(bundle.inputs[0]["shape"])}), count, seed)["state"]
     return GoldenModel(bundle).quantize_inputs({name: states})
+
+
+def random_residual_bundle(grid: int = 6, channels: int = 4, seed: int = 0, calib: int = 64, pool: str = "avgpool3d",
+                           activation: str = "relu", name: str = "random_residual") -> Bundle:
+    """conv3d(1->c, 3^3, padding 1) + relu -> `pool` 2 -> conv3d(c->c, 3^3, asymmetric
+    padding (1,1,1 | 1,0,1)) + relu = a -> conv3d(c->c, 1^3) = b -> add(a, b) + `activation`
+    -> flatten -> dense 5: the ops of the bring-your-own-model networks (average pool,
+    residual add, conv with asymmetric padding)."""
+    rng = np.random.default_rng(seed)
+    c = channels
+    state = {"conv1.weight": _he(rng, 27, (c, 1, 3, 3, 3)), "conv1.bias": rng.normal(0, 0.1, c),
+             "conv2.weight": _he(rng, 27 * c, (c, c, 3, 3, 3)), "conv2.bias": rng.normal(0, 0.1, c),
+             "conv3.weight": _he(rng, c, (c, c, 1, 1, 1)), "conv3.bias": rng.normal(0, 0.1, c)}
+    s = grid // 2
+    s2 = (s + 2 - 3 + 1, s + 1 - 3 + 1, s + 2 - 3 + 1)
+    feat = c * int(np.prod(s2))
+    state.update({"fc.weight": _he(rng, feat, (5, feat)), "fc.bias": rng.normal(0, 0.1, 5)})
+    layers = [
+        {"op": "conv3d", "param": "conv1", "name": "conv1", "input": "grid", "stride": 1, "padding": 1},
+        {"op": "relu", "name": "relu1"},
+        {"op": pool, "name": "pool1", "kernel": 2, "stride": 2},
+        {"op": "conv3d", "param": "conv2", "name": "a", "stride": 1, "padding": [1, 1, 1, 1, 0, 1]},
+        {"op": "relu", "name": "relu2"},
+        {"op": "conv3d", "param": "conv3", "name": "b", "stride": 1, "padding": 0},
+        {"op": "add", "name": "res", "inputs": ["relu2", "b"]},
+    ] + ([{"op": activation, "name": "act3"}] if activation != "none" else []) + [
+        {"op": "flatten", "name": "features"},
+        {"op": "dense", "param": "fc", "name": "q"},
+    ]
+    graph = graph_from_layers(name, "planner_q", {"grid": (1, grid, grid, grid)}, layers, state)
+    g = rng.integers(-1, 3, (calib, 1, grid, grid, grid)).astype(np.float64)
+    return quantize_graph(graph, {"grid": g})

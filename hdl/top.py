@@ -1,27 +1,34 @@
-"""The accelerator for one compiled bundle: memories, sequencer, array and the host interface.
+"""The accelerator core: memories, sequencer, array and the host interface (a simple bus).
 
 Owns: the banked activation memory (the "register array" whose results feed back as the
-next layer's input, and the input/output buffers the host sees), the per-lane weight banks
-and the bias banks (initialised from the compiler's images), the bank-select network in
-front of the lanes, the delay lines that carry output/bias slots to the post-processors,
-and the control/status registers of the host interface (register map below and in
-docs/rtl.md).
+next layer's input, and the input/output buffers the host sees), the per-lane weight banks,
+the bias banks and the descriptor memory (all written by the host at run time, or
+initialised with a compiled program's images), the bank-select network in front of the lanes,
+the delay lines that carry output/bias slots to the post-processors, and the control/status
+registers (register map below and in docs/rtl.md). `hdl.axi` puts an AXI4-Lite slave in
+front of this bus.
 Must not: compute anything the compiler did not plan; no torch.
 
 Host bus (synchronous, word addressed, one access per cycle; read data one cycle later):
-  addr[24], w_data[32], w_en, r_en -> r_data[32], r_valid; irq = STATUS.done.
+  addr[24], w_data[32], w_en, r_en -> r_data[32], r_valid; irq = STATUS.done & IRQ_ENABLE.
 
-| word address        | name      | access | meaning                                               |
-|---------------------|-----------|--------|-------------------------------------------------------|
-| 0x000000            | CTRL      | W      | bit 0: start an inference (ignored while busy)        |
-| 0x000001            | STATUS    | R      | bit 0 busy, bit 1 done (cleared by start)             |
-| 0x000002            | CYCLES    | R      | cycles since the last start (frozen when done)        |
-| 0x000003            | INFO      | R      | [7:0] lanes, [15:8] passes, [23:16] register map v1   |
-| 0x000004            | PASS      | R      | index of the pass being run                           |
-| 0x000005            | PREDICTED | R      | cycles the compiler predicted for one inference       |
-| 0x100000 + slot     | ACT[slot] | R/W    | activation memory (int16, reads sign-extended); the   |
-|                     |           |        | input and output buffers are the slots the compiler's |
-|                     |           |        | manifest lists; access only while not busy            |
+| word address                  | name         | access | meaning                                        |
+|-------------------------------|--------------|--------|------------------------------------------------|
+| 0x000000                      | CTRL         | W      | bit 0: start an inference (ignored while busy) |
+| 0x000001                      | STATUS       | R      | bit 0 busy, bit 1 done (cleared by start)      |
+| 0x000002                      | CYCLES       | R      | cycles since the last start (frozen when done) |
+| 0x000003                      | INFO         | R      | [7:0] lanes, [15:8] descriptor words,          |
+|                               |              |        | [23:16] register map version (2)               |
+| 0x000004                      | PASS         | R      | index of the pass being run                    |
+| 0x000005                      | (reserved)   | R      | 0                                              |
+| 0x000006 .. 0x000009          | *_DEPTH      | R      | weight words per lane, activation slots, bias  |
+|                               |              |        | slots, descriptor slots of this build          |
+| 0x00000A                      | IRQ_ENABLE   | R/W    | bit 0: irq follows STATUS.done (reset: 1)      |
+| 0x100000 + slot               | ACT[slot]    | R/W    | activation memory, int16 (reads sign-extended) |
+| 0x200000 + slot               | BIAS[slot]   | W      | bias memory, int32 (bank slot % N)             |
+| 0x300000 + pass*stride + k    | PROGRAM      | W      | word k of a pass's descriptor (hdl.descriptor) |
+| 0x800000 + lane<<wb + word    | WEIGHT       | W      | lane's weight bank (wb = ceil(log2 W))         |
+Memories are accessed only while not busy (writes while busy are dropped).
 """
 
 from __future__ import annotations
@@ -31,21 +38,50 @@ from amaranth.lib import wiring
 from amaranth.lib.memory import Memory
 from amaranth.lib.wiring import In, Out
 
+from hdl import descriptor
 from hdl.array import MacArray
-from hdl.compiler import Program
 from hdl.params import BIAS_BITS, HOST_DATA_BITS, LANE_LATENCY, MEM_LATENCY, POST_LATENCY, WORD_BITS
-from hdl.sequencer import Sequencer
+from hdl.sequencer import Sequencer, hardware_of
 from hdl.widths import equals, select
 
 ADDR_BITS = 24
-REG_CTRL, REG_STATUS, REG_CYCLES, REG_INFO, REG_PASS, REG_PREDICTED = range(6)
+(REG_CTRL, REG_STATUS, REG_CYCLES, REG_INFO, REG_PASS, _REG_RESERVED, REG_WEIGHT_DEPTH, REG_ACT_DEPTH, REG_BIAS_DEPTH,
+ REG_MAX_PASSES, REG_IRQ_ENABLE) = range(11)
 ACT_WINDOW = 0x100000
-REGMAP_VERSION = 1
+BIAS_WINDOW = 0x200000
+PROGRAM_WINDOW = 0x300000
+WEIGHT_WINDOW = 0x800000
+REGMAP_VERSION = 2
+
+
+def load_writes(program, skip_zeros: bool = False) -> list:
+    """The host writes (word address, data) that load `program` into a built array: weights,
+    biases and descriptors (what a driver sends before the first inference). skip_zeros
+    leaves out zero weight and bias words: right for memories that hold zeros (after
+    configuration), wrong for reloading over another program."""
+    hw = program.hardware
+    out = []
+    for lane in range(program.lanes):
+        base = WEIGHT_WINDOW + (lane << hw.weight_bits)
+        for a, v in enumerate(program.weights[lane].tolist()):
+            if v or not skip_zeros:
+                out.append((base + a, v & 0xFFFFFFFF))
+    for slot, v in enumerate(program.bias.tolist()):
+        if v or not skip_zeros:
+            out.append((BIAS_WINDOW + slot, int(v) & 0xFFFFFFFF))
+    stride = descriptor.stride(hw)
+    for i, words in enumerate(descriptor.program_words(program, hw)):
+        for k, word in enumerate(words):
+            out.append((PROGRAM_WINDOW + i * stride + k, word))
+    return out
 
 
 class Accelerator(wiring.Component):
-    def __init__(self, program: Program):
-        self.program = program
+    """The core for `target`: a Hardware (memories empty, loaded by the host) or a compiled
+    Program (memories initialised with its images, sized to it; the host may still reload)."""
+
+    def __init__(self, target):
+        self.hw, self.program = hardware_of(target)
         super().__init__({
             "addr": In(ADDR_BITS),
             "w_data": In(HOST_DATA_BITS),
@@ -58,36 +94,55 @@ class Accelerator(wiring.Component):
 
     def elaborate(self, platform):
         m = Module()
-        prog = self.program
-        n = prog.lanes
-        lg = n.bit_length() - 1
-        act_words = prog.act_depth // n
-        bias_words = prog.bias_depth // n
+        hw, prog = self.hw, self.program
+        n = hw.lanes
+        lg = hw.log2_lanes
+        act_words = hw.act_depth // n
+        bias_words = hw.bias_depth // n
 
-        m.submodules.seq = seq = Sequencer(prog)
-        m.submodules.array = arr = MacArray(n, prog.acc_bits)
+        m.submodules.seq = seq = Sequencer(hw if prog is None else prog)
+        m.submodules.array = arr = MacArray(n, hw.acc_bits)
 
-        act_rd, act_wr, w_rd, b_rd = [], [], [], []
+        act_rd, act_wr, w_rd, w_wr, b_rd, b_wr = [], [], [], [], [], []
         for p in range(n):
             mem = Memory(shape=signed(WORD_BITS), depth=act_words, init=[])
             m.submodules[f"act{p}"] = mem
             act_rd.append(mem.read_port())
             act_wr.append(mem.write_port())
-            wmem = Memory(shape=signed(WORD_BITS), depth=prog.weight_depth, init=prog.weights[p].tolist())
+            winit = prog.weights[p].tolist() if prog is not None else []
+            wmem = Memory(shape=signed(WORD_BITS), depth=hw.weight_depth, init=winit)
             m.submodules[f"weight{p}"] = wmem
             w_rd.append(wmem.read_port())
-            bmem = Memory(shape=signed(BIAS_BITS), depth=bias_words, init=prog.bias[p::n].tolist())
+            w_wr.append(wmem.write_port())
+            binit = prog.bias[p::n].tolist() if prog is not None else []
+            bmem = Memory(shape=signed(BIAS_BITS), depth=bias_words, init=binit)
             m.submodules[f"bias{p}"] = bmem
             b_rd.append(bmem.read_port())
+            b_wr.append(bmem.write_port())
 
         busy = seq.busy
         # --- host decode --------------------------------------------------------------
-        in_act = Signal()
-        slot = Signal(ADDR_BITS - 1)
-        m.d.comb += [in_act.eq(self.addr >= ACT_WINDOW), slot.eq(self.addr - ACT_WINDOW)]
-        host_bank = slot[:lg] if lg else Const(0, 1)
-        host_word = slot[lg:]
+        region = self.addr[20:ADDR_BITS]
+        offset = self.addr[:20]
+        in_act, in_bias, in_prog = equals(region, 1), equals(region, 2), equals(region, 3)
+        in_weight = self.addr[ADDR_BITS - 1]
+        host_bank = offset[:lg] if lg else Const(0, 1)
+        host_word = offset[lg:]
+        write = self.w_en & ~busy
         m.d.comb += seq.start.eq(self.w_en & equals(self.addr, REG_CTRL) & self.w_data[0])
+        stride_bits = (descriptor.stride(hw) - 1).bit_length()
+        m.d.comb += [seq.desc_addr.eq(offset[stride_bits:]), seq.desc_word.eq(offset[:max(1, stride_bits)]),
+                     seq.desc_data.eq(self.w_data), seq.desc_en.eq(write & in_prog)]
+        irq_enable = Signal(init=1)
+        with m.If(self.w_en & equals(self.addr, REG_IRQ_ENABLE)):
+            m.d.sync += irq_enable.eq(self.w_data[0])
+        wb = hw.weight_bits
+        w_lane = self.addr[wb:wb + lg] if lg else Const(0, 1)
+        for p in range(n):
+            m.d.comb += [w_wr[p].addr.eq(self.addr[:wb]), w_wr[p].data.eq(self.w_data[:WORD_BITS]),
+                         w_wr[p].en.eq(write & in_weight & equals(w_lane, p)),
+                         b_wr[p].addr.eq(host_word), b_wr[p].data.eq(self.w_data),
+                         b_wr[p].en.eq(write & in_bias & equals(host_bank, p))]
 
         # --- step issue: memory addresses ---------------------------------------------
         for p in range(n):
@@ -151,7 +206,7 @@ class Accelerator(wiring.Component):
             wa_d.append(a)
             wm_d.append(mk)
         for p in range(n):
-            host_we = ~busy & self.w_en & in_act & equals(host_bank, p)
+            host_we = write & in_act & equals(host_bank, p)
             m.d.comb += [
                 act_wr[p].addr.eq(Mux(busy, wa_d[-1], host_word)),
                 act_wr[p].data.eq(Mux(busy, arr.y[p], self.w_data[:WORD_BITS])),
@@ -163,22 +218,18 @@ class Accelerator(wiring.Component):
         r_bank = Signal(max(1, lg))
         r_reg = Signal(HOST_DATA_BITS)
         m.d.sync += [self.r_valid.eq(self.r_en), r_act.eq(in_act), r_bank.eq(host_bank)]
-        info = n | (len(prog.layers) << 8) | (REGMAP_VERSION << 16)
-        status = Cat(busy, seq.done)
+        info = n | (descriptor.words(hw) << 8) | (REGMAP_VERSION << 16)
+        regs = {REG_STATUS: Cat(busy, seq.done), REG_CYCLES: seq.cycles, REG_INFO: Const(info, 32),
+                REG_PASS: seq.layer, REG_WEIGHT_DEPTH: Const(hw.weight_depth, 32),
+                REG_ACT_DEPTH: Const(hw.act_depth, 32), REG_BIAS_DEPTH: Const(hw.bias_depth, 32),
+                REG_MAX_PASSES: Const(hw.max_passes, 32), REG_IRQ_ENABLE: irq_enable}
         with m.Switch(self.addr):
-            with m.Case(REG_CTRL, REG_STATUS):
-                m.d.sync += r_reg.eq(status)
-            with m.Case(REG_CYCLES):
-                m.d.sync += r_reg.eq(seq.cycles)
-            with m.Case(REG_INFO):
-                m.d.sync += r_reg.eq(info)
-            with m.Case(REG_PASS):
-                m.d.sync += r_reg.eq(seq.layer)
-            with m.Case(REG_PREDICTED):
-                m.d.sync += r_reg.eq(prog.predicted_cycles)
+            for a, v in regs.items():
+                with m.Case(a):
+                    m.d.sync += r_reg.eq(v)
             with m.Default():
                 m.d.sync += r_reg.eq(0)
         act_word = Signal(signed(WORD_BITS))
         m.d.comb += act_word.eq(banks[r_bank] if n > 1 else act_rd[0].data)
-        m.d.comb += [self.r_data.eq(Mux(r_act, act_word.as_signed(), r_reg)), self.irq.eq(seq.done)]
+        m.d.comb += [self.r_data.eq(Mux(r_act, act_word.as_signed(), r_reg)), self.irq.eq(seq.done & irq_enable)]
         return m

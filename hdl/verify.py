@@ -27,17 +27,20 @@ def golden_reference(bundle):
 
 
 def verify(bundle, program: Program, inputs, reference=None, vcd: str | None = None, progress=None,
-           simulator: str = "amaranth") -> dict:
+           simulator: str = "amaranth", build_dir=None) -> dict:
     """Simulate `inputs` on the RTL and compare every output code with the reference
     (default: the golden model). Returns the report `edgeflight rtl verify` prints.
-    simulator: 'amaranth' (Amaranth's Python simulator) or 'verilator' (the generated Verilog)."""
+    simulator: 'amaranth' (Amaranth's Python simulator) or 'verilator' (the generated Verilog).
+    build_dir: an `rtl build` folder: Verilator runs that generic array, the program loaded
+    over its AXI4-Lite slave (program must be compiled for the build's sizes); the Amaranth
+    simulator runs the same sizes with the program's images in the memories."""
     if simulator not in SIMULATORS:
         raise InputError(f"simulator must be one of {', '.join(SIMULATORS)}, got {simulator!r}")
     ref = reference or golden_reference(bundle)
     if simulator == "verilator":
         if vcd:
             raise InputError("--vcd needs the amaranth simulator")
-        res = verilator.simulate(program, inputs)
+        res = verilator.simulate(program, inputs, build_dir=build_dir)
         if progress is not None:
             progress(len(res.cycles))
     else:
@@ -74,5 +77,6 @@ def verify(bundle, program: Program, inputs, reference=None, vcd: str | None = N
         "sim_wall_s": res.wall_s,
         "sim_cycles_per_s": res.sim_cycles_per_s,
         "simulator": "amaranth-pysim" if simulator == "amaranth" else "verilator",
+        "run_cycles_per_s": (res.run_cycles / res.run_wall_s if res.run_cycles and res.run_wall_s else None),
         "layers": program.layer_table(),
     }

@@ -8,11 +8,12 @@ import pytest
 from amaranth.sim import Simulator
 
 from export.golden import GoldenModel
+from hdl import descriptor
 from hdl.compiler import compile_bundle
 from hdl.params import ArrayConfig
 from hdl.sim import host_read_many, host_write, simulate
 from hdl.testbundles import random_codes
-from hdl.top import ACT_WINDOW, REG_CTRL, REG_CYCLES, REG_INFO, REG_PREDICTED, REG_STATUS, Accelerator
+from hdl.top import ACT_WINDOW, REG_CTRL, REG_CYCLES, REG_INFO, REG_STATUS, REG_WEIGHT_DEPTH, Accelerator
 from hdl.verify import verify
 
 
@@ -72,8 +73,8 @@ def test_register_map(small_mlp):
     seen = {}
 
     async def bench(ctx):
-        info, status, pred = await host_read_many(ctx, dut, [REG_INFO, REG_STATUS, REG_PREDICTED])
-        seen.update(info=info, idle=status, pred=pred)
+        info, status, depth = await host_read_many(ctx, dut, [REG_INFO, REG_STATUS, REG_WEIGHT_DEPTH])
+        seen.update(info=info, idle=status, depth=depth)
         # the activation window reads back what was written, sign-extended
         await host_write(ctx, dut, ACT_WINDOW + 5, -3)
         await host_write(ctx, dut, ACT_WINDOW + 6, 32767)
@@ -87,8 +88,9 @@ def test_register_map(small_mlp):
 
     sim.add_testbench(bench)
     sim.run()
-    assert seen["info"] & 0xFF == 4 and (seen["info"] >> 8) & 0xFF == len(prog.layers) and seen["info"] >> 16 == 1
-    assert seen["idle"] == 0 and seen["pred"] == prog.predicted_cycles
+    words = descriptor.words(prog.hardware)
+    assert seen["info"] & 0xFF == 4 and (seen["info"] >> 8) & 0xFF == words and seen["info"] >> 16 == 2
+    assert seen["idle"] == 0 and seen["depth"] == prog.weight_depth
     assert seen["act"] == [(-3) & 0xFFFFFFFF, 32767]
     assert seen["busy"] == 1 and seen["done"] == 2
     assert seen["cycles"] == seen["cycles_later"] == prog.predicted_cycles
