@@ -8,7 +8,9 @@ TerminateSession, ResetSessions. Every other opcode is answered with a NAK: the 
 operations (CreateFile, WriteFile, RemoveFile, CreateDirectory, RemoveDirectory,
 OpenFileWO, TruncateFile, Rename) with FileProtected (the file system is read-only),
 unknown opcodes with UnknownCommand; bad sessions, paths and offsets with InvalidSession,
-FileNotFound and EOF, as PX4 does.
+FileNotFound and EOF, as PX4 does. A session's id is the one the opening request carries
+(so MAVProxy, which checks it, and PX4-style clients, which take the reply's, both work);
+a request repeated byte for byte (a client's retry) gets the same reply again.
 
 The tree (contents built when a file is opened, so they are current):
   /                  the root: `etc/`, `fs/`
@@ -52,7 +54,8 @@ class FtpServer:
     def __init__(self, files: dict):
         self.files = dict(files)
         self.sessions: dict[int, bytes] = {}
-        self.counters = {"requests": 0, "acks": 0, "naks": 0}
+        self.counters = {"requests": 0, "acks": 0, "naks": 0, "repeats": 0}
+        self._last: tuple[bytes, list[bytes]] | None = None
 
     # ------------------------------------------------------------------ tree
     def _listing(self, path: str) -> list[str] | None:
@@ -73,6 +76,16 @@ class FtpServer:
     # ------------------------------------------------------------------ protocol
     def handle(self, payload: bytes) -> list[bytes]:
         payload = bytes(payload).ljust(_HEADER.size + DATA_MAX, b"\0")
+        if self._last is not None and payload == self._last[0]:
+            # A repeated request (the client's retry after a lost reply): the same reply
+            # again, without doing it twice (an open would leak a session), as PX4 does.
+            self.counters["repeats"] += 1
+            return self._last[1]
+        replies = self._handle(payload)
+        self._last = (payload, replies)
+        return replies
+
+    def _handle(self, payload: bytes) -> list[bytes]:
         seq, session, opcode, size, _, _, offset = _HEADER.unpack_from(payload)
         data = payload[_HEADER.size:_HEADER.size + min(size, DATA_MAX)]
         self.counters["requests"] += 1
@@ -105,11 +118,11 @@ class FtpServer:
             key = "/" + path.strip("/")
             if key not in self.files:
                 return nak("FileNotFound")
-            if len(self.sessions) >= _MAX_SESSIONS:
+            if session not in self.sessions and len(self.sessions) >= _MAX_SESSIONS:
                 return nak("NoSessionsAvailable")
-            sid = next(i for i in range(_MAX_SESSIONS) if i not in self.sessions)
-            self.sessions[sid] = content = self.files[key]()
-            session = sid
+            # The session id is the one the request carries (ArduPilot's rule, which MAVProxy
+            # relies on; PX4's clients send 0 and use the id of the reply, the same one).
+            self.sessions[session] = content = self.files[key]()
             return [ack(struct.pack("<I", len(content)))]
         if opcode in (OP["ReadFile"], OP["BurstReadFile"]):
             content = self.sessions.get(session)

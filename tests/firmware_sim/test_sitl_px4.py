@@ -105,9 +105,12 @@ def test_ftp_list_open_read_burst_terminate_and_a_nak_for_everything_else():
         name, size = r[7].split(b"\0")[0][1:].split(b"\t")
         assert name == b"params.txt" and int(size) > 1000
         assert _ftp(gcs, 14, OP["ListDirectory"], offset=1, data=b"/fs\0")[0][7][0] == ERR["EOF"]
-        (r,) = _ftp(gcs, 16, OP["OpenFileRO"], data=b"/fs/params.txt\0")
+        (r,) = _ftp(gcs, 16, OP["OpenFileRO"], session=163, data=b"/fs/params.txt\0")  # MAVProxy picks 163
         assert r[2] == OP["ACK"] and struct.unpack("<I", r[7])[0] == int(size)
         session = r[1]
+        assert session == 163  # the client's session id (MAVProxy drops replies for another)
+        assert _ftp(gcs, 16, OP["OpenFileRO"], session=163, data=b"/fs/params.txt\0") == [r]  # a retry
+        assert list(server.ftp.sessions) == [163] and server.ftp.counters["repeats"] == 1
         (first,) = _ftp(gcs, 18, OP["ReadFile"], session=session, offset=0, size=DATA_MAX)
         assert first[2] == OP["ACK"] and len(first[7]) == DATA_MAX
         chunks = _ftp(gcs, 20, OP["BurstReadFile"], session=session, offset=0, size=DATA_MAX)
