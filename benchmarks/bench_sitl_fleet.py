@@ -119,6 +119,25 @@ def bench_physics(n: int, steps: int) -> dict:
             "scalar_us_per_vehicle_step": 1e6 * cs / (n * steps)}
 
 
+def bench_fleet_step(n: int, steps: int, batched: bool) -> dict:
+    """A whole fleet step by hand (autopilots, sensors, physics, no MAVLink), vehicles flying."""
+    fleet = Fleet(SitlConfig(offboard_port=_port_run(n), offboard_local_port=0, gcs_port=None), n,
+                  batched_physics=batched)
+    try:
+        for s in fleet.servers:
+            s.autopilot.arm()
+            s.autopilot.takeoff()
+        c0 = time.thread_time()
+        for _ in range(steps):
+            fleet.step_all()
+        cpu = time.thread_time() - c0
+    finally:
+        fleet.close()
+    path = "batched" if batched else "scalar"
+    return {"what": f"fleet step (autopilot + sensors + physics), {n} vehicles, {path} rigid body", "vehicles": n,
+            "us_per_vehicle_step": 1e6 * cpu / (n * steps), "x_per_cpu": steps / 250.0 / cpu}
+
+
 def bench_realtime(n: int, seconds: float, with_mavsdk: bool) -> dict:
     base = _port_run(n)
     fleet = Fleet(SitlConfig(offboard_port=base, offboard_local_port=0, gcs_port=None), n).start()
@@ -187,6 +206,7 @@ def main() -> None:
     if args.quick:
         _results.use_quick()
     rows = [bench_physics(n, 200 if args.quick else 1000) for n in (10, 100)]
+    rows += [bench_fleet_step(n, 50 if args.quick else 250, batched) for n in (10, 100) for batched in (False, True)]
     for r in rows:
         print(r, file=sys.stderr)
     seconds = 4.0 if args.quick else 15.0
@@ -204,11 +224,14 @@ def main() -> None:
     load = os.getloadavg()
     write("sitl_fleet", "SITL: several vehicles in one process", rows,
           [("what", "what"), ("batched_us_per_vehicle_step", "batched physics us/vehicle-step"),
-           ("scalar_us_per_vehicle_step", "scalar physics us/vehicle-step"), ("sim_s", "sim s"),
+           ("scalar_us_per_vehicle_step", "scalar physics us/vehicle-step"),
+           ("us_per_vehicle_step", "fleet step us/vehicle-step"), ("sim_s", "sim s"),
            ("wall_s", "wall s"), ("x_real_time", "x real time (wall)"), ("cpu_s", "CPU s"),
            ("x_per_cpu", "sim s per CPU s"), ("realtime_overruns", "overruns"),
            ("tx_messages_per_vehicle_per_sim_s", "msgs per sim s per vehicle")],
-          notes="Physics 250 Hz. Real time: every vehicle at the default stream rates (ATTITUDE, "
+          notes="Physics 250 Hz. Fleet step: every vehicle's autopilot, sensors and rigid body, stepped by hand "
+                "while flying (the fleet batches the rigid body from 32 vehicles on). Real time: every vehicle at "
+                "the default stream rates (ATTITUDE, "
                 "LOCAL_POSITION_NED ... at 50 Hz on the offboard link); CPU s is the vehicles' thread only "
                 "(MAVSDK's servers run in their own processes); msgs per sim s counts what each vehicle sent (a pass "
                 "that falls behind sends each stream once, so below 1x real time fewer than the nominal ~305 per "

@@ -15,9 +15,11 @@ propeller radius of `QuadrotorParams`) collide: counted, recorded (sim time, the
 ids, distance) and announced on both vehicles' links with a STATUSTEXT; contact ends when
 they separate (a new contact is a new collision). Collisions are reported, not resolved.
 
-Physics: each vehicle steps on the scalar path (`uav.quad_scalar`); with the autopilot and
-sensors per vehicle in Python, batching the rigid-body step across vehicles saves less than
-the gather/scatter costs (benchmarks/bench_sitl.py measures both, `sitl_fleet`).
+Physics: the autopilots run per vehicle; the rigid bodies are integrated either each on
+its scalar path (`uav.quad_scalar`) or all in one batched `uav.dynamics.Quadrotor.step`
+(`step_all`): batched from BATCH_FROM vehicles on, where one batched step beats N scalar
+ones (benchmarks/bench_sitl_fleet.py measures both, `sitl_fleet`). Both give the same
+states to rounding (tests/firmware_sim/test_sitl_fleet.py).
 Loops (one thread, the same rules as `loop.py` per vehicle): real time, every vehicle
 stepped to the wall clock each pass; lockstep, every vehicle's frame sent, the world
 advanced when every vehicle's controller has answered (or its `lockstep_timeout_s` ran out),
@@ -39,14 +41,24 @@ from pymavlink.dialects.v20 import common as M
 
 from firmware_sim.sitl.config import SitlConfig
 from firmware_sim.sitl.geodesy import Home
-from firmware_sim.sitl.loop import _RESEND_S, housekeeping, physics_step, send_frame, wall_heartbeat
+from firmware_sim.sitl.loop import (
+    _RESEND_S,
+    after_step,
+    control_step,
+    housekeeping,
+    physics_step,
+    send_frame,
+    wall_heartbeat,
+)
 from firmware_sim.sitl.messages import dispatch
 from firmware_sim.sitl.server import SitlServer
+from uav.dynamics import Quadrotor, QuadState
 from uav.errors import InputError
 
 __all__ = ["Fleet", "instance_config", "MAX_INSTANCES"]
 
 MAX_INSTANCES = 250  # MAVLink system ids 1..250
+BATCH_FROM = 32  # vehicles from which the rigid-body step is batched (measured: sitl_fleet)
 _BATCH = 50
 
 
@@ -72,7 +84,8 @@ class Fleet:
     """N simulated vehicles in one world. `run()` blocks, `start()` runs it in a thread,
     `stop()` ends it; `status()` is a dict with every vehicle's status and the collisions."""
 
-    def __init__(self, base: SitlConfig, instances: int | None = None, spacing: float | None = None):
+    def __init__(self, base: SitlConfig, instances: int | None = None, spacing: float | None = None,
+                 batched_physics: bool | None = None):
         instances = base.instances if instances is None else instances
         spacing = base.instance_spacing if spacing is None else spacing
         if isinstance(instances, bool) or not isinstance(instances, int) or not 1 <= instances <= MAX_INSTANCES:
@@ -95,6 +108,10 @@ class Fleet:
         self.collisions: list[dict] = []
         self._touching: set[tuple[int, int]] = set()
         self._link_owner = {link: s for s in self.servers for link in s.links}
+        # the rigid body of all vehicles in one uav.dynamics step, or each on its scalar path
+        self.batched_physics = instances >= BATCH_FROM if batched_physics is None else bool(batched_physics)
+        self._dynamics = Quadrotor(base.quad, base.integrator)
+        self._state = QuadState.hover(instances)
         self.stopping = threading.Event()
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
@@ -127,6 +144,39 @@ class Fleet:
                     s.counters["collisions"] += 1
                     s.text(M.MAV_SEVERITY_CRITICAL, f"Collision with vehicle {other.system_id}")
         self._touching = now
+
+    def step_all(self) -> None:
+        """One physics step of every vehicle (each under its lock), autopilots first; the
+        rigid bodies batched in one `Quadrotor.step` when `batched_physics`."""
+        servers = self.servers
+        if not self.batched_physics:
+            for s in servers:
+                with s.lock:
+                    physics_step(s)
+            return
+        commands, forces = [], []
+        for s in servers:
+            with s.lock:
+                commands.append(control_step(s))
+                forces.append(s.vehicle.begin_step())
+        st = self._state
+        phys = [s.vehicle.physics for s in servers]
+        st.position[:] = [p.position for p in phys]
+        st.velocity[:] = [p.velocity for p in phys]
+        st.rotation.reshape(len(phys), 9)[:] = [p.rotation for p in phys]
+        st.body_rate[:] = [p.body_rate for p in phys]
+        thrust = np.array([c[0] for c in commands], dtype=float)
+        torque = np.array([c[1] for c in commands], dtype=float)
+        force = None
+        if any(f is not None for f in forces):
+            force = np.array([(0.0, 0.0, 0.0) if f is None else f for f in forces], dtype=float)
+        self._dynamics.step(st, thrust, torque, servers[0].vehicle.dt, force=force, out=st)
+        saturated = self._dynamics.last_saturated.tolist()
+        for i, s in enumerate(servers):
+            with s.lock:
+                s.vehicle.set_integrated(st, i, commands[i][0], commands[i][1], saturated[i])
+                s.vehicle.finish_step()
+                after_step(s)
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> Fleet:
@@ -198,9 +248,7 @@ class Fleet:
             target = (time.monotonic() - t0) * speed
             n = 0
             while self.t + dt <= target + 1e-9 and n < _BATCH and self.t < end:
-                for s in servers:
-                    with s.lock:
-                        physics_step(s)
+                self.step_all()
                 self.check_collisions()
                 n += 1
             if n == _BATCH and target - self.t > 0.1:  # far behind: drop the backlog
@@ -253,9 +301,9 @@ class Fleet:
                             s.counters["lockstep_timeouts"] += 1
                         s.counters["lockstep_frames"] += 1
                 for _ in range(steps):
+                    self.step_all()
                     for s in servers:
                         with s.lock:
-                            physics_step(s)
                             s.streams.send_due(s)
                     self.check_collisions()
                 for s in servers:

@@ -33,7 +33,7 @@ import time
 from firmware_sim.sitl.messages import dispatch
 from firmware_sim.sitl.telemetry import FRAME_MESSAGES, build
 
-__all__ = ["LockstepFrame", "physics_step", "run_realtime", "run_lockstep", "poll"]
+__all__ = ["LockstepFrame", "physics_step", "control_step", "after_step", "run_realtime", "run_lockstep", "poll"]
 
 _RESEND_S = 0.5  # lockstep: repeat an unanswered frame after this much wall time
 _MAX_WAIT_S = 0.05  # lockstep: look at the clock at least this often while waiting
@@ -61,10 +61,22 @@ class LockstepFrame:
 
 def physics_step(s) -> None:
     """One physics step of the vehicle `s` (a `SitlServer`), its autopilot first."""
+    v = s.vehicle
+    v.step(*control_step(s))
+    after_step(s)
+
+
+def control_step(s) -> tuple:
+    """The autopilot's part of a physics step: (thrust [N], torque (3,) [N m]) to apply."""
     v, ap = s.vehicle, s.autopilot
     thrust, torque = ap.update(v.t, v.dt, v.sensors.estimate, v.contact)
     v.armed = ap.armed
-    v.step(thrust, torque)
+    return thrust, torque
+
+
+def after_step(s) -> None:
+    """What follows the vehicle's step: crash and battery notes, the autopilot's events."""
+    v, ap = s.vehicle, s.autopilot
     if v.crash_speed_seen is not None and not ap.crashed:
         ap.note_crash(v.crash_speed_seen)
     if v.t >= s.battery_note_due:

@@ -159,6 +159,7 @@ class Vehicle:
         self.last_thrust = 0.0
         self.last_torque = (0.0, 0.0, 0.0)
         self.armed = False  # the battery's linear drain runs only while armed
+        self._v_before = (0.0, 0.0, 0.0)
         self._sense((0.0, 0.0, 0.0))
 
     # ------------------------------------------------------------------ accessors (floats)
@@ -217,27 +218,42 @@ class Vehicle:
 
     def step(self, thrust: float, torque) -> None:
         """Advance by dt with collective thrust [N] and body torque (3,) [N m] held constant."""
+        force = self.begin_step()
         s = self.physics
-        vel = s.velocity
-        v0, v1, v2 = vel
-        force = self._external_force()
         dyn = self.dynamics
         if self._batched_dynamics is None:
             dyn.step(s, thrust, torque, self.dt, force=force)
         else:
             qs = s.to_quad_state()
             self._batched_dynamics.step(qs, thrust, torque, self.dt, force=force, out=qs)
-            dyn.last_saturated = bool(self._batched_dynamics.last_saturated[0])
-            q = self.quad
-            dyn.last_thrust = min(max(float(thrust), q.thrust_min), q.thrust_max)
-            dyn.last_torque = tuple(min(max(float(torque[i]), -q.torque_max[i]), q.torque_max[i]) for i in range(3))
-            self.physics = s = ScalarState.from_quad_state(qs)
-            vel = s.velocity
+            self.set_integrated(qs, 0, thrust, torque, bool(self._batched_dynamics.last_saturated[0]))
+        self.finish_step()
+
+    def begin_step(self):
+        """First part of a step: remember the velocity (for the IMU), return the external
+        force (3,) [N] or None. The rigid body is then integrated (by `step`, or by a fleet
+        for many vehicles at once: `set_integrated`), then `finish_step`."""
+        self._v_before = tuple(self.physics.velocity)
+        return self._external_force()
+
+    def set_integrated(self, state, index: int, thrust: float, torque, saturated: bool) -> None:
+        """Take vehicle `index` of a batched `QuadState` integrated by `uav.dynamics` as this
+        vehicle's new state, with the command it was given (saturated as Quadrotor.step does)."""
+        dyn, q = self.dynamics, self.quad
+        dyn.last_saturated = saturated
+        dyn.last_thrust = min(max(float(thrust), q.thrust_min), q.thrust_max)
+        dyn.last_torque = tuple(min(max(float(torque[i]), -q.torque_max[i]), q.torque_max[i]) for i in range(3))
+        self.physics = ScalarState.from_quad_state(state, index)
+
+    def finish_step(self) -> None:
+        """Last part of a step: ground contact, clock, sensors, battery."""
+        dyn = self.dynamics
         self.last_thrust = sat_f = dyn.last_thrust
         self.last_torque = dyn.last_torque
         self._ground(sat_f)
         self.steps += 1
         rate = self.rate_hz
+        vel, (v0, v1, v2) = self.physics.velocity, self._v_before
         self._sense(((vel[0] - v0) * rate, (vel[1] - v1) * rate, (vel[2] - v2) * rate))
         if self.steps % self._power_every == 0:  # battery from the rotor power model, every 0.1 s
             power = float(rotor_power(np.array([sat_f]), np.array([self.last_torque]), self.quad)[0])

@@ -153,3 +153,34 @@ def test_mavsdk_job_and_malformed_flood_on_every_instance():
         for i, server in enumerate(fleet.servers):
             flood_while_flying(server, base + i, 1.0)
         assert fleet.collisions == []
+
+
+def _fleet_flight(batched: bool):
+    """Three vehicles take off and hold, stepped by hand; their true states after each step."""
+    import numpy as np
+
+    from firmware_sim.sitl import WindConfig
+
+    fleet = Fleet(SitlConfig(offboard_port=_free_port_run(3), offboard_local_port=0, gcs_port=None,
+                             wind=WindConfig(mean_wind=(1.0, 2.0, 0.0), gusts="small", gust_period_s=1.0)), 3,
+                  batched_physics=batched)
+    try:
+        trace = []
+        for k in range(900):
+            if k == 5:
+                for s in fleet.servers:
+                    s.autopilot.arm()
+                    s.autopilot.takeoff()
+            fleet.step_all()
+            trace.append([s.vehicle.physics.to_vector() for s in fleet.servers])
+        return np.array(trace)
+    finally:
+        fleet.close()
+
+
+def test_batched_fleet_physics_flies_as_the_scalar_path():
+    import numpy as np
+
+    batched, scalar = _fleet_flight(True), _fleet_flight(False)
+    assert (scalar[-1, :, 2] < -2.0).all()  # all three took off
+    assert np.abs(batched - scalar).max() < 1e-9
