@@ -95,10 +95,12 @@ def shard_run(scenarios: int, planner: str, seed: int, repeats: int) -> dict:
                                                                              if k not in drop}
     finally:
         ray.shutdown()
-    ratios = sorted(a / b for a, b in zip(one_s, two_s, strict=True))
-    speedup = float(np.median(ratios))
+    ratios = [a / b for a, b in zip(one_s, two_s, strict=True)]
+    mid = int(np.argsort(ratios)[len(ratios) // 2])  # the pair whose speedup is the median
+    speedup = ratios[mid]
+    ratios = sorted(ratios)
     return {"planner": planner, "scenarios": scenarios, "seed": seed, "repeats": repeats,
-            "one_worker_s": float(np.median(one_s)), "two_workers_s": float(np.median(two_s)),
+            "one_worker_s": one_s[mid], "two_workers_s": two_s[mid],
             "one_worker_runs_s": one_s, "two_workers_runs_s": two_s, "speedups": ratios, "speedup": speedup,
             "speedup_text": f"{speedup:.3f} (runs {', '.join(f'{r:.3f}' for r in ratios)})", "identical": identical,
             "success_rate": one["success_rate"], "ray_start_s": start}
@@ -144,8 +146,8 @@ def main() -> None:
     shard = shard_run(args.scenarios, args.planner, seed=0, repeats=args.repeats)
     _results.write(
         "sweep_shard", f"Sharded eval planner: {shard['scenarios']} scenarios, 2 Ray workers vs 1 process", [shard],
-        [("planner", "planner"), ("scenarios", "scenarios"), ("one_worker_s", "1 worker s"),
-         ("two_workers_s", "2 workers s"), ("speedup_text", "speedup (median of the runs)"),
+        [("planner", "planner"), ("scenarios", "scenarios"), ("one_worker_s", "1 worker s (median pair)"),
+         ("two_workers_s", "2 workers s (median pair)"), ("speedup_text", "speedup (median of the runs)"),
          ("identical", "identical metrics"),
          ("success_rate", "success rate")],
         notes="Median of alternated runs (1 process, then 2 Ray workers), side by side in one run on one Ray "
