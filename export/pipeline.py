@@ -99,6 +99,29 @@ def loss_report(graph: Graph, bundle: Bundle, feeds: dict) -> dict:
     return rep
 
 
+def per_layer_error(graph: Graph, bundle: Bundle, feeds: dict) -> dict:
+    """Each layer's int16 output against the float network's value at the same place (the folded
+    float graph, so a conv reports its BatchNorm and activation too): max / mean |error| in real
+    units and the max in % of that value's range over `feeds`."""
+    from export.graph import prepare
+
+    model = GoldenModel(bundle)
+    ref = prepare(graph).forward(feeds, keep_all=True)
+    got = model.run_codes(model.quantize_inputs(feeds), return_all=True)
+    out = {}
+    for layer in bundle.layers:
+        v = layer["output"]
+        if v not in ref:
+            continue
+        f = ref[v].reshape(ref[v].shape[0], -1)
+        err = np.abs(model.dequantize(v, got[v]).reshape(f.shape) - f)
+        span = float(np.ptp(f)) if f.size else 0.0
+        out[layer["name"]] = {"op": layer["op"], "frac_bits": int(bundle.values[v]["frac_bits"]),
+                              "max_abs_error": float(err.max()), "mean_abs_error": float(err.mean()),
+                              "max_error_pct_of_range": float(100 * err.max() / span) if span > 0 else 0.0}
+    return out
+
+
 def saturation_on(bundle: Bundle, feeds: dict) -> dict:
     model = GoldenModel(bundle)
     stats: dict = {}
@@ -249,7 +272,8 @@ def export_graph(graph: Graph, out_dir, calib=None, formats=FORMATS, headroom: f
         "params": bundle.params(), "macs": bundle.macs(),
         "float32_bytes": int(graph.params() * 4), "int16_payload_bytes": bundle.payload_bytes(),
         "notes": list(bundle.meta.get("notes", [])),
-        "error": report["outputs"], "saturation": {"calibration": sat_calib, "eval": {
+        "error": report["outputs"], "per_layer_error": per_layer_error(graph, bundle, eval_feeds),
+        "saturation": {"calibration": sat_calib, "eval": {
             "per_layer": report["saturated"], "total": report["saturated_total"]},
             "extreme_codes": {"per_layer": extreme_stats, "total": int(sum(extreme_stats.values()))}},
         "files": [],
