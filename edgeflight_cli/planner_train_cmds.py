@@ -45,12 +45,12 @@ def train_planner(
     """Train the DQN waypoint planner (checkpoints, resumes, writes curves and their plot)."""
 
     def run():
-        from train.dqn import preset_config, ship_model
+        from train.dqn import DEMO_STAGE, preset_config, ship_model
         from train.dqn_plan import train_planner as train
 
+        stage = {} if demos is None else DEMO_STAGE if demos else {"demo_episodes": 0}
         cfg = preset_config(preset, episodes=episodes, seed=seed, reward=reward, progressive=progressive,
-                            controlled=controlled, reinit=reinit, max_minutes=minutes or None,
-                            demo_episodes=None if demos is None or demos else 0)
+                            controlled=controlled, reinit=reinit, max_minutes=minutes or None, **stage)
         with progress(transient=False) as bar:
             task = bar.add_task("episodes", total=cfg.episodes)
 

@@ -153,6 +153,10 @@ class DQNConfig:
     """Per-family curriculum: the difficulty cap starts here and grows linearly to 1 ..."""
     difficulty_fraction: float = 0.5
     """... over this fraction of the episodes; each world's difficulty is uniform in [0, cap]."""
+    gains: str = "default"
+    """Trajectory weights of the lower level while training ('plan' trainer): 'default' (the
+    `uav.trajectory` defaults) or 'ga' (`uav.gains.select_gains(seed=0)`, §3.4.2). Stored with
+    the checkpoint (env config and network config 'trajectory_gains') and so in the bundle."""
     collide_reward: float = -10.0
     """R_p of a collision (eq. 3.4's -10). Raw acting needs a collision to cost more than any
     wandering (about -1 per move, -1 / (1 - gamma) = -20 in total): the 'plan' preset uses -60."""
@@ -518,15 +522,19 @@ def config_from_dict(values: dict) -> DQNConfig:
 
 PRESETS = {
     "default": {},
-    "plan": {"preset": "plan", "episodes": 6_000, "num_envs": 32, "lr": 5e-4, "lr_decay_every": 20_000,
+    # 'plan': the shipped planner's recipe (demo_episodes/demo_updates: the optional A* demonstration stage)
+    "plan": {"preset": "plan", "episodes": 3_000, "num_envs": 32, "lr": 5e-4, "lr_decay_every": 20_000,
              "batch_size": 128, "buffer_size": 60_000, "learning_starts": 2_000, "updates_per_step": 4,
-             "target_update": 250, "eps_fraction": 0.2, "w_max_start": 30, "w_max_final": 100,
+             "target_update": 250, "eps_fraction": 0.3, "w_max_start": 30, "w_max_final": 100,
              "stage_fraction": 0.1, "reinit": False, "n_step": 3, "collide_reward": -60.0, "act_policy": "raw",
-             "families": "thesis,dense,rooms,maze,forest,bugtrap", "holdout": "gaps", "validate_every": 1_500,
-             "checkpoint_every": 500, "demo_episodes": 500, "demo_updates": 2_000},
+             "families": "thesis,dense,rooms,maze,forest,bugtrap", "holdout": "gaps", "validate_every": 1_000,
+             "checkpoint_every": 500},
     "thesis": {"preset": "thesis", "episodes": 50_000, "lr": 1e-4, "lr_decay_every": 100_000, "eps_fraction": 0.4,
                "w_max_start": 100, "w_max_final": 338, "stage_fraction": 0.1, "buffer_size": 100_000, "threads": 2},
 }
+
+
+DEMO_STAGE = {"demo_episodes": 500, "demo_updates": 2_000}  # the 'plan' preset with --demos
 
 
 def preset_config(name: str, **overrides) -> DQNConfig:
@@ -537,6 +545,11 @@ def preset_config(name: str, **overrides) -> DQNConfig:
 
 def ship_model(checkpoint: str | Path, out: str | Path) -> Path:
     """Write a small model file from a training checkpoint: config, weights (BN buffers
-    included) and meta, without the resume state (target net, optimizer, RNG)."""
+    included) and meta, without the resume state (target net, optimizer, RNG). The config gets
+    'trajectory_gains': the Q, R, S the planner was trained with (`uav.trajectory.gains_data`
+    plain data), which `edgeflight export` carries into the bundle header with the config."""
+    from uav.trajectory import gains_data
+
     ck = load_checkpoint(checkpoint, kind=KIND)
-    return save_checkpoint(out, KIND, ck["config"], ck["state_dict"], meta=ck["meta"])
+    gains = ck["config"].get("trajectory_gains") or ck["meta"].get("env_config", {}).get("gains") or gains_data()
+    return save_checkpoint(out, KIND, {**ck["config"], "trajectory_gains": gains}, ck["state_dict"], meta=ck["meta"])

@@ -48,6 +48,7 @@ from train.planner_env import N_ACTIONS, RECOVERED, RUNNING, STATE_DIM, SUCCESS,
 from train.planner_net import PLAN_FEATURE_SCALE, QNetwork, TiedPlanHead, count_flops, count_params, network_config
 from uav.errors import InputError
 from uav.planner_policy import NEG, make_policy, masked_argmax, random_legal, raw_argmax
+from uav.trajectory import gains_data
 from uav.world import ACTIONS, Scenarios
 from uav.world_families import FAMILIES, family_scenarios
 
@@ -66,6 +67,17 @@ def train_planner(cfg: DQNConfig, run_dir, resume: bool = True, on_progress=None
     if stop_after is not None:
         raise InputError("stop_after is supported by the 'plan' preset's trainer only; use max_minutes")
     return train_dqn(cfg, run_dir, resume=resume, on_progress=on_progress)
+
+
+def trajectory_gains(name: str) -> dict | None:
+    """Plain-data trajectory weights for DQNConfig.gains: None ('default') or the GA's ('ga')."""
+    if name == "default":
+        return None
+    if name == "ga":
+        from uav.gains import select_gains
+
+        return select_gains(seed=0).to_data(seed=0)
+    raise InputError(f"gains must be 'default' or 'ga', got {name!r}")
 
 
 def split_families(cfg: DQNConfig) -> tuple[list, str]:
@@ -354,7 +366,8 @@ def _train(cfg: DQNConfig, run_dir: Path, resume: bool, on_progress, stop_after)
     validations: list[dict] = []
     # raw acting: a collided move ends the episode (it is a terminal transition in either case)
     env_cfg = PlannerEnvConfig(size=cfg.size, reward=cfg.reward, collide_reward=cfg.collide_reward,
-                               on_collision="terminate" if cfg.act_policy == "raw" else "stay")
+                               on_collision="terminate" if cfg.act_policy == "raw" else "stay",
+                               gains=trajectory_gains(cfg.gains))
     env = BatchedPlannerEnv(cfg.num_envs, env_cfg,
                             scenario_source=lambda k, rng: mixture(families, k, rng,
                                                                    difficulty_cap(cfg, state["episode"]), cfg.size))
@@ -398,6 +411,7 @@ def _train(cfg: DQNConfig, run_dir: Path, resume: bool, on_progress, stop_after)
         obs, info = env.reset()
         mask = info["action_mask"]
     target.eval()
+    net_with_gains = {**net_cfg, "trajectory_gains": env.config.gains or gains_data()}
     val_sets = validation_sets(cfg) if cfg.validate_every else {}
     fields = plan_fields(q_net, obs["grid"])
     feat = gather_features(fields, env.cell)
@@ -424,7 +438,7 @@ def _train(cfg: DQNConfig, run_dir: Path, resume: bool, on_progress, stop_after)
         if demo is not None:
             extra.update(demo=demo.to_state(), demo_capacity=demo.capacity,
                          demo_rng=json.dumps(demo.rng.bit_generator.state))
-        save_checkpoint(ckpt_path, KIND, net_cfg, q_net.state_dict(), meta=meta(final), extra=extra)
+        save_checkpoint(ckpt_path, KIND, net_with_gains, q_net.state_dict(), meta=meta(final), extra=extra)
         curves_json = json.dumps({"curves": curves, "validations": validations}, indent=1)
         (run_dir / "curves.json").write_text(curves_json + "\n")
 
@@ -523,7 +537,7 @@ def _train(cfg: DQNConfig, run_dir: Path, resume: bool, on_progress, stop_after)
             if score > state["best_score"]:
                 state["best_score"] = score
                 head.load_into(q_net)
-                save_checkpoint(run_dir / "best.pt", KIND, net_cfg, q_net.state_dict(), meta=meta())
+                save_checkpoint(run_dir / "best.pt", KIND, net_with_gains, q_net.state_dict(), meta=meta())
             if on_progress:
                 on_progress({**curves[-1], "validation": score} if curves else {"validation": score})
         if state["episode"] - last_ckpt >= cfg.checkpoint_every:

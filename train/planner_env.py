@@ -69,7 +69,7 @@ import numpy as np
 from uav.constants import GRAVITY
 from uav.errors import InputError
 from uav.moves import N_ACTIONS, action_mask, safe_action_mask
-from uav.trajectory import TrajectoryGenerator, dense_positions, rest_state, thrust_cost
+from uav.trajectory import TrajectoryGenerator, dense_positions, generator_from_gains, rest_state, thrust_cost
 from uav.world import (
     ACTIONS,
     DEFAULT_SIZE,
@@ -132,6 +132,9 @@ class PlannerEnvConfig:
     max_distance: float = 0.0
     """Largest start-target distance (cells) of generated scenarios; 0 = no cap (progressive
     learning caps it early in training, see train/dqn.py `curriculum`)."""
+    gains: dict | None = None
+    """Weights Q, R, S of the lower level's trajectory generator as plain data
+    (`uav.trajectory.gains_data`; e.g. the GA's of `uav.gains`); None = the defaults."""
 
     def __post_init__(self):
         if self.reward not in REWARDS:
@@ -202,7 +205,7 @@ class BatchedPlannerEnv:
 
     num_envs: B. config: `PlannerEnvConfig`. seed: seeds the scenario stream used by `reset`
     and `reset_done` when no scenarios are given (training streams; evaluation passes its own
-    `Scenarios`). generator: the lower level (default `TrajectoryGenerator()`).
+    `Scenarios`). generator: the lower level (default: the generator of config.gains).
     Observations are dicts {'grid': (B, N, N, N) float32 (§3.2.1 encoding), 'state': (B, 9)
     float32 [b, v, a]} (b in the frame config.state_frame names, see `observation`).
     """
@@ -214,7 +217,7 @@ class BatchedPlannerEnv:
             raise InputError(f"num_envs must be >= 1, got {num_envs}")
         self.num_envs = int(num_envs)
         self.config = config or PlannerEnvConfig()
-        self.generator = generator or TrajectoryGenerator()
+        self.generator = generator or generator_from_gains(self.config.gains)
         self.rng = np.random.default_rng(seed)
         self.scenario_source = scenario_source
         self.hover_cost = self.generator.mass * GRAVITY * (self.generator.horizon + 1)  # N

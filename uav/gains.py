@@ -46,6 +46,7 @@ from uav.trajectory import (
     DEFAULT_S,
     REACH_TOLERANCE,
     TrajectoryGenerator,
+    gains_data,
     rest_state,
     thrust_cost,
 )
@@ -91,6 +92,13 @@ class GainSelection:
     S: np.ndarray
     best_fitness: float
     history: list
+
+    def to_data(self, seed: int | None = None) -> dict:
+        """The selected weights as plain data (`uav.trajectory.gains_data`) with the scale
+        factors, the fitness and (if given) the seed of the run."""
+        src = "uav.gains.select_gains" + (f"(seed={seed})" if seed is not None else "")
+        return gains_data(self.Q, self.R, self.S, source=src, scales=[float(v) for v in self.scales],
+                          fitness=float(self.best_fitness))
 
 
 def sample_moves(rng: np.random.Generator, n_chains: int = 8, moves_per_chain: int = 4,

@@ -92,6 +92,8 @@ __all__ = [
     "dense_positions",
     "diagonal_weights",
     "discretize",
+    "gains_data",
+    "generator_from_gains",
     "rest_state",
     "thrust",
     "thrust_cost",
@@ -408,3 +410,26 @@ class TrajectoryGenerator:
         states = out[:, :split].reshape(n, H + 1, STATE_DIM)
         jerks = out[:, split:].reshape(n, H, INPUT_DIM)
         return Segment(states, jerks, self.h, self.mass)
+
+
+def gains_data(Q=DEFAULT_Q, R=DEFAULT_R, S=DEFAULT_S, source: str = "default", **extra) -> dict:
+    """The weights Q (9, 9), R (3, 3), S (9, 9) as plain data (nested lists, JSON-able) for a
+    checkpoint or bundle, with `source` (where they come from) and any `extra` plain fields."""
+    out = {"Q": np.asarray(Q, dtype=float).tolist(), "R": np.asarray(R, dtype=float).tolist(),
+           "S": np.asarray(S, dtype=float).tolist(), "source": str(source)}
+    out.update(extra)
+    return out
+
+
+def generator_from_gains(gains: dict | None, **kwargs) -> TrajectoryGenerator:
+    """`TrajectoryGenerator` with the weights of `gains_data` plain data (None: the defaults);
+    kwargs (h, horizon, mass) go to the generator. A malformed entry raises InputError."""
+    if gains is None:
+        return TrajectoryGenerator(**kwargs)
+    if not isinstance(gains, dict) or not all(k in gains for k in ("Q", "R", "S")):
+        raise InputError("trajectory gains must be a dict with 'Q', 'R' and 'S'")
+    try:
+        Q, R, S = (np.asarray(gains[k], dtype=float) for k in ("Q", "R", "S"))
+    except (TypeError, ValueError):
+        raise InputError("trajectory gains Q, R, S must be numeric matrices") from None
+    return TrajectoryGenerator(Q=Q, R=R, S=S, **kwargs)
