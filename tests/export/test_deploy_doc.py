@@ -45,4 +45,4 @@ def test_every_command_of_the_doc_runs(tmp_path):
                                   env=env)
         assert proc.returncode == 0, f"{body[:80]!r}: {proc.stderr[-2000:]}"
         if kind == "cmd" and args[1:3] == ["rtl", "verify"]:
-            assert re.search(r"mismatch\w*\W+0\b", proc.stdout + proc.stderr), proc.stdout + proc.stderr
+            assert re.search(r"\b0 mismatches\b", proc.stdout + proc.stderr), proc.stdout + proc.stderr
