@@ -68,8 +68,10 @@ class EqParams:
     """'as_written', 'gated' or 'log_domain' (see the module docstring)"""
     top_k: int = 6
     """CNN candidates per observation fed to the input neurons"""
-    max_active: int = 20000
-    """gated: at most this many prefixes stay active (highest levels) after each observation"""
+    max_active: int = 2000
+    """at most this many prefixes stay active (highest levels) after each observation"""
+    beam: float = 1e-4
+    """log_domain: prefixes below beam x the highest excitation are dropped after each observation"""
 
 
 class Eq21Network:
@@ -137,7 +139,7 @@ class Eq21Network:
         if self._sparse is None or self._sparse[0] != p:
             self._sparse = p, BeliefNetwork(self.trie, self.confusion, RBPParams(
                 alpha=26.0 * (1.0 - p.alpha), bandgap=2.0 * p.bandgap, deletion=0.0, junk=1.0, merge=0.0,
-                merge3=0.0, top_k=p.top_k))
+                merge3=0.0, top_k=p.top_k, beam=p.beam, max_active=p.max_active))
         return self._sparse[1]
 
     def run(self, probs: np.ndarray, start_end: bool = True, max_len: int | None = None,

@@ -33,11 +33,11 @@ from hwr.synth import GAP_RANGE, MAX_LETTER_WIDTH
 
 @dataclass
 class TrainConfig:
-    """Hyperparameters of `hwr train` (defaults trained the shipped artifacts/hwr_lenet.pt)."""
+    """Hyperparameters of `hwr train` (defaults trained the shipped hwr/models/hwr_lenet.pt)."""
 
-    epochs: int = 30
+    epochs: int = 5
     """passes over the augmented training stream"""
-    real_copies: int = 3
+    real_copies: int = 2
     """renderings per epoch of every real training letter (omniglot_latin, emnist_sample); Chars74K
     samples and font glyphs are drawn once per epoch"""
     batch_size: int = 64
@@ -48,9 +48,9 @@ class TrainConfig:
     """L2 weight decay, as Caffe's LeNet solver"""
     use_fonts: bool = True
     """add glyphs of installed Debian handwriting fonts to the training stream"""
-    confusion_words: int = 300
-    """validation-writer words whose observations give the confusion statistics"""
-    window_strings: int = 400
+    confusion_words: int = 100
+    """validation-writer words per letter source whose observations give the confusion statistics"""
+    window_strings: int = 200
     """random letter strings per epoch composed from training letters with one pen each, from
     which T_w-wide windows near each letter and Algorithm 1 segments are cut (the word views)"""
     seed: int = 0

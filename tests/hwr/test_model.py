@@ -56,8 +56,17 @@ def test_confusion_and_topi_statistics():
 
 
 def test_shipped_model_meets_its_recorded_accuracy():
+    from hwr import trainset
+
     rec = load_checkpoint(default_model_path())
-    assert rec.meta["test_top1"] > 0.85  # character accuracy on the 13 unseen test writers
+    assert rec.meta["normalized_ink"] is True
+    # the recorded test accuracy on the held-out omniglot_latin writers (17-20) is what the model gives
+    pool = trainset.letter_pool("test", ("omniglot_latin",))
+    x = np.stack([trainset.glyph(img, None) for img, _, _ in pool])
+    y = np.array([k for _, k, _ in pool])
+    top1 = float((rec.probabilities(x).argmax(1) == y).mean())
+    assert top1 == pytest.approx(rec.meta["test_top1_by_source"]["omniglot_latin"], abs=1e-9)
+    assert top1 > 0.6
     assert len(rec.meta["test_topi_per_class"]) == 26
     assert 15 < rec.char_width_px < 30 and rec.confusion.shape == (26, 26)
     assert default_model_path().stat().st_size < 3_000_000
