@@ -13,13 +13,13 @@ from uav.errors import InputError
 
 ROOT = typer.main.get_command(app)
 ISSUE_SPEC = {"command": "eval planner", "args": {"scenarios": 50, "tier": "thesis"},
-              "grid": {"planner": ["astar", "theta"]}, "seeds": [1, 2, 3], "out": "sweep_out"}
+              "grid": {"planner": ["astar", "heading"]}, "seeds": [1, 2, 3], "out": "sweep_out"}
 
 
 def test_the_documented_shape_expands_to_settings_times_seeds():
     spec = parse_spec(ISSUE_SPEC, ROOT)
     assert [(t.settings["planner"], t.seed) for t in spec.trials] == [
-        ("astar", 1), ("astar", 2), ("astar", 3), ("theta", 1), ("theta", 2), ("theta", 3)]
+        ("astar", 1), ("astar", 2), ("astar", 3), ("heading", 1), ("heading", 2), ("heading", 3)]
     assert spec.trials[0].argv == ("eval", "planner", "--scenarios", "50", "--tier", "thesis", "--planner", "astar",
                                    "--seed", "1", "--json")
     assert len({t.trial_id for t in spec.trials}) == 6
