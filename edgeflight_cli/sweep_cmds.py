@@ -24,7 +24,10 @@ def sweep(
     num_cpus: int | None = typer.Option(None, min=1, help="Local Ray only: CPUs to use (default: all cores)."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ) -> None:
-    """Run a sweep spec on Ray (resumable: finished trials are skipped); write sweep.json, .md and .png."""
+    """Run a sweep spec on Ray (resumable: finished trials are skipped); write sweep.json, .md and .png.
+
+    Exit status 0 when every trial succeeded, 1 when a trial failed (the others still ran and
+    the table holds them all), 2 for a bad spec."""
     from edgeflight_cli.sweep.driver import run_sweep
     from edgeflight_cli.sweep.report import setting_label
     from edgeflight_cli.sweep.spec import load_spec
@@ -40,16 +43,20 @@ def sweep(
                  f"({counts['resumed']} from an earlier run) -> {parsed.out}/sweep.md")
     for t in result["trials"]:
         if t["status"] != "ok":
-            stderr.print(f"  failed: {setting_label(t['settings'])}, seed {t['seed']}: {t['error']}", highlight=False)
+            seed = "" if t["seed"] is None else f", seed {t['seed']}"
+            stderr.print(f"  failed: {setting_label(t['settings'])}{seed}: {t['error']}", highlight=False)
     if json_out:
         emit_json(result)
-        return
-    metric = result.get("metric")
-    for s in result["summary"]:
-        m = s["metrics"].get(metric) if metric else None
-        if m is not None:
-            ci = f"[{m['ci95'][0]:.4g}, {m['ci95'][1]:.4g}]" if m["ci95"] else "(1 seed)"
-            typer.echo(f"{setting_label(s['settings'])}: {metric} IQM {m['iqm']:.4g} {ci} over {m['n']} seeds")
+    else:
+        metric = result.get("metric")
+        for s in result["summary"]:
+            m = s["metrics"].get(metric) if metric else None
+            if m is not None:
+                ci = f" [{m['ci95'][0]:.4g}, {m['ci95'][1]:.4g}]" if m["ci95"] else ""
+                runs = f"{m['n']} seed" + ("s" if m["n"] != 1 else "")
+                typer.echo(f"{setting_label(s['settings'])}: {metric} IQM {m['iqm']:.4g}{ci} over {runs}")
+    if counts["failed"]:
+        raise typer.Exit(code=1)  # a trial failed (its error is above); the others' results are written
 
 
 def register(app: typer.Typer, groups) -> None:
