@@ -200,10 +200,14 @@ def verilog_cmd(bundle: Path = typer.Argument(..., help="The .ef16 bundle."), la
     """Write synthesizable Verilog of the accelerator for a bundle, with its manifest."""
     from hdl.synth import check_verilog, write_verilog
 
-    _, prog = _compile(bundle, lanes, weight_depth, act_depth, bias_depth, max_fan_in)
-    info = write_verilog(prog, out)
-    if check:
-        info["yosys_parse"] = check_verilog(info["verilog"])["ok"]
+    with progress() as bar:
+        task = bar.add_task("compiling", total=None)
+        _, prog = _compile(bundle, lanes, weight_depth, act_depth, bias_depth, max_fan_in)
+        bar.update(task, description="writing Verilog")
+        info = write_verilog(prog, out)
+        if check:
+            bar.update(task, description="parsing with yosys")
+            info["yosys_parse"] = check_verilog(info["verilog"])["ok"]
     info.update(lanes=prog.lanes, predicted_cycles=prog.predicted_cycles)
     if json_out:
         emit_json(info)

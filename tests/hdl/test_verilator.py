@@ -1,9 +1,17 @@
-"""The Verilator path simulates the generated Verilog: same outputs and cycle counts as the
-Amaranth simulation and the golden model (skipped where verilator/g++ are not installed)."""
+"""Both shipped networks on the generated Verilog under Verilator, in the default test run:
+one 4-lane generic array sized for both (`rtl build` defaults), each bundle loaded over the
+AXI4-Lite slave by the native harness, 0 mismatches against the golden model and measured
+cycles equal to the prediction; plus the Verilator model against Amaranth's simulation on a
+small bundle (skipped where verilator/g++ are not installed)."""
+
+import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 
+from artifacts import shipped
 from export.golden import GoldenModel
 from hdl import verilator
 from hdl.compiler import compile_bundle
@@ -11,10 +19,30 @@ from hdl.params import ArrayConfig
 from hdl.sim import simulate
 from hdl.testbundles import random_codes
 
-pytestmark = [pytest.mark.slow,
-              pytest.mark.skipif(not verilator.available(), reason="verilator (Debian package) not installed")]
+pytestmark = pytest.mark.skipif(not verilator.available(), reason="verilator (Debian package) not installed")
 
 
+def _rtl(*args, env=None):
+    return subprocess.run([sys.executable, "-m", "edgeflight_cli.main", "rtl", *args], capture_output=True,
+                          text=True, timeout=1800, env=env)
+
+
+def test_shipped_networks_on_one_build(tmp_path):
+    out = tmp_path / "array"
+    proc = _rtl("build", "--lanes", "4", "--out", str(out), "--json")
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["lint_ok"] is True
+    env = {"EDGEFLIGHT_VERILATOR_CACHE": str(tmp_path / "cache"), "PATH": "/usr/bin:/bin", "HOME": str(tmp_path)}
+    for name, vectors in (("tracker.ef16", "6"), ("planner.ef16", "2")):
+        proc = _rtl("verify", str(shipped(name)), "--build", str(out), "--sim", "verilator", "--vectors", vectors,
+                    "--json", env=env)
+        assert proc.returncode == 0, proc.stderr
+        rep = json.loads(proc.stdout)
+        assert rep["mismatches"] == 0 and rep["cycles_match_prediction"], (name, rep["first_mismatch"])
+        assert rep["vectors"] == int(vectors)
+
+
+@pytest.mark.slow
 def test_verilator_matches_amaranth_and_golden(tmp_path, small_planner):
     prog = compile_bundle(small_planner, ArrayConfig(lanes=2))
     x = random_codes(small_planner, 3, seed=5, kind="calib")
