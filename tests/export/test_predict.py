@@ -75,3 +75,27 @@ def test_rtl_refuses_layers_it_lacks(tmp_path):
     code, text = _cli("predict", path, tmp_path / "in.npz", "--out", tmp_path / "o.npz", "--engine", "rtl")
     assert code == 2 and "layer 'squash' (lut) is not supported by the RTL MAC array" in text
     assert not (tmp_path / "o.npz").exists()
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc not installed")
+def test_new_ops_golden_c_rtl_identical():
+    """Residual add, average pool and asymmetric padding run on all three engines, bit for bit."""
+    from edgeflight_cli.predict_cmds import rtl_runner
+    from export.graph import graph_from_layers
+    from export.quantize import quantize_graph
+
+    r = np.random.default_rng(0)
+    state = {"c1.weight": r.normal(0, .4, (4, 1, 1, 3, 3)), "c1.bias": r.normal(0, .1, 4),
+             "c2.weight": r.normal(0, .3, (4, 4, 1, 3, 3)), "c2.bias": r.normal(0, .1, 4),
+             "fc.weight": r.normal(0, .3, (3, 16)), "fc.bias": np.zeros(3)}
+    layers = [{"op": "conv3d", "param": "c1", "padding": [0, 1, 1], "name": "c1"}, {"op": "relu", "name": "r1"},
+              {"op": "conv3d", "param": "c2", "padding": [0, 1, 0, 0, 1, 2], "name": "c2"},
+              {"op": "add", "inputs": ["r1", "c2"], "name": "res"}, {"op": "relu", "name": "r2"},
+              {"op": "avgpool3d", "kernel": [1, 2, 2], "stride": [1, 2, 2], "name": "pool"},
+              {"op": "flatten", "name": "f"}, {"op": "dense", "param": "fc", "name": "fc"}]
+    g = graph_from_layers("t", "test", {"x": (1, 1, 4, 4)}, layers, state)
+    x = r.normal(size=(100, 1, 1, 4, 4))
+    b = quantize_graph(g, {"x": x})
+    assert {"add", "avgpool3d"} <= {layer["op"] for layer in b.layers}
+    outs = [predict(b, {"x": x[:4]}, engine, raw=False, runner=rtl_runner)[0]["fc"] for engine in ("golden", "c", "rtl")]
+    assert np.array_equal(outs[0], outs[1]) and np.array_equal(outs[0], outs[2])
