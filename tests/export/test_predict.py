@@ -97,5 +97,6 @@ def test_new_ops_golden_c_rtl_identical():
     x = r.normal(size=(100, 1, 1, 4, 4))
     b = quantize_graph(g, {"x": x})
     assert {"add", "avgpool3d"} <= {layer["op"] for layer in b.layers}
-    outs = [predict(b, {"x": x[:4]}, engine, raw=False, runner=rtl_runner)[0]["fc"] for engine in ("golden", "c", "rtl")]
+    outs = [predict(b, {"x": x[:4]}, engine, raw=False, runner=rtl_runner)[0]["fc"]
+            for engine in ("golden", "c", "rtl")]
     assert np.array_equal(outs[0], outs[1]) and np.array_equal(outs[0], outs[2])
