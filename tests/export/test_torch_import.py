@@ -24,12 +24,12 @@ class Res(nn.Module):
         self.bn = nn.BatchNorm2d(4)
         self.conv2 = nn.Conv2d(4, 4, 3, padding=1, groups=4)
         self.pool = nn.AvgPool2d(2)
-        self.fc = nn.Linear(4 * 3 * 3, 3)
+        self.fc = nn.Linear(4 * 3 * 3 + 3, 3)
 
     def forward(self, frame, bias):
         y = torch.relu(self.bn(self.conv(frame)))
         y = nn.functional.relu6(self.conv2(y)) + y
-        return torch.tanh(self.fc(torch.flatten(self.pool(y), 1))) + 0 * bias.sum(dim=1, keepdim=True)
+        return torch.tanh(self.fc(torch.cat([torch.flatten(self.pool(y), 1), bias], dim=1)))
 
 
 class Small(nn.Module):
