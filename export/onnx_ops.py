@@ -1,7 +1,7 @@
 """The map from ONNX operators to `export.graph` nodes (used by `export.onnx_import`).
 
 Owns: one converter per supported operator (attributes, constant operands, the per-sample
-layout of docs/export-onnx in `export.onnx_import`'s docstring), the refusal text for each
+layout described in `export.onnx_import`'s docstring), the refusal text for each
 thing an operator may do that the bundle cannot (`fail`), and the bookkeeping of a conversion
 (`Builder`: constants, ONNX shapes, aliases of values that need no layer, imported formats).
 Must not: import torch, evaluate ONNX (folding and shape inference are `export.onnx_import`'s).
