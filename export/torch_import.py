@@ -15,8 +15,10 @@ Must not: import train, or be imported by the numpy-only side (torch loads here 
 
 from __future__ import annotations
 
+import contextlib
 import inspect
 import io
+import sys
 from pathlib import Path
 
 from export.graph import Graph
@@ -60,15 +62,18 @@ def to_onnx(module, example_inputs, input_names=None, output_names=None, dynamo:
         outs_names = list(output_names) if output_names else (["output"] if n_out == 1 else
                                                               [f"output{i}" for i in range(n_out)])
         buf = io.BytesIO()
+        quiet = contextlib.redirect_stdout(sys.stderr)  # the exporters print progress; stdout is for --json
         if dynamo:
             batch = torch.export.Dim("batch")
             prog = torch.export.export(module, example_inputs, dynamic_shapes=tuple({0: batch} for _ in names))
-            torch.onnx.export(prog, (), buf, dynamo=True, input_names=names, output_names=outs_names,
-                              opset_version=ONNX_OPSET)
+            with quiet:
+                torch.onnx.export(prog, (), buf, dynamo=True, input_names=names, output_names=outs_names,
+                                  opset_version=ONNX_OPSET)
         else:
-            torch.onnx.export(module, example_inputs, buf, dynamo=False, input_names=names, output_names=outs_names,
-                              opset_version=ONNX_OPSET, do_constant_folding=True,
-                              dynamic_axes={k: {0: "batch"} for k in names + outs_names})
+            with quiet:
+                torch.onnx.export(module, example_inputs, buf, dynamo=False, input_names=names,
+                                  output_names=outs_names, opset_version=ONNX_OPSET, do_constant_folding=True,
+                                  dynamic_axes={k: {0: "batch"} for k in names + outs_names})
     except InputError:
         raise
     except Exception as exc:  # noqa: BLE001 - the exporters raise many types for modules they cannot trace
@@ -107,7 +112,8 @@ def graph_from_pt2(path) -> tuple[Graph, object]:
     names = [s.arg.name for s in prog.graph_signature.input_specs if s.kind.name == "USER_INPUT"]
     buf = io.BytesIO()
     try:
-        torch.onnx.export(prog, (), buf, dynamo=True, input_names=names, opset_version=ONNX_OPSET)
+        with contextlib.redirect_stdout(sys.stderr):  # the exporter prints progress; stdout is for --json
+            torch.onnx.export(prog, (), buf, dynamo=True, input_names=names, opset_version=ONNX_OPSET)
     except Exception as exc:  # noqa: BLE001
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise InputError(f"{path}: torch.onnx.export failed: {first}") from None
