@@ -290,8 +290,8 @@ def main() -> None:
     write("byo_hls4ml", "edgeflight vs hls4ml at 16 bits on five user models", rows,
           [("model", "model"), ("tool", "tool"), ("max_err_pct", "max err % of range"),
            ("mean_err_pct", "mean err % of range"), ("convert_s", "convert s"), ("refused", "refused")],
-          notes=__doc__.split("\n\n")[2] + f"\n\nhls4ml {hls4ml.__version__}; {n_cal} calibration and {n_test} "
-                "held-out samples.",
+          notes="\n\n".join(__doc__.split("\n\n")[2:4])
+          + f"\n\nhls4ml {hls4ml.__version__}; {n_cal} calibration and {n_test} held-out samples.",
           extra={"summary": summary, "hls4ml_version": hls4ml.__version__, "samples": {"calibration": n_cal,
                                                                                        "test": n_test}})
 
