@@ -33,6 +33,8 @@ def train_planner(
     demos: bool | None = typer.Option(None, "--demos/--no-demos",
                                       help="'plan': the A* demonstration stage (DQfD) on or off "
                                            "(default: the preset's)."),
+    gains: str | None = typer.Option(None, help="'plan': trajectory weights while training, 'default' or 'ga' "
+                                                "(uav.gains.select_gains(seed=0)); stored with the checkpoint."),
     stop_after: int | None = typer.Option(None, min=1,
                                           help="'plan': stop with a checkpoint after this many episodes "
                                                "(resume later)."),
@@ -50,7 +52,8 @@ def train_planner(
 
         stage = {} if demos is None else DEMO_STAGE if demos else {"demo_episodes": 0}
         cfg = preset_config(preset, episodes=episodes, seed=seed, reward=reward, progressive=progressive,
-                            controlled=controlled, reinit=reinit, max_minutes=minutes or None, **stage)
+                            controlled=controlled, reinit=reinit, max_minutes=minutes or None, gains=gains,
+                            **stage)
         with progress(transient=False) as bar:
             task = bar.add_task("episodes", total=cfg.episodes)
 

@@ -522,19 +522,19 @@ def config_from_dict(values: dict) -> DQNConfig:
 
 PRESETS = {
     "default": {},
-    # 'plan': the shipped planner's recipe (demo_episodes/demo_updates: the optional A* demonstration stage)
+    # 'plan': the shipped planner's recipe, A* demonstration stage included (--no-demos: without it)
     "plan": {"preset": "plan", "episodes": 3_000, "num_envs": 32, "lr": 5e-4, "lr_decay_every": 20_000,
              "batch_size": 128, "buffer_size": 60_000, "learning_starts": 2_000, "updates_per_step": 4,
              "target_update": 250, "eps_fraction": 0.3, "w_max_start": 30, "w_max_final": 100,
              "stage_fraction": 0.1, "reinit": False, "n_step": 3, "collide_reward": -60.0, "act_policy": "raw",
              "families": "thesis,dense,rooms,maze,forest,bugtrap", "holdout": "gaps", "validate_every": 1_000,
-             "checkpoint_every": 500},
+             "checkpoint_every": 500, "demo_episodes": 500, "demo_updates": 2_000},
     "thesis": {"preset": "thesis", "episodes": 50_000, "lr": 1e-4, "lr_decay_every": 100_000, "eps_fraction": 0.4,
                "w_max_start": 100, "w_max_final": 338, "stage_fraction": 0.1, "buffer_size": 100_000, "threads": 2},
 }
 
 
-DEMO_STAGE = {"demo_episodes": 500, "demo_updates": 2_000}  # the 'plan' preset with --demos
+DEMO_STAGE = {"demo_episodes": 500, "demo_updates": 2_000}  # the demonstration stage of --demos
 
 
 def preset_config(name: str, **overrides) -> DQNConfig:
