@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import resource
 import subprocess
 import sys
 import tempfile
@@ -67,7 +68,8 @@ def tune(n_words: int, seed: int) -> None:
     def score(params: EqParams, n_items: int | None = None, thetas=(3.0, 5.0, 8.0, 12.0)) -> list[dict]:
         wr.eq21.params = params
         wr.eq_post = wide
-        ranked = [(wr.recognize(observed=o), w) for o, w in observed[:n_items]]
+        sel = observed if n_items is None else observed[:: max(1, len(observed) // n_items)][:n_items]
+        ranked = [(wr.recognize(observed=o), w) for o, w in sel]
         out = []
         for th in thetas:
             ranks, cands = [], []
@@ -81,15 +83,14 @@ def tune(n_words: int, seed: int) -> None:
                         **{k: m[k] for k in ("top1", "top20", "expected_rank", "mean_candidates")}})
         return out
 
-    n_dense = min(len(observed), 12)  # the dense readings cost ~1 s per word: a few words show them
+    n_dense = 6  # the dense readings cost ~1 s per word: a few words show them
     for variant in ("as_written", "gated"):
-        for b in (0.0, 1.0, 3.0):
-            for p0 in (0.01, 0.1):
-                rows += score(EqParams(bandgap=b, p0=p0, alpha=0.5, variant=variant), n_dense, (5.0,))
+        for b, p0 in ((0.0, 0.1), (3.0, 0.1), (3.0, 0.01)):
+            rows += score(EqParams(bandgap=b, p0=p0, alpha=0.5, variant=variant), n_dense, (5.0,))
     for b in (0.5, 1.0, 1.5, 2.0):
         for alpha in (0.2, 0.5, 0.8):
-            for it in (1, 2):
-                rows += score(EqParams(bandgap=b, alpha=alpha, iterations=it, variant="log_domain"))
+            rows += score(EqParams(bandgap=b, alpha=alpha, variant="log_domain"))
+    rows += score(EqParams(bandgap=1.0, alpha=0.5, iterations=2, variant="log_domain"))
     for p0 in (0.01, 0.3):  # p0 cancels in the log-domain reading: the same numbers
         rows += score(EqParams(bandgap=1.0, alpha=0.5, p0=p0, variant="log_domain"), None, (5.0,))
     ok = [r for r in rows if r["variant"] == "log_domain" and r["mean_candidates"] <= TARGETS["mean_candidates"]]
@@ -115,17 +116,19 @@ def run_set(name: str, flags: list[str], n_words: int, seed: int, wr: WordRecogn
     items = [(read_word_image(folder / r["file"]), r["word"]) for r in rows]
     ev = evaluate_images(items, wr, systems=tuple(SYSTEM_NAMES))
     files = [str(folder / r["file"]) for r in rows]
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
     res = subprocess.run(hwr_cmd() + ["recognize", *files, "--json", "--top", "20"], capture_output=True, text=True)
     wall = time.perf_counter() - t0
+    c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (c1.ru_utime + c1.ru_stime) - (c0.ru_utime + c0.ru_stime)
     ok = res.returncode == 0
     top1 = None
     if ok:
         got = json.loads(res.stdout)["results"]
         top1 = float(np.mean([bool(g["candidates"]) and g["candidates"][0]["word"] == r["word"]
                               for g, r in zip(got, rows)]))
-    return {"eval": ev, "recognize_seconds": wall, "recognize_ok": ok, "recognize_top1": top1,
-            "compose_flags": " ".join(flags), "words": len(rows)}
+    return {"eval": ev, "recognize_seconds": wall, "recognize_cpu_seconds": cpu, "recognize_ok": ok,
+            "recognize_top1": top1, "compose_flags": " ".join(flags), "words": len(rows)}
 
 
 def main() -> None:
@@ -139,7 +142,7 @@ def main() -> None:
         _results.use_quick()
         args.words = 20
     if args.tune:
-        tune(10 if args.quick else 60, args.seed + 100)
+        tune(10 if args.quick else 30, args.seed + 100)
         return
     wr = WordRecognizer.load()
     rows, sets = [], {}
@@ -158,11 +161,13 @@ def main() -> None:
             "expected_rank": m["expected_rank"] is not None and m["expected_rank"] <= TARGETS["expected_rank"],
             "mean_candidates": m["mean_candidates"] <= TARGETS["mean_candidates"],
             "ms_per_word": m["ms_per_word"] <= TARGETS["ms_per_word"],
+            "cpu_ms_per_word": m["cpu_ms_per_word"] <= TARGETS["ms_per_word"],
             "top20_gain_points": 100 * (m["top20"] - gg["top20"]),
             "gain_met": 100 * (m["top20"] - gg["top20"]) >= TARGETS["top20_gain_points"]
             and m["mean_candidates"] <= gg["mean_candidates"],
             "recognize_300_seconds": r["recognize_seconds"],
             "recognize_met": r["recognize_ok"] and r["recognize_seconds"] <= TARGETS["recognize_300_seconds"],
+            "recognize_cpu_met": r["recognize_ok"] and r["recognize_cpu_seconds"] <= TARGETS["recognize_300_seconds"],
         }
     meta = wr.recognizer.meta
     notes = "\n".join([
@@ -170,10 +175,12 @@ def main() -> None:
         "(omniglot_latin writers 17-20; emnist_sample: the last 20 % of each letter's files), 28 px high, gaps "
         "-3..+3 px; one torch thread; ms/word = median wall time per word, model loading excluded.",
         "",
-        "| letters | `hwr recognize` on all words, one call (s) | its top-1 | target 25 s |",
-        "|---|---|---|---|",
-        *[f"| {n} | {r['recognize_seconds']:.1f} | {r['recognize_top1']} | "
+        "| letters | `hwr recognize` on all words, one call: wall s | CPU s | its top-1 | 25 s wall |",
+        "|---|---|---|---|---|",
+        *[f"| {n} | {r['recognize_seconds']:.1f} | {r['recognize_cpu_seconds']:.1f} | {r['recognize_top1']} | "
           f"{'met' if checks[n]['recognize_met'] else 'not met'} |" for n, r in sets.items()],
+        "",
+        "Wall times count other work on the shared machine (see the load average); CPU times do not.",
         "",
         "eq. 2.1 minus grammar graph, top-20 points: " + ", ".join(
             f"{n} {c['top20_gain_points']:+.1f}" for n, c in checks.items()),

@@ -56,9 +56,9 @@ VARIANTS = ("as_written", "gated", "log_domain")
 class EqParams:
     """Parameters of eq. 2.1 (defaults tuned on validation-writer words)."""
 
-    bandgap: float = 1.0
+    bandgap: float = 2.0
     """B, added once per counted link"""
-    alpha: float = 0.5
+    alpha: float = 0.2
     """decay: a neuron keeps (1 - alpha) of its level"""
     p0: float = 0.05
     """normalizing base of the link probabilities"""
