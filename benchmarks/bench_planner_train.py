@@ -60,6 +60,22 @@ def latency_ms(path: Path, repeats: int) -> dict:
     return {"p50": float(np.median(times)), "p90": float(np.percentile(times, 90)), "repeats": int(len(times))}
 
 
+def confirmation(path: Path, meta: dict, count: int) -> dict:
+    """Raw and masked success of the chosen checkpoint on `count` worlds per family from the
+    validation stream's next seed (never used to choose anything)."""
+    from dataclasses import replace
+
+    from train.dqn import config_from_dict
+    from train.dqn_plan import validate, validation_sets
+    from train.eval_planner import env_config_of, load_planner
+
+    net, ck = load_planner(path)
+    tc = {k: v for k, v in meta["train_config"].items()}
+    cfg = replace(config_from_dict(tc), val_seed=int(tc["val_seed"]) + 1, val_scenarios=int(count))
+    res = validate(net, net.head, validation_sets(cfg), env_config_of(ck))
+    return {"worlds_per_family": count, "val_seed": cfg.val_seed, "families": res}
+
+
 def rows_of(name: str, meta: dict) -> list:
     out = []
     for v in meta["validations"]:
@@ -86,9 +102,9 @@ def plot(runs: dict, families: list, path: Path) -> None:
         vep = [v["episode"] for v in meta["validations"]]
         style = "-" if name == "shipped" else "--"
         for k, pol in enumerate(("raw", "masked")):
-            for fam in families:
+            for j, fam in enumerate(families):
                 axes[1 + k].plot(vep, [v["families"][fam][f"{pol}_success"] for v in meta["validations"]],
-                                 style, marker="o", label=f"{fam} ({name})")
+                                 style, marker="o", color=f"C{j}", label=f"{fam} ({name})")
     axes[0].set_title("training")
     axes[1].set_title("validation success, raw rule")
     axes[2].set_title("validation success, masked rule")
@@ -107,6 +123,8 @@ def main(argv=None) -> int:
     ap.add_argument("--run", type=Path, default=Path("runs/planner_plan"))
     ap.add_argument("--nodemo-run", type=Path, default=Path("runs/planner_plan_nodemos"))
     ap.add_argument("--repeats", type=int, default=200, help="latency repeats")
+    ap.add_argument("--confirm", type=int, default=200,
+                    help="worlds per family of the confirmation set (validation seed + 1, not used for any choice)")
     args = ap.parse_args(argv)
     from train.planner_net import count_flops, count_params
 
@@ -131,6 +149,8 @@ def main(argv=None) -> int:
 
     shared = sum(p.numel() for p in TiedPlanHead().parameters())
     lat = latency_ms(shipped["best_path"] or args.run / "checkpoint.pt", args.repeats)
+    confirm = confirmation(shipped["best_path"] or args.run / "checkpoint.pt", meta, args.confirm) \
+        if args.confirm else None
     rows = [r for name, m in runs.items() for r in rows_of(name, m)]
     cols = [("run", "run"), ("episode", "episode"), ("wall_min", "wall (min)"), ("score", "val score")]
     for fam in families:
@@ -158,6 +178,11 @@ def main(argv=None) -> int:
                   f"{d['counters']['episode']} episodes ({'finished' if d['finished'] else 'not finished'}), "
                   f"{d['counters']['wall_s'] / 60:.1f} min, best validation score {d['best']['best_score']:.3f} "
                   f"at episode {d['best']['episode']}; rows 'without demonstrations'.")
+    if confirm:
+        notes += (f"\nConfirmation of the chosen checkpoint on {args.confirm} other validation worlds per family "
+                  f"(seed {confirm['val_seed']}, used for no choice), raw / masked success: " + ", ".join(
+                      f"{f} {r['raw_success']:.3f} / {r['masked_success']:.3f}" for f, r in confirm["families"].items())
+                  + ".")
     if "demo_transitions" in c:
         notes += (f"\nDemonstration stage of the shipped run: {c['demo_transitions']} A* transitions from "
                   f"{meta['train_config']['demo_episodes']} worlds, {c.get('demo_updates', 0)} pretraining updates "
@@ -167,6 +192,7 @@ def main(argv=None) -> int:
                  "families": meta["families"], "holdout": meta["holdout"], "chosen_episode": best_ep,
                  "chosen_validation": chosen, "latency_ms": lat, "params": count_params(net_cfg),
                  "trained_params_shared_head": shared,
+                 "confirmation": confirm,
                  "flops": count_flops(net_cfg), "curves": meta["curves"], "other_runs": extra_runs})
     plot(runs, families, results_dir() / "planner_train.png")
     print(results_dir() / "planner_train.json")
