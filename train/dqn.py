@@ -6,6 +6,9 @@ epsilon-greedy acting with action masking, the target network, the curriculum (p
 learning: W_max x1.5 per stage; controlled environment: +5 obstacles per stage), the
 stochastic action reinitialization of §5.2.2 (the decision rule of `uav.planner_policy`),
 checkpoint/resume and the training curves. Input checks raise `uav.errors.InputError`.
+The 'plan' preset (frozen value-propagation features, learned Q head, world families) has its
+own trainer, train/dqn_plan.py, which reuses this module's config, presets, schedules and
+shipping; `train.dqn_plan.train_planner` dispatches by preset.
 Must not: define the MDP (train/planner_env.py) or evaluate (train/eval_planner.py).
 
 Choices (and why)
