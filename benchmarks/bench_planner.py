@@ -130,8 +130,8 @@ def run_rules(net, ck, scenarios, seed: int, latency: bool = True) -> dict:
     return per
 
 
-def run_all(model: Path, scenarios, seed: int) -> dict:
-    net, ck = load_planner(model)
+def run_all(loaded, scenarios, seed: int) -> dict:
+    net, ck = loaded
     per = run_rules(net, ck, scenarios, seed)
     per["dqn"]["meta"] = ck["meta"]
     per.update(run_baselines(scenarios))
@@ -223,10 +223,10 @@ RULES_NOTE = ("masked: greedy over the no-corner-cutting legal-move mask, collid
               "waypoints / A*: mean waypoints over mean A* waypoints on the scenarios both reached (n).")
 
 
-def bench_eval(args) -> dict:
+def bench_eval(args, loaded) -> dict:
     """The tier-thesis comparison (planner_eval); returns the per-scenario results."""
     sc = tier_scenarios("thesis", args.scenarios, args.seed)
-    per = run_all(Path(args.model), sc, args.seed)
+    per = run_all(loaded, sc, args.seed)
     summaries = _summaries(per, sc)
     ratios = ratio_vs_astar(per)
     rows = []
@@ -287,7 +287,7 @@ def bench_eval(args) -> dict:
     write("planner_eval", "Waypoint planners on tier 'thesis'", rows, cols, notes=notes,
           extra={"summaries": summaries, "waypoints_vs_astar": ratios, "dqn_vs_baselines": cmp_rows,
                  "training": training, "scenarios": args.scenarios, "seed": args.seed,
-                 "model": _repo_relative(args.model)})
+                 "model": _repo_relative(args.model), "model_sha256": args.model_sha256})
     out = _results.results_dir()
     plot_by_distance(summaries, out / "planner_by_distance.png")
     from train.dqn import plot_curves
@@ -297,10 +297,10 @@ def bench_eval(args) -> dict:
     return per
 
 
-def bench_families(args, thesis: dict | None = None) -> None:
+def bench_families(args, loaded, thesis: dict | None = None) -> None:
     """DQN (masked, raw), heading (masked, raw) and A* on every world family at difficulty 1
     (`thesis`: bench_eval's per-scenario results on the same thesis scenarios, reused)."""
-    net, ck = load_planner(Path(args.model))
+    net, ck = loaded
     rows, results = [], {}
     families = args.families
     counts = {f: (args.scenarios if f == "thesis" else args.family_scenarios) for f in families}
@@ -331,6 +331,7 @@ def bench_families(args, thesis: dict | None = None) -> None:
             ("avg_thrust_cost", "thrust cost (N)")]
     write("planner_families", "Waypoint planners per world family", rows, cols, notes=notes,
           extra={"families": results, "seed": args.seed, "model": _repo_relative(args.model),
+                 "model_sha256": args.model_sha256,
                  "family_scenarios": args.family_scenarios, "thesis_scenarios": args.scenarios})
     print((_results.results_dir() / "planner_families.md").read_text())
 
@@ -417,9 +418,14 @@ def main() -> None:
     if args.baselines_only:
         run_baselines(tier_scenarios("thesis", args.scenarios, args.seed))
         return
-    thesis = None if args.skip_eval else bench_eval(args)
+    import hashlib
+
+    # one model for the whole run (the file may be replaced while a long run goes on)
+    args.model_sha256 = hashlib.sha256(Path(args.model).read_bytes()).hexdigest()
+    loaded = load_planner(Path(args.model)) if not (args.skip_eval and args.skip_families) else None
+    thesis = None if args.skip_eval else bench_eval(args, loaded)
     if not args.skip_families:
-        bench_families(args, thesis)
+        bench_families(args, loaded, thesis)
     if args.ablation:
         bench_ablation(args)
 
