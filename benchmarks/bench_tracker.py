@@ -108,10 +108,12 @@ def source_hash() -> str:
     return h.hexdigest()[:16]
 
 
-def cached_evaluate(name: str, ctrl, refs, seed: int, cond_name: str, use_cache: bool, record: bool = False):
-    """evaluate() for a model-based controller, through the cache (summaries only; flights recomputed
-    when `record` asks for traces)."""
-    key = f"{name}_{cond_name}_{seed}_{len(refs)}_{source_hash()}"
+def cached_evaluate(name: str, ctrl, refs, seed: int, cond_name: str, use_cache: bool, record: bool = False,
+                    model: str | None = None):
+    """evaluate() through the cache (summaries only; flights recomputed when `record` asks for
+    traces); an actor's key includes its checkpoint file's hash."""
+    tag = hashlib.sha256(Path(model).read_bytes()).hexdigest()[:12] if model else ""
+    key = f"{name}{tag}_{cond_name}_{seed}_{len(refs)}_{source_hash()}"
     path = ROOT / "runs" / "bench_cache" / f"tracker_{key}.json"
     if use_cache and not record and path.is_file():
         return json.loads(path.read_text()), None
@@ -209,8 +211,9 @@ def main() -> None:
     ap.add_argument("--trajectories", type=int, default=800)
     ap.add_argument("--quick", action="store_true", help="40 trajectories, 10 figure eights, into results/quick/")
     ap.add_argument("--no-cache", action="store_true", help="recompute the model-based controllers too")
-    ap.add_argument("--baselines-only", action="store_true", help="fill the baseline cache and stop")
-    ap.add_argument("--only", default=None, help="with --baselines-only: this baseline only (parallel cache fills)")
+    ap.add_argument("--fill", default=None, help="only fill the cache for this controller (pid, geometric, "
+                                                 "geometric-rates, actor, actor-rates) and stop: parallel runs")
+    ap.add_argument("--fill-conditions", default=",".join(CONDITIONS), help="with --fill: these condition sets")
     args = ap.parse_args()
     if args.quick:
         _results.use_quick()
@@ -227,27 +230,25 @@ def main() -> None:
     # gust-only condition sets fly a quarter of the trajectories (the gust figures need no more)
     gust_refs = full[np.concatenate([np.flatnonzero(full.shape == s)[:max(1, per // 4)] for s in SHAPES])]
     use_cache = not args.no_cache
-    ctrls = {name: ev.make_controller(name=name) for name in BASELINES
-             if not (args.baselines_only and args.only) or name == args.only}
-    actors = {}
-    if not args.baselines_only:
-        actors["actor"] = ev.make_controller(model=args.model)
-        if args.rates_model and Path(args.rates_model).is_file():
-            actors["actor-rates"] = ev.make_controller(model=args.rates_model)
-    ctrls = {**actors, **ctrls}
+    ctrls = {name: ev.make_controller(name=name) for name in BASELINES if args.fill in (None, name)}
+    models = {"actor": args.model}
+    if args.rates_model and Path(args.rates_model).is_file():
+        models["actor-rates"] = args.rates_model
+    models = {k: v for k, v in models.items() if args.fill in (None, k)}
+    ctrls = {**{k: ev.make_controller(model=v) for k, v in models.items()}, **ctrls}
     res, wall = {}, {}
     for cond_name in CONDITIONS:
+        if args.fill and cond_name not in args.fill_conditions.split(","):
+            continue
         res[cond_name] = {}
         cond_refs = gust_refs if cond_name.endswith("_gust") else refs
         for name, c in ctrls.items():
             t0 = time.time()
-            if name in BASELINES:
-                res[cond_name][name], _ = cached_evaluate(name, c, cond_refs, args.seed, cond_name, use_cache)
-            else:
-                res[cond_name][name], _ = evaluate(c, cond_refs, seed=args.seed, conditions=CONDITIONS[cond_name])
+            res[cond_name][name], _ = cached_evaluate(name, c, cond_refs, args.seed, cond_name, use_cache,
+                                                      model=models.get(name))
             wall[f"{cond_name}/{name}"] = time.time() - t0
             print(f"{cond_name} {name}: {res[cond_name][name]['mean']}", file=sys.stderr, flush=True)
-    if args.baselines_only:
+    if args.fill:
         return
     # figures from a subset (10 per shape): paths (cf. Fig. 4.5) and gust responses (cf. Fig. 4.10)
     shown = ("actor", "pid", "geometric")
