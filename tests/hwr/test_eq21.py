@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from hwr import ALPHABET
-from hwr.eq21 import EqParams, Eq21Network
+from hwr.eq21 import Eq21Network, EqParams
 from hwr.errors import InputError
 from hwr.trie import build_trie
 

@@ -6,7 +6,7 @@ import pytest
 from hwr.evaluate import evaluate, metrics
 
 # Stated floors for the CI-sized run below (12 test-writer words, seed 0). The 200-word
-# benchmark (benchmarks/results/hwr_bench.md) measures the real numbers; these floors only
+# benchmarks (benchmarks/results/hwr_real.md) measure real handwriting; these floors only
 # catch a broken pipeline (a random guess over 58k words scores ~0).
 FLOOR_TOP20 = 0.4
 FLOOR_TOP1 = 0.2
