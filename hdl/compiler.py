@@ -3,8 +3,8 @@
 Owns: the data layout of the MAC array (which activation slot holds which element, which
 lane's weight bank holds which weight at which address, where each bias lives), the layer
 program the sequencer runs (one `LayerOp` per hardware pass, each an 8-level loop nest), the
-cycle prediction, the refusals (one-line `InputError` naming the limit a bundle exceeds), and
-`execute`, a numpy model of the compiled program that performs the hardware's exact steps.
+cycle prediction and the refusals (one-line `InputError` naming the limit a bundle exceeds);
+`hdl.program_model.execute` is the numpy model of the compiled program.
 Must not: import amaranth (it runs without building hardware) or torch.
 
 Layout (N lanes, N activation banks, N bias banks; slot s lives in bank s % N, word s // N):
@@ -39,7 +39,6 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from export.bundle import Bundle, read_bundle, validate
-from export.fixedpoint import rshift, sat16
 from export.ndops import pads
 from hdl.params import LANE_LATENCY, LAYER_SETUP, MEM_LATENCY, POST_LATENCY, ArrayConfig, Hardware
 from uav.errors import InputError
@@ -555,61 +554,3 @@ def _int16_codes(program: Program, inputs) -> dict:
             raise InputError(f"input {name!r} must hold int16 codes")
         out[name] = x.astype(np.int64)
     return out
-
-
-def execute(program: Program, inputs) -> dict:
-    """Run the compiled program step by step as the hardware does (numpy, batched over B):
-    bank reads with the split, padding zeros, per-lane weights, exact lane sums, the
-    reduction tree, post-processing and the banked writes. Returns output name -> int16 (B, ...)."""
-    feeds = _int16_codes(program, inputs)
-    n = program.lanes
-    batch = next(iter(feeds.values())).shape[0]
-    mem = np.zeros((batch, program.act_depth), dtype=np.int64)
-    for name, x in feeds.items():
-        mem[:, program.input_slots(name)] = x.reshape(batch, -1)
-    lanes = np.arange(n)
-    for op in program.layers:
-        ch = loop_channels(op)
-        s = 1 << op.split_log2
-        word = np.floor_divide(ch["e"], n)
-        bank = (ch["e"] % n)[:, None]
-        lane_bank = (bank + (lanes % s)[None, :]) % n  # (steps, N)
-        slot = word[:, None] * n + lane_bank
-        x = mem[:, np.clip(slot, 0, program.act_depth - 1)]  # (B, steps, N)
-        if op.pad_check:
-            inside = np.ones(op.steps, dtype=bool)
-            for c, dim in zip("dhw", op.dims):
-                inside &= (ch[c] >= 0) & (ch[c] < dim)
-            x = np.where(inside[None, :, None], x, 0)
-        group = np.cumsum(ch["first"]) - 1  # reduction index of each step
-        if op.max_mode:
-            acc = np.full((batch, int(group[-1]) + 1, n), np.iinfo(np.int64).min)
-            np.maximum.at(acc, (slice(None), group), x)
-        else:
-            w = program.weights[:, ch["wa"]].T.astype(np.int64)  # (steps, N)
-            acc = np.zeros((batch, int(group[-1]) + 1, n), dtype=np.int64)
-            np.add.at(acc, (slice(None), group), x * w[None])
-        r = op.reduce_log2
-        g_out = n >> r
-        tree = acc.reshape(batch, -1, g_out, 1 << r).sum(axis=3)  # lanes i*2^r .. : output i
-        ends = np.flatnonzero(ch["last"])
-        o_slot = ch["o"][ends]
-        b_slot = ch["b"][ends]
-        p = lanes
-        rot = o_slot % n
-        active = ((p[None, :] - rot[:, None]) % n) < g_out  # (groups, N)
-        val = tree[:, :, p % g_out]  # (B, groups, N)
-        bias = program.bias[np.clip((b_slot // n)[:, None] * n + p[None, :], 0, program.bias_depth - 1)]
-        total = val + (bias[None] if op.bias_en else 0)
-        if op.activation == "leaky_relu":
-            t = np.where(total >= 0, rshift(total, op.shift), rshift(total, op.shift + op.leaky_shift))
-        else:
-            t = rshift(total, op.shift)
-            if op.activation == "relu":
-                t = np.maximum(t, 0)
-        y = sat16(t)
-        dest = (o_slot // n)[:, None] * n + p[None, :]
-        gi, pi = np.nonzero(active)
-        mem[:, dest[gi, pi]] = y[:, gi, pi]
-    return {name: mem[:, program.output_slots(name)].reshape((batch,) + program.shapes[name]).astype(np.int16)
-            for name in program.outputs}

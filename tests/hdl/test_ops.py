@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from export.golden import GoldenModel
-from hdl.compiler import compile_bundle, execute
+from hdl.compiler import compile_bundle
 from hdl.params import ArrayConfig
+from hdl.program_model import execute
 from hdl.testbundles import random_codes, random_residual_bundle
 from hdl.verify import verify
 from uav.errors import InputError
