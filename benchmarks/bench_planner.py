@@ -275,7 +275,8 @@ def bench_eval(args, loaded) -> dict:
         "The classical planners' per-scenario results are cached per scenario set (runs/bench_cache); their "
         "timings come from the run that filled the cache.",
         f"Shipped model: {training['episodes']} episodes, {training['updates']} updates, {wall / 60:.1f} min wall on "
-        f"this machine (2 shared cores), training FLOPs ~{(training['training_flops'] or 0):.3g}.",
+        "this machine (2 shared cores), training FLOPs "
+        + (f"~{training['training_flops']:.3g}." if training["training_flops"] else "not recorded in the checkpoint."),
     ] + bins_md + cmp_md)
     cols = [("planner", "planner"), ("success_rate", "success"), ("achieve_rate", "achieve"),
             ("collision", "collision"), ("timeout", "timeout"), ("avg_waypoints", "waypoints"),
