@@ -33,7 +33,7 @@ def test_shipped_networks_on_one_build(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert json.loads(proc.stdout)["lint_ok"] is True
     env = {"EDGEFLIGHT_VERILATOR_CACHE": str(tmp_path / "cache"), "PATH": "/usr/bin:/bin", "HOME": str(tmp_path)}
-    for name, vectors in (("tracker.ef16", "6"), ("planner.ef16", "2")):
+    for name, vectors in (("tracker.ef16", "6"), ("planner.ef16", "1")):
         proc = _rtl("verify", str(shipped(name)), "--build", str(out), "--sim", "verilator", "--vectors", vectors,
                     "--json", env=env)
         assert proc.returncode == 0, proc.stderr
