@@ -267,13 +267,15 @@ def _rates(tracker: str | None, planner: str | None, tmp: str, rtl: bool) -> Non
         a, b = _csv_rows(os.path.join(outs["golden"], "flight.csv")), _csv_rows(os.path.join(outs["rtl"], "flight.csv"))
         identical = a == b
         rows[-1]["identical_to_golden"] = identical
+        rows[-1]["rows_equal_prefix"] = next((i for i, (x, y) in enumerate(zip(a, b)) if x != y), min(len(a), len(b)))
     for r in rows:
         r["target_met"] = bool(r["reached"] and r["collided"] == "no" and r["pos_err_l1_mean"] is not None
                                and r["pos_err_l1_mean"] <= 0.2)
+    shown = os.path.relpath(tracker, ROOT) if tracker else "none (no rates bundle; geometric only)"
     notes = (f"Lockstep SITL mission of fly_latency (10^3 world), flown with `--offboard rates`: SET_ATTITUDE_TARGET "
              f"with type_mask ATTITUDE_IGNORE, body rates [rad/s] and collective thrust / 85 N, at every 125 Hz "
              f"frame; the vehicle's PX4-like rate loop (`uav.rate_control`, 250 Hz) turns the rates into torques. "
-             f"Rates actor: {tracker or 'none (no rates bundle; geometric only)'}. Target per flight: reached, no "
+             f"Rates actor: {shown}. Target per flight: reached, no "
              f"collision, mean |p - p_d|_1 (ground truth) <= 0.2 m (target_met). rtl vs golden CSV identical "
              f"row for row (timing columns dropped): {identical if identical is not None else 'not run (no --rtl)'}.")
     write("fly_rates", "CTBR offboard (--offboard rates) lockstep SITL flight", rows,
