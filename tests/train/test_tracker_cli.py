@@ -86,3 +86,14 @@ def test_train_then_eval_the_checkpoint(tmp_path):
     assert small.stat().st_size < ckpt.stat().st_size
     res = one_json(run("eval", "tracker", "--model", str(small), "--trajectories", "4", "--json"))
     assert res["controller"] == "actor-extended" and "mean" in res
+
+
+def test_robust_conditions_eval_names_its_conditions_and_degrades():
+    base = one_json(run("eval", "tracker", "--controller", "geometric", "--trajectories", "4", "--json"))
+    out = one_json(run("eval", "tracker", "--controller", "geometric", "--trajectories", "4", "--mismatch", "0.2",
+                       "--noise", "--gust", "large", "--json"))
+    assert out["conditions"] == {"mismatch": 0.2, "noise": True, "gust": "large", "motor_lag_s": [0.02, 0.05],
+                                 "delay_steps": 1}
+    assert out["mean"]["pos_err_l1"] > 1.5 * base["mean"]["pos_err_l1"]
+    bad = run("eval", "tracker", "--controller", "geometric", "--mismatch", "1.5")
+    assert bad.returncode == 2 and bad.stderr.strip().startswith("error:") and len(bad.stderr.strip().splitlines()) == 1
