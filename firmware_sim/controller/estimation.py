@@ -149,6 +149,8 @@ class NavigationFilter:
         if p.shape != (3,) or not np.all(np.isfinite(p)) or (v is not None and (v.shape != (3,)
                                                                               or not np.all(np.isfinite(v)))):
             raise InputError("position report must be finite 3-vectors")
+        if self.initialized and self.t_measured is not None and t == self.t_measured:
+            return  # the same report again (a repeated lockstep frame): fusing it twice would change the estimate
         if not self.initialized or (self.t is not None and (t - self.t > self.reset_after or t < self.t - 1.0)):
             self.x = np.concatenate([p, np.zeros(3) if v is None else v])
             self.P = np.diag([self.position_std**2] * 3 + [max(self.velocity_std, 0.5)**2] * 3)

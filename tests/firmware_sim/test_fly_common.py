@@ -435,3 +435,17 @@ def test_vehicle_state_reads_modes_and_attitude_with_the_shared_rules():
     v.reset()
     assert v.vt is None and v.rotation is None and not v.armed
     assert set(PhaseMachine._HANDLERS) == set(Phase)  # one table entry per phase
+
+
+def test_a_repeated_position_report_is_fused_once():
+    """A lockstep frame the vehicle repeats (its controller was slow) carries the same report
+    again: the estimate must not change, or a slow backend would fly a different flight."""
+    nav = NavigationFilter()
+    nav.update_position(0.0, (0.0, 0.0, -1.0), (0.0, 0.0, 0.0))
+    nav.predict_imu(0.008, np.eye(3), (0.0, 0.0, -GRAVITY))
+    nav.update_position(0.008, (0.01, 0.0, -1.0), (0.1, 0.0, 0.0))
+    once = (nav.x.copy(), nav.P.copy(), nav.updates)
+    nav.update_position(0.008, (0.01, 0.0, -1.0), (0.1, 0.0, 0.0))
+    np.testing.assert_array_equal(nav.x, once[0])
+    np.testing.assert_array_equal(nav.P, once[1])
+    assert nav.updates == once[2]
