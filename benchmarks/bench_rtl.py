@@ -13,7 +13,7 @@ rtl_synth.{json,md} (rerunning without --synth keeps the synthesis file).
 --quick: N = 16, 32, 64 utilization, Verilator at N = 16 with 20 tracker vectors and one
 planner vector, no Amaranth run, into benchmarks/results/quick/.
 
-    .venv/bin/python benchmarks/bench_rtl.py --vectors 1000
+    .venv/bin/python benchmarks/bench_rtl.py --vectors 1000 --planner-vectors 2
     .venv/bin/python benchmarks/bench_rtl.py --synth --seeds 4 --no-sim
     .venv/bin/python benchmarks/bench_rtl.py --quick
 """
@@ -107,7 +107,7 @@ def main() -> None:
     ap.add_argument("--planner", type=Path, default=shipped("planner.ef16"))
     ap.add_argument("--tracker", type=Path, default=shipped("tracker.ef16"))
     ap.add_argument("--vectors", type=int, default=1000, help="Verilator vectors for the tracker")
-    ap.add_argument("--planner-vectors", type=int, default=20)
+    ap.add_argument("--planner-vectors", type=int, default=2)
     ap.add_argument("--verilator-lanes", type=int, nargs="+", default=[16])
     ap.add_argument("--no-sim", action="store_true", help="no simulation; with --synth: synthesis only")
     ap.add_argument("--synth", action="store_true", help="ECP5 synthesis of the 16-lane array")
