@@ -11,7 +11,14 @@ Owns, one module each:
   [w, x, y, z], ZYX Euler angles), batched and as scalar twins for one attitude.
 - `uav.px4`: PX4 flight modes and their MAVLink custom_mode encoding.
 - `uav.dynamics`: the quadrotor rigid-body dynamics (parameters, batched state, RKMK4 and
-  Lie-Euler integrators).
+  Lie-Euler integrators); `uav.quad_scalar`: the same integrators for one vehicle on plain
+  floats (the simulated vehicle's fast path, equal to the batched step to 1e-9).
+- `uav.mismatch`: evaluation conditions (per-flight mass/inertia factors, motor lag, a
+  one-step control delay) and the plant that applies them.
+- `uav.sensor_noise`: the estimator's position / velocity / attitude / rate noise figures,
+  shared by the simulated vehicle and the tracker's evaluation and training.
+- `uav.rate_control`: the PX4-style body-rate loop (rates -> normalized torques);
+  `uav.ctbr`: collective-thrust + body-rate (CTBR) controllers built on it.
 - `uav.disturbances`: wind disturbances (gusts, Dryden turbulence, linear drag).
 - `uav.power`: momentum-theory rotor power of a command.
 - `uav.references`: the desired trajectories the tracker follows (four shapes, seeded
@@ -25,11 +32,13 @@ Owns, one module each:
 - `uav.trajectory`: the discrete-time optimal trajectory generator of the lower planning
   level, with GA gain selection in `uav.gains`.
 - `uav.world`: occupancy-grid worlds, the state encoding, scenario generators and files,
-  and the trajectory collision test.
+  and the trajectory collision test; `uav.world_families`: the world families (thesis,
+  dense, rooms, maze, forest, gaps, bugtrap) with a difficulty knob each.
 - `uav.moves`: the planner's legal moves (the plain and the safe, no-corner-cutting
   legal-move masks, the one-cell form, reverse moves).
-- `uav.planner_policy`: the planner's decision rule over its Q values (masked greedy
-  choice, stochastic reinitialization after a failed move, random legal moves).
+- `uav.planner_policy`: the planner's decision rules over its Q values (raw argmax, masked
+  greedy choice, stochastic reinitialization after a failed move, random legal moves).
+- `uav.integrity`: the digest that checkpoints carry (checked by every loader).
 
 Conventions used everywhere in the project:
 - World frame is NED-like with z pointing **down**; gravity is `+GRAVITY * e3`.
