@@ -53,21 +53,26 @@ test: $(STAMP) lint
 test-slow: $(STAMP)
 	$(PY) -m pytest -m slow $(PYTEST_ARGS)
 
-# Every benchmark, with the arguments that produced the committed results. SYNTH=1 also reruns
-# ECP5 synthesis (N = 1, 4, 16; otherwise benchmarks/results/rtl_synth.json is reused).
+# Every benchmark, with the arguments that produced the committed results. SYNTH=1 also runs
+# ECP5 synthesis of the 16-lane array (4 nextpnr seeds; slow on 2 cores).
 SYNTH ?=
-RTL_SYNTH_ARGS := $(if $(SYNTH),--synth-lanes 1 4 16,)
+RTL_SYNTH_ARGS := $(if $(SYNTH),--synth --seeds 4,)
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_uav.py
 	$(PY) benchmarks/bench_export.py --thesis
+	$(PY) benchmarks/bench_hls4ml.py
+	$(PY) benchmarks/bench_byo.py
 	$(PY) benchmarks/bench_tracker.py
 	$(PY) benchmarks/bench_planner.py --ablation --ablation-minutes 5 --ablation-episodes 3000
+	$(PY) benchmarks/bench_gains.py
 	$(PY) benchmarks/bench_prune.py
-	$(PY) benchmarks/bench_rtl.py --vectors 1000 $(RTL_SYNTH_ARGS)
+	$(PY) benchmarks/bench_rtl.py --vectors 1000 --planner-vectors 2 $(RTL_SYNTH_ARGS)
 	$(PY) benchmarks/bench_sitl.py
+	$(PY) benchmarks/bench_sitl_fleet.py
 	$(PY) benchmarks/bench_fly.py --rtl
-	$(PY) benchmarks/bench_hwr.py --words 200
+	$(PY) benchmarks/bench_sweep.py
+	$(PY) benchmarks/bench_hwr.py --words 300 --tune
 
 # The same scripts at reduced sizes (minutes, not hours), a smoke test of every benchmark.
 # Results go to benchmarks/results/quick/, which git ignores: the committed results stay.
@@ -75,12 +80,16 @@ bench-quick: export EDGEFLIGHT_BENCH_RESULTS := $(CURDIR)/benchmarks/results/qui
 bench-quick: $(STAMP)
 	$(PY) benchmarks/bench_uav.py --quick
 	$(PY) benchmarks/bench_export.py --quick
+	$(PY) benchmarks/bench_hls4ml.py --quick
 	$(PY) benchmarks/bench_tracker.py --quick
 	$(PY) benchmarks/bench_planner.py --quick
+	$(PY) benchmarks/bench_gains.py --quick
 	$(PY) benchmarks/bench_prune.py --quick
 	$(PY) benchmarks/bench_rtl.py --quick
 	$(PY) benchmarks/bench_sitl.py --quick
+	$(PY) benchmarks/bench_sitl_fleet.py --quick
 	$(PY) benchmarks/bench_fly.py --quick
+	$(PY) benchmarks/bench_sweep.py --quick
 	$(PY) benchmarks/bench_hwr.py --quick
 
 clean:
