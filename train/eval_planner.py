@@ -129,10 +129,11 @@ def load_planner(path):
 
 
 def env_config_of(ck: dict, **overrides) -> PlannerEnvConfig:
-    """The env config a checkpoint was trained with (reward, state frame, mask), for evaluation."""
+    """The env config a checkpoint was trained with (reward, state frame, mask, the trajectory
+    layer's weights), for evaluation."""
     base = dict(ck.get("meta", {}).get("env_config", {}))
     keep = {k: base[k] for k in ("reward", "state_frame", "mask", "alpha", "beta", "sigma_deg", "theta_max_deg",
-                                 "substeps", "cell_size") if k in base}
+                                 "substeps", "cell_size", "gains") if k in base}
     return PlannerEnvConfig(**{**keep, **overrides})
 
 

@@ -89,3 +89,13 @@ def test_cli_bad_policy_is_one_line_exit_2():
     assert proc.returncode == 2, proc.stderr
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("error:") and "policy" in lines[0]
+
+
+def test_evaluation_uses_the_trajectory_weights_the_checkpoint_was_trained_with():
+    from train.eval_planner import env_config_of
+    from uav.trajectory import DEFAULT_Q, gains_data
+
+    gains = gains_data(Q=2.0 * np.asarray(DEFAULT_Q), source="ga")
+    cfg = env_config_of({"meta": {"env_config": {"reward": "thrust", "gains": gains}}})
+    assert cfg.gains == gains
+    assert env_config_of({"meta": {"env_config": {"reward": "thrust"}}}).gains is None
