@@ -207,14 +207,17 @@ class _Stop(Exception):
 
 def test_train_planner_defaults_are_dqnconfig(monkeypatch, tmp_path):
     import train.dqn as dqn
+    import train.dqn_plan as dqn_plan
 
     seen = {}
 
-    def record(cfg, run_dir, resume=True, on_progress=None):
+    def record(cfg, run_dir, resume=True, on_progress=None, stop_after=None):
         seen["cfg"] = cfg
         return {"episodes": 0, "updates": 0, "wall_s": 0.0, "last": None, "checkpoint": str(run_dir)}
 
-    monkeypatch.setattr(dqn, "train", record)
+    # the command calls train.dqn_plan.train_planner (every preset); replaced there, it never trains,
+    # whichever test imported the module first
+    monkeypatch.setattr(dqn_plan, "train_planner", record)
     res = runner.invoke(app, ["train", "planner", "--out", str(tmp_path / "run"), "--json"])
     assert res.exit_code == 0, res.output
     assert not _differences(seen["cfg"], dqn.DQNConfig()), _differences(seen["cfg"], dqn.DQNConfig())
