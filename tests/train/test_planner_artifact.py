@@ -16,11 +16,15 @@ pytestmark = pytest.mark.skipif(not MODEL.is_file(), reason="artifacts/planner.p
 
 
 def test_artifact_is_a_small_plain_checkpoint():
+    from train.planner_net import build_network
+
     data = torch.load(MODEL, weights_only=True)
-    assert data["kind"] == "planner_dqn" and data["config"]["preset"] == "default"
+    assert data["kind"] == "planner_dqn" and data["config"]["preset"] == "plan"  # the shipped preset
     assert data["extra"] == {}  # no resume state in the shipped file
     assert MODEL.stat().st_size < 3 * 2**20
-    assert any(k.endswith("running_var") for k in data["state_dict"])
+    net = build_network(data["config"])  # the plain config alone rebuilds it: exactly these tensors
+    assert net.load_state_dict(data["state_dict"], strict=True) is not None
+    assert set(net.state_dict()) == set(data["state_dict"])
 
 
 def test_artifact_plans_thesis_worlds():
