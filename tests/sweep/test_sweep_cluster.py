@@ -38,11 +38,13 @@ def test_killing_a_node_mid_sweep_still_completes_every_trial(tmp_path):
                 killed.append(record["trial"])
 
         obj = run_sweep(spec, show_progress=False, on_result=kill_worker_after_first_result)
-        alive = [n for n in ray.nodes() if n["Alive"]]
+        # removed from the cluster mid-sweep (its raylet killed, not drained); Ray's own node table
+        # marks it dead only after its health-check timeout, so that table is not what this test reads
+        worker_gone = worker not in cluster.worker_nodes
     finally:
         ray.shutdown()
         cluster.shutdown()
-    assert killed and len(alive) == 1
+    assert killed and worker_gone
     assert obj["counts"] == {"trials": 4, "ok": 4, "failed": 0, "resumed": 0}, [t["error"] for t in obj["trials"]]
     for t in obj["trials"]:
         saved = json.loads((tmp_path / "sw" / t["folder"] / RESULT).read_text())
