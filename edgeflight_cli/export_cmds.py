@@ -13,7 +13,7 @@ from pathlib import Path
 
 import typer
 
-from edgeflight_cli.common import emit_json, input_file, stderr, user_errors
+from edgeflight_cli.common import count_option, emit_json, input_file, output_dir, stderr, user_errors
 
 
 def export(
@@ -25,7 +25,7 @@ def export(
     formats: str = typer.Option("ef16,onnx,qdq,c,mem", "--formats",
                                 help="Comma-separated: ef16 (always), onnx, qdq, c, mem."),
     headroom: float = typer.Option(1.5, "--headroom", help="Range kept above the calibration maximum of every value."),
-    samples: int = typer.Option(512, "--samples", min=1,
+    samples: int = count_option(512, "--samples", limit="samples",
                                 help="Synthetic calibration samples when no states are given."),
     seed: int = typer.Option(0, "--seed", help="Seed of synthetic calibration data and random check vectors."),
     precision: Path = typer.Option(None, "--precision",
@@ -37,6 +37,7 @@ def export(
     from export.pipeline import export_checkpoint, parse_formats
 
     fmts = parse_formats(formats)
+    output_dir(out, "--out")
     input_file(checkpoint, "model file")
     if calib is not None:
         input_file(calib, "calibration file")

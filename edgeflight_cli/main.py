@@ -32,6 +32,26 @@ app = typer.Typer(
 )
 
 
+def root(
+    limit: list[str] = typer.Option(None, "--limit", metavar="NAME=N",
+                                    help="Raise a resource limit for this run (repeatable; names and defaults "
+                                         "in docs/limits.md), e.g. --limit world_size=128."),
+    allow_no_digest: bool = typer.Option(False, "--allow-no-digest",
+                                         help="Load checkpoints written without a digest (a warning line each) "
+                                              "instead of refusing them."),
+) -> None:
+    """Neural UAV controllers from training to an int16 FPGA MAC array and a MAVLink flight."""
+    from uav import integrity, limits
+
+    limits.reset()
+    for item in limit or []:
+        limits.override(item)
+    integrity.allow_missing_digest(allow_no_digest)
+
+
+app.callback()(user_errors(root))
+
+
 def version(json_out: bool = typer.Option(False, "--json", help="Print one JSON object.")) -> None:
     """Print the edgeflight version and the versions of the libraries it stands on."""
     info = {"edgeflight": metadata.version("edgeflight"), "python": platform.python_version()}
@@ -86,28 +106,39 @@ for _name, _group in _groups.items():
     app.add_typer(_group, name=_name)
 
 
-def main() -> None:
-    """Console entry point: usage errors become one line on stderr and exit status 2 (as the
-    commands' InputError does, `common.user_errors`); anything else that escapes a command (a
-    tool that failed, a bug) prints its cause, the traceback, and gives exit status 1."""
+def run(args: list[str] | None = None) -> int:
+    """The whole command line on `args` (default sys.argv[1:]) -> exit status: usage errors
+    become one line on stderr and exit status 2 (as the commands' InputError does,
+    `common.user_errors`); anything else that escapes a command (a tool that failed, a bug)
+    prints its cause, the traceback, and gives exit status 1; Ctrl-C gives 130."""
     try:
-        code = app(standalone_mode=False)
+        code = app(args=args, prog_name="edgeflight", standalone_mode=False)
     except click_exceptions.NoArgsIsHelpError as exc:
         exc.show()  # the help text, as a bare `edgeflight` should print
-        sys.exit(exc.exit_code)
+        return exc.exit_code
     except click_exceptions.UsageError as exc:
         hint = f" (see '{exc.ctx.command_path} --help')" if exc.ctx is not None else ""
-        stderr.print(f"[bold red]error:[/] {exc.format_message()}{hint}", highlight=False, soft_wrap=True)
-        sys.exit(2)
+        _error_line(f"{exc.format_message()}{hint}")
+        return 2
     except (typer.Abort, KeyboardInterrupt):
-        sys.exit(130)
+        return 130
     except click_exceptions.ClickException as exc:
-        stderr.print(f"[bold red]error:[/] {exc.format_message()}", highlight=False, soft_wrap=True)
-        sys.exit(exc.exit_code)
+        _error_line(exc.format_message())
+        return exc.exit_code
     except Exception:  # not bad input: never shown as `error:` / exit 2
         traceback.print_exc()
-        sys.exit(1)
-    sys.exit(code if isinstance(code, int) else 0)
+        return 1
+    return code if isinstance(code, int) else 0
+
+
+def _error_line(message: str) -> None:
+    text = " ".join(str(message).split()) or "invalid usage"  # click's messages may wrap
+    stderr.print(f"[bold red]error:[/] {text}", highlight=False, soft_wrap=True)
+
+
+def main() -> None:
+    """Console entry point (`run` on the process's arguments)."""
+    sys.exit(run())
 
 
 if __name__ == "__main__":

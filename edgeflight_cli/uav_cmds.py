@@ -1,7 +1,9 @@
 """Commands of the domain core: GA gain selection for the trajectory layer, scenario files.
 
 Owns: the options of `edgeflight gains` and `edgeflight world`, and the voxel picture of a
-scenario (`plot_world`).
+scenario (`plot_world`, `check_plot_path`). Every output path is checked before any work
+(suffix, folder, name length) and written atomically (edgeflight_cli.common.atomic_write):
+a refused or failed run leaves existing files as they were.
 Must not: import torch or a stage (train, export, hdl, firmware_sim); uav loads inside the commands.
 """
 
@@ -11,19 +13,23 @@ from pathlib import Path
 
 import typer
 
-from edgeflight_cli.common import InputError, emit_json, stderr, user_errors
+from edgeflight_cli.common import InputError, atomic_write, count_option, emit_json, output_path, stderr, user_errors
+from uav import limits
 
 
 def gains(
     seed: int = typer.Option(0, help="Seed of the GA and of its sample moves."),
-    population: int = typer.Option(10, min=2, help="GA population (the dissertation uses 10)."),
-    generations: int = typer.Option(10, min=1, help="GA generations (the dissertation uses 10)."),
+    population: int = count_option(10, limit="population", min=2, help="GA population (the dissertation uses 10)."),
+    generations: int = count_option(10, limit="generations", help="GA generations (the dissertation uses 10)."),
     out: Path = typer.Option(None, help="Write the selected Q, R, S and scales to this .npz."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ) -> None:
     """Select the trajectory layer's Q, R, S scale factors by the genetic algorithm of §3.4.2."""
     from uav.gains import select_gains
 
+    limits.check("ga_evaluations", population * generations, "GA evaluations (--population x --generations)")
+    if out is not None:
+        output_path(out, "--out", (".npz",))
     result = select_gains(seed=seed, population=population, generations=generations)
     initial = result.history[0]["best"]
     info = {
@@ -37,7 +43,8 @@ def gains(
     if out is not None:
         import numpy as np
 
-        np.savez(out, Q=result.Q, R=result.R, S=result.S, scales=result.scales)
+        with atomic_write(out) as tmp:
+            np.savez(tmp, Q=result.Q, R=result.R, S=result.S, scales=result.scales)
     if json_out:
         emit_json(info)
     else:
@@ -66,6 +73,15 @@ def _range(text: str, name: str):
         raise InputError(f"--{name} must be an integer or a range LO-HI, got {text!r}") from None
 
 
+def check_plot_path(path: Path, what: str = "--plot") -> Path:
+    """The picture path's checks before anything is computed: a format matplotlib writes (by the
+    suffix), a writable folder, names that fit. InputError (one line) otherwise."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    formats = tuple(f".{k}" for k in FigureCanvasBase.get_supported_filetypes())
+    return output_path(path, what, formats)
+
+
 def plot_world(scenarios, index: int, path: Path, title: str = "") -> None:
     """Voxel view of one scenario: obstacles grey, start green, target red (z down)."""
     import matplotlib
@@ -86,14 +102,15 @@ def plot_world(scenarios, index: int, path: Path, title: str = "") -> None:
     ax.set(xlim=(0, n), ylim=(0, n), zlim=(n, 0), xlabel="x (cell)", ylabel="y (cell)", zlabel="z (cell, down)")
     ax.set_title(title or f"scenario {index}: start green, target red")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_write(path) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
 
 
 def world(
-    scenarios: int = typer.Option(100, min=1, help="Number of scenarios to generate."),
+    scenarios: int = count_option(100, limit="scenarios", help="Number of scenarios to generate."),
     seed: int = typer.Option(0, help="Scenario seed (the same seed gives the same worlds)."),
-    size: int = typer.Option(10, min=2, help="Cells per axis N of the N^3 grid."),
+    size: int = count_option(10, limit="world_size", min=2, help="Cells per axis N of the N^3 grid."),
     tier: str = typer.Option(None, help="A world family instead of the options below: thesis, dense, rooms, maze, "
                                         "forest, gaps or bugtrap (docs/worlds.md)."),
     difficulty: float = typer.Option(1.0, help="With --tier: the family's difficulty in [0, 1] (1 = the worlds "
@@ -118,6 +135,13 @@ def _world(n, seed, size, tier, difficulty, obstacles, boxes, rooms, solvable, o
     from uav import world as w
     from uav.world_families import family_scenarios
 
+    limits.check("world_cells", n * size ** 3, f"grid cells of {n} scenarios of {size}^3")
+    if out is not None:
+        output_path(out, "--out", (".npz",))
+    if plot is not None:
+        check_plot_path(plot)
+        if out is not None and Path(plot).resolve() == Path(out).resolve():
+            raise InputError("--plot and --out name the same file")
     if tier is not None:
         if obstacles is not None or boxes != "0" or rooms or not solvable:
             raise InputError("--tier sets the worlds itself; leave out --obstacles, --boxes, --rooms, --no-solvable")
@@ -142,7 +166,8 @@ def _world(n, seed, size, tier, difficulty, obstacles, boxes, rooms, solvable, o
         "files": [],
     }
     if out is not None:
-        w.save_scenario_file(out, sc)
+        with atomic_write(out) as tmp:
+            w.save_scenario_file(tmp, sc)
         info["files"].append(str(out))
     if plot is not None:
         plot_world(sc, 0, plot, title=f"{tier} (difficulty {difficulty:g}): start green, target red" if tier else "")

@@ -2,7 +2,10 @@
 
 Owns: the byte layout, header fields and graph rules of docs/bundle-format.md (sections 1-4):
 `write_bundle`, `read_bundle` (every corruption -> one-line InputError), `validate` (shape,
-format and shift consistency of the integer program), `encode`/`decode` on bytes.
+format and shift consistency of the integer program, and the resource limits of uav.limits:
+elements per value and in all, tensor sizes, layer count, work per sample, JSON nesting),
+`encode`/`decode` on bytes. The limits are checked on the header alone, before a tensor is
+copied or a value allocated, so an absurd but well-formed bundle is refused at once.
 Must not: import torch, quantize, or run the model (that is `export.golden`).
 """
 
@@ -10,7 +13,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import struct
 import zlib
 from dataclasses import dataclass, field
@@ -20,7 +22,9 @@ import numpy as np
 
 from export import ndops
 from export.fixedpoint import FRAC_MAX, FRAC_MIN, MAX_SHIFT
+from uav import limits
 from uav.errors import InputError
+from uav.files import atomic_write
 from uav.plain import to_plain
 
 MAGIC = b"EF16BNDL"
@@ -87,10 +91,51 @@ def _int(v, what: str, lo=None, hi=None) -> int:
     return v
 
 
-def _shape(v, what: str) -> tuple:
-    if not isinstance(v, (list, tuple)) or not v:
-        raise _err(f"{what} must be a non-empty list of positive ints, got {v!r}")
-    return tuple(_int(d, what, 1, 1 << 30) for d in v)
+def _shape(v, what: str, limit: str = "value_elements") -> tuple:
+    """A non-empty list of positive ints whose product is within the limit `limit`."""
+    if not isinstance(v, (list, tuple)) or not v or len(v) > 8:
+        raise _err(f"{what} must be a non-empty list of at most 8 positive ints, got {_short(v)}")
+    shape = tuple(_int(d, what, 1, 1 << 30) for d in v)
+    limits.check(limit, math.prod(shape), f"{what} {list(shape)}: elements")
+    return shape
+
+
+def _name(v, what: str) -> str:
+    """A name field: a string (a list or number where a name belongs is refused, not hashed)."""
+    if not isinstance(v, str):
+        raise _err(f"{what} must be a string, got {_short(v)}")
+    return v
+
+
+def _short(v, n: int = 60) -> str:
+    text = repr(v)
+    return text if len(text) <= n else text[:n] + "..."
+
+
+def _depth(obj) -> int:
+    """Nesting depth of parsed JSON, without recursion."""
+    deepest, stack = 0, [(obj, 1)]
+    while stack:
+        o, d = stack.pop()
+        if isinstance(o, (list, dict)):
+            deepest = max(deepest, d)
+            stack.extend((x, d + 1) for x in (o.values() if isinstance(o, dict) else o))
+    return deepest
+
+
+def work(b: Bundle, shapes: dict) -> int:
+    """Operations per sample the program implies: MACs of dense/conv3d, kernel volume x output
+    elements of the pools, output elements of every other layer (Python ints, no overflow)."""
+    total = 0
+    for layer in b.layers:
+        out = math.prod(shapes[layer["output"]])
+        if layer["op"] in ("dense", "conv3d"):
+            total += out * math.prod(b.tensors[layer["weight"]].shape[1:])
+        elif layer["op"] in ("maxpool3d", "avgpool3d"):
+            total += out * math.prod(layer["kernel"])
+        else:
+            total += out * len(layer["inputs"])
+    return total
 
 
 def _triple(v, what: str, lo: int) -> tuple:
@@ -112,7 +157,12 @@ def validate(b: Bundle) -> dict:
             raise _err(f"value {name!r} must be an object")
         values[name] = (_shape(v.get("shape"), f"value {name!r} shape"),
                         _int(v.get("frac_bits"), f"value {name!r} frac_bits", FRAC_MIN, FRAC_MAX))
+    limits.check("bundle_elements", sum(math.prod(s) for s, _ in values.values()), "elements of all values")
+    limits.check("bundle_params", sum(int(t.size) for t in b.tensors.values()), "elements of all tensors")
+    if isinstance(b.layers, list):
+        limits.check("layers", len(b.layers), "layers")
     for name, t in b.tensors.items():
+        limits.check("tensor_elements", int(t.size), f"tensor {name!r} elements")
         if t.dtype.name not in DTYPES:
             raise _err(f"tensor {name!r} has dtype {t.dtype}, expected int16 or int32")
         if name not in b.tensor_frac:
@@ -121,7 +171,9 @@ def validate(b: Bundle) -> dict:
         if not isinstance(items, list) or not items:
             raise _err(f"bundle has no {kind}s")
         for it in items:
-            if not isinstance(it, dict) or it.get("name") not in values:
+            if not isinstance(it, dict):
+                raise _err(f"{kind} {_short(it)} must be an object")
+            if _name(it.get("name"), f"{kind} name") not in values:
                 raise _err(f"{kind} {it!r} does not name a value")
             shape, frac = values[it["name"]]
             if _shape(it.get("shape"), f"{kind} shape") != shape or it.get("frac_bits") != frac:
@@ -150,17 +202,17 @@ def validate(b: Bundle) -> dict:
     for i, layer in enumerate(b.layers):
         if not isinstance(layer, dict):
             raise _err(f"layer {i} must be an object")
-        lname = layer.get("name", f"#{i}")
+        lname = _name(layer.get("name", f"#{i}"), f"layer {i} name")
         op = layer.get("op")
-        if op not in LAYER_OPS:
-            raise _err(f"layer {lname!r}: unknown op {op!r}")
+        if not isinstance(op, str) or op not in LAYER_OPS:
+            raise _err(f"layer {lname!r}: unknown op {_short(op)}")
         srcs = layer.get("inputs")
         if not isinstance(srcs, list) or not srcs:
             raise _err(f"layer {lname!r}: inputs must be a non-empty list")
         for s in srcs:
-            if s not in written:
+            if _name(s, f"layer {lname!r} input") not in written:
                 raise _err(f"layer {lname!r} reads {s!r}, which is not an input or an earlier output")
-        out = layer.get("output")
+        out = _name(layer.get("output"), f"layer {lname!r} output")
         if out not in values:
             raise _err(f"layer {lname!r} writes {out!r}, which is not in the values table")
         if out in written:
@@ -170,7 +222,8 @@ def validate(b: Bundle) -> dict:
             raise _err(f"layer {lname!r}: {op} takes exactly one input")
         in_shape, in_frac = values[srcs[0]]
         if op in ("dense", "conv3d"):
-            wname, bname = layer.get("weight"), layer.get("bias")
+            wname = _name(layer.get("weight"), f"layer {lname!r} weight")
+            bname = _name(layer.get("bias"), f"layer {lname!r} bias")
             if wname not in b.tensors or bname not in b.tensors:
                 raise _err(f"layer {lname!r}: weight {wname!r} or bias {bname!r} is not a tensor")
             if wname in used_tensors or bname in used_tensors or wname == bname:
@@ -230,7 +283,7 @@ def validate(b: Bundle) -> dict:
             if out_shape != expect:
                 raise _err(f"layer {lname!r}: avgpool3d output shape {out_shape} should be {expect}")
         elif op == "lut":
-            tname = layer.get("table")
+            tname = _name(layer.get("table"), f"layer {lname!r} table")
             if tname not in b.tensors or tname in used_tensors:
                 raise _err(f"layer {lname!r}: table {tname!r} is not a tensor or is used by another layer")
             used_tensors.add(tname)
@@ -279,7 +332,9 @@ def validate(b: Bundle) -> dict:
     unused = set(b.tensors) - used_tensors
     if unused:
         raise _err(f"tensors not used by any layer: {sorted(unused)}")
-    return {k: v[0] for k, v in values.items()}
+    shapes = {k: v[0] for k, v in values.items()}
+    limits.check("work", work(b, shapes), "operations per sample")
+    return shapes
 
 
 def _padding(v, what: str) -> tuple:
@@ -357,10 +412,8 @@ def write_bundle(b: Bundle, path) -> Path:
     """Write `b` to `path` atomically; returns the path."""
     data = encode(b)
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    with atomic_write(path) as tmp:
+        tmp.write_bytes(data)
     return path
 
 
@@ -399,8 +452,11 @@ def _decode(data: bytes) -> Bundle:
         header = json.loads(text.decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise _err(f"header is not UTF-8 JSON ({type(exc).__name__})") from None
+    except RecursionError:  # brackets nested deeper than the parser's stack
+        raise _err(f"header JSON nests deeper than the limit json_depth = {limits.limit('json_depth')}") from None
     if not isinstance(header, dict):
         raise _err("header is not a JSON object")
+    limits.check("json_depth", _depth(header), "header JSON nesting depth")
     for key in ("format", "version", "name", "kind", "arithmetic", "payload_offset", "inputs", "outputs", "values",
                 "tensors", "layers"):
         if key not in header:
@@ -411,6 +467,13 @@ def _decode(data: bytes) -> Bundle:
         raise _err(f"header version {header['version']!r} disagrees with the preamble's {version}")
     if header["arithmetic"] != ARITHMETIC:
         raise _err(f"unsupported arithmetic {header['arithmetic']!r}")
+    for key in ("name", "kind"):
+        _name(header[key], f"header {key}")
+    for key in ("inputs", "outputs", "layers"):
+        if not isinstance(header[key], list):
+            raise _err(f"header {key} must be a list, got {_short(header[key])}")
+    if not isinstance(header["values"], dict):
+        raise _err(f"header values must be an object, got {_short(header['values'])}")
     if header["payload_offset"] != offset:
         raise _err(f"header payload_offset {header['payload_offset']!r} should be {offset}")
     tensors, fracs = {}, {}
@@ -426,12 +489,12 @@ def _decode(data: bytes) -> Bundle:
         if t.get("dtype") not in DTYPES:
             raise _err(f"tensor {name!r}: dtype {t.get('dtype')!r} is not int16 or int32")
         dt = DTYPES[t["dtype"]]
-        shape = _shape(t.get("shape"), f"tensor {name!r} shape")
+        shape = _shape(t.get("shape"), f"tensor {name!r} shape", "tensor_elements")
         off = _int(t.get("offset"), f"tensor {name!r} offset", 0, len(payload))
         nbytes = _int(t.get("nbytes"), f"tensor {name!r} nbytes", 0, len(payload))
         if off % TENSOR_ALIGN:
             raise _err(f"tensor {name!r}: offset {off} is not a multiple of {TENSOR_ALIGN}")
-        if nbytes != int(np.prod(shape)) * dt.itemsize:
+        if nbytes != math.prod(shape) * dt.itemsize:
             raise _err(f"tensor {name!r}: nbytes {nbytes} does not match shape {list(shape)} of {t['dtype']}")
         if off + nbytes > len(payload):
             raise _err(f"tensor {name!r} runs past the end of the payload")

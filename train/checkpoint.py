@@ -21,20 +21,21 @@ docs/checkpoint-format.md. `load_checkpoint` raises `uav.errors.InputError` (one
 file that is missing, unreadable or breaks the contract, and on one whose tensors or config do
 not match its digest (torch's zip reader does not check the archive's CRCs, so a flipped byte
 would otherwise load as a different weight). A checkpoint without a digest (written before
-digests existed) loads with one warning line on stderr.
+digests existed) is refused unless the user allows it (`edgeflight --allow-no-digest`,
+uav.integrity); it then loads with one warning line on stderr.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import torch
 
 from uav.errors import InputError
+from uav.files import atomic_write
 from uav.integrity import tensor_digest, verify_digest
 
 FORMAT = "edgeflight-checkpoint"
@@ -64,16 +65,8 @@ def save_checkpoint(path: str | os.PathLike, kind: str, config: dict, state_dict
     }
     payload["digest"] = state_digest(config, payload["state_dict"])
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_write(path) as tmp:
         torch.save(payload, tmp)
-        os.chmod(tmp, 0o644)  # mkstemp creates 0600; a checkpoint is a file to share
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     return path
 
 
