@@ -9,6 +9,8 @@ Must not: import firmware_sim at module level (it loads inside the command); imp
 from __future__ import annotations
 
 import contextlib
+import math
+import signal
 import threading
 import time
 
@@ -74,7 +76,8 @@ def sitl(
     gust_duration: float = typer.Option(0.5, help="Seconds a gust lasts."),
     no_drag: bool = typer.Option(False, "--no-drag", help="No aerodynamic drag."),
     noise_scale: float = typer.Option(1.0, help="Multiply every sensor noise level (0: perfect sensors)."),
-    signing_key: str = typer.Option("", help="MAVLink 2 signing: 64 hex digits or a passphrase (SHA-256)."),
+    signing_key: str = typer.Option(None, help="MAVLink 2 signing: 64 hex digits or a passphrase of 8 characters "
+                                               "or more (SHA-256); left out: no signing."),
     system_id: int = typer.Option(1, help="MAVLink system id (of the first instance)."),
     instances: int = typer.Option(1, help="Vehicles in this process, PX4 multi-instance: instance i has system id "
                                           "+i and every port +i (docs/sitl.md)."),
@@ -85,12 +88,13 @@ def sitl(
 ) -> None:
     """Run the simulated PX4-style quadrotor that MAVSDK, pymavlink, QGroundControl and
     `edgeflight fly` can fly (MAVLink 2 over UDP on 127.0.0.1, optionally a serial pty)."""
+    from firmware_sim.signing import signing_key_from_text
     from firmware_sim.sitl import Home, SensorNoise, SitlConfig, SitlServer, WindConfig
-    from firmware_sim.sitl.mavlink_link import signing_key_from_text
 
     def build() -> SitlServer:
-        if duration < 0:
-            raise InputError(f"duration must be >= 0 s, got {duration}")
+        if not (math.isfinite(duration) and duration >= 0):  # NaN would never stop the run
+            raise InputError(f"--duration must be a finite number of sim seconds >= 0 (0: until Ctrl-C), "
+                             f"got {duration}")
         cfg = SitlConfig(
             offboard_port=offboard_port, offboard_local_port=offboard_local_port,
             gcs_port=None if no_gcs else gcs_port, gcs_local_port=gcs_local_port,
@@ -100,7 +104,7 @@ def sitl(
             wind=WindConfig(mean_wind=_parse_triplet(wind, "wind"), turbulence=_size(turbulence), gusts=_size(gusts),
                             gust_period_s=gust_period, gust_duration_s=gust_duration, drag=not no_drag),
             noise=SensorNoise().scaled(noise_scale),
-            signing_key=signing_key_from_text(signing_key) if signing_key else None,
+            signing_key=signing_key_from_text(signing_key) if signing_key is not None else None,
             system_id=system_id, params=_parse_params(param), instances=instances,
             instance_spacing=instance_spacing)
         if cfg.instances > 1:
@@ -111,18 +115,11 @@ def sitl(
 
     runner = build()
     servers = getattr(runner, "servers", [runner])
-    mode = f"lockstep at {lockstep_hz:g} Hz frames" if lockstep else f"real time x{speed:g}"
-    stderr.print(f"edgeflight sitl: {mode}, physics {rate_hz:g} Hz ({integrator}), seed {seed}"
-                 + (f", {len(servers)} vehicles" if len(servers) > 1 else ""), highlight=False, soft_wrap=True)
-    for server in servers:
-        links = ", ".join(
-            f"{link.name}: {link.slave_path} @ {link.baud} baud" if link.kind == "pty"
-            else f"{link.name}: 127.0.0.1:{link.local_port} -> 127.0.0.1:{link.remote[1]}"
-            for link in server.links)
-        stderr.print(f"  system {server.system_id}: {links}", highlight=False, soft_wrap=True)
-    with _progress_after(5.0, servers[0], duration or None):
+    with _sigterm_as_sigint():  # from here on SIGTERM ends the run as Ctrl-C does, counters and all
         try:
-            runner.run(duration=duration or None)
+            _announce(servers, lockstep, lockstep_hz, speed, rate_hz, integrator, seed)
+            with _progress_after(5.0, servers[0], duration or None):
+                runner.run(duration=duration or None)
         except KeyboardInterrupt:
             pass
         finally:
@@ -140,6 +137,37 @@ def sitl(
     for hit in info.get("collisions", []) if len(servers) > 1 else []:
         stderr.print(f"collision at {hit['t']:.2f} s: systems {hit['systems'][0]} and {hit['systems'][1]}, "
                      f"{hit['distance_m']:.2f} m apart", highlight=False)
+
+
+def _announce(servers, lockstep, lockstep_hz, speed, rate_hz, integrator, seed) -> None:
+    """What runs where, on stderr."""
+    mode = f"lockstep at {lockstep_hz:g} Hz frames" if lockstep else f"real time x{speed:g}"
+    stderr.print(f"edgeflight sitl: {mode}, physics {rate_hz:g} Hz ({integrator}), seed {seed}"
+                 + (f", {len(servers)} vehicles" if len(servers) > 1 else ""), highlight=False, soft_wrap=True)
+    for server in servers:
+        links = ", ".join(
+            f"{link.name}: {link.slave_path} @ {link.baud} baud" if link.kind == "pty"
+            else f"{link.name}: 127.0.0.1:{link.local_port} -> 127.0.0.1:{link.remote[1]}"
+            for link in server.links)
+        stderr.print(f"  system {server.system_id}: {links}", highlight=False, soft_wrap=True)
+
+
+@contextlib.contextmanager
+def _sigterm_as_sigint():
+    """SIGTERM (a service manager, `kill`) ends the run as Ctrl-C does: the vehicle stops at
+    the next bytecode, and the counters (--json) are printed all the same."""
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    try:
+        previous = signal.signal(signal.SIGTERM, interrupt)
+    except ValueError:  # not the main thread (the command called from a test's thread)
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 @contextlib.contextmanager

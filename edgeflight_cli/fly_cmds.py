@@ -70,9 +70,11 @@ def build_world(scenario_file: str | None, scenario_index: int, world_seed: int,
 
 
 def fly(
-    connect: str = typer.Option("udpin://0.0.0.0:14540",
+    connect: str = typer.Option("udpin://127.0.0.1:14540",
                                 help="MAVLink connection: udpin://HOST:PORT, udpout://HOST:PORT, tcp://HOST:PORT, "
-                                     "serial:///dev/DEVICE:BAUD."),
+                                     "serial:///dev/DEVICE:BAUD (udpin://0.0.0.0:PORT listens on every interface)."),
+    signing_key: str = typer.Option(None, help="MAVLink 2 signing: 64 hex digits or a passphrase of 8 characters or "
+                                               "more (SHA-256), as the vehicle's; left out: no signing."),
     lockstep: bool = typer.Option(False, "--lockstep/--realtime",
                                   help="Answer the vehicle's lockstep frames (edgeflight sitl --lockstep)."),
     lockstep_hz: float = typer.Option(125.0, help="The vehicle's lockstep frame rate (Hz) (the control period)."),
@@ -126,6 +128,9 @@ def fly(
         from firmware_sim.controller.link import parse_connection
 
         parse_connection(connect)
+        from firmware_sim.signing import signing_key_from_text
+
+        key = signing_key_from_text(signing_key) if signing_key is not None else None
         world, origin = build_world(str(scenario_file) if scenario_file else None, scenario_index, world_seed, grid,
                                     obstacles, rooms, min_distance, cell_size)
         planner_path = None
@@ -149,7 +154,8 @@ def fly(
                 raise InputError(f"the {backend} backend needs a tracker bundle: pass --tracker FILE.ef16 "
                                  f"({default} does not exist) or use --backend geometric / pid")
             input_file(tracker_path, "tracker bundle")
-        cfg = FlightConfig(world=world, connect=connect, lockstep=lockstep, lockstep_hz=lockstep_hz, rate_hz=rate_hz,
+        cfg = FlightConfig(world=world, connect=connect, signing_key=key, lockstep=lockstep, lockstep_hz=lockstep_hz,
+                           rate_hz=rate_hz,
                            backend=backend, tracker=str(tracker_path) if tracker_path else None, planner=planner_path,
                            setpoints=setpoints, offboard=offboard, floor_clearance=floor_clearance, settle_s=settle,
                            estimate_timeout_s=estimate_timeout, hold_time_s=hold_time, link_timeout_s=link_timeout,

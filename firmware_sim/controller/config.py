@@ -24,8 +24,11 @@ class FlightConfig:
     world: WorldFrame
     """The planner's grid, start and target (not yet placed: the start cell goes above the
     vehicle's position when it is first seen)."""
-    connect: str = "udpin://0.0.0.0:14540"
-    """MAVLink connection (firmware_sim.controller.link.parse_connection)."""
+    connect: str = "udpin://127.0.0.1:14540"
+    """MAVLink connection (firmware_sim.controller.link.parse_connection); loopback by default."""
+    signing_key: bytes | None = None
+    """32-byte MAVLink 2 signing key (firmware_sim.signing): sign everything sent, accept only
+    messages signed with it; None: no signing."""
     lockstep: bool = False
     """Answer the vehicle's lockstep frames (edgeflight sitl --lockstep, PX4 lockstep SITL)."""
     backend: str = "golden"
@@ -94,5 +97,7 @@ class FlightConfig:
                 raise InputError(f"{name.replace('_', '-')} must be in [{lo:g}, {hi:g}], got {v!r}")
         if self.offboard not in ("actuator", "rates"):
             raise InputError(f"offboard must be actuator or rates, got {self.offboard!r}")
+        if self.signing_key is not None and (not isinstance(self.signing_key, bytes) or len(self.signing_key) != 32):
+            raise InputError("signing-key must be 32 bytes")
         if int(self.max_restarts) < 0:
             raise InputError("max-restarts must be >= 0")

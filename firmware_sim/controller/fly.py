@@ -84,7 +84,7 @@ class Flight(PhaseMachine):
         self.planner_source = "bundle" if planner is not None else "fallback: no planner bundle"
         self.planner = planner if planner is not None else AStarPlanner(generator=self.generator, seed=cfg.seed)
         self.plan = self.planner.plan(cfg.world)
-        self.link = VehicleLink(cfg.connect, tlog=tlog)
+        self.link = VehicleLink(cfg.connect, tlog=tlog, signing_key=cfg.signing_key)
         self.record = FlightRecord()
         self.vehicle = VehicleState(on_clock=self._vehicle_time, on_note=self._event)
         self.on_phase = on_phase

@@ -1,6 +1,6 @@
 """The controller's MAVLink link to a vehicle (pymavlink), and its telemetry log.
 
-Owns `parse_connection` (MAVSDK-style URLs such as `udpin://0.0.0.0:14540`,
+Owns `parse_connection` (MAVSDK-style URLs such as `udpin://127.0.0.1:14540`,
 `udpout://127.0.0.1:14580`, `tcp://host:5760`, `serial:///dev/ttyUSB0:57600`, and pymavlink's
 own `udpin:host:port` / device paths), `VehicleLink` (receive without blocking the control
 loop, send, write every message in both directions to a `.tlog`) and `TlogWriter`.
@@ -29,19 +29,21 @@ from uav.errors import InputError  # noqa: E402
 __all__ = ["parse_connection", "VehicleLink", "TlogWriter", "mavlink"]
 
 MAV_COMP_ID_ONBOARD_COMPUTER = 191
+_LOCAL = "127.0.0.1"  # a URL without a host listens on (or sends to) loopback only
 _URL = re.compile(r"^(udpin|udpout|udp|tcp|tcpin|serial)://(.*)$")
 
 
 def parse_connection(url: str) -> tuple[str, int]:
     """A connection URL -> (pymavlink device string, baud rate). InputError on anything else.
 
-    udpin://host:port (listen; MAVSDK's udp:// and udpin:// mean the same), udpout://host:port
+    udpin://host:port (listen; MAVSDK's udp:// and udpin:// mean the same; no host: 127.0.0.1,
+    only loopback peers reach it; 0.0.0.0 listens on every interface), udpout://host:port
     (send to), tcp://host:port, tcpin://host:port, serial:///dev/X[:baud] (default 57600),
     a device path /dev/X[:baud], or pymavlink's forms udpin:/udpout:/tcp:host:port.
     """
     text = str(url).strip()
     if not text:
-        raise InputError("--connect needs a connection URL, e.g. udpin://0.0.0.0:14540")
+        raise InputError("--connect needs a connection URL, e.g. udpin://127.0.0.1:14540")
     m = _URL.match(text)
     if m:
         scheme, rest = m.group(1), m.group(2)
@@ -50,11 +52,11 @@ def parse_connection(url: str) -> tuple[str, int]:
         host, port = _host_port(rest, text)
         if scheme == "udp":
             scheme = "udpin"
-        return f"{scheme}:{host or '0.0.0.0'}:{port}", 57600
+        return f"{scheme}:{host or _LOCAL}:{port}", 57600
     for prefix in ("udpin:", "udpout:", "tcp:", "tcpin:", "udp:"):
         if text.startswith(prefix):
             host, port = _host_port(text[len(prefix):], text)
-            return f"{'udpin' if prefix == 'udp:' else prefix[:-1]}:{host or '0.0.0.0'}:{port}", 57600
+            return f"{'udpin' if prefix == 'udp:' else prefix[:-1]}:{host or _LOCAL}:{port}", 57600
     if text.startswith("/dev/") or text.startswith("COM"):
         return _serial(text, text)
     raise InputError(f"cannot read connection {text!r}: use udpin://HOST:PORT, udpout://HOST:PORT, tcp://HOST:PORT "
@@ -109,13 +111,15 @@ class VehicleLink:
     """One MAVLink connection to a vehicle.
 
     url: see `parse_connection`; source_system / source_component: our identity (an onboard
-    computer, 191, by default); tlog: path of the telemetry log or None. The vehicle is the
+    computer, 191, by default); tlog: path of the telemetry log or None; signing_key: 32 bytes
+    to sign everything sent and accept only messages signed with it (unsigned or wrongly
+    signed ones are dropped and counted in `rx_bad`), or None. The vehicle is the
     first peer whose HEARTBEAT names a real autopilot (not a GCS, not MAV_AUTOPILOT_INVALID);
     `target_system` / `target_component` are then set.
     """
 
     def __init__(self, url: str, source_system: int = 245, source_component: int = MAV_COMP_ID_ONBOARD_COMPUTER,
-                 tlog=None):
+                 tlog=None, signing_key: bytes | None = None):
         device, baud = parse_connection(url)
         self.url, self.device = url, device
         try:
@@ -127,6 +131,8 @@ class VehicleLink:
         except Exception as exc:  # pymavlink raises assorted errors for bad devices
             raise InputError(f"cannot open {url}: {exc}") from None
         self.mav = self.conn.mav
+        if signing_key is not None:
+            self.conn.setup_signing(signing_key, sign_outgoing=True)
         self.tlog = TlogWriter(tlog) if tlog else None
         self.target_system: int | None = None
         self.target_component: int | None = None

@@ -18,7 +18,6 @@ Must not: interpret messages (that is `server.py`).
 from __future__ import annotations
 
 import errno
-import hashlib
 import os
 import socket
 import time
@@ -26,6 +25,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from firmware_sim.signing import signing_key_from_text
 from uav.errors import InputError
 
 __all__ = ["UdpLink", "PtyLink", "LinkCounters", "signing_key_from_text", "LOOPBACK"]
@@ -35,20 +35,6 @@ _MAX_PEERS = 8
 _DATAGRAM_BYTES = 1400  # batch several messages per UDP datagram up to this size
 _SIGNING_EPOCH = 1420070400  # 2015-01-01, MAVLink signing timestamps count 10 us from here
 _ALWAYS_UNSIGNED_OK = {mavlink.MAVLINK_MSG_ID_RADIO_STATUS}
-
-
-def signing_key_from_text(text: str) -> bytes:
-    """32-byte signing key: 64 hex digits are the key itself, anything else is a passphrase
-    hashed with SHA-256 (as MAVProxy's `signing setup` does)."""
-    text = str(text)
-    if not text:
-        raise InputError("signing key must not be empty")
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text)
-        except ValueError:
-            pass
-    return hashlib.sha256(text.encode()).digest()
 
 
 @dataclass

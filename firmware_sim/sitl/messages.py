@@ -5,7 +5,9 @@ system (or, for commands, another component) is counted in `not_for_us`, one wit
 handler in `messages_ignored`. A handler is `handler(s, link, addr, msg)` (link and peer
 address it came from; `s` is the vehicle, `SitlServer`). Handled here: HEARTBEAT (a GCS
 heartbeat feeds the data-link-loss failsafe), PING, TIMESYNC, the parameter protocol
-(a refused PARAM_SET is answered with the unchanged value), the mission protocol (passed
+(a PARAM_SET of a bad value is answered with the unchanged value; one whose param_type
+is not the parameter's, INT32 or REAL32, is refused as PX4 refuses it: not applied, no
+PARAM_VALUE, a "[pm] param types mismatch" STATUSTEXT), the mission protocol (passed
 to `MissionServer`) and MISSION_SET_CURRENT, COMMAND_LONG / COMMAND_INT (to the command
 table of `commands.py`), the legacy SET_MODE (answered with a COMMAND_ACK, as PX4 does),
 MAVLink FTP (FILE_TRANSFER_PROTOCOL, to `ftp.FtpServer`), and the offboard setpoints:
@@ -94,6 +96,12 @@ def _param_set(s, link, addr, msg) -> None:
     name = _param_name(msg.param_id)
     if name not in s.params.values:
         s.counters["param_unknown"] += 1
+        return
+    if msg.param_type != s.params.spec(name).mav_type:
+        # PX4 (mavlink_parameters): an INT32 parameter is set only with MAV_PARAM_TYPE_INT32, a
+        # float one only with REAL32; otherwise "param types mismatch", nothing set, no PARAM_VALUE
+        s.counters["params_rejected"] += 1
+        s.text(M.MAV_SEVERITY_INFO, f"[pm] param types mismatch param: {name}"[:50], key="param_type")
         return
     try:
         s.params.set(name, decode_param_value(msg.param_value, msg.param_type))

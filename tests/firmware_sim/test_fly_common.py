@@ -302,7 +302,7 @@ def test_golden_backend_is_the_bundle_through_the_shared_observation(tmp_path):
 # ---------------------------------------------------------------------- connections
 @pytest.mark.parametrize("url, device, baud", [
     ("udpin://0.0.0.0:14540", "udpin:0.0.0.0:14540", 57600),
-    ("udp://:14540", "udpin:0.0.0.0:14540", 57600),
+    ("udp://:14540", "udpin:127.0.0.1:14540", 57600),  # no host: loopback only
     ("udpout://127.0.0.1:14580", "udpout:127.0.0.1:14580", 57600),
     ("tcp://127.0.0.1:5760", "tcp:127.0.0.1:5760", 57600),
     ("serial:///dev/ttyUSB0:921600", "/dev/ttyUSB0", 921600),

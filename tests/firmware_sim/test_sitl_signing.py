@@ -18,7 +18,7 @@ KEY = signing_key_from_text("edgeflight test key")
 
 def test_key_from_hex_or_passphrase():
     assert signing_key_from_text("ab" * 32) == bytes([0xAB] * 32)
-    assert signing_key_from_text("secret") == hashlib.sha256(b"secret").digest()
+    assert signing_key_from_text("secret passphrase") == hashlib.sha256(b"secret passphrase").digest()
 
 
 def _intruder(vehicle_port: int, key: bytes | None):
