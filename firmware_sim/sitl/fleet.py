@@ -41,6 +41,7 @@ from pymavlink.dialects.v20 import common as M
 
 from firmware_sim.sitl.config import SitlConfig
 from firmware_sim.sitl.geodesy import Home
+from firmware_sim.sitl.lifecycle import ThreadedRunner
 from firmware_sim.sitl.loop import (
     _RESEND_S,
     after_step,
@@ -80,7 +81,7 @@ def instance_config(base: SitlConfig, index: int, spacing: float | None = None) 
         gcs_local_port=port(base.gcs_local_port))
 
 
-class Fleet:
+class Fleet(ThreadedRunner):
     """N simulated vehicles in one world. `run()` blocks, `start()` runs it in a thread,
     `stop()` ends it; `status()` is a dict with every vehicle's status and the collisions."""
 
@@ -179,24 +180,12 @@ class Fleet:
                 after_step(s)
 
     # ------------------------------------------------------------------ lifecycle
-    def start(self) -> Fleet:
-        def target():
-            try:
-                self.run()
-            except BaseException as exc:  # surfaced by status()
-                self.error = exc
+    # start() / stop() / with: ThreadedRunner's
+    thread_name = "edgeflight-sitl-fleet"
 
+    def _mark_running(self) -> None:
         for s in self.servers:
             s._running = True
-        self._thread = threading.Thread(target=target, name="edgeflight-sitl-fleet", daemon=True)
-        self._thread.start()
-        return self
-
-    def stop(self, timeout: float = 5.0) -> None:
-        self.stopping.set()
-        if self._thread is not None:
-            self._thread.join(timeout)
-        self.close()
 
     def close(self) -> None:
         for s in self.servers:

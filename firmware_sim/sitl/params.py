@@ -21,6 +21,7 @@ import struct
 from dataclasses import dataclass
 
 from uav.errors import InputError
+from uav.rate_control import RATE_DEFAULTS as _R  # the rate loop's defaults: one home
 
 __all__ = ["ParamSpec", "PARAM_SPECS", "ParamStore", "MAV_PARAM_TYPE_INT32", "MAV_PARAM_TYPE_REAL32",
            "encode_param_value", "decode_param_value"]
@@ -93,17 +94,18 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     _f("MC_ROLL_P", 6.5, 0.0, 12.0, "1/s", "roll attitude gain"),
     _f("MC_PITCH_P", 6.5, 0.0, 12.0, "1/s", "pitch attitude gain"),
     _f("MC_YAW_P", 1.2, 0.0, 5.0, "1/s", "yaw attitude gain"),
-    _f("MC_ROLLRATE_P", 0.18, 0.01, 0.5, "norm s/rad", "roll rate P gain (normalized torque per rad/s)"),
-    _f("MC_ROLLRATE_I", 0.2, 0.0, 10.0, "norm/rad", "roll rate I gain"),
-    _f("MC_ROLLRATE_D", 0.003, 0.0, 0.01, "norm s^2/rad", "roll rate D gain"),
-    _f("MC_PITCHRATE_P", 0.18, 0.01, 0.6, "norm s/rad", "pitch rate P gain"),
-    _f("MC_PITCHRATE_I", 0.2, 0.0, 10.0, "norm/rad", "pitch rate I gain"),
-    _f("MC_PITCHRATE_D", 0.003, 0.0, 0.01, "norm s^2/rad", "pitch rate D gain"),
-    _f("MC_YAWRATE_P", 12.0, 0.0, 30.0, "norm s/rad", "yaw rate P gain (yaw torque authority is small: 0.034 N m)"),
-    _f("MC_YAWRATE_I", 2.0, 0.0, 50.0, "norm/rad", "yaw rate I gain"),
-    _f("MC_RR_INT_LIM", 0.3, 0.0, 1.0, "norm", "roll/pitch/yaw rate integrator limit"),
-    _f("MC_ROLLRATE_MAX", 220.0, 0.0, 1800.0, "deg/s", "largest roll/pitch rate setpoint"),
-    _f("MC_YAWRATE_MAX", 200.0, 0.0, 1800.0, "deg/s", "largest yaw rate setpoint"),
+    _f("MC_ROLLRATE_P", _R["MC_ROLLRATE_P"], 0.01, 0.5, "norm s/rad", "roll rate P gain (normalized torque per rad/s)"),
+    _f("MC_ROLLRATE_I", _R["MC_ROLLRATE_I"], 0.0, 10.0, "norm/rad", "roll rate I gain"),
+    _f("MC_ROLLRATE_D", _R["MC_ROLLRATE_D"], 0.0, 0.01, "norm s^2/rad", "roll rate D gain"),
+    _f("MC_PITCHRATE_P", _R["MC_PITCHRATE_P"], 0.01, 0.6, "norm s/rad", "pitch rate P gain"),
+    _f("MC_PITCHRATE_I", _R["MC_PITCHRATE_I"], 0.0, 10.0, "norm/rad", "pitch rate I gain"),
+    _f("MC_PITCHRATE_D", _R["MC_PITCHRATE_D"], 0.0, 0.01, "norm s^2/rad", "pitch rate D gain"),
+    _f("MC_YAWRATE_P", _R["MC_YAWRATE_P"], 0.0, 30.0, "norm s/rad",
+       "yaw rate P gain (yaw torque authority is small: 0.034 N m)"),
+    _f("MC_YAWRATE_I", _R["MC_YAWRATE_I"], 0.0, 50.0, "norm/rad", "yaw rate I gain"),
+    _f("MC_RR_INT_LIM", _R["MC_RR_INT_LIM"], 0.0, 1.0, "norm", "roll/pitch/yaw rate integrator limit"),
+    _f("MC_ROLLRATE_MAX", _R["MC_ROLLRATE_MAX"], 0.0, 1800.0, "deg/s", "largest roll/pitch rate setpoint"),
+    _f("MC_YAWRATE_MAX", _R["MC_YAWRATE_MAX"], 0.0, 1800.0, "deg/s", "largest yaw rate setpoint"),
     # --- commander: arming, failsafes
     _f("COM_OF_LOSS_T", 1.0, 0.0, 60.0, "s", "offboard setpoints older than this trigger the offboard-loss failsafe"),
     _i("COM_OBL_RC_ACT", 0, 0, 5, "",

@@ -30,6 +30,7 @@ from pymavlink.dialects.v20 import common as M
 from firmware_sim.sitl.autopilot import Autopilot
 from firmware_sim.sitl.config import SitlConfig
 from firmware_sim.sitl.ftp import FtpServer
+from firmware_sim.sitl.lifecycle import ThreadedRunner
 from firmware_sim.sitl.loop import LockstepFrame, physics_step, run_lockstep, run_realtime
 from firmware_sim.sitl.mavlink_link import PtyLink, UdpLink
 from firmware_sim.sitl.messages import dispatch
@@ -53,7 +54,7 @@ class Snapshot:
     frames_sent: int
 
 
-class SitlServer:
+class SitlServer(ThreadedRunner):
     """The simulated vehicle and its MAVLink links. `run()` blocks; `start()` runs it in a
     thread (tests); `stop()` ends it; `status()` is a dict of everything counted; `step()`
     and `handle()` drive a vehicle that is not running, by hand."""
@@ -126,35 +127,14 @@ class SitlServer:
         self.streams.restart()
 
     # ------------------------------------------------------------------ lifecycle
-    def start(self) -> SitlServer:
-        """Run the event loop in a daemon thread."""
-        def target():
-            try:
-                self.run()
-            except BaseException as exc:  # surfaced by status() and stop()
-                self.error = exc
-
+    # start() / stop() / with: ThreadedRunner's
+    def _mark_running(self) -> None:
         with self.lock:
             self._running = True
-        self._thread = threading.Thread(target=target, name="edgeflight-sitl", daemon=True)
-        self._thread.start()
-        return self
-
-    def stop(self, timeout: float = 5.0) -> None:
-        self.stopping.set()
-        if self._thread is not None:
-            self._thread.join(timeout)
-        self.close()
 
     def close(self) -> None:
         for link in self.links:
             link.close()
-
-    def __enter__(self):
-        return self.start()
-
-    def __exit__(self, *exc):
-        self.stop()
 
     def run(self, duration: float | None = None) -> None:
         """Run until stop() (or `duration` sim seconds)."""
