@@ -113,6 +113,7 @@ def main() -> None:
     ap.add_argument("--planner", default="astar", help="classical planner of the sharded evaluation")
     ap.add_argument("--repeats", type=int, default=3, help="alternated 1-worker / 2-worker runs (median)")
     ap.add_argument("--skip-example", action="store_true", help="only the sharded evaluation")
+    ap.add_argument("--skip-shard", action="store_true", help="only the README example (start-up overhead)")
     args = ap.parse_args()
     if args.quick:
         _results.use_quick()
@@ -143,6 +144,8 @@ def main() -> None:
                   "machine is shared: see the load average above.",
             extra={"spec": spec, "summary": first["summary"], "targets": {"ray_start_s_max": 10.0,
                                                                           "readme_example_s_max": 300.0}})
+    if args.skip_shard:
+        return
     shard = shard_run(args.scenarios, args.planner, seed=0, repeats=args.repeats)
     _results.write(
         "sweep_shard", f"Sharded eval planner: {shard['scenarios']} scenarios, 2 Ray workers vs 1 process", [shard],
