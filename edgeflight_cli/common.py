@@ -43,8 +43,8 @@ from uav.errors import InputError
 from uav.files import atomic_write
 from uav.plain import to_plain
 
-__all__ = ["InputError", "atomic_write", "count_option", "emit_json", "fail", "input_file", "output_dir",
-           "output_path", "progress", "stderr", "user_errors"]
+__all__ = ["InputError", "atomic_write", "count_option", "emit_json", "fail", "input_file", "npz_input",
+           "output_dir", "output_path", "progress", "stderr", "user_errors"]
 
 NAME_MAX = 255  # bytes of one path component on the file systems this runs on (ext4, tmpfs, APFS)
 
@@ -157,6 +157,23 @@ def input_file(path: str | Path, what: str = "file") -> Path:
         raise InputError(f"{what} {p}: a part of the path is not a folder") from None
     except PermissionError:
         raise InputError(f"{what} {p}: permission denied") from None
+    return p
+
+
+def npz_input(path: str | Path, what: str = "file") -> Path:
+    """`input_file` for an .npz, and its arrays' size once decompressed (read from the zip
+    directory, nothing decompressed) within the limit npz_bytes: a small compressed file
+    cannot expand into gigabytes. InputError (one line) otherwise; a file that is not a zip is
+    left to the reader, which names the problem."""
+    import zipfile
+
+    p = input_file(path, what)
+    try:
+        with zipfile.ZipFile(p) as z:
+            total = sum(i.file_size for i in z.infolist())
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError):
+        return p
+    limits.check("npz_bytes", total, f"{what} {p}: decompressed bytes")
     return p
 
 

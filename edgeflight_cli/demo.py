@@ -20,7 +20,7 @@ from pathlib import Path
 import typer
 
 import artifacts
-from edgeflight_cli.common import emit_json, stderr, user_errors
+from edgeflight_cli.common import atomic_write, emit_json, output_dir, stderr, user_errors
 
 
 def _stage_trajectory_layer(out: Path) -> dict:
@@ -81,7 +81,8 @@ def _stage_references(out: Path) -> dict:
         ax.set_title(shape)
         ax.invert_zaxis()
     fig.tight_layout()
-    fig.savefig(out / "references.png", dpi=100)
+    with atomic_write(out / "references.png") as tmp:
+        fig.savefig(tmp, dpi=100)
     plt.close(fig)
     return {
         "trajectories": len(refs),
@@ -222,6 +223,7 @@ def demo(
 def _demo(out: Path, json_out: bool) -> None:
     from rich.table import Table
 
+    output_dir(out, "--out")
     out.mkdir(parents=True, exist_ok=True)
     summary: dict[str, dict] = {}
     for name, stage in STAGES:
@@ -236,7 +238,8 @@ def _demo(out: Path, json_out: bool) -> None:
         result["wall_s"] = round(time.perf_counter() - t0, 2)
         summary[name] = result
         stderr.print(f"[green]done[/] {name} ({result['wall_s']} s)")
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    with atomic_write(out / "summary.json") as tmp:
+        tmp.write_text(json.dumps(summary, indent=2) + "\n")
     if json_out:
         emit_json(summary)
         return

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import typer
 
-from edgeflight_cli.common import count_option, emit_json, input_file, output_dir, stderr, user_errors
+from edgeflight_cli.common import count_option, emit_json, input_file, npz_input, output_dir, stderr, user_errors
 
 
 def export(
@@ -40,7 +40,7 @@ def export(
     output_dir(out, "--out")
     input_file(checkpoint, "model file")
     if calib is not None:
-        input_file(calib, "calibration file")
+        npz_input(calib, "calibration file")
     prec = None
     if precision is not None:
         from export.precision import load_precision

@@ -6,11 +6,22 @@ Must not: import export or hdl at module level (they load inside the command); i
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import typer
 
-from edgeflight_cli.common import InputError, emit_json, input_file, stderr, user_errors
+from edgeflight_cli.common import (
+    InputError,
+    atomic_write,
+    emit_json,
+    input_file,
+    npz_input,
+    output_path,
+    stderr,
+    user_errors,
+)
+from uav import limits
 
 
 def predict(
@@ -32,15 +43,23 @@ def predict(
 
     if engine not in ENGINES:
         raise InputError(f"--engine must be one of {', '.join(ENGINES)}, got {engine!r}")
-    if out.suffix != ".npz":
-        raise InputError(f"--out {out} must end in .npz")
+    output_path(out, "--out", (".npz",))
     b = read_bundle(input_file(bundle, "bundle"))
-    arrays = load_npz(input_file(inputs, "inputs"))
+    arrays = load_npz(npz_input(inputs, "inputs"))
+    if not arrays:
+        names = ", ".join(it["name"] for it in b.inputs)
+        raise InputError(f"inputs {inputs} holds no arrays (it needs one per model input: {names})")
+    for name, a in arrays.items():
+        if a.ndim == 0 or a.shape[0] == 0:
+            raise InputError(f"inputs {inputs}: array {name!r} holds no samples (shape {a.shape})")
+    widest = max(math.prod(v["shape"]) for v in b.values.values())
+    limits.check("batch_elements", max(a.shape[0] for a in arrays.values()) * widest,
+                 f"{inputs}: samples x {widest} elements of the largest value")
     if engine == "rtl":
         stderr.print("simulating the RTL cycle by cycle (slow for large batches)", highlight=False)
     outputs, info = run(b, arrays, engine=engine, raw=raw, runner=rtl_runner)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(out, **outputs)
+    with atomic_write(out) as tmp:
+        np.savez(tmp, **outputs)
     info["out"] = str(out)
     if json_out:
         emit_json(info)

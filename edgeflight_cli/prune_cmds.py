@@ -11,7 +11,7 @@ from pathlib import Path
 
 import typer
 
-from edgeflight_cli.common import emit_json, input_file, stderr, user_errors
+from edgeflight_cli.common import emit_json, input_file, output_path, stderr, user_errors
 
 
 def prune_planner_cmd(
@@ -33,6 +33,8 @@ def prune_planner_cmd(
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object (the pruning summary)."),
 ) -> None:
     """ADMM structured pruning of a DQN planner (§5.2.3), masked retraining, physical removal."""
+
+    output_path(out, "--out")  # before minutes of pruning, not after
 
     def run():
         from train.prune import PruneConfig, prune_planner
@@ -69,6 +71,8 @@ def prune_tracker_cmd(
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object (the pruning summary)."),
 ) -> None:
     """One-shot structured pruning of the tracker's actor (largest group norms kept; no retraining)."""
+
+    output_path(out, "--out")
 
     def run():
         from train.prune import prune_tracker

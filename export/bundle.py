@@ -393,6 +393,14 @@ def encode(b: Bundle) -> bytes:
         "payload_offset": 0, "inputs": b.inputs, "outputs": b.outputs, "values": b.values,
         "tensors": entries, "layers": b.layers, "meta": to_plain(b.meta),
     }
+    return seal(header, bytes(payload))
+
+
+def seal(header: dict, payload: bytes) -> bytes:
+    """A header object and the payload bytes -> the file's bytes, with payload_offset, both
+    CRCs and the padding filled in (no validation: `encode` validates; tests build defective
+    bundles with valid checksums through this)."""
+    header = dict(header)
     # payload_offset depends on the header length, which depends on payload_offset's digits.
     offset = 0
     for _ in range(4):
@@ -486,7 +494,7 @@ def _decode(data: bytes) -> Bundle:
         name = t.get("name")
         if not isinstance(name, str) or name in tensors:
             raise _err(f"tensor name {name!r} is missing or repeated")
-        if t.get("dtype") not in DTYPES:
+        if not isinstance(t.get("dtype"), str) or t["dtype"] not in DTYPES:
             raise _err(f"tensor {name!r}: dtype {t.get('dtype')!r} is not int16 or int32")
         dt = DTYPES[t["dtype"]]
         shape = _shape(t.get("shape"), f"tensor {name!r} shape", "tensor_elements")

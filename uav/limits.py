@@ -37,6 +37,8 @@ DEFAULTS: dict[str, tuple[int, str]] = {
     "generations": (10_000, "GA generations"),
     "ga_evaluations": (1_000_000, "GA fitness evaluations (population x generations)"),
     "samples": (1_000_000, "synthetic calibration samples"),
+    "batch_elements": (1 << 26, "samples of a batch x elements of the model's largest value"),
+    "npz_bytes": (1 << 28, "bytes of the arrays of an input .npz file once decompressed"),
 }
 
 _overrides: dict[str, int] = {}
