@@ -185,7 +185,7 @@ def bench_lockstep_fly(integrator: str, timeout_s: float = 570.0) -> dict:
             before = resource.getrusage(resource.RUSAGE_CHILDREN)
             fly = str(Path(sys.executable).with_name("edgeflight"))
             proc = subprocess.run([fly, "fly", "--lockstep", "--backend", "golden", "--connect",
-                                   f"udpin://127.0.0.1:{port}", "--out", out, "--json"],
+                                   f"udpin://127.0.0.1:{port}", "--out", out, "--no-plots", "--json"],
                                   capture_output=True, text=True, timeout=timeout_s)
             after = resource.getrusage(resource.RUSAGE_CHILDREN)
         if proc.returncode != 0:
@@ -198,13 +198,14 @@ def bench_lockstep_fly(integrator: str, timeout_s: float = 570.0) -> dict:
     status = server.status()
     controller_cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     sim, wall = flight["duration_s"], flight["wall_s"]
-    loop_cpu = flight["loop_cpu_ms_p50"] * 1e-3 * flight["control_steps"]
+    loop_cpu = flight["loop_cpu_s"]  # the flight loop's thread over the flight: no start-up, no files
+    vehicle_cpu = status["cpu_time_s"]
     return {"what": "lockstep, edgeflight fly --lockstep (int16 actor, golden)", "integrator": integrator,
             "sim_s": sim, "wall_s": wall, "x_real_time": sim / wall, "outcome": flight["outcome"],
-            "cpu_s": status["cpu_time_s"] + controller_cpu, "vehicle_cpu_s": status["cpu_time_s"],
-            "controller_cpu_s": controller_cpu, "controller_loop_cpu_p50_s": loop_cpu,
-            "x_per_cpu": sim / (status["cpu_time_s"] + controller_cpu),
-            "x_per_vehicle_cpu": status["sim_time_s"] / status["cpu_time_s"], "target_x": LOCKSTEP_TARGET}
+            "cpu_s": vehicle_cpu + loop_cpu, "vehicle_cpu_s": vehicle_cpu, "controller_cpu_s": loop_cpu,
+            "controller_process_cpu_s": controller_cpu, "x_per_cpu": sim / (vehicle_cpu + loop_cpu),
+            "x_per_cpu_with_startup": sim / (vehicle_cpu + controller_cpu),
+            "x_per_vehicle_cpu": status["sim_time_s"] / vehicle_cpu, "target_x": LOCKSTEP_TARGET}
 
 
 def bench_inbound(seconds: float) -> dict:
@@ -281,6 +282,7 @@ def main() -> None:
     parts = set(args.parts.split(","))
     sim = 4.0 if args.quick else 20.0
     rows = []
+    load_before = os.getloadavg()
     if "lockstep" in parts:
         for integrator in ("rkmk4", "lie_euler"):
             for batched in (True, False):
@@ -294,33 +296,39 @@ def main() -> None:
         print(f"{rows[-1]['what']}: {rows[-1]['x_real_time']:.1f}x real time, {rows[-1]['x_per_cpu']:.1f}x per CPU s",
               file=sys.stderr)
     if rows:
-        _write_lockstep(rows)
+        _write_lockstep(rows, load_before)
     if "messages" in parts:
         _messages(args.quick)
 
 
-def _write_lockstep(rows: list) -> None:
+def _write_lockstep(rows: list, start_load) -> None:
     lock = [r for r in rows if r["what"].startswith("lockstep")]
     best = max((r["x_real_time"] for r in lock), default=float("nan"))
     best_cpu = max((r["x_per_cpu"] for r in lock), default=float("nan"))
     fly = [r for r in lock if "int16" in r["what"]]
     load = os.getloadavg()
-    fly_note = (f"With the int16 actor (edgeflight fly --lockstep, its own process; its CPU includes its start-up and "
-                f"planner): {fly[0]['x_real_time']:.1f}x wall, {fly[0]['x_per_cpu']:.1f}x per CPU s, the vehicle "
+    fly_note = (f"With the int16 actor (edgeflight fly --lockstep --no-plots, its own process; CPU s = the vehicle's "
+                f"thread + the flight loop's thread, start-up and files excluded): {fly[0]['x_real_time']:.2f}x wall, "
+                f"{fly[0]['x_per_cpu']:.2f}x per CPU s (the vehicle {fly[0]['vehicle_cpu_s']:.2f} s, the flight loop "
+                f"{fly[0]['controller_cpu_s']:.2f} s; with the fly process's start-up, planning and files "
+                f"{fly[0]['controller_process_cpu_s']:.2f} s: {fly[0]['x_per_cpu_with_startup']:.2f}x), the vehicle "
                 f"alone {fly[0]['x_per_vehicle_cpu']:.1f}x per vehicle CPU s. " if fly else "")
     write("sitl_lockstep", "SITL lockstep speed (multiple of real time)", rows,
           [("what", "what"), ("integrator", "integrator"), ("sim_s", "sim s"), ("wall_s", "wall s"),
-           ("x_real_time", "x real time (wall)"), ("cpu_s", "CPU s"), ("x_per_cpu", "sim s per CPU s")],
+           ("x_real_time", "x real time (wall)"), ("cpu_s", "CPU s"), ("vehicle_cpu_s", "vehicle CPU s"),
+           ("controller_cpu_s", "controller CPU s"), ("x_per_cpu", "sim s per CPU s")],
           notes=f"Physics 250 Hz, lockstep frames at 125 Hz (2 physics steps per frame). Controller processes: a "
                 f"hover PD answering each frame with SET_ACTUATOR_CONTROL_TARGET, and edgeflight fly. "
                 f"Target >= {LOCKSTEP_TARGET:g}x wall on an idle machine, >= 40x sim s per CPU s; "
                 f"best lockstep measured {best:.1f}x wall-clock, {best_cpu:.1f}x sim s per CPU s (vehicle thread + "
                 f"controller process). {fly_note}"
-                f"Load average when done: {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (1/5/15 min) on "
+                f"Load average at the start {start_load[0]:.1f}, when done: {load[0]:.1f} / {load[1]:.1f} / "
+                f"{load[2]:.1f} (1/5/15 min) on "
                 f"{os.cpu_count()} cores: the machine was shared with other work, which slows every wall-clock "
                 f"number here; the CPU-time columns are the load-independent cost.",
           extra={"target_x_real_time": LOCKSTEP_TARGET, "target_x_per_cpu": 40.0, "best_lockstep_x": best,
-                 "best_lockstep_x_per_cpu": best_cpu, "load_average": load})
+                 "best_lockstep_x_per_cpu": best_cpu, "load_average": load,
+                 "load_average_at_start": start_load})
 
 
 def _messages(quick: bool) -> None:

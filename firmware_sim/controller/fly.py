@@ -64,6 +64,11 @@ _HOLD_MASK = (M.POSITION_TARGET_TYPEMASK_VX_IGNORE | M.POSITION_TARGET_TYPEMASK_
               | M.POSITION_TARGET_TYPEMASK_VZ_IGNORE | M.POSITION_TARGET_TYPEMASK_AX_IGNORE
               | M.POSITION_TARGET_TYPEMASK_AY_IGNORE | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE
               | M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
+# telemetry streams the controller never reads (VehicleState.read): switched off in lockstep
+_UNREAD_STREAMS = (M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                   M.MAVLINK_MSG_ID_GPS_RAW_INT, M.MAVLINK_MSG_ID_BATTERY_STATUS, M.MAVLINK_MSG_ID_MISSION_CURRENT,
+                   M.MAVLINK_MSG_ID_VFR_HUD, M.MAVLINK_MSG_ID_ALTITUDE, M.MAVLINK_MSG_ID_ATTITUDE_TARGET,
+                   M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, M.MAVLINK_MSG_ID_SYSTEM_TIME)
 _FLYING = frozenset(TRACKING) | {Phase.LANDING}  # a restart in these starts the mission again
 
 
@@ -96,6 +101,7 @@ class Flight(PhaseMachine):
         self._init_phase_machine()
         self._reset_control()
         self.wall_start = time.monotonic()
+        self.loop_cpu_s = 0.0  # CPU time of run()'s thread (receiving, estimating, control, log)
 
     def _reset_control(self) -> None:
         self.last_answer_us = None
@@ -163,7 +169,12 @@ class Flight(PhaseMachine):
             self.link.command_long(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_HIL_STATE_QUATERNION,
                                    1e6 / self.cfg.lockstep_hz if self.cfg.lockstep else period_us)
         self.link.command_long(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION)
-        if not self.cfg.lockstep:
+        if self.cfg.lockstep:
+            # lockstep: every stream the loop does not read costs both sides per frame (the vehicle
+            # packs it, we parse it), so switch them off, as a lean MAVSDK plugin set would
+            for msg_id in _UNREAD_STREAMS:
+                self.link.command_long(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, -1)
+        else:
             # real time: the estimate 25 % faster than the control rate (PX4 may cap it), so that
             # a step on every fresh sample keeps rate_hz through the vehicle's jitter
             for msg_id in (M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
@@ -293,6 +304,7 @@ class Flight(PhaseMachine):
     def run(self) -> dict:
         cfg, v = self.cfg, self.vehicle
         period = 1.0 / cfg.rate_hz
+        cpu0 = time.thread_time()
         last_step = time.monotonic()
         next_heartbeat = 0.0
         try:
@@ -339,6 +351,7 @@ class Flight(PhaseMachine):
                 except OSError:
                     pass
             self.link.close()
+            self.loop_cpu_s += time.thread_time() - cpu0
         return self.metrics()
 
     def metrics(self) -> dict:

@@ -13,6 +13,7 @@ epoch, followed by the message's bytes exactly as on the wire.
 
 from __future__ import annotations
 
+import errno
 import os
 import re
 import select
@@ -155,15 +156,21 @@ class VehicleLink:
             pass
 
     def receive(self, limit: int = 512) -> list:
-        """Every message waiting now (at most `limit`), from any peer; bad data is counted."""
+        """Every message waiting now (at most about `limit`), from any peer; bad data is counted."""
         out = []
-        for _ in range(limit):
-            try:
-                msg = self.conn.recv_msg()
-            except (OSError, ConnectionError):
-                break
-            if msg is None:
-                break
+        if isinstance(self.conn, mavutil.mavudp):
+            parsed = self._receive_udp(limit)
+        else:
+            parsed = []
+            for _ in range(limit):
+                try:
+                    msg = self.conn.recv_msg()
+                except (OSError, ConnectionError):
+                    break
+                if msg is None:
+                    break
+                parsed.append(msg)
+        for msg in parsed:
             if msg.get_type() == "BAD_DATA":
                 self.rx_bad += 1
                 continue
@@ -174,6 +181,33 @@ class VehicleLink:
                 self.tlog.write(msg, now)
             out.append(msg)
         return out
+
+    def _receive_udp(self, limit: int) -> list:
+        """UDP: one recvfrom per datagram and all its messages parsed at once, instead of
+        mavutil's recv_msg (a recvfrom per message, and its bookkeeping, which nothing here
+        reads). The peer is remembered as mavutil.mavudp.recv does, so replies still go to it."""
+        conn, parsed = self.conn, []
+        while len(parsed) < limit:
+            try:
+                data, addr = conn.port.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as exc:  # ICMP port unreachable from an earlier send
+                if exc.errno in (errno.ECONNREFUSED, errno.ECONNRESET):
+                    continue
+                break
+            if conn.udp_server:
+                conn.clients.add(addr)
+                conn.clients_last_alive[addr] = time.time()
+            elif conn.broadcast:
+                conn.last_address = addr
+            if conn.first_byte and data:
+                conn.auto_mavlink_version(data)  # as recv_msg: answer a MAVLink 1 vehicle in MAVLink 1
+            try:
+                parsed.extend(conn.mav.parse_buffer(data) or ())
+            except Exception:  # pymavlink raises on a few malformed inputs even when robust
+                self.rx_bad += 1
+        return parsed
 
     def is_vehicle(self, msg) -> bool:
         """A HEARTBEAT from an autopilot (the first one fixes the target ids)."""

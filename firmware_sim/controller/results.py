@@ -59,6 +59,7 @@ def flight_results(flight) -> dict:
         "rx_messages": flight.link.rx_messages,
         "tx_messages": flight.link.tx_messages,
         "wall_s": time.monotonic() - flight.wall_start,
+        "loop_cpu_s": flight.loop_cpu_s,  # CPU of the loop's thread over run(): no start-up, no files
     }
     out.update({k: val for k, val in m.items() if k not in out})
     if out["duration_s"] is not None and out["wall_s"] > 0:
