@@ -84,6 +84,15 @@ def _load_inputs(bundle, path: Path, count: int) -> dict:
     return model.quantize_inputs({k: a.astype(np.float64) for k, a in out.items()})
 
 
+def _check_vectors(prog, vectors: int) -> None:
+    """--vectors against the batch_elements limit (vectors x the largest input or output),
+    before any vector is generated or read."""
+    from uav import limits
+
+    largest = max(prog.input_slots(n).size for n in prog.inputs + prog.outputs)
+    limits.check("batch_elements", vectors * largest, f"--vectors {vectors} x {largest} elements per vector")
+
+
 def _vectors(bundle, count: int, kind: str, seed: int) -> dict:
     import numpy as np
 
@@ -167,8 +176,11 @@ def verify_cmd(bundle: Path = typer.Argument(..., help="The .ef16 bundle."), lan
         b, prog = _compile_for_build(bundle, build)
     else:
         b, prog = _compile(bundle, lanes, weight_depth, act_depth, bias_depth, max_fan_in)
+    _check_vectors(prog, vectors)
     feeds = _load_inputs(b, inputs, vectors) if inputs else _vectors(b, vectors, kind, seed)
     batch = next(iter(feeds.values())).shape[0]
+    if batch == 0:
+        raise InputError(f"{inputs} holds 0 input rows: nothing to verify")
     with progress() as bar:
         task = bar.add_task("building and simulating" if sim == "verilator" else "simulating", total=batch)
         report = verify(b, prog, feeds, vcd=str(vcd) if vcd else None, simulator=sim,

@@ -67,7 +67,7 @@ class MacArray(wiring.Component):
             cur = []
             with m.If(done[-1]):  # a level loads only when the level below holds a finished sum
                 for i in range(n >> k):
-                    s = Signal(signed(a), name=f"tree{k}_{i}")
+                    s = Signal(signed(a), name=f"tree{k}_{i}", reset_less=True)
                     m.d.sync += s.eq(prev[2 * i] + prev[2 * i + 1])
                     cur.append(s)
             levels.append(cur)

@@ -53,7 +53,7 @@ class AxiLiteAccelerator(wiring.Component):
         p = self.port
         bvalid = Signal()
         rvalid = Signal()
-        rdata = Signal(HOST_DATA_BITS)
+        rdata = Signal(HOST_DATA_BITS, reset_less=True)
         read_wait = Signal()  # a read was issued to the core; its data arrives next cycle
 
         take_w = Signal()

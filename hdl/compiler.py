@@ -40,6 +40,8 @@ import numpy as np
 
 from export.bundle import Bundle, read_bundle, validate
 from export.ndops import pads
+from hdl.alloc import allocate
+from hdl.limits import CYCLES_LIMIT, check_work
 from hdl.params import LANE_LATENCY, LAYER_SETUP, MEM_LATENCY, POST_LATENCY, ArrayConfig, Hardware
 from uav.errors import InputError
 
@@ -443,19 +445,6 @@ class _Builder:
                                   activation="none", bias_en=False)))
 
 
-def _allocate(values: dict, n: int) -> int:
-    """Bump allocation of every non-alias value (N-aligned); aliases share their root's slots."""
-    top = 0
-    for v in values.values():
-        if v.alias_of is None:
-            v.base = top
-            top += v.nslots
-    for v in values.values():
-        if v.alias_of is not None:
-            v.base = values[v.alias_of].base
-    return top
-
-
 def compile_bundle(bundle: Bundle, config: ArrayConfig | None = None) -> Program:
     """Map `bundle` onto `config`; InputError (one line, naming the limit) if it does not fit."""
     config = config or ArrayConfig()
@@ -463,6 +452,7 @@ def compile_bundle(bundle: Bundle, config: ArrayConfig | None = None) -> Program
         raise ValueError("compile_bundle needs an export.bundle.Bundle")
     bld = _Builder(bundle, config)
     n = config.lanes
+    check_work(bundle, bld.shapes, n)  # before any layout array is built
     for it in bundle.inputs:
         shape = tuple(bld.shapes[it["name"]])
         if len(shape) == 4:
@@ -478,7 +468,8 @@ def compile_bundle(bundle: Bundle, config: ArrayConfig | None = None) -> Program
         if op not in SUPPORTED_OPS:
             raise InputError(f"layer {layer['name']!r}: op {op!r} is not supported by the MAC array")
         getattr(bld, op)(layer)
-    act_used = _allocate(bld.values, n)
+    act_used, live = allocate(bld.values, bld.ops, [it["name"] for it in bundle.inputs],
+                        [it["name"] for it in bundle.outputs])
     act_depth = config.act_depth or max(_pow2_ceil(act_used), n)
     if act_depth % n:
         raise InputError(f"act_depth {act_depth} is not a multiple of the {n} lanes")
@@ -522,11 +513,15 @@ def compile_bundle(bundle: Bundle, config: ArrayConfig | None = None) -> Program
                          f"(max_passes)")
     macs = int(bundle.macs())
     predicted = sum(op.cycles for op in ops) + FINISH_CYCLES
+    if predicted > CYCLES_LIMIT:
+        raise InputError(f"the program needs {predicted} cycles per inference, more than the {CYCLES_LIMIT} the "
+                         f"32-bit CYCLES register counts")
     return Program(config=config, acc_bits=config.acc_bits, weight_depth=weight_depth, act_depth=act_depth,
                    bias_depth=bias_depth, layers=ops, weights=weights, bias=bias, values=bld.values,
                    inputs=[it["name"] for it in bundle.inputs], outputs=[it["name"] for it in bundle.outputs],
                    shapes={k: tuple(v) for k, v in bld.shapes.items()}, macs=macs, predicted_cycles=predicted,
-                   ideal_cycles=macs / n, bundle_name=bundle.name, max_passes=max_passes)
+                   ideal_cycles=macs / n, bundle_name=bundle.name, max_passes=max_passes,
+                   meta={"live": live, "act_used": act_used})
 
 
 def compile_file(path, config: ArrayConfig | None = None) -> Program:

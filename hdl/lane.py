@@ -45,16 +45,18 @@ class MacLane(wiring.Component):
 
     def elaborate(self, platform):
         m = Module()
-        x_r = Signal(signed(WORD_BITS))
-        w_r = Signal(signed(WORD_BITS))
+        # datapath registers carry no reset (only the valid/first/last flags do): the values
+        # matter only where a flag says so, and a reset-free register costs no reset logic
+        x_r = Signal(signed(WORD_BITS), reset_less=True)
+        w_r = Signal(signed(WORD_BITS), reset_less=True)
         v1, f1, l1 = Signal(), Signal(), Signal()
         m.d.sync += [x_r.eq(self.x), w_r.eq(self.w), v1.eq(self.valid), f1.eq(self.first), l1.eq(self.last)]
 
-        term = Signal(signed(2 * WORD_BITS))  # product, or x itself in max mode
+        term = Signal(signed(2 * WORD_BITS), reset_less=True)  # product, or x itself in max mode
         v2, f2, l2 = Signal(), Signal(), Signal()
         m.d.sync += [term.eq(Mux(self.max_mode, x_r, x_r * w_r)), v2.eq(v1), f2.eq(f1), l2.eq(l1)]
 
-        acc = Signal(signed(self.acc_bits))
+        acc = Signal(signed(self.acc_bits), reset_less=True)
         done = Signal()
         wide = widen(m, term, self.acc_bits, "term_wide")  # operands of one width in the Verilog
         total = Signal(signed(self.acc_bits))

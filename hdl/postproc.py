@@ -56,11 +56,12 @@ class PostProcess(wiring.Component):
         a = self.acc_bits
         # stage 1: bias add (the sum bound already includes the bias: fits acc_bits); the two
         # shift amounts (v >= 0 and v < 0 under leaky_relu) are prepared alongside
-        v = Signal(signed(a))
+        # only the valid flags carry a reset: the data registers matter where a flag says so
+        v = Signal(signed(a), reset_less=True)
         v1 = Signal()
-        shift1 = Signal(SHIFT_BITS)
-        nneg1 = Signal(SHIFT_BITS + 1)
-        act1, act2, act3 = Signal(Activation), Signal(Activation), Signal(Activation)
+        shift1 = Signal(SHIFT_BITS, reset_less=True)
+        nneg1 = Signal(SHIFT_BITS + 1, reset_less=True)
+        act1, act2, act3 = (Signal(Activation, reset_less=True) for _ in range(3))
         leaky = equals(self.activation.as_value(), Activation.LEAKY_RELU.value)
         # registers load only with valid data (fewer toggles in hardware and in simulation)
         m.d.sync += v1.eq(self.valid)
@@ -74,7 +75,7 @@ class PostProcess(wiring.Component):
         # stage 2: u = floor(2v / 2^n) (arithmetic shift; n beyond the width leaves 0 or -1)
         n = Signal(SHIFT_BITS + 1)
         m.d.comb += n.eq(Mux(v[a - 1], nneg1, shift1))
-        u = Signal(signed(a + 1))
+        u = Signal(signed(a + 1), reset_less=True)
         v2 = Signal()
         m.d.sync += v2.eq(v1)
         with m.If(v1):
@@ -82,7 +83,7 @@ class PostProcess(wiring.Component):
 
         # stage 3: rshift(v, n) = floor(v / 2^n) + bit n-1 of v = (u >> 1) + u[0]
         # (the same integer as floor((v + 2^(n-1)) / 2^n); for n = 0, u = 2v is even)
-        t = Signal(signed(a))
+        t = Signal(signed(a), reset_less=True)
         v3 = Signal()
         m.d.sync += v3.eq(v2)
         with m.If(v2):
@@ -91,7 +92,7 @@ class PostProcess(wiring.Component):
         # stage 4: ReLU (commutes with the shift) and saturation to int16
         lo, hi = -(1 << (WORD_BITS - 1)), (1 << (WORD_BITS - 1)) - 1
         relu = equals(act3.as_value(), Activation.RELU.value) & t[a - 1]
-        y = Signal(signed(WORD_BITS))
+        y = Signal(signed(WORD_BITS), reset_less=True)
         with m.If(~v3):
             pass
         with m.Elif(relu):

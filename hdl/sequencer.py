@@ -120,8 +120,9 @@ class Sequencer(wiring.Component):
                      self.bias_en.eq(fields["bias_en"])]
 
         # --- loop nest ------------------------------------------------------------------
-        idx = [Signal(COUNT_BITS, name=f"idx{k}") for k in range(LEVELS)]
-        val = {ch: Signal(signed(w[ch]), name=f"ch_{ch}") for ch in CHANNELS}
+        # the counters and channels are loaded in SETUP before they are used: no reset
+        idx = [Signal(COUNT_BITS, name=f"idx{k}", reset_less=True) for k in range(LEVELS)]
+        val = {ch: Signal(signed(w[ch]), name=f"ch_{ch}", reset_less=True) for ch in CHANNELS}
         at_max = [Signal(name=f"at_max{k}") for k in range(LEVELS)]
         for k in range(LEVELS):
             m.d.comb += at_max[k].eq(idx[k] == last_idx[k])  # both COUNT_BITS wide
@@ -158,7 +159,7 @@ class Sequencer(wiring.Component):
         ]
 
         # --- layer FSM and cycle counter -------------------------------------------------
-        count = Signal(DRAIN_BITS)
+        count = Signal(DRAIN_BITS, reset_less=True)  # loaded when RUN ends
         cycles = Signal(32)
         done = Signal()
         m.d.comb += [self.layer.eq(layer), self.cycles.eq(cycles), self.done.eq(done)]

@@ -150,7 +150,7 @@ class Accelerator(wiring.Component):
 
         # --- one cycle later: bank select in front of the lanes ------------------------
         v1, zero1, first1, last1 = Signal(), Signal(), Signal(), Signal()
-        rb1 = Signal(max(1, lg))
+        rb1 = Signal(max(1, lg), reset_less=True)
         m.d.sync += [v1.eq(seq.valid), zero1.eq(seq.zero), first1.eq(seq.first), last1.eq(seq.last),
                      rb1.eq(seq.e[:lg] if lg else 0)]
         smask = Signal(max(1, lg))
@@ -169,12 +169,12 @@ class Accelerator(wiring.Component):
         depth_o = MEM_LATENCY + LANE_LATENCY + lg  # o is needed when the sums reach the post-processors
         o_d = [seq.o]
         for k in range(depth_o):
-            s = Signal(signed(len(seq.o)), name=f"o_d{k + 1}")
+            s = Signal(signed(len(seq.o)), name=f"o_d{k + 1}", reset_less=True)
             m.d.sync += s.eq(o_d[-1])
             o_d.append(s)
         b_d = [seq.b]
         for k in range(depth_o - 1):
-            s = Signal(signed(len(seq.b)), name=f"b_d{k + 1}")
+            s = Signal(signed(len(seq.b)), name=f"b_d{k + 1}", reset_less=True)
             m.d.sync += s.eq(b_d[-1])
             b_d.append(s)
         r = seq.reduce_log2
@@ -186,7 +186,7 @@ class Accelerator(wiring.Component):
         m.d.comb += [o_now.eq(select([o_d[base + k] for k in range(lg + 1)], r)),
                      b_prev.eq(select([b_d[base - 2 + k] for k in range(lg + 1)], r))]
         for p in range(n):
-            bias_r = Signal(signed(BIAS_BITS), name=f"bias_r{p}")
+            bias_r = Signal(signed(BIAS_BITS), name=f"bias_r{p}", reset_less=True)
             m.d.sync += bias_r.eq(b_rd[p].data)
             m.d.comb += [b_rd[p].addr.eq(b_prev >> lg), arr.bias[p].eq(bias_r)]
 
@@ -200,8 +200,8 @@ class Accelerator(wiring.Component):
             m.d.comb += wmask[p].eq(mine == theirs)
         wa_d, wm_d = [o_now >> lg], [wmask]
         for k in range(POST_LATENCY):
-            a = Signal(len(seq.o), name=f"waddr_d{k + 1}")
-            mk = Signal(n, name=f"wmask_d{k + 1}")
+            a = Signal(len(seq.o), name=f"waddr_d{k + 1}", reset_less=True)
+            mk = Signal(n, name=f"wmask_d{k + 1}", reset_less=True)
             m.d.sync += [a.eq(wa_d[-1]), mk.eq(wm_d[-1])]
             wa_d.append(a)
             wm_d.append(mk)
@@ -214,9 +214,9 @@ class Accelerator(wiring.Component):
             ]
 
         # --- host reads -----------------------------------------------------------------
-        r_act = Signal()
-        r_bank = Signal(max(1, lg))
-        r_reg = Signal(HOST_DATA_BITS)
+        r_act = Signal(reset_less=True)
+        r_bank = Signal(max(1, lg), reset_less=True)
+        r_reg = Signal(HOST_DATA_BITS, reset_less=True)
         m.d.sync += [self.r_valid.eq(self.r_en), r_act.eq(in_act), r_bank.eq(host_bank)]
         info = n | (descriptor.words(hw) << 8) | (REGMAP_VERSION << 16)
         regs = {REG_STATUS: Cat(busy, seq.done), REG_CYCLES: seq.cycles, REG_INFO: Const(info, 32),
