@@ -147,7 +147,8 @@ def _announce(servers, lockstep, lockstep_hz, speed, rate_hz, integrator, seed) 
     for server in servers:
         links = ", ".join(
             f"{link.name}: {link.slave_path} @ {link.baud} baud" if link.kind == "pty"
-            else f"{link.name}: 127.0.0.1:{link.local_port} -> 127.0.0.1:{link.remote[1]}"
+            else f"{link.name}: 127.0.0.1:{link.local_port} -> "
+                 + (f"127.0.0.1:{link.remote[1]}" if link.remote else "whoever talks to it (port 0)")
             for link in server.links)
         stderr.print(f"  system {server.system_id}: {links}", highlight=False, soft_wrap=True)
 

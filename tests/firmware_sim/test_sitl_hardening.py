@@ -156,3 +156,12 @@ def test_sigterm_prints_the_counters_as_sigint_does(instances):
     vehicles = [info] if instances == 1 else info["vehicles"]
     assert len(vehicles) == instances and all("counters" in v and v["error"] is None for v in vehicles)
     assert "Traceback" not in err
+
+
+def test_sitl_without_a_fixed_peer_port_runs():
+    """--offboard-port 0: no fixed peer, the vehicle answers whoever talks to it (was a traceback)."""
+    proc = _cli("sitl", "--offboard-port", "0", "--offboard-local-port", "0", "--no-gcs", "--duration", "0.1",
+                "--json")
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr
+    assert json.loads(proc.stdout)["steps"] == 25
+    assert "whoever talks to it" in proc.stderr
