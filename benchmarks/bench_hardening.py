@@ -36,13 +36,14 @@ MEMORY_TARGET_MB = 1024.0
 
 def peak_rss_mb(args: list, timeout: float) -> tuple[dict, float]:
     """`edgeflight ARGS` in a fresh process: its exit status, stdout, stderr, wall seconds, and
-    its own peak resident memory in MB. The child is started by GNU time (a small process, so
-    the peak is the command's, not this script's address space copied at fork), which writes
-    the child's ru_maxrss (KiB) to a file."""
+    its own peak resident memory in MB and CPU seconds (user + system). The child is started
+    by GNU time (a small process, so the peak is the command's, not this script's address
+    space copied at fork), which writes the child's ru_maxrss (KiB) and CPU times to a file."""
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
     with tempfile.TemporaryDirectory() as d:
         rss = Path(d) / "rss"
-        cmd = [GNU_TIME, "-q", "-f", "%M", "-o", str(rss), sys.executable, "-m", "edgeflight_cli.main", *map(str, args)]
+        cmd = [GNU_TIME, "-q", "-f", "%M %U %S", "-o", str(rss), sys.executable, "-m", "edgeflight_cli.main",
+               *map(str, args)]
         t0 = time.perf_counter()
         try:
             proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=timeout)
@@ -50,8 +51,9 @@ def peak_rss_mb(args: list, timeout: float) -> tuple[dict, float]:
         except subprocess.TimeoutExpired as exc:
             res = {"exit": None, "stdout": str(exc.stdout or ""), "stderr": str(exc.stderr or ""), "hung": True}
         res["wall_s"] = time.perf_counter() - t0
-        text = rss.read_text().strip().splitlines() if rss.exists() else []
-        peak = float(text[-1]) / 1024.0 if text and text[-1].isdigit() else float("nan")
+        fields = (rss.read_text().strip().splitlines() or [""])[-1].split() if rss.exists() else []
+        peak = float(fields[0]) / 1024.0 if len(fields) == 3 else float("nan")
+        res["cpu_s"] = float(fields[1]) + float(fields[2]) if len(fields) == 3 else float("nan")
     return res, peak
 
 
@@ -79,13 +81,14 @@ def main() -> None:
                    "one_error_line": len(lines) == 1 and lines[0].startswith("error:"),
                    "traceback": "Traceback" in res["stderr"], "stdout_empty": res["stdout"] == "",
                    "untouched": corpus.snapshot(case.keep) == before, "hung": res["hung"],
-                   "wall_s": round(res["wall_s"], 3), "peak_mb": round(peak, 1),
+                   "wall_s": round(res["wall_s"], 3), "cpu_s": round(res["cpu_s"], 2), "peak_mb": round(peak, 1),
                    "message": lines[-1][:160] if lines else ""}
             row["ok"] = (row["exit"] == 2 and row["one_error_line"] and not row["traceback"] and row["untouched"]
                          and row["stdout_empty"] and row["wall_s"] < TIME_TARGET_S
                          and row["peak_mb"] < MEMORY_TARGET_MB)
             rows.append(row)
-            print(f"[{i + 1}/{len(cases)}] {case.name}: exit {row['exit']}, {row['wall_s']:.2f} s, "
+            print(f"[{i + 1}/{len(cases)}] {case.name}: exit {row['exit']}, {row['wall_s']:.2f} s "
+                  f"({row['cpu_s']:.2f} s CPU), "
                   f"{row['peak_mb']:.0f} MB{'' if row['ok'] else '  <-- FAILS THE CONTRACT'}", file=sys.stderr)
     bad = [r["case"] for r in rows if not r["ok"]]
     walls = sorted(r["wall_s"] for r in rows)
@@ -94,18 +97,22 @@ def main() -> None:
                "accepted_exit_0": sum(r["exit"] == 0 for r in rows),
                "outputs_changed": sum(not r["untouched"] for r in rows),
                "max_wall_s": max(walls), "median_wall_s": walls[len(walls) // 2],
+               "max_cpu_s": max(r["cpu_s"] for r in rows),
                "max_peak_mb": max(r["peak_mb"] for r in rows), "time_target_s": TIME_TARGET_S,
                "memory_target_mb": MEMORY_TARGET_MB}
     _results.write("hardening", "Refusing bad input: every corpus case in a fresh process", rows,
                    [("case", "case"), ("finding", "finding"), ("exit", "exit"), ("stderr_lines", "stderr lines"),
-                    ("untouched", "outputs untouched"), ("wall_s", "wall s"), ("peak_mb", "peak MB"),
+                    ("untouched", "outputs untouched"), ("wall_s", "wall s"), ("cpu_s", "CPU s"),
+                    ("peak_mb", "peak MB"),
                     ("ok", "contract met")],
                    notes=(f"{summary['contract_met']} of {summary['cases']} cases meet the contract (exit 2, one "
                           f"`error:` line, no traceback, outputs untouched, < {TIME_TARGET_S:g} s, "
                           f"< {MEMORY_TARGET_MB:g} MB); tracebacks {summary['tracebacks']}, hangs {summary['hangs']}, "
                           f"exit 0 {summary['accepted_exit_0']}, outputs changed {summary['outputs_changed']}; "
                           f"wall time per refusal median {summary['median_wall_s']:.2f} s, max "
-                          f"{summary['max_wall_s']:.2f} s; peak memory max {summary['max_peak_mb']:.0f} MB "
+                          f"{summary['max_wall_s']:.2f} s (CPU max {summary['max_cpu_s']:.2f} s: the machine is "
+                          "shared, wall time includes waiting for a core); peak memory max "
+                          f"{summary['max_peak_mb']:.0f} MB "
                           "(interpreter start and imports included; 'finding' numbers the findings of the "
                           "hardening review)."),
                    extra={"summary": summary})

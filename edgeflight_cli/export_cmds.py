@@ -9,11 +9,21 @@ inside the commands; import train.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import typer
 
-from edgeflight_cli.common import count_option, emit_json, input_file, npz_input, output_dir, stderr, user_errors
+from edgeflight_cli.common import (
+    InputError,
+    count_option,
+    emit_json,
+    input_file,
+    npz_input,
+    output_dir,
+    stderr,
+    user_errors,
+)
 
 
 def export(
@@ -27,7 +37,7 @@ def export(
     headroom: float = typer.Option(1.5, "--headroom", help="Range kept above the calibration maximum of every value."),
     samples: int = count_option(512, "--samples", limit="samples",
                                 help="Synthetic calibration samples when no states are given."),
-    seed: int = typer.Option(0, "--seed", help="Seed of synthetic calibration data and random check vectors."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Seed of synthetic calibration data and random check vectors."),
     precision: Path = typer.Option(None, "--precision",
                                    help="Per-layer precision config (YAML or JSON: default + per-layer weight/bias/"
                                         "activation bits 2..16 and rounding)."),
@@ -37,6 +47,8 @@ def export(
     from export.pipeline import export_checkpoint, parse_formats
 
     fmts = parse_formats(formats)
+    if not (math.isfinite(headroom) and headroom >= 1.0):
+        raise InputError(f"--headroom must be a finite number >= 1, got {headroom}")
     output_dir(out, "--out")
     input_file(checkpoint, "model file")
     if calib is not None:

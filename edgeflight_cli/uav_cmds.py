@@ -18,7 +18,7 @@ from uav import limits
 
 
 def gains(
-    seed: int = typer.Option(0, help="Seed of the GA and of its sample moves."),
+    seed: int = typer.Option(0, min=0, help="Seed of the GA and of its sample moves."),
     population: int = count_option(10, limit="population", min=2, help="GA population (the dissertation uses 10)."),
     generations: int = count_option(10, limit="generations", help="GA generations (the dissertation uses 10)."),
     out: Path = typer.Option(None, help="Write the selected Q, R, S and scales to this .npz."),
@@ -109,7 +109,7 @@ def plot_world(scenarios, index: int, path: Path, title: str = "") -> None:
 
 def world(
     scenarios: int = count_option(100, limit="scenarios", help="Number of scenarios to generate."),
-    seed: int = typer.Option(0, help="Scenario seed (the same seed gives the same worlds)."),
+    seed: int = typer.Option(0, min=0, help="Scenario seed (the same seed gives the same worlds)."),
     size: int = count_option(10, limit="world_size", min=2, help="Cells per axis N of the N^3 grid."),
     tier: str = typer.Option(None, help="A world family instead of the options below: thesis, dense, rooms, maze, "
                                         "forest, gaps or bugtrap (docs/worlds.md)."),

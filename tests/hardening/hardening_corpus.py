@@ -261,6 +261,7 @@ def build(folder: Path) -> list[Case]:
         Case("predict/bundle_is_a_folder", ["predict", str(folder), str(ok_inputs), "--out", str(good)], keep=[good]),
     ]
     plot_bad = folder / "bad.xyz"
+    out_dir = folder / "export_out"
     cases += [
         Case("world/plot_bad_format_keeps_out", ["world", "--scenarios", "2", "--out", str(good), "--plot",
                                                  str(plot_bad)], keep=[good, plot_bad], finding="4"),
@@ -286,6 +287,10 @@ def build(folder: Path) -> list[Case]:
              finding="7"),
         Case("gains/out_under_a_file", ["gains", "--out", str(a_file / "g.npz")], keep=[a_file], finding="6"),
         Case("gains/out_300_char_name", ["gains", "--out", str(long_name)], keep=[long_name], finding="6"),
+        Case("world/seed_negative", ["world", "--seed", "-1", "--scenarios", "2", "--out", str(good)], keep=[good]),
+        Case("gains/seed_negative", ["gains", "--seed", "-1", "--out", str(good)], keep=[good]),
+        Case("export/seed_negative", ["export", str(TRACKER_CKPT), "--out", str(out_dir), "--seed", "-1"],
+             keep=[out_dir]),
         Case("usage/unknown_option", ["world", "--bogus"]),
         Case("usage/unknown_command", ["no-such-command"]),
         Case("usage/bad_limit_name", ["--limit", "nonsense=3", "world"]),
@@ -293,7 +298,6 @@ def build(folder: Path) -> list[Case]:
         Case("demo/out_is_a_file", ["demo", "--out", str(a_file)], keep=[a_file], finding="6"),
         Case("demo/out_under_a_file", ["demo", "--out", str(a_file / "d")], keep=[a_file], finding="6"),
     ]
-    out_dir = folder / "export_out"
     cases += [
         Case("export/flipped_weight_byte", ["export", str(flipped_checkpoint(folder)), "--out", str(out_dir)],
              keep=[out_dir], finding="2", heavy=True),
@@ -317,6 +321,12 @@ def build(folder: Path) -> list[Case]:
              heavy=True),
         Case("export/model_truncated", ["export", str(bundles["bundle_truncated_200"]), "--out", str(out_dir)],
              keep=[out_dir], heavy=True),
+        Case("export/headroom_nan", ["export", str(TRACKER_CKPT), "--out", str(out_dir), "--headroom", "nan"],
+             keep=[out_dir]),
+        Case("export/headroom_inf", ["export", str(TRACKER_CKPT), "--out", str(out_dir), "--headroom", "inf"],
+             keep=[out_dir]),
+        Case("export/headroom_below_1", ["export", str(TRACKER_CKPT), "--out", str(out_dir), "--headroom", "0.5"],
+             keep=[out_dir]),
         Case("export/unknown_format", ["export", str(TRACKER_CKPT), "--out", str(out_dir), "--formats", "ef16,xyz"],
              keep=[out_dir]),
         Case("prune/tracker_out_under_a_file", ["prune", "tracker", "--from", str(TRACKER_CKPT), "--ratios",
@@ -327,6 +337,8 @@ def build(folder: Path) -> list[Case]:
              finding="6"),
         Case("prune/planner_out_is_a_folder", ["prune", "planner", "--from", str(ARTIFACTS / "planner.pt"),
                                                "--out", str(folder)], finding="6"),
+        Case("prune/tracker_ratio_nan", ["prune", "tracker", "--from", str(TRACKER_CKPT), "--ratios", "net.0=nan",
+                                         "--out", str(folder / "pr.pt")], keep=[folder / "pr.pt"], heavy=True),
         Case("prune/tracker_flipped_checkpoint", ["prune", "tracker", "--from", str(folder / "tracker_flipped.pt"),
                                                   "--ratios", "net.0=0.5", "--out", str(folder / "pr.pt")],
              keep=[folder / "pr.pt"], finding="2", heavy=True),
