@@ -3,7 +3,8 @@ with a Softmax as node 12), refused by name before anything is written.
 
 Measures (best of 5) the in-process refusal (`export.onnx_import.graph_from_onnx` on the file,
 onnx already imported) and the whole command (`edgeflight export bad.onnx --out DIR`, a fresh
-Python process: interpreter start, CLI, onnx import, refusal). Writes
+Python process: interpreter start, CLI, the node-list check that refuses before onnx loads),
+its wall time and its CPU time (user + system). Writes
 benchmarks/results/byo_refusal.{json,md}.
 
     .venv/bin/python benchmarks/bench_byo.py
@@ -46,6 +47,15 @@ def unsupported_20(path: Path) -> None:
     onnx.save(helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)]), str(path))
 
 
+def _children_cpu() -> float:
+    """CPU seconds (user + system) of the finished child processes so far: a new process's own
+    cost, apart from the time it waited for a core on a shared machine."""
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
 def main() -> None:
     from export.onnx_import import graph_from_onnx
     from uav.errors import InputError
@@ -61,18 +71,21 @@ def main() -> None:
             except InputError as exc:
                 message = str(exc)
             inproc.append(time.perf_counter() - t0)
-        cli, stderr, rc, written = [], "", None, False
+        cli, cli_cpu, stderr, rc, written = [], [], "", None, False
         exe = Path(sys.executable).with_name("edgeflight")
         for _ in range(5):
             out = Path(tmp) / "out"
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), _children_cpu()
             proc = subprocess.run([str(exe), "export", str(path), "--out", str(out)], capture_output=True, text=True)
             cli.append(time.perf_counter() - t0)
+            cli_cpu.append(_children_cpu() - c0)
             stderr, rc, written = proc.stderr.strip(), proc.returncode, written or out.exists()
     rows = [{"what": "graph_from_onnx (in process)", "best_s": min(inproc), "median_s": float(np.median(inproc))},
-            {"what": "edgeflight export (new process)", "best_s": min(cli), "median_s": float(np.median(cli))}]
+            {"what": "edgeflight export (new process)", "best_s": min(cli), "median_s": float(np.median(cli)),
+             "cpu_best_s": min(cli_cpu), "cpu_median_s": float(np.median(cli_cpu))}]
     write("byo_refusal", "Refusing a 20-node ONNX model with an unsupported node", rows,
-          [("what", "what"), ("best_s", "best s"), ("median_s", "median s")],
+          [("what", "what"), ("best_s", "best s"), ("median_s", "median s"), ("cpu_best_s", "CPU best s"),
+           ("cpu_median_s", "CPU median s")],
           notes=f"Message: `{message}`. CLI exit status {rc}, stderr lines "
                 f"{len(stderr.splitlines())}, output folder written: {written}.",
           extra={"message": message, "cli_exit_status": rc, "cli_stderr": stderr, "output_written": written,
