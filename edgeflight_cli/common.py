@@ -177,9 +177,20 @@ def npz_input(path: str | Path, what: str = "file") -> Path:
     return p
 
 
+class _Progress(Progress):
+    """A progress bar that leaves nothing on screen when its block ends in an error, so the
+    error line is the only line (a bar kept at the end of a run that succeeded stays)."""
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is not None:
+            self.live.transient = True
+        return super().__exit__(exc_type, exc, tb)
+
+
 def progress(transient: bool = True) -> Progress:
-    """A rich progress bar on stderr (stdout stays clean for --json)."""
-    return Progress(
+    """A rich progress bar on stderr (stdout stays clean for --json); erased if its block
+    ends in an error."""
+    return _Progress(
         TextColumn("[bold]{task.description}"),
         BarColumn(),
         MofNCompleteColumn(),

@@ -18,7 +18,7 @@ import typer
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from edgeflight_cli.common import atomic_write, count_option, output_dir, output_path, progress, user_errors
+from edgeflight_cli.common import atomic_write, count_option, output_dir, output_path, progress, stderr, user_errors
 from edgeflight_cli.main import run
 from export.bundle import decode, read_bundle, seal
 from uav import limits
@@ -215,7 +215,21 @@ def test_a_progress_bar_is_cleared_before_the_error_line(capsys):
     with pytest.raises(typer.Exit):
         user_errors(body)()
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == ["error: bad row 3"]
+    assert err == ["error: bad row 3"] and not stderr._live_stack  # stopped and erased, not left running
+
+
+def test_a_kept_progress_bar_is_erased_when_its_block_fails(capsys):
+    def body() -> None:
+        with progress(transient=False) as bar:
+            bar.add_task("work", total=10, completed=3)
+            raise InputError("bad row 3")
+
+    with pytest.raises(typer.Exit):
+        user_errors(body)()
+    assert capsys.readouterr().err.strip().splitlines() == ["error: bad row 3"]
+    with progress(transient=False) as bar:  # the same bar, finishing: it stays on screen
+        bar.add_task("work", total=10, completed=10)
+    assert "work" in capsys.readouterr().err
 
 
 def test_end_of_file_is_exit_2_not_130(capsys):
