@@ -25,8 +25,36 @@ from rich.table import Table
 
 from hwr.errors import InputError
 
-app = typer.Typer(add_completion=False, no_args_is_help=True,
-                  help="Handwritten word recognition: LeNet + recurrent belief propagation over a dictionary trie.")
+try:  # typer >= 0.20 carries its own copy of click
+    from typer._click import exceptions as _click_errors
+except ImportError:  # pragma: no cover
+    from click import exceptions as _click_errors
+
+
+
+class _App(typer.Typer):
+    """typer.Typer whose usage errors (an unknown command or option, a value that does not parse)
+    end, like InputError, in one line `error: ...` on stderr and exit status 2 instead of click's
+    usage box; this holds for both entry points (`hwr.cli:app` and `hwr.cli:main`)."""
+
+    def __call__(self, *args, **kwargs):
+        kwargs.setdefault("standalone_mode", False)
+        try:
+            rc = super().__call__(*args, **kwargs)
+        except _click_errors.ClickException as exc:  # UsageError, BadParameter, NoSuchOption, FileError ...
+            msg = " ".join(exc.format_message().split())
+            ctx = getattr(exc, "ctx", None)
+            where = f"{ctx.command_path}: " if ctx is not None and ctx.command_path else ""
+            typer.echo(f"error: {where}{msg or type(exc).__name__}", err=True)
+            raise SystemExit(2 if isinstance(exc, _click_errors.UsageError) else exc.exit_code) from None
+        except _click_errors.Abort:
+            typer.echo("error: interrupted", err=True)
+            raise SystemExit(130) from None
+        raise SystemExit(rc if isinstance(rc, int) else 0)
+
+
+app = _App(add_completion=False, no_args_is_help=False,
+           help="Handwritten word recognition: LeNet + recurrent belief propagation over a dictionary trie.")
 err = Console(stderr=True)
 
 
@@ -223,7 +251,7 @@ def compose(folder: Annotated[Path, typer.Argument(help="folder of <letter>/<n>.
 
 
 def main() -> None:  # pragma: no cover
-    app()
+    app()  # exits with the command's status (see _App)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -21,6 +21,7 @@ from hwr import ALPHABET
 from hwr.errors import InputError
 
 CHECKPOINT_FORMAT = "hwr-lenet/1"
+MAX_LAYER_WIDTH = 4096  # widest layer a checkpoint may declare (refused before any allocation)
 
 
 @dataclass(frozen=True)
@@ -78,7 +79,11 @@ class Recognizer:
         if glyphs.shape[0] == 0:
             return np.zeros((0, len(ALPHABET)))
         self.model.eval()
-        logits = self.model(torch.from_numpy(glyphs)[:, None])
+        if not getattr(self, "_channels_last", False):  # about 3x faster convolutions on one CPU thread
+            self.model.to(memory_format=torch.channels_last)
+            self._channels_last = True
+        x = torch.from_numpy(glyphs)[:, None].contiguous(memory_format=torch.channels_last)
+        logits = self.model(x)
         return torch.softmax(logits.double(), dim=1).numpy()
 
 
@@ -108,15 +113,54 @@ def load_checkpoint(path: str | Path) -> Recognizer:
         raise InputError(f"model file is not a readable checkpoint: {p}: {type(exc).__name__}") from None
     if not isinstance(blob, dict) or blob.get("format") != CHECKPOINT_FORMAT:
         raise InputError(f"model file is not an {CHECKPOINT_FORMAT} checkpoint: {p}")
+    missing = [k for k in ("config", "state_dict", "confusion", "char_width_px", "meta") if k not in blob]
+    if missing:
+        raise InputError(f"model file lacks {', '.join(missing)}: {p}")
+    config = blob["config"]
+    if not isinstance(config, dict) or set(config) - set(LeNetConfig.__dataclass_fields__):
+        raise InputError(f"model file has a malformed config: {p}")
+    if not all(isinstance(v, int) and 1 <= v <= MAX_LAYER_WIDTH for v in config.values()) \
+            or config.get("n_classes", len(ALPHABET)) != len(ALPHABET):
+        raise InputError(f"model file config out of range (layer widths 1..{MAX_LAYER_WIDTH}, 26 classes): {p}")
+    confusion = blob["confusion"]
+    if not isinstance(confusion, torch.Tensor) or tuple(confusion.shape) != (26, 26):
+        raise InputError(f"model file confusion is not a 26 x 26 tensor: {p}")
+    confusion = confusion.double().numpy()
+    if not np.all(np.isfinite(confusion)) or np.any(confusion < 0) or np.any(confusion.sum(axis=0) <= 0):
+        raise InputError(f"model file confusion must be finite, non-negative, every column positive: {p}")
+    tw = blob["char_width_px"]
+    if not isinstance(tw, (int, float)) or not np.isfinite(tw) or not 2.0 <= float(tw) <= 200.0:
+        raise InputError(f"model file char_width_px must be a number in 2 .. 200 px: {p}")
+    if not isinstance(blob["meta"], dict):
+        raise InputError(f"model file meta is not a dict: {p}")
+    _check_letter_stats(blob["meta"].get("letter_stats"), p)
     try:
-        model = LeNet(LeNetConfig(**blob["config"]))
+        model = LeNet(LeNetConfig(**config))
         model.load_state_dict(blob["state_dict"])
-        rec = Recognizer(model=model, confusion=blob["confusion"].numpy(),
-                         char_width_px=float(blob["char_width_px"]), meta=dict(blob["meta"]))
     except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as exc:  # fields missing or mis-shaped
         raise InputError(f"model file does not hold a LeNet recognizer: {p}: {type(exc).__name__}") from None
+    if not all(torch.isfinite(t).all() for t in model.state_dict().values()):
+        raise InputError(f"model file has non-finite weights: {p}")
+    rec = Recognizer(model=model, confusion=confusion, char_width_px=float(tw), meta=dict(blob["meta"]))
     model.eval()
     return rec
+
+
+def _check_letter_stats(ls, p: Path) -> None:
+    """meta['letter_stats'], when present: per-letter arrays of 26 finite numbers (widths positive)."""
+    if ls is None:
+        return
+    keys = ("width_mean", "width_var", "spread_var", "ink_mass", "gap_mean", "gap_var")
+    if not isinstance(ls, dict) or set(ls) != set(keys):
+        raise InputError(f"model file letter_stats must have exactly {', '.join(keys)}: {p}")
+    for k in keys[:4]:
+        v = np.asarray(ls[k], dtype=object)
+        ok = v.shape == (26,) and all(isinstance(x, (int, float)) and np.isfinite(x) for x in v)
+        if not ok or min(ls[k]) < (1e-6 if k in ("width_mean", "ink_mass") else 0):
+            raise InputError(f"model file letter_stats.{k} must be 26 finite numbers (positive widths, masses): {p}")
+    for k in keys[4:]:
+        if not isinstance(ls[k], (int, float)) or not np.isfinite(ls[k]) or (k == "gap_var" and ls[k] < 0):
+            raise InputError(f"model file letter_stats.{k} must be a finite number: {p}")
 
 
 def default_model_path() -> Path:

@@ -1,0 +1,120 @@
+"""Bad input to the `hwr` command: one line `error: ...` on stderr, exit status 2, no traceback.
+
+Regression tests for usage errors (typer's multi-line usage box before), a PNG declaring
+20000 x 20000 px in a few bytes (a DecompressionBombError traceback before) and checkpoints
+with missing or absurd fields (KeyError / ZeroDivisionError before).
+"""
+
+import struct
+import subprocess
+import sys
+import zlib
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from hwr.cli import app
+from hwr.model import LeNet, Recognizer, load_checkpoint, save_checkpoint
+
+
+def hwr(capsys, *args):
+    """Run the `hwr` entry point in-process as the installed script does: (exit status, stdout, stderr)."""
+    with pytest.raises(SystemExit) as exc:
+        app(list(args), prog_name="hwr")
+    out = capsys.readouterr()
+    return exc.value.code, out.out, out.err
+
+
+def assert_one_line(code, err, needle=""):
+    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
+    assert code == 2, err
+    assert len(lines) == 1 and lines[0].startswith("error: ") and needle in lines[0], err
+    assert "Traceback" not in err and "╭" not in err
+
+
+@pytest.mark.parametrize("args, needle", [
+    ((), "Missing command"),
+    (("bogus",), "No such command"),
+    (("recognize",), "Missing argument"),
+    (("recognize", "--top", "x", "a.png"), "--top"),
+    (("eval", "--no-such-option"), "No such option"),
+    (("compose", "letters", "--words", "1e11"), "--words"),
+])
+def test_usage_errors_are_one_line(capsys, args, needle):
+    assert_one_line(*hwr(capsys, *args)[::2], needle)
+
+
+def test_help_still_exits_0(capsys):
+    code, out, err = hwr(capsys, "recognize", "--help")
+    assert code == 0 and "recognize" in out
+
+
+def test_usage_error_through_the_console_script():
+    res = subprocess.run([sys.executable, "-c", "from hwr.cli import main; main()", "recognize", "--top", "x",
+                          "a.png"], capture_output=True, text=True)
+    assert_one_line(res.returncode, res.stderr, "--top")
+    assert res.stdout == ""
+
+
+def _png_declaring(width, height):
+    def chunk(kind, data):
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0)
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IEND", b"")
+
+
+def test_png_declaring_20000_square_is_refused(capsys, tmp_path):
+    bomb = tmp_path / "bomb.png"
+    bomb.write_bytes(_png_declaring(20000, 20000))
+    assert bomb.stat().st_size < 100
+    assert_one_line(*hwr(capsys, "recognize", str(bomb))[::2], "too large")
+
+
+def _checkpoint(tmp_path, name="m.pt", **changes):
+    torch.manual_seed(0)
+    path = tmp_path / name
+    save_checkpoint(path, Recognizer(LeNet(), np.full((26, 26), 1 / 26), 21.5, {}))
+    blob = torch.load(path, weights_only=True)
+    for k, v in changes.items():
+        if v is None:
+            del blob[k]
+        else:
+            blob[k] = v
+    torch.save(blob, path)
+    return path
+
+
+@pytest.mark.parametrize("changes, needle", [
+    ({"char_width_px": None}, "lacks char_width_px"),
+    ({"confusion": None, "meta": None}, "lacks confusion, meta"),
+    ({"char_width_px": 0.0}, "char_width_px"),
+    ({"char_width_px": float("nan")}, "char_width_px"),
+    ({"confusion": torch.zeros(26, 26, dtype=torch.float64)}, "confusion"),
+    ({"confusion": torch.ones(3, 3)}, "confusion"),
+    ({"config": {"conv1": 10**9, "conv2": 50, "ip1": 500, "n_classes": 26}}, "out of range"),
+    ({"config": {"conv1": 20, "conv2": 50, "ip1": 500, "n_classes": 10}}, "out of range"),
+    ({"config": "lenet"}, "config"),
+    ({"state_dict": {}}, "LeNet"),
+    ({"meta": {"letter_stats": {"width_mean": [0.0] * 26}}}, "letter_stats"),
+])
+def test_malformed_checkpoints_are_bad_input(capsys, tmp_path, changes, needle):
+    path = _checkpoint(tmp_path, **changes)
+    with pytest.raises(ValueError, match=needle):
+        load_checkpoint(path)
+    word = tmp_path / "w.png"
+    img = np.full((28, 40), 255, np.uint8)
+    img[4:24, 10:14] = 0
+    Image.fromarray(img).save(word)
+    assert_one_line(*hwr(capsys, "recognize", str(word), "--model", str(path))[::2], "model file")
+
+
+def test_non_finite_weights_are_refused(tmp_path):
+    path = _checkpoint(tmp_path)
+    blob = torch.load(path, weights_only=True)
+    blob["state_dict"]["features.0.weight"][0, 0, 0, 0] = float("nan")
+    torch.save(blob, path)
+    with pytest.raises(ValueError, match="non-finite"):
+        load_checkpoint(path)
