@@ -47,7 +47,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from train.checkpoint import load_checkpoint, save_checkpoint
-from train.tracker_env import EnvConfig, TrackerEnv
+from train.tracker_env import EnvConfig, Randomization, TrackerEnv
 from uav.controllers import (
     OBSERVATION_LAYOUT,
     OUTPUT_NEGATIVE_SLOPE,
@@ -68,8 +68,10 @@ KIND = "tracker_actor"
 
 
 @dataclass
-class TrackerConfig:
-    """Hyperparameters of `train_tracker` (defaults: the shipped actor, ~50 min on 1 core)."""
+class TrackerConfig(Randomization):
+    """Hyperparameters of `train_tracker`; the domain randomization, shaping and labelling
+    fields (mismatch, noise, gust_rate, gust_max, protocol_starts, shaping, teacher) are
+    inherited from `train.tracker_env.Randomization`, their one home."""
 
     seed: int = 0
     """Seed of the training references, environments, networks and noise."""
@@ -127,19 +129,7 @@ class TrackerConfig:
     bc_weight: float = 1.0
     """Weight of the behaviour-cloning term in the actor loss (the Q term has weight 1 after
     normalisation by mean |Q|, TD3+BC)."""
-    # --- domain randomization, shaping, curriculum (train/tracker_env.py)
-    mismatch: float = 0.0
-    """Model mismatch F trained on (uav.mismatch); 0: the nominal vehicle."""
-    noise: bool = False
-    """Train on the noisy state estimate (uav.sensor_noise)."""
-    gust_rate: float = 0.0
-    """Per-step, per-vehicle probability of a 5-step gust during training."""
-    gust_max: float = 40.0
-    """Largest training gust [N]."""
-    protocol_starts: float = 0.0
-    """Fraction of episodes that start like an evaluation flight (the joining transient)."""
-    shaping: float = 0.0
-    """Weight of the potential-based distance shaping added to eq. 4.1."""
+    # --- domain randomization, shaping, labels: the fields of train.tracker_env.Randomization
     curriculum_steps: int = 0
     """TD3 steps over which the randomization grows linearly from 0 to full (pre-training
     runs at full randomization); 0: full from the start."""
@@ -356,9 +346,7 @@ def train_tracker(cfg: TrackerConfig, out_path=None, resume: str | None = None,
     torch.manual_seed(cfg.seed)
     train_refs, val_refs = split_references(cfg.seed, cfg.val_per_shape)
     env = TrackerEnv(train_refs, EnvConfig(n_envs=cfg.n_envs, extended=cfg.extended, episode_steps=cfg.episode_steps,
-                                           mismatch=cfg.mismatch, noise=cfg.noise, gust_rate=cfg.gust_rate,
-                                           gust_max=cfg.gust_max, protocol_starts=cfg.protocol_starts,
-                                           shaping=cfg.shaping, gamma=cfg.gamma, action=cfg.action), params,
+                                           gamma=cfg.gamma, action=cfg.action, **Randomization.pick(cfg)), params,
                      seed=cfg.seed)
     obs_dim = env.observation.size
     expert = GeometricController(params)

@@ -33,7 +33,7 @@ observation of every vehicle (use it for the replay buffer).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import gymnasium as gym
 import numpy as np
@@ -71,9 +71,43 @@ def tracking_reward(delta: np.ndarray) -> np.ndarray:
     return np.exp(-0.5 * delta * delta) * REWARD_PEAK
 
 
+TEACHERS = ("estimate", "truth")
+"""What the labelling controller sees: the state estimate the policy observes, or the true state."""
+
+
 @dataclass
-class EnvConfig:
-    """Episode and start-state distribution of `TrackerEnv`."""
+class Randomization:
+    """Domain randomization, shaping and labelling of training episodes: the one home of these
+    fields (`EnvConfig` and `train.td3.TrackerConfig` both inherit them)."""
+
+    mismatch: float = 0.0
+    """Model mismatch F of `uav.mismatch.Plant` (0: the nominal vehicle)."""
+    noise: bool = False
+    """Observe the noisy state estimate (`uav.sensor_noise`)."""
+    gust_rate: float = 0.0
+    """Probability per step and vehicle that a 5-step gust starts."""
+    gust_max: float = 40.0
+    """Largest gust force [N] (uniform in [0, gust_max], horizontal)."""
+    protocol_starts: float = 0.0
+    """Fraction of episodes that start like an evaluation flight (rest, 0.5 m off, t = 0)."""
+    shaping: float = 0.0
+    """Weight w of the potential-based shaping term (module docstring)."""
+    teacher: str = "estimate"
+    """State the expert labels are computed from (`expert_output`): 'estimate', the one the policy
+    observes (with `noise` the noisy estimate), or 'truth', the true state (a privileged teacher).
+    With noise, truth labels are not a function of the observation: regression then learns their
+    conditional mean given the estimate, a feedback gain shrunk towards zero near the reference
+    (errors in variables), which is a steady-state error."""
+
+    @classmethod
+    def pick(cls, config) -> dict:
+        """The randomization fields of any config that has them, as keyword arguments."""
+        return {f.name: getattr(config, f.name) for f in fields(cls)}
+
+
+@dataclass
+class EnvConfig(Randomization):
+    """Episode and start-state distribution of `TrackerEnv` (plus the `Randomization` fields)."""
 
     n_envs: int = 64
     """Vehicles simulated at once."""
@@ -91,18 +125,6 @@ class EnvConfig:
     """Largest initial body-rate error [rad/s]."""
     crash_distance: float = 2.0
     """Distance to the reference [m] that ends an episode as a crash."""
-    mismatch: float = 0.0
-    """Model mismatch F of `uav.mismatch.Plant` (0: the nominal vehicle)."""
-    noise: bool = False
-    """Observe the noisy state estimate (`uav.sensor_noise`)."""
-    gust_rate: float = 0.0
-    """Probability per step and vehicle that a 5-step gust starts."""
-    gust_max: float = 40.0
-    """Largest gust force [N] (uniform in [0, gust_max], horizontal)."""
-    protocol_starts: float = 0.0
-    """Fraction of episodes that start like an evaluation flight (rest, 0.5 m off, t = 0)."""
-    shaping: float = 0.0
-    """Weight w of the potential-based shaping term (module docstring)."""
     gamma: float = 0.98
     """Discount used by the shaping term (the learner's)."""
     action: str = "torque"
@@ -137,6 +159,8 @@ class TrackerEnv(VectorEnv):
         self.noise = EstimatorNoise(int(self.config.n_envs), self.dt, [seed, 13]) if self.config.noise else None
         self.gust_left = np.zeros(int(self.config.n_envs), dtype=int)
         self.gust_force = np.zeros((int(self.config.n_envs), 3))
+        if self.config.teacher not in TEACHERS:
+            raise InputError(f"unknown teacher {self.config.teacher!r}; choose one of {TEACHERS}")
         if self.config.action not in ACTIONS:
             raise InputError(f"unknown action space {self.config.action!r}; choose one of {ACTIONS}")
         self.rate_loop = BatchRateController(self.params.torque_max) if self.config.action == "rates" else None
@@ -154,6 +178,7 @@ class TrackerEnv(VectorEnv):
         self.steps = np.zeros(n, dtype=int)  # reference time index of each vehicle
         self.age = np.zeros(n, dtype=int)  # steps since the episode started
         self.state = QuadState.hover(n)
+        self.observed: QuadState | None = None  # the state the latest observation was built from
 
     # ------------------------------------------------------------------ helpers
     def set_difficulty(self, level: float) -> None:
@@ -177,14 +202,16 @@ class TrackerEnv(VectorEnv):
 
     def expert_output(self, controller: Controller) -> np.ndarray:
         """Labels: what a (memoryless) model-based controller commands now, as y (N, 4), from
-        the true state. Rates action: the geometric controller's CTBR form (thrust + rates)."""
+        the state the last observation was built from (`teacher` 'estimate') or from the true
+        state ('truth'). Rates action: the geometric controller's CTBR form (thrust + rates)."""
+        state = self.state if self.config.teacher == "truth" or self.observed is None else self.observed
         if self.rate_loop is not None:
             if not isinstance(controller, GeometricController):
                 raise InputError("the rates action space takes its labels from a GeometricController")
-            f, w = controller.rates_command(self.state, self.reference())
+            f, w = controller.rates_command(state, self.reference())
             lim = np.asarray(rate_limits())
             return output_from_rates(f, np.clip(w, -lim, lim), self.params)
-        f, tau = controller.update(0.0, self.state, self.reference())
+        f, tau = controller.update(0.0, state, self.reference())
         return output_from_command(f, tau, self.params)
 
     def _start(self, mask: np.ndarray) -> None:
@@ -223,7 +250,13 @@ class TrackerEnv(VectorEnv):
         """Observation of freshly started vehicles. Their acceleration estimate starts as if
         they had been flying the reference (a = a_d); later ones are backward differences."""
         ref = ReferenceSample.at(self.refs, self.steps[mask], self.rows[mask])
-        sub = take(self.seen(draw=False), mask)
+        seen = self.seen(draw=False)
+        sub = take(seen, mask)
+        if self.observed is None:
+            self.observed = seen
+        else:
+            for name in ("position", "velocity", "rotation", "body_rate"):
+                getattr(self.observed, name)[mask] = getattr(sub, name)
         self.gyro[mask] = sub.body_rate
         if self.rate_loop is not None:
             self.rate_loop.reset(self.num_envs, rows=mask)
@@ -258,6 +291,7 @@ class TrackerEnv(VectorEnv):
         self.age += 1
         ref = self.reference()
         seen = self.seen()
+        self.observed = seen
         self.gyro = seen.body_rate.copy()
         final_obs = self.observation(seen, ref)
         delta = tracking_delta(self.state, ref)

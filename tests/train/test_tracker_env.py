@@ -104,3 +104,42 @@ def test_domain_randomization_shaping_and_protocol_starts(refs):
     assert np.all(np.isfinite(r)) and r.max() > 0
     env.set_difficulty(0.0)
     assert env.plant.mismatch == 0.0 and env.noise.noise.position_std == 0.0
+
+
+def test_labels_come_from_the_state_the_policy_observes(refs):
+    """teacher 'estimate': with noise the expert labels the estimate the observation was built
+    from (also right after an autoreset), not the hidden truth; 'truth' labels the true state."""
+    cfg = EnvConfig(n_envs=12, extended=True, episode_steps=7, noise=True, mismatch=0.2)
+    env = TrackerEnv(refs, cfg, seed=4)
+    obs, _ = env.reset(seed=5)
+    expert = GeometricController()
+    slots = np.r_[0:3, 21:24, 27:36, 39:42]  # pd - p, v, R, Omega (not the backward-difference acceleration)
+    for _ in range(20):  # several autoresets (7-step episodes)
+        y = env.expert_output(expert)
+        rebuilt = env.observation.build(env.observed, env.reference(), np.zeros((12, 3)))
+        np.testing.assert_allclose(obs[:, slots], rebuilt[:, slots], atol=1e-12)
+        f, tau = expert.update(0.0, env.observed, env.reference())
+        np.testing.assert_allclose(y, output_from_command(f, tau), atol=1e-12)
+        f_true, tau_true = expert.update(0.0, env.state, env.reference())
+        assert np.abs(y - output_from_command(f_true, tau_true)).max() > 1e-4  # the noise moved the labels
+        obs, *_ = env.step(y)
+    truth = TrackerEnv(refs, EnvConfig(n_envs=12, extended=True, noise=True, teacher="truth"), seed=4)
+    truth.reset(seed=5)
+    f, tau = expert.update(0.0, truth.state, truth.reference())
+    np.testing.assert_allclose(truth.expert_output(expert), output_from_command(f, tau), atol=1e-12)
+    with pytest.raises(InputError, match="teacher"):
+        TrackerEnv(refs, EnvConfig(n_envs=2, teacher="oracle"))
+
+
+def test_randomization_fields_have_one_home():
+    from dataclasses import fields
+
+    from train.td3 import TrackerConfig
+    from train.tracker_env import Randomization
+
+    names = {f.name for f in fields(Randomization)}
+    assert {"mismatch", "noise", "gust_rate", "gust_max", "protocol_starts", "shaping", "teacher"} <= names
+    assert issubclass(EnvConfig, Randomization) and issubclass(TrackerConfig, Randomization)
+    cfg = TrackerConfig(mismatch=0.1, noise=True, teacher="truth")
+    assert Randomization.pick(cfg) == {**Randomization.pick(Randomization()), "mismatch": 0.1, "noise": True,
+                                       "teacher": "truth"}

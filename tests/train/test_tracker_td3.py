@@ -140,5 +140,6 @@ def test_robust_preset_randomizes_and_validates_robustly():
 
     cfg = robust_config("rates")
     assert cfg.action == "rates" and cfg.mismatch == 0.2 and cfg.noise and cfg.validate_robust
+    assert cfg.teacher == "estimate"  # labels are a function of what the actor observes
     v = {"pos_err_l1": 0.04, "crashed": 0.0, "robust_pos_err_l1": 0.2, "robust_crashed": 0.5}
     assert _score(v) == pytest.approx(0.5 * (0.04 + 0.5 * 0.2 + 0.5))
