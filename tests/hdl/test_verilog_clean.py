@@ -2,6 +2,7 @@
 warnings, no -Wall) exits 0 without a warning, the text carries no absolute path, and two
 copies of the sources in two folders write byte-identical files."""
 
+import re
 import shutil
 import subprocess
 import sys
@@ -12,7 +13,7 @@ import pytest
 from hdl import verilator
 from hdl.compiler import compile_bundle
 from hdl.params import ArrayConfig
-from hdl.synth import to_verilog
+from hdl.synth import collapse_replication, to_verilog
 
 ROOT = Path(__file__).resolve().parents[2]
 needs_verilator = pytest.mark.skipif(not verilator.available(), reason="verilator (Debian package) not installed")
@@ -39,7 +40,7 @@ _WRITE = """
 import sys
 from hdl.compiler import compile_bundle
 from hdl.params import ArrayConfig
-from hdl.synth import to_verilog
+from hdl.synth import collapse_replication, to_verilog
 from hdl.testbundles import random_planner_bundle
 b = random_planner_bundle(grid=5, channels=(2, 4), fc=8, actions=5, seed=4)
 open(sys.argv[1], "w").write(to_verilog(compile_bundle(b, ArrayConfig(lanes=2))))
@@ -58,3 +59,12 @@ def test_two_folders_byte_identical(tmp_path):
         assert proc.returncode == 0, proc.stderr[-2000:]
         outs.append(out.read_bytes())
     assert outs[0] == outs[1]
+
+
+def test_repeated_bits_are_replications(small_planner):
+    assert collapse_replication("{ x[31], x[31], x[31], x }") == "{ {3{x[31]}}, x }"
+    assert collapse_replication("{ \\$6 [3], \\$6 [3], \\$6 [3:0] }") == "{ {2{\\$6 [3]}}, \\$6 [3:0] }"
+    assert collapse_replication("{ xa[1], a[1], a[10] }") == "{ xa[1], a[1], a[10] }"  # no repeat, no change
+    text = to_verilog(compile_bundle(small_planner, ArrayConfig(lanes=2)))
+    assert re.search(r"(\w+\[\d+\]), \1, \1", text) is None  # no sign extension spelled bit by bit
+    assert "{16{" in text  # the lanes' 32 -> 48 bit products
