@@ -1,12 +1,12 @@
-"""Training record of the 'plan' planner: the command, wall time, episodes, updates, the
-validation curves (raw and masked rule, per world family, validation seeds) and the chosen
-checkpoint, from the run folders `edgeflight train planner --preset plan` writes; plus the
-network's size and its decision latency (batch 1, one torch thread).
+"""Training record of the shipped planner ('wave' preset; 'plan' trains the same way): the command,
+wall time, episodes, updates, the validation curves (raw and masked rule, per world family,
+validation seeds) and the chosen checkpoint, from the run folders `edgeflight train planner
+--preset wave` writes; plus the network's size and its decision latency (batch 1, one torch thread).
 
 Writes results/planner_train.json, planner_train.md and planner_train.png (training success and
 reward per curve point, validation success per family against episodes).
 
-    python benchmarks/bench_planner_train.py [--run runs/planner_plan] [--nodemo-run runs/planner_plan_nodemos]
+    python benchmarks/bench_planner_train.py [--run runs/planner_wave] [--nodemo-run runs/planner_wave_nodemos]
 """
 
 from __future__ import annotations
@@ -20,8 +20,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _results import results_dir, write  # noqa: E402
 
-COMMAND = "edgeflight train planner --preset plan --out runs/planner_plan --ship artifacts/planner.pt"
-NODEMO_COMMAND = "edgeflight train planner --preset plan --no-demos --out runs/planner_plan_nodemos"
+COMMAND = "edgeflight train planner --preset {preset} --out {run} --ship artifacts/planner.pt"
+NODEMO_COMMAND = "edgeflight train planner --preset {preset} --no-demos --out {run}"
 
 
 def load_run(run: Path) -> dict:
@@ -120,8 +120,8 @@ def plot(runs: dict, families: list, path: Path) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--run", type=Path, default=Path("runs/planner_plan"))
-    ap.add_argument("--nodemo-run", type=Path, default=Path("runs/planner_plan_nodemos"))
+    ap.add_argument("--run", type=Path, default=Path("runs/planner_wave"))
+    ap.add_argument("--nodemo-run", type=Path, default=Path("runs/planner_wave_nodemos"))
     ap.add_argument("--repeats", type=int, default=200, help="latency repeats")
     ap.add_argument("--confirm", type=int, default=200,
                     help="worlds per family of the confirmation set (validation seed + 1, not used for any choice)")
@@ -129,19 +129,22 @@ def main(argv=None) -> int:
     from train.planner_net import count_flops, count_params
 
     shipped = load_run(args.run)
+    preset = shipped["meta"]["train_config"]["preset"]
+    command = COMMAND.format(preset=preset, run=args.run.as_posix())
+    nodemo_command = NODEMO_COMMAND.format(preset=preset, run=args.nodemo_run.as_posix())
     runs = {"shipped": shipped["meta"]}
     extra_runs = {}
     if (args.nodemo_run / "checkpoint.pt").is_file():
         demo = load_run(args.nodemo_run)
         runs["without demonstrations"] = demo["meta"]
         extra_runs["without_demonstrations"] = {
-            "command": NODEMO_COMMAND, "counters": demo["meta"]["counters"],
+            "command": nodemo_command, "counters": demo["meta"]["counters"],
             "finished": demo["meta"].get("final", False), "best": demo["best_counters"],
             "train_config": demo["meta"]["train_config"]}
     meta = shipped["meta"]
     from train.planner_net import network_config
 
-    net_cfg = network_config("plan", meta["train_config"]["size"])
+    net_cfg = network_config(preset, meta["train_config"]["size"])
     families = list(meta["validations"][-1]["families"]) if meta["validations"] else []
     best_ep = shipped["best_counters"]["episode"] if shipped["best_counters"] else None
     chosen = next((v for v in meta["validations"] if v["episode"] == best_ep), None)
@@ -157,7 +160,7 @@ def main(argv=None) -> int:
         cols += [(f"{fam}_raw", f"{fam} raw"), (f"{fam}_masked", f"{fam} masked")]
     c = meta["counters"]
     notes = (
-        f"Command: `{COMMAND}` (the shipped model is best.pt, the checkpoint with the best validation score; "
+        f"Command: `{command}` (the shipped model is best.pt, the checkpoint with the best validation score; "
         "the A* demonstration stage is part of the preset).\n"
         f"Training: {c['episode']} episodes, {c['updates']} updates, {c['env_steps']} decisions, "
         f"{c['wall_s'] / 60:.1f} min wall on this machine (2 cores shared with other jobs).\n"
@@ -174,7 +177,7 @@ def main(argv=None) -> int:
     )
     if extra_runs:
         d = extra_runs["without_demonstrations"]
-        notes += (f"\nWithout the A* demonstration stage (`{NODEMO_COMMAND}`, otherwise the same recipe): "
+        notes += (f"\nWithout the A* demonstration stage (`{nodemo_command}`, otherwise the same recipe): "
                   f"{d['counters']['episode']} episodes ({'finished' if d['finished'] else 'not finished'}), "
                   f"{d['counters']['wall_s'] / 60:.1f} min, best validation score {d['best']['best_score']:.3f} "
                   f"at episode {d['best']['episode']}; rows 'without demonstrations'.")
@@ -187,8 +190,8 @@ def main(argv=None) -> int:
         notes += (f"\nDemonstration stage of the shipped run: {c['demo_transitions']} A* transitions from "
                   f"{meta['train_config']['demo_episodes']} worlds, {c.get('demo_updates', 0)} pretraining updates "
                   f"(counted in the updates above).")
-    write("planner_train", "Training of the 'plan' planner (validation per family)", rows, cols, notes=notes,
-          extra={"command": COMMAND, "train_config": meta["train_config"], "counters": c,
+    write("planner_train", f"Training of the '{preset}' planner (validation per family)", rows, cols, notes=notes,
+          extra={"command": command, "train_config": meta["train_config"], "counters": c,
                  "families": meta["families"], "holdout": meta["holdout"], "chosen_episode": best_ep,
                  "chosen_validation": chosen, "latency_ms": lat, "params": count_params(net_cfg),
                  "trained_params_shared_head": shared,

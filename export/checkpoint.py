@@ -104,10 +104,14 @@ def _typed_layers(config: dict, state: dict, prefix: str = "layers", concat_inpu
             if concat_input is None:
                 raise InputError("config layer 'concat_state' needs a second input")
             out.append({"op": "concat", "name": name, "inputs": [out[-1].get("output", out[-1]["name"]), concat_input]})
+        elif t in ("add", "concat"):  # reads named values (the planner's 'wave' preset)
+            out.append({"op": t, "name": name, "inputs": [str(v) for v in spec["inputs"]]})
         elif t in ("dropout", "identity"):
             continue
         else:
             raise InputError(f"config layer {i}: unsupported layer type {t!r}")
+        if "input" in spec:  # a named value instead of the previous layer's output
+            out[-1]["input"] = str(spec["input"])
     return out
 
 

@@ -537,6 +537,8 @@ PRESETS = {
 }
 
 
+# 'wave': the 'plan' recipe on the max-pool wave (cheaper per decision, more moves of reach)
+PRESETS["wave"] = {**PRESETS["plan"], "preset": "wave"}
 DEMO_STAGE = {"demo_episodes": 500, "demo_updates": 2_000}  # the demonstration stage of --demos
 
 

@@ -45,7 +45,15 @@ from train.checkpoint import load_checkpoint, save_checkpoint
 from train.dqn import KIND, TRAIN_STREAM, DQNConfig, curriculum, epsilon, plot_curves, single_threaded
 from train.dqn import train as train_dqn
 from train.planner_env import N_ACTIONS, RECOVERED, RUNNING, STATE_DIM, SUCCESS, BatchedPlannerEnv, PlannerEnvConfig
-from train.planner_net import PLAN_FEATURE_SCALE, QNetwork, TiedPlanHead, count_flops, count_params, network_config
+from train.planner_net import (
+    PLAN_FEATURE_SCALE,
+    PLAN_PRESETS,
+    QNetwork,
+    TiedPlanHead,
+    count_flops,
+    count_params,
+    network_config,
+)
 from uav.errors import InputError
 from uav.planner_policy import NEG, make_policy, masked_argmax, random_legal, raw_argmax
 from uav.trajectory import gains_data
@@ -62,10 +70,10 @@ def train_planner(cfg: DQNConfig, run_dir, resume: bool = True, on_progress=None
     """Train a planner of any preset ('plan' here, the others in `train.dqn.train`). stop_after
     ('plan' only): stop with a checkpoint once this many episodes are done (the schedules still
     follow cfg.episodes), so a run can be split into parts that `resume` continues exactly."""
-    if cfg.preset == "plan":
+    if cfg.preset in PLAN_PRESETS:
         return train_plan(cfg, run_dir, resume=resume, on_progress=on_progress, stop_after=stop_after)
     if stop_after is not None:
-        raise InputError("stop_after is supported by the 'plan' preset's trainer only; use max_minutes")
+        raise InputError("stop_after is supported by the 'plan' and 'wave' presets' trainer only; use max_minutes")
     return train_dqn(cfg, run_dir, resume=resume, on_progress=on_progress)
 
 
@@ -353,7 +361,7 @@ def _train(cfg: DQNConfig, run_dir: Path, resume: bool, on_progress, stop_after)
     ckpt_path = run_dir / "checkpoint.pt"
     torch.set_num_threads(max(1, int(cfg.threads)))
     torch.manual_seed(cfg.seed)
-    net_cfg = network_config("plan", cfg.size)
+    net_cfg = network_config(cfg.preset, cfg.size)
     q_net = QNetwork(net_cfg)  # the frozen layers (fields) and, at saves, the head's dense form
     head, target = TiedPlanHead(), TiedPlanHead()
     params = list(head.parameters())

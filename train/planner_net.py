@@ -37,12 +37,14 @@ def network_config(preset: str, size: int) -> dict:
     """
     if preset == "plan":
         return plan_config(size)
+    if preset == "wave":
+        return wave_config(size)
     if preset == "default":
         c1, c2, c3, fc = 16, 32, 64, (128, 128)
     elif preset == "thesis":
         c1, c2, c3, fc = 128, 256, 256, (512,)
     else:
-        raise InputError(f"unknown preset {preset!r}; choose 'default', 'thesis' or 'plan'")
+        raise InputError(f"unknown preset {preset!r}; choose 'default', 'thesis', 'plan' or 'wave'")
     if size < 3:
         raise InputError(f"the Q-network needs grids of at least 3 cells per axis, got {size}")
     layers = []
@@ -154,9 +156,81 @@ def plan_config(size: int, steps: int = PLAN_STEPS) -> dict:
     }
 
 
+# ---------------------------------------------------------------------------------------
+# 'wave': value propagation by max-pooling (one max-pool, one add per wave step)
+# ---------------------------------------------------------------------------------------
+WAVE_STEPS = 20  # wave steps K of the 'wave' preset: arrival times exact up to K moves
+WAVE_BLOCK = 32.0  # cost of entering an obstacle cell: more than any arrival time (K + 1 < 32)
+PLAN_PRESETS = ("plan", "wave")  # presets with frozen value-propagation features and the tied Q head
+
+
+def wave_config(size: int, steps: int = WAVE_STEPS) -> dict:
+    """'wave' preset: the 'plan' network's readout and Q head on a cheaper wave. Encode (1x1x1
+    convs, integer weights) into 'fu' (free, u as in 'plan'), 'cost' (-1 on free cells, 0 at
+    the target, -WAVE_BLOCK on obstacles) and V0 = (K + 1) at the target, zero-padded by one
+    cell; then K wave steps of value iteration V <- relu(max over the 3^3 neighbourhood of V +
+    cost): a max-pool (kernel 3, stride 1) of the padded V, the add of 'cost' (+ ReLU) and, but
+    after the last step, a 1x1x1 identity conv with padding 1 (the zero border: outside the
+    grid is never reached). After K steps V = K + 1 - (moves to the target) within K moves
+    (26-connected through free cells) and 0 beyond and on obstacles: the 'plan' network's D.
+    The readout is the 'plan' readout on (free, u, D), split in two 3^3 convs (one on D, one on
+    fu) whose outputs are added (the RTL adds feature maps; it joins only flat vectors). Layers with a 'name'
+    store their value under it; 'input' / 'inputs' name the values a layer reads (default: the
+    previous layer's output). The layers up to the pool are frozen (`plan_init`)."""
+    if size < 3:
+        raise InputError(f"the Q-network needs grids of at least 3 cells per axis, got {size}")
+    if not 1 <= int(steps) <= int(PLAN_GATE) - 2:
+        raise InputError(f"the wave network needs 1 to {int(PLAN_GATE) - 2} wave steps, got {steps}")
+    steps = int(steps)
+    conv = lambda cin, cout, init, pad=0, **kw: dict(type="conv3d", in_channels=cin, out_channels=cout,  # noqa: E731
+                                                     kernel=1, stride=1, padding=pad, init=init, frozen=True, **kw)
+    layers = [conv(1, 5, "plan_encode"), dict(type="relu", name="enc"),
+              conv(5, 2, "wave_fu", input="enc"), dict(type="relu", name="fu"),
+              conv(5, 1, "wave_cost", input="enc", name="cost"),
+              conv(5, 1, "wave_start", pad=1, input="enc", steps=steps), dict(type="relu")]
+    pad_at = None
+    for k in range(steps):
+        layers += [dict(type="maxpool3d", kernel=3, stride=1, ceil_mode=False, frozen=True),
+                   dict(type="add", inputs=[None, "cost"]), dict(type="relu", name=f"wave{k}")]
+        if k < steps - 1:
+            pad = conv(1, 1, "wave_pad", pad=1)
+            if pad_at is not None:
+                pad["share"] = pad_at
+            else:
+                pad_at = len(layers)
+            layers.append(pad)
+    readout = lambda cin, init, **kw: dict(type="conv3d", in_channels=cin, out_channels=PLAN_FEATURES + 1,  # noqa: E731
+                                           kernel=3, stride=1, padding=1, init=init, frozen=True, **kw)
+    layers += [readout(1, "wave_readout_d", name="read_d"), readout(2, "wave_readout_fu", input="fu", name="read_fu"),
+               dict(type="add", inputs=["read_d", "read_fu"]), dict(type="relu"),
+               dict(type="conv3d", in_channels=PLAN_FEATURES + 1, out_channels=PLAN_FEATURES, kernel=1, stride=1,
+                    padding=0, init="plan_gate", frozen=True), dict(type="relu"),
+               dict(type="maxpool3d", kernel=size, stride=size, ceil_mode=False, frozen=True),
+               dict(type="flatten"), dict(type="concat_state", features=STATE_DIM)]
+    for i, spec in enumerate(layers):  # a wave step's 'add' reads the previous layer's output and 'cost'
+        if spec["type"] == "add" and spec["inputs"][0] is None:
+            spec["inputs"] = [f"v{i - 1}", "cost"]
+            layers[i - 1]["name"] = f"v{i - 1}"
+    width = PLAN_FEATURES + STATE_DIM
+    layers += [dict(type="linear", in_features=width, out_features=N_ACTIONS * PLAN_HIDDEN, tied="plan_moves_1"),
+               dict(type="relu"),
+               dict(type="linear", in_features=N_ACTIONS * PLAN_HIDDEN, out_features=N_ACTIONS, tied="plan_moves_2")]
+    return {
+        "preset": "wave",
+        "grid_size": size,
+        "steps": steps,
+        "inputs": {"grid": [1, size, size, size], "state": [STATE_DIM]},
+        "input_scale": {"grid": 1.0, "state": 1.0},
+        "layers": layers,
+        "outputs": N_ACTIONS,
+        "output": "Q values of the 26 actions (uav.world.ACTIONS order)",
+    }
+
+
 @torch.no_grad()
-def plan_init(conv: nn.Conv3d, init: str) -> None:
-    """Set a 'plan' conv's weights by construction (see `plan_config`; channels r, free, u, D)."""
+def plan_init(conv: nn.Conv3d, init: str, steps: int | None = None) -> None:
+    """Set a 'plan' or 'wave' conv's weights by construction (see `plan_config`, `wave_config`;
+    'wave_start' needs the wave steps K)."""
     w, b = conv.weight, conv.bias
     w.zero_()
     b.zero_()
@@ -189,6 +263,22 @@ def plan_init(conv: nn.Conv3d, init: str) -> None:
             w[N_ACTIONS + 1 + j, 0, i, k, m] = 1.0  # free of neighbour j
         w[N_ACTIONS, 2][c] = 1.0  # D of the cell itself
         w[PLAN_FEATURES, 1][c] = 1.0  # u
+    elif init == "wave_fu":  # free = relu(x + 1) - relu(x), u: the hat at x = 1
+        w[0, 0, 0, 0, 0], w[0, 1, 0, 0, 0] = 1.0, -1.0
+        w[1, 1, 0, 0, 0], w[1, 2, 0, 0, 0], w[1, 3, 0, 0, 0] = 1.0, -2.0, 1.0
+    elif init == "wave_cost":  # -1 + target - (B - 1) (1 - free): -1 free, 0 target, -B obstacle
+        w[0, 0, 0, 0, 0], w[0, 1, 0, 0, 0], w[0, 4, 0, 0, 0] = WAVE_BLOCK - 1.0, 1.0 - WAVE_BLOCK, 1.0
+        b[0] = -WAVE_BLOCK
+    elif init == "wave_start":  # V0 = (K + 1) target
+        if steps is None:
+            raise InputError("the 'wave_start' init needs the wave steps")
+        w[0, 4, 0, 0, 0] = float(steps) + 1.0
+    elif init == "wave_pad":  # identity (the conv's padding adds the zero border)
+        w[0, 0, 0, 0, 0] = 1.0
+    elif init in ("wave_readout_d", "wave_readout_fu"):  # the 'plan' readout's weights on D, or on (free, u)
+        full = nn.Conv3d(3, w.shape[0], 3, padding=1)
+        plan_init(full, "plan_readout")
+        w.copy_(full.weight[:, 2:3] if init == "wave_readout_d" else full.weight[:, 0:2])
     elif init == "plan_gate":
         s = PLAN_FEATURE_SCALE
         for j in range(PLAN_FEATURES):
@@ -268,14 +358,97 @@ class TiedPlanHead(nn.Module):
             lin[-1].bias.copy_(d["b2"])
 
 
+def _wave_fast(x: torch.Tensor, enc_w: torch.Tensor, enc_b: torch.Tensor, mix_w: torch.Tensor, mix_b: torch.Tensor,
+               steps: int, block: float, gate: float, scale: float, perm: torch.Tensor, offsets: torch.Tensor,
+               outside: float, field_only: bool) -> torch.Tensor:
+    """The frozen layers of a 'wave' network with their constructed weights (`wave_config`), in
+    few torch ops: x (B, N, N, N) -> the features (B, 53), or with field_only the channels
+    (free, u, D) (B, 3, N, N, N). The grid is padded by one cell of obstacle code `outside`
+    (an obstacle gives free = u = V = 0 and cost -B: what the layers' zero padding gives) and
+    flattened, with a margin of M = (N+2)^2 + (N+2) + 1 on both sides, so a 3^3 neighbourhood is
+    a shift by one of 27 `offsets`: the max-pool of a wave step is three 1-D max-pools
+    (dilation 1, N+2, (N+2)^2) and the readout's one-hot 3^3 conv is a gather. The steps skip
+    the ReLU: with every cost <= 0 and V0 <= B, relu(max W + c) = relu(relu(max W) + c), so one
+    ReLU at the end gives the same D (an input off the encoding that breaks this returns an
+    empty tensor: the caller runs the layers). tests/train compare this with the layers."""
+    b, n = x.shape[0], x.shape[1]
+    p = n + 2
+    m = p * p + p + 1
+    length = p * p * p
+    xp = torch.nn.functional.pad(x, (1, 1, 1, 1, 1, 1), value=outside).reshape(b, length, 1)
+    c = torch.matmul(torch.relu(xp * enc_w + enc_b), mix_w.t()) + mix_b  # (B, L, 4): V0, free, u, cost
+    if bool(c[:, :, 3].max() > 0.0) or bool(c[:, :, 0].max() > min(block, gate)):
+        return torch.empty(0)  # off the encoding (a cost above 0, a start above B): the caller runs the layers
+    src = torch.zeros(b, 2, length + 2 * m, dtype=x.dtype, device=x.device)  # D, free with margins
+    src[:, :, m:m + length] = torch.relu(c[:, :, 0:2]).transpose(1, 2)
+    u = torch.relu(c[:, :, 2])
+    cost = c[:, :, 3].reshape(b, 1, length).contiguous()
+    buf = src[:, 0:1]
+    inner = buf[:, :, m:m + length]
+    mp = torch.nn.functional.max_pool1d
+    for _ in range(steps):
+        torch.add(mp(mp(mp(buf, 3, 1, 0, 1), 3, 1, 0, p), 3, 1, 0, p * p), cost, out=inner)
+    inner.relu_()
+    if field_only:
+        out = torch.stack([src[:, 1, m:m + length], u, src[:, 0, m:m + length]], dim=1).view(b, 3, p, p, p)
+        return out[:, :, 1:-1, 1:-1, 1:-1].contiguous()
+    h = gate - gate * u  # (B, L) G (1 - u): the gate's offset, 0 at the UAV cell
+    at = torch.nonzero(u > 0)  # (n, 2): batch row, cell
+    one_each = at.shape[0] == b and bool(torch.equal(at[:, 0], torch.arange(b, device=x.device)))
+    if not one_each:  # no UAV cell or several: every cell counts
+        win = src.as_strided((b, 2, 2 * m + 1, length), (2 * (length + 2 * m), length + 2 * m, 1, 1))
+        g = torch.relu(win.index_select(2, offsets) - h.view(b, 1, 1, length)).amax(-1).reshape(b, 54)
+        return scale * g.index_select(1, perm)
+    # one cell with u > 0 per row (D <= V0 <= G): every other cell gives relu(R - G) = 0
+    r = src.gather(2, (offsets.view(1, 27) + at[:, 1:2]).view(b, 1, 27).expand(b, 2, 27))  # (B, 2, 27)
+    g = torch.relu(r - h.gather(1, at[:, 1:2]).view(b, 1, 1)).reshape(b, 54)
+    return scale * g.index_select(1, perm)
+
+
+_WAVE_FAST = None
+
+
+def wave_fast(*args):
+    """`_wave_fast`, compiled by TorchScript on first use (fewer interpreter overheads)."""
+    global _WAVE_FAST
+    if _WAVE_FAST is None:
+        _WAVE_FAST = torch.jit.script(_wave_fast)
+    return _WAVE_FAST(*args)
+
+
+def _readout_perm() -> torch.Tensor:
+    """Readout feature j (PLAN_FEATURES order) -> its index in the fast path's (D, free) x 3^3
+    kernel-cell order (`_wave_fast`)."""
+    cell = [(int(a[0]) + 1) * 9 + (int(a[1]) + 1) * 3 + int(a[2]) + 1 for a in ACTIONS]
+    return torch.tensor(cell + [13] + [27 + k for k in cell], dtype=torch.long)
+
+
+_READOUT_PERM = _readout_perm()
+
+
+def _offsets_27(size: int) -> torch.Tensor:
+    """Shifts of the 27 cells of a 3^3 neighbourhood (kernel order) in `_wave_fast`'s flattened
+    padded grid, from its first cell."""
+    p = size + 2
+    return torch.tensor([i * p * p + j * p + k for i in range(3) for j in range(3) for k in range(3)])
+
+
 class QNetwork(nn.Module):
-    """Q-network rebuilt from `network_config` data; state-dict keys 'layers.<i>.<param>'."""
+    """Q-network rebuilt from `network_config` data; state-dict keys 'layers.<i>.<param>'.
+
+    Layers run in order; a layer with 'input' / 'inputs' reads the values of those names (a
+    layer's 'name' keeps its output under that name), otherwise the previous layer's output.
+    'wave' networks whose frozen layers hold their constructed weights run those layers by
+    `wave_fast` (the same arithmetic in fewer torch ops); `reference=True` forces the
+    layer-by-layer path."""
 
     def __init__(self, config: dict):
         super().__init__()
         self.config = config
         self.grid_scale = float(config["input_scale"]["grid"])
         self.state_scale = float(config["input_scale"]["state"])
+        self.reference = False
+        self._fast = None
         mods = []
         for spec in config["layers"]:
             t = spec["type"]
@@ -292,7 +465,7 @@ class QNetwork(nn.Module):
                 mods.append(nn.MaxPool3d(spec["kernel"], spec["stride"], ceil_mode=spec["ceil_mode"]))
             elif t == "flatten":
                 mods.append(nn.Flatten())
-            elif t == "concat_state":
+            elif t in ("concat_state", "add", "concat"):
                 mods.append(nn.Identity())
             elif t == "linear":
                 mods.append(nn.Linear(spec["in_features"], spec["out_features"]))
@@ -309,7 +482,7 @@ class QNetwork(nn.Module):
                 nn.init.constant_(m.weight, BN_GAMMA_INIT)
         for spec, mod in zip(config["layers"], mods):
             if "init" in spec:
-                plan_init(mod, spec["init"])
+                plan_init(mod, spec["init"], spec.get("steps"))
             if spec.get("frozen"):
                 mod.requires_grad_(False)
         self.split = self.kinds.index("concat_state") if "concat_state" in self.kinds else len(self.kinds)
@@ -318,21 +491,71 @@ class QNetwork(nn.Module):
         """True when every layer before the state join is frozen (the trainer may then store features)."""
         return all(not p.requires_grad for m in self.layers[:self.split] for p in m.parameters())
 
+    def _load_from_state_dict(self, *args, **kwargs):
+        self._fast = None  # new weights: check again whether the fast path applies
+        return super()._load_from_state_dict(*args, **kwargs)
+
+    def fast_path(self) -> bool:
+        """True for a 'wave' network whose frozen layers hold exactly their constructed weights
+        (then `wave_fast` computes them); checked once per set of weights."""
+        if self.reference or self.config.get("preset") != "wave":
+            return False
+        if self._fast is None:
+            ok = True
+            for spec, mod in zip(self.config["layers"], self.layers):
+                if "init" in spec:
+                    ref = nn.Conv3d(mod.in_channels, mod.out_channels, mod.kernel_size, mod.stride, mod.padding)
+                    plan_init(ref, spec["init"], spec.get("steps"))
+                    ok = ok and torch.equal(ref.weight, mod.weight) and torch.equal(ref.bias, mod.bias)
+            self._fast = ok
+        return self._fast
+
+    def _fast_args(self):
+        by_init = {spec["init"]: mod for spec, mod in zip(self.config["layers"], self.layers) if "init" in spec}
+        mix = [by_init[k] for k in ("wave_start", "wave_fu", "wave_cost")]  # V0, free, u, cost
+        enc = by_init["plan_encode"]
+        return (enc.weight.reshape(5), enc.bias, torch.cat([c.weight.reshape(-1, 5) for c in mix]),
+                torch.cat([c.bias for c in mix]), int(self.config["steps"]), WAVE_BLOCK, PLAN_GATE,
+                PLAN_FEATURE_SCALE, _READOUT_PERM, _offsets_27(int(self.config["grid_size"])), -10.0 * self.grid_scale)
+
+    def run(self, x: torch.Tensor, stop: int, keep: tuple = ()):
+        """The layers before index `stop` on x (named values as in the class docstring); with
+        `keep`, also the values of those names."""
+        values = {}
+        for spec, layer in zip(self.config["layers"][:stop], self.layers[:stop]):
+            src = values[spec["input"]] if "input" in spec else x
+            if spec["type"] == "add":
+                x = values[spec["inputs"][0]] + values[spec["inputs"][1]]
+            elif spec["type"] == "concat":
+                x = torch.cat([values[k] for k in spec["inputs"]], dim=1)
+            else:
+                x = layer(src)
+            if "name" in spec:
+                values[spec["name"]] = x
+        return (x, *(values[k] for k in keep)) if keep else x
+
     def plan_field(self, grid: torch.Tensor) -> torch.Tensor:
-        """'plan' networks: grid (B, N, N, N) -> the channels (free, u, D) (B, 3, N, N, N) that the
-        readout reads. free and D do not depend on where the UAV is (u only rides along)."""
+        """'plan' / 'wave' networks: grid (B, N, N, N) -> the channels (free, u, D) (B, 3, N, N, N)
+        that the readout reads. free and D do not depend on where the UAV is (u only rides along)."""
+        if self.fast_path():
+            out = wave_fast(grid * self.grid_scale, *self._fast_args(), True)
+            if out.numel():
+                return out
+        if self.config.get("preset") == "wave":  # the readout reads fu and the last wave step
+            layers = self.config["layers"]
+            stop = next(i for i, spec in enumerate(layers) if spec.get("init") == "wave_readout_d")
+            d, fu = self.run(grid.unsqueeze(1) * self.grid_scale, stop, keep=("fu",))
+            return torch.cat([fu, d], dim=1)
         stop = next(i for i, spec in enumerate(self.config["layers"]) if spec.get("init") == "plan_readout")
-        x = grid.unsqueeze(1) * self.grid_scale
-        for layer in self.layers[:stop]:
-            x = layer(x)
-        return x
+        return self.run(grid.unsqueeze(1) * self.grid_scale, stop)
 
     def features(self, grid: torch.Tensor) -> torch.Tensor:
         """grid (B, N, N, N) -> the flattened grid features the 9-vector is joined to."""
-        x = grid.unsqueeze(1) * self.grid_scale
-        for layer in self.layers[:self.split]:
-            x = layer(x)
-        return x
+        if self.fast_path():
+            out = wave_fast(grid * self.grid_scale, *self._fast_args(), False)
+            if out.numel():
+                return out
+        return self.run(grid.unsqueeze(1) * self.grid_scale, self.split)
 
     def head(self, features: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
         """(features, state (B, 9)) -> Q (B, 26): the layers from the state join on."""
@@ -357,12 +580,15 @@ def count_params(config: dict, trainable_only: bool = False) -> int:
 
 def count_flops(config: dict) -> int:
     """FLOPs of one forward pass (batch 1): 2 per multiply-accumulate, 1 per bias add, 2 per
-    batch-norm output (scale and shift, folded at inference), 1 per ReLU output and
-    kernel^3 - 1 comparisons per max-pool output. The input scaling is not counted."""
+    batch-norm output (scale and shift, folded at inference), 1 per ReLU output, 1 per add
+    output and kernel^3 - 1 comparisons per max-pool output. The input scaling is not counted."""
     s = config["grid_size"]
     ch, elems, flops = 1, config["grid_size"] ** 3, 0
+    shapes = {}  # named values -> (channels, size, elements)
     for spec in config["layers"]:
         t = spec["type"]
+        if "input" in spec:
+            ch, s, elems = shapes[spec["input"]]
         if t == "conv3d":
             k, p = spec["kernel"], spec["padding"]
             s = (s + 2 * p - k) // spec["stride"] + 1
@@ -371,8 +597,12 @@ def count_flops(config: dict) -> int:
             flops += 2 * elems * spec["in_channels"] * k ** 3 + elems
         elif t == "batchnorm3d":
             flops += 2 * elems
-        elif t == "relu":
+        elif t in ("relu", "add"):
             flops += elems
+        elif t == "concat":
+            parts = [shapes[k] for k in spec["inputs"]]
+            ch, s = sum(v[0] for v in parts), parts[0][1]
+            elems = ch * s ** 3
         elif t == "maxpool3d":
             k, st = spec["kernel"], spec["stride"]
             s = (math.ceil((s - k) / st) if spec["ceil_mode"] else (s - k) // st) + 1
@@ -383,4 +613,6 @@ def count_flops(config: dict) -> int:
         elif t == "linear":
             elems = spec["out_features"]
             flops += 2 * spec["in_features"] * elems + elems
+        if "name" in spec:
+            shapes[spec["name"]] = (ch, s, elems)
     return int(flops)

@@ -1,0 +1,147 @@
+"""The 'wave' Q-network: its max-pool wave gives exact arrival times (the 'plan' network's D),
+its fast torch path equals its layer-by-layer forward (and falls back to it when its weights
+are not the constructed ones), and its export graph computes what the torch network computes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from train.dqn import preset_config
+from train.dqn_plan import gather_features, plan_fields
+from train.planner_net import (
+    PLAN_FEATURE_SCALE,
+    WAVE_STEPS,
+    QNetwork,
+    TiedPlanHead,
+    count_flops,
+    network_config,
+)
+from uav.errors import InputError
+from uav.world import ACTIONS, Scenarios, encode
+from uav.world_families import family_scenarios
+
+
+def _bfs(occ: np.ndarray, target) -> np.ndarray:
+    """Moves to the target through free cells, 26-connected (-1: unreachable), by growing the
+    reached set one 3^3 dilation at a time (scipy, not the network's ops)."""
+    from scipy.ndimage import binary_dilation
+
+    d = np.full(occ.shape, -1)
+    reached = np.zeros(occ.shape, dtype=bool)
+    reached[tuple(target)] = True
+    d[tuple(target)] = 0
+    k = 0
+    while True:
+        k += 1
+        grown = binary_dilation(reached, structure=np.ones((3, 3, 3), dtype=bool)) & ~occ.astype(bool) & ~reached
+        if not grown.any():
+            return d
+        d[grown] = k
+        reached |= grown
+
+
+@pytest.fixture(scope="module")
+def worlds():
+    parts = [family_scenarios(f, 3, 21, difficulty=1.0) for f in ("thesis", "dense", "rooms", "gaps", "bugtrap")]
+    return Scenarios(np.concatenate([p.occupancy for p in parts]), np.concatenate([p.start for p in parts]),
+                     np.concatenate([p.target for p in parts]))
+
+
+@pytest.fixture(scope="module")
+def net():
+    torch.manual_seed(0)
+    n = QNetwork(network_config("wave", 10)).eval()
+    TiedPlanHead().load_into(n)
+    return n
+
+
+def _reference(net, fn, *args):
+    net.reference = True
+    try:
+        with torch.no_grad():
+            return fn(*args)
+    finally:
+        net.reference = False
+
+
+def test_wave_features_are_arrival_times_and_free_cells_around_the_uav(worlds, net):
+    assert net.fast_path()
+    grid = encode(worlds.occupancy, worlds.target, worlds.start)
+    with torch.no_grad():
+        f = net.features(torch.from_numpy(grid)).numpy() / PLAN_FEATURE_SCALE
+    for i in range(len(worlds)):
+        d = _bfs(worlds.occupancy[i], worlds.target[i])
+        arrival = np.where((d >= 0) & (d <= WAVE_STEPS), WAVE_STEPS + 1 - d, 0)
+        for j, a in enumerate(list(ACTIONS) + [np.zeros(3, int)]):
+            y = worlds.start[i] + a
+            inside = bool(np.all((y >= 0) & (y < 10)))
+            assert f[i, j] == (arrival[tuple(y)] if inside else 0)
+            if j < len(ACTIONS):
+                assert f[i, 27 + j] == float(inside and not worlds.occupancy[i][tuple(y)])
+
+
+def test_fast_path_equals_the_layers(worlds, net):
+    grid = torch.from_numpy(encode(worlds.occupancy, worlds.target, worlds.start))
+    state = torch.randn(len(worlds), 9)
+    with torch.no_grad():
+        assert torch.equal(net.features(grid), _reference(net, net.features, grid))
+        assert torch.equal(net.plan_field(grid), _reference(net, net.plan_field, grid))
+        assert torch.equal(net(grid[:1], state[:1]), _reference(net, net, grid[:1], state[:1]))
+        # the cached fields of the trainer give the same features
+        assert np.array_equal(gather_features(plan_fields(net, grid.numpy()), worlds.start),
+                              net.features(grid).numpy())
+    # inputs the gate cannot silence (no UAV cell, two UAV cells, values off the encoding):
+    # the general case of the fast path, still equal to the layers
+    odd = grid[:4].clone()
+    odd[0][odd[0] == 1] = 0
+    odd[1][tuple(worlds.target[1])] = 1
+    odd[2] = odd[2] * 2.5
+    odd[3] = torch.randn(10, 10, 10) * 12
+    with torch.no_grad():
+        assert torch.allclose(net.features(odd), _reference(net, net.features, odd), atol=1e-5)
+
+
+def test_changed_frozen_weights_turn_the_fast_path_off(net):
+    other = QNetwork(network_config("wave", 10)).eval()
+    sd = {k: v.clone() for k, v in net.state_dict().items()}
+    cost = next(i for i, s in enumerate(other.config["layers"]) if s.get("init") == "wave_cost")
+    sd[f"layers.{cost}.bias"] += 0.5
+    other.load_state_dict(sd)
+    assert not other.fast_path()
+    other.load_state_dict(net.state_dict())
+    assert other.fast_path()
+
+
+def test_wave_config_size_and_errors():
+    cfg = network_config("wave", 10)
+    plan = network_config("plan", 10)
+    assert cfg["steps"] == WAVE_STEPS
+    assert count_flops(cfg) < count_flops(plan)  # 20 wave steps cost less than the 16 of 'plan'
+    assert preset_config("wave").preset == "wave"
+    with pytest.raises(InputError):
+        network_config("wavy", 10)
+    from train.planner_net import wave_config
+
+    with pytest.raises(InputError):
+        wave_config(10, steps=0)
+    with pytest.raises(InputError):
+        wave_config(2)
+
+
+def test_export_graph_computes_the_network(worlds, net, tmp_path):
+    """The checkpoint's export graph (float) gives the torch network's Q values, and the int16
+    golden model its greedy move, on planner worlds."""
+    from export.checkpoint import graph_from_checkpoint, load_checkpoint_file
+    from train.checkpoint import save_checkpoint
+
+    path = save_checkpoint(tmp_path / "wave.pt", "planner_dqn", net.config, net.state_dict(), meta={})
+    g = graph_from_checkpoint(load_checkpoint_file(path))
+    grid = encode(worlds.occupancy[:4], worlds.target[:4], worlds.start[:4])
+    state = np.random.default_rng(0).normal(size=(4, 9)).astype(np.float32)
+    out = g.forward({"grid": grid[:, None].astype(np.float64), "state": state.astype(np.float64)})
+    q = out["q"] if isinstance(out, dict) else out
+    with torch.no_grad():
+        ref = net(torch.from_numpy(grid), torch.from_numpy(state)).numpy()
+    assert np.allclose(q, ref, atol=1e-4)
