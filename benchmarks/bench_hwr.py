@@ -38,8 +38,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from hwr.data import data_dir  # noqa: E402
-from hwr.eq21 import EqParams  # noqa: E402
-from hwr.evaluate import composed_words, evaluate_images, metrics  # noqa: E402
+from hwr.eq21 import EqParams, LatticeParams  # noqa: E402
+from hwr.evaluate import evaluate_images, metrics  # noqa: E402
+from hwr.pens import normalize_ink  # noqa: E402
 from hwr.recognize import WordRecognizer  # noqa: E402
 from hwr.synth import read_word_image  # noqa: E402
 
@@ -56,20 +57,54 @@ def hwr_cmd() -> list[str]:
     return [sys.executable, "-c", "from hwr.cli import main; main()"]
 
 
-def tune(n_words: int, seed: int) -> None:
-    wr = WordRecognizer.load()
-    items = []
-    for k, src in enumerate(("omniglot_latin", "emnist_sample", "chars74k")):
-        items += composed_words(src, "val", n_words, seed + k, wr.trie.words)
-    observed = [(wr.observe(img), w) for img, w in items]
-    rows = []
-    wide = replace(wr.eq_post, theta=1e9, max_candidates=100)
+def _diagnose(items: list[tuple], wr: WordRecognizer) -> dict:
+    """Where words are lost, per stage, on composed words with known letter boxes."""
+    from hwr import ALPHABET
+    from hwr.segment import local_peak_cuts
 
-    def score(params: EqParams, n_items: int | None = None, thetas=(3.0, 5.0, 8.0, 12.0)) -> list[dict]:
-        wr.eq21.params = params
-        wr.eq_post = wide
-        sel = observed if n_items is None else observed[:: max(1, len(observed) // n_items)][:n_items]
-        ranked = [(wr.recognize(observed=o), w) for o, w in sel]
+    near_lat = near_seg = n_bnd = in1 = in5 = n_let = 0
+    for img, w, boxes, lat in items:
+        cuts = lat.lattice.cuts
+        norm = normalize_ink(img, deslant=True) if wr.normalize else img
+        seg_cuts = np.array(sorted({c for ab in local_peak_cuts(norm) for c in ab}))
+        bnd = [(boxes[i][1] + boxes[i + 1][0]) / 2 for i in range(len(boxes) - 1)]
+        near_lat += sum(np.min(np.abs(cuts - x)) <= 2 for x in bnd)
+        near_seg += sum(np.min(np.abs(seg_cuts - x)) <= 2 for x in bnd)
+        n_bnd += len(bnd)
+        x0 = np.array([o.x0 for o in lat.observations])
+        x1 = np.array([o.x1 for o in lat.observations])
+        for (a, b), c in zip(boxes, w):
+            order = np.argsort(-lat.probs[int(np.argmin(np.abs(x0 - a) + np.abs(x1 - b)))])
+            in1 += order[0] == ALPHABET.index(c)
+            in5 += ALPHABET.index(c) in order[:5]
+            n_let += 1
+    return {"boundaries": n_bnd, "boundary_near_lattice_cut": near_lat / n_bnd,
+            "boundary_near_algorithm1_cut": near_seg / n_bnd, "letters": n_let,
+            "closest_span_top1": in1 / n_let, "closest_span_top5": in5 / n_let}
+
+
+def tune(n_words: int, seed: int) -> None:
+    from hwr import letters
+    from hwr.baselines import grammar_graph_decode
+
+    wr = WordRecognizer.load()
+    items, diag = [], {}
+    for k, src in enumerate(("omniglot_latin", "emnist_sample")):
+        pool = letters.split_files(src, "val")
+        usable = [w for w in wr.trie.words if set(w) <= set(pool)]
+        rng = np.random.default_rng(seed + k)
+        part = []
+        for _ in range(n_words):
+            w = usable[int(rng.integers(len(usable)))]
+            img, boxes, _ = letters.compose_word(w, pool, rng)
+            part.append((img, w, boxes, wr.observe_lattice(img)))
+        diag[src] = _diagnose(part, wr)
+        items += part
+    print(json.dumps({"diagnostics": diag}), file=sys.stderr)
+    thetas = (2.0, 3.0, 4.0, 1e9)
+    rows = []
+
+    def summarize(ranked: list[tuple], label: dict) -> list[dict]:
         out = []
         for th in thetas:
             ranks, cands = [], []
@@ -79,31 +114,63 @@ def tune(n_words: int, seed: int) -> None:
                 ranks.append(r if r is not None and r <= keep else None)
                 cands.append(keep)
             m = metrics(ranks, cands, [0.0] * len(ranks))
-            out.append({**asdict(params), "theta": th, "images": len(ranks),
+            out.append({**label, "theta": "none" if th >= 1e9 else th, "images": len(ranks),
                         **{k: m[k] for k in ("top1", "top20", "expected_rank", "mean_candidates")}})
         return out
 
-    n_dense = 6  # the dense readings cost ~1 s per word: a few words show them
+    wide = replace(wr.eq_post, theta=1e9, max_candidates=100)
+    wr.eq_post = wide
+    # eq. 2.1 as written and the gated reading, on the sequence of segments and windows (a few words:
+    # the dense readings cost about 1 s per word), and the previous log-domain default on the sequence
+    seq = [(wr.observe(img), w) for img, w, _, _ in items]
     for variant in ("as_written", "gated"):
         for b, p0 in ((0.0, 0.1), (3.0, 0.1), (3.0, 0.01)):
-            rows += score(EqParams(bandgap=b, p0=p0, alpha=0.5, variant=variant), n_dense, (5.0,))
-    for b in (0.5, 1.0, 1.5, 2.0):
-        for alpha in (0.2, 0.5, 0.8):
-            rows += score(EqParams(bandgap=b, alpha=alpha, variant="log_domain"))
-    rows += score(EqParams(bandgap=1.0, alpha=0.5, iterations=2, variant="log_domain"))
-    for p0 in (0.01, 0.3):  # p0 cancels in the log-domain reading: the same numbers
-        rows += score(EqParams(bandgap=1.0, alpha=0.5, p0=p0, variant="log_domain"), None, (5.0,))
-    ok = [r for r in rows if r["variant"] == "log_domain" and r["mean_candidates"] <= TARGETS["mean_candidates"]]
+            wr.eq21.params = EqParams(bandgap=b, p0=p0, alpha=0.5, variant=variant)
+            sel = seq[:: max(1, len(seq) // 6)][:6]
+            rows += summarize([(wr.recognize(observed=o), w) for o, w in sel],
+                              {"network": f"eq. 2.1 {variant}, sequence", "bandgap": b, "alpha": 0.5, "p0": p0})[-1:]
+    wr.eq21.params = EqParams()
+    rows += summarize([(wr.recognize(observed=o), w) for o, w in seq],
+                      {"network": "eq. 2.1 log-domain, sequence", "bandgap": EqParams().bandgap,
+                       "alpha": EqParams().alpha})
+    # eq. 2.1 log-domain over the over-segmentation lattice: the grid
+    base = LatticeParams()
+    grid = [dict(bandgap=b, alpha=a, geometry=g) for b in (0.75, 1.0, 1.25) for a in (0.9, 1.0) for g in (0.5, 1.0)]
+    grid += [dict(max_active=1000), dict(evidence_power=1.3), dict(evidence_power=0.8)]
+    for kw in grid:
+        prm = replace(base, **kw)
+        wr.lattice_params = prm
+        rows += summarize([(wr.recognize(observed=lat), w) for _, w, _, lat in items],
+                          {"network": "eq. 2.1 log-domain, lattice", **{k: getattr(prm, k) for k in (
+                              "bandgap", "alpha", "geometry", "evidence_power", "max_active")}})
+    wr.lattice_params = base
+    rows += summarize([(grammar_graph_decode(lat, wr.trie, wr.char_width), w) for _, w, _, lat in items],
+                      {"network": "grammar graph, lattice"})
+    ok = [r for r in rows if r["network"].endswith("lattice") and r["network"].startswith("eq")
+          and r["mean_candidates"] <= TARGETS["mean_candidates"]]
     best = max(ok, key=lambda r: (r["top20"], r["top1"]))
-    _results.write("hwr_tuning", "hwr: eq. 2.1 parameters on validation writers", rows,
-                   [("variant", "variant"), ("bandgap", "B"), ("alpha", "alpha"), ("p0", "p0"),
-                    ("iterations", "iterations"), ("theta", "theta"), ("images", "words"), ("top1", "top-1"),
-                    ("top20", "top-20"), ("expected_rank", "E[rank]"), ("mean_candidates", "candidates")],
-                   notes=f"Validation writers only ({len(observed)} composed words: omniglot_latin writers 13-16, "
-                         "emnist_sample validation files, Chars74K samples 32-41). Chosen (highest top-20 with "
-                         f"at most 39 candidates): B={best['bandgap']}, alpha={best['alpha']}, "
-                         f"iterations={best['iterations']}, theta={best['theta']}.",
-                   extra={"chosen": best, "validation_words": len(observed)})
+    cols = [("network", "network"), ("bandgap", "B"), ("alpha", "alpha"), ("p0", "p0"), ("geometry", "geometry"),
+            ("evidence_power", "power"), ("max_active", "max active"), ("theta", "theta"), ("images", "words"),
+            ("top1", "top-1"), ("top20", "top-20"), ("expected_rank", "E[rank]"), ("mean_candidates", "candidates")]
+    for r in rows:
+        for k, _ in cols:
+            r.setdefault(k, "-")
+    diag_lines = ["| letters | letter boundaries | within 2 px of a lattice cut | within 2 px of an Algorithm 1 "
+                  "cut (0.6 Delta) | true letter top-1 on the closest span | top-5 |", "|---|---|---|---|---|---|",
+                  *[f"| {n} | {d['boundaries']} | {d['boundary_near_lattice_cut']:.3f} | "
+                    f"{d['boundary_near_algorithm1_cut']:.3f} | {d['closest_span_top1']:.3f} | "
+                    f"{d['closest_span_top5']:.3f} |" for n, d in diag.items()]]
+    _results.write("hwr_tuning", "hwr: eq. 2.1 parameters on validation writers", rows, cols,
+                   notes="\n".join([
+                       f"Validation writers only ({len(items)} composed words: {n_words} from omniglot_latin "
+                       "writers 13-16, {n_words} from emnist_sample's validation files (60-80 % of each letter's "
+                       "files)); theta 'none' = the 100 best, so top-20 there says whether the network keeps the "
+                       "word at all. Chosen (highest top-20 with at most 39 candidates, lattice rows): "
+                       + ", ".join(f"{k}={best[k]}" for k in ("bandgap", "alpha", "geometry", "evidence_power",
+                                                             "max_active", "theta")) + ".",
+                       "", "Per-stage diagnostics on the same words:", "", *diag_lines]).replace("{n_words}",
+                                                                                                   str(n_words)),
+                   extra={"chosen": best, "validation_words": len(items), "diagnostics": diag})
     print(json.dumps({"chosen": best}))
 
 
@@ -142,7 +209,7 @@ def main() -> None:
         _results.use_quick()
         args.words = 20
     if args.tune:
-        tune(10 if args.quick else 30, args.seed + 100)
+        tune(10 if args.quick else 40, args.seed + 100)
         return
     wr = WordRecognizer.load()
     rows, sets = [], {}

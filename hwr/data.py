@@ -193,8 +193,12 @@ def normalize_glyph(img: np.ndarray, level: float = 0.05) -> np.ndarray:
     small = np.asarray(Image.fromarray(box).resize((nw, nh), Image.BILINEAR), dtype=np.float32)
     small = np.clip(small, 0.0, 1.0)
     out = np.zeros((GLYPH_SIZE, GLYPH_SIZE), np.float32)
-    mass = small.sum()
-    cy, cx = ndimage.center_of_mass(small) if mass > 0 else (nh / 2, nw / 2)
+    mass = float(small.sum())
+    if mass > 0:  # centre of mass (as scipy.ndimage.center_of_mass, without its per-call overhead)
+        cy = float(small.sum(axis=1, dtype=np.float64) @ np.arange(nh)) / mass
+        cx = float(small.sum(axis=0, dtype=np.float64) @ np.arange(nw)) / mass
+    else:
+        cy, cx = nh / 2, nw / 2
     oy = int(round(GLYPH_SIZE / 2 - cy))
     ox = int(round(GLYPH_SIZE / 2 - cx))
     oy = min(max(oy, 0), GLYPH_SIZE - nh)

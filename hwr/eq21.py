@@ -172,3 +172,138 @@ class Eq21Network:
         el = level[nodes]
         order = np.argsort(-el, kind="stable")
         return self.trie.word_id[nodes[order]].astype(np.int64), el[order]
+
+
+@dataclass(frozen=True)
+class LatticeParams:
+    """Eq. 2.1 over the over-segmentation lattice (log-domain reading; tuned on validation writers)."""
+
+    bandgap: float = 1.0
+    """B: every link that an input supports adds B (prediction + input link: 2B per letter)"""
+    alpha: float = 0.9
+    """decay of the memory link: a prefix that stays on its letter over one more span keeps (1 - alpha)"""
+    evidence_power: float = 1.0
+    """exponent on the interpretation neurons (calibrates the CNN's scores)"""
+    geometry: float = 0.5
+    """weight of the letter-width term: -geometry * (w - width_c)^2 / (2 var_c) on each input link"""
+    top_k: int = 6
+    """CNN candidates per span fed to the input neurons"""
+    max_active: int = 400
+    """at most this many prefixes stay active at each cut"""
+    beam: float = 12.0
+    """prefixes more than this (ln units) below the best at a cut are dropped"""
+    delta_ratio: float = 0.15
+    """over-segmentation: a profile valley this deep (x Delta) is a candidate cut (hwr.segment.candidate_cuts)"""
+    max_piece: float = 0.45
+    """over-segmentation: extra cuts keep pieces at most this wide (x T_w)"""
+    span_min: float = 0.3
+    """narrowest letter hypothesis (x T_w)"""
+    span_max: float = 1.6
+    """widest letter hypothesis (x T_w)"""
+    max_pieces: int = 6
+    """a letter hypothesis joins at most this many pieces"""
+
+
+class LatticeNetwork:
+    """Eq. 2.1 (log-domain reading) run over a segmentation lattice instead of a sequence.
+
+    The dictionary population is kept at every candidate cut. For a span (i, j) with
+    interpretation u_ij (the CNN's top-k letters through the confusion links) and letter
+    width term g_ij, a prefix t at cut j receives, in the linear domain,
+
+        e^{2B} u_ij(c_t)^power e^{g_ij(c_t)} P(t | parent) E_i(parent)     prediction + input links
+      + (1 - alpha) u_ij(c_t)^power E_i(t)                                  memory link (same letter)
+
+    summed over all spans ending at j (the merge of over-segmented pieces: every path through
+    the lattice is one segmentation, and the network sums them). The root is active at the
+    first cut only (start-end constraint); a word's score is ln E of its node at the last cut
+    plus its end link ln P(end | n).
+    """
+
+    def __init__(self, trie: Trie, confusion: np.ndarray, params: LatticeParams = LatticeParams(),
+                 width_mean: np.ndarray | None = None, width_var: np.ndarray | None = None):
+        confusion = np.asarray(confusion, dtype=np.float64)
+        self.trie = trie
+        self.confusion = confusion / confusion.sum(axis=0, keepdims=True)
+        self.params = params
+        self.pred = trie.prediction
+        self.ln_pred = trie.prediction.data
+        self.letter = trie.letter.astype(np.int64)
+        self.depth = trie.depth.astype(np.int64)
+        self.log_end = trie.log_end
+        self.width_mean = None if width_mean is None else np.asarray(width_mean, np.float64)
+        self.width_var = None if width_var is None else np.asarray(width_var, np.float64) + 4.0
+
+    def evidence(self, probs: np.ndarray, widths: np.ndarray) -> np.ndarray:
+        """ln input-link weights per span and letter, (S, 26)."""
+        p = self.params
+        u = interpretation_excitation(input_excitation(probs, p.top_k), self.confusion)
+        with np.errstate(divide="ignore"):
+            lu = p.evidence_power * np.log(u)
+        if self.width_mean is not None and p.geometry:
+            lu = lu - p.geometry * 0.5 * (widths[:, None] - self.width_mean[None, :]) ** 2 / self.width_var[None, :]
+        return lu
+
+    def run(self, cuts: np.ndarray, spans: np.ndarray, probs: np.ndarray, max_len: int | None = None,
+            min_len: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """Ranked (word ids, ln scores) of the words reaching the last cut."""
+        p = self.params
+        probs = np.asarray(probs, dtype=np.float64)
+        spans = np.asarray(spans, dtype=np.int64).reshape(-1, 2)
+        if probs.ndim != 2 or probs.shape != (spans.shape[0], 26) or probs.shape[0] == 0:
+            raise InputError(f"span probabilities must have shape (S>0, 26), got {probs.shape}")
+        if not np.all(np.isfinite(probs)) or np.any(probs < 0):
+            raise InputError("span probabilities must be finite and non-negative")
+        widths = (cuts[spans[:, 1]] - cuts[spans[:, 0]]).astype(np.float64)
+        lu = self.evidence(probs, widths)
+        max_len = int(max_len) if max_len is not None else int(self.depth.max())
+        n_cuts = int(cuts.size)
+        n_nodes = self.trie.n_nodes
+        states: list[tuple[np.ndarray, np.ndarray] | None] = [None] * n_cuts
+        states[0] = (np.array([0]), np.array([0.0]))
+        ln_stay = np.log(1.0 - p.alpha) if p.alpha < 1 else -np.inf
+        indptr, indices = self.pred.indptr, self.pred.indices
+        two_b = 2.0 * p.bandgap
+        by_end = np.split(np.arange(spans.shape[0]), np.flatnonzero(np.diff(spans[:, 1])) + 1)
+        for group in by_end:
+            j = int(spans[group[0], 1])
+            live = [s for s in group if states[int(spans[s, 0])] is not None]
+            if not live:
+                continue
+            # all states feeding cut j in one batch: (node, ln level, span) rows
+            idx = np.concatenate([states[int(spans[s, 0])][0] for s in live])
+            val = np.concatenate([states[int(spans[s, 0])][1] for s in live])
+            src = np.repeat(np.asarray(live), [states[int(spans[s, 0])][0].size for s in live])
+            counts = indptr[idx + 1] - indptr[idx]
+            total = int(counts.sum())
+            owner = np.repeat(np.arange(idx.size), counts)
+            pos = np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts) + np.repeat(indptr[idx], counts)
+            kids = indices[pos].astype(np.int64)
+            tgt = [kids]
+            v = [val[owner] + self.ln_pred[pos] + lu[src[owner], self.letter[kids]] + two_b]
+            if np.isfinite(ln_stay):  # memory link: the prefix stays on its letter over this span too
+                nz = idx > 0
+                tgt.append(idx[nz])
+                v.append(val[nz] + ln_stay + lu[src[nz], self.letter[idx[nz]]])
+            tgt, v = np.concatenate(tgt), np.concatenate(v)
+            ok = np.isfinite(v) & (self.depth[tgt] <= max_len)
+            if not ok.any():
+                continue
+            tgt, v = tgt[ok], v[ok]
+            # the links into one neuron add in the linear domain (one dense scatter, no sort)
+            top = float(v.max())
+            acc = np.bincount(tgt, weights=np.exp(v - top), minlength=n_nodes)
+            idx = np.flatnonzero(acc >= np.exp(-p.beam) * acc.max())
+            val = np.log(acc[idx]) + top
+            if idx.size > p.max_active:
+                keep = np.argpartition(-val, p.max_active - 1)[: p.max_active]
+                idx, val = idx[keep], val[keep]
+            states[j] = (idx, val)
+        last = states[n_cuts - 1]
+        if last is None:
+            return np.zeros(0, np.int64), np.zeros(0)
+        idx, val = last
+        w = (self.trie.word_id[idx] >= 0) & (self.depth[idx] >= min_len)
+        nodes, el = idx[w], val[w] + self.log_end[idx[w]]
+        order = np.argsort(-el, kind="stable")
+        return self.trie.word_id[nodes[order]].astype(np.int64), el[order]

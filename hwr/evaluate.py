@@ -8,8 +8,13 @@ set), expected_rank (mean rank of the correct word when it is within the top 20)
 included; one torch thread), ms_per_word_mean, and cpu_ms_per_word (median process CPU time
 per image, which other load on a shared machine does not inflate).
 
+Eq. 2.1 (the default network) reads the over-segmentation lattice (WordRecognizer.observe_lattice);
+the recursion variant, the grammar graph and the lexicon search read Algorithm 1's segments and
+the sliding window (WordRecognizer.observe, the grammar graph adding spans of 2-3 segments);
+each system's time includes its own observations.
+
 Ablation (each row adds one stage): no constraints (window over the whole word, no length
-or position constraint, no GMM) -> + pre-processing -> + segmentation -> + GMM (= full).
+or position constraint, no GMM) -> + pre-processing -> + segmentation (the lattice) -> + GMM (= full).
 
 Must not: import any UAV package; use training or validation writers for test images.
 """
@@ -113,10 +118,16 @@ def evaluate_images(items: list[tuple], recognizer: WordRecognizer, ablation: bo
     cands = {s: [] for s in systems}
     secs = {s: [] for s in systems}
     cpu = {s: [] for s in systems}
+    sequence = any(s in systems for s in ("rbp_recursion", "grammar_graph", "lexicon_search"))
     for image, word in items:
         t0, c0 = time.perf_counter(), time.process_time()
-        seg = wr.observe(image, segmentation=True)
-        t_seg, c_seg = time.perf_counter() - t0, time.process_time() - c0
+        lat = wr.observe_lattice(image)  # eq. 2.1's observations: the over-segmentation lattice
+        t_lat, c_lat = time.perf_counter() - t0, time.process_time() - c0
+        seg, t_seg, c_seg = None, 0.0, 0.0
+        if sequence:  # the recursion variant's and the baselines' observations: segments and windows
+            t0, c0 = time.perf_counter(), time.process_time()
+            seg = wr.observe(image, segmentation=True)
+            t_seg, c_seg = time.perf_counter() - t0, time.process_time() - c0
         noseg, t_noseg, c_noseg = None, 0.0, 0.0
         if ablation:
             t0, c0 = time.perf_counter(), time.process_time()
@@ -126,7 +137,7 @@ def evaluate_images(items: list[tuple], recognizer: WordRecognizer, ablation: bo
             t0, c0 = time.perf_counter(), time.process_time()
             cbase = c_seg
             if s == "rbp":
-                c, base = wr.recognize(observed=seg), t_seg
+                c, base, cbase = wr.recognize(observed=lat), t_lat, c_lat
             elif s == "rbp_recursion":
                 c, base = wr.recognize(observed=seg, network="recursion"), t_seg
             elif s == "grammar_graph":
@@ -136,10 +147,10 @@ def evaluate_images(items: list[tuple], recognizer: WordRecognizer, ablation: bo
                 c, base = lexicon_search(seg, wr.trie), t_seg
             else:
                 st = ABLATION[s]
-                obs = seg if st.segmentation else noseg
+                obs = lat if st.segmentation else noseg
                 c = wr.recognize(observed=obs, stages=st)
-                base = t_seg if st.segmentation else t_noseg
-                cbase = c_seg if st.segmentation else c_noseg
+                base = t_lat if st.segmentation else t_noseg
+                cbase = c_lat if st.segmentation else c_noseg
             secs[s].append(time.perf_counter() - t0 + base)
             cpu[s].append(time.process_time() - c0 + cbase)
             ranks[s].append(c.rank_of(word))

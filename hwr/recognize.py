@@ -16,13 +16,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hwr import data as hd
-from hwr.eq21 import Eq21Network, EqParams
+from hwr.eq21 import Eq21Network, EqParams, LatticeNetwork, LatticeParams
 from hwr.errors import InputError
 from hwr.model import Recognizer, default_model_path, load_checkpoint
 from hwr.pens import normalize_ink
 from hwr.postprocess import LetterStats, gmm_log_ratio, length_bounds
 from hwr.rbp import BeliefNetwork, RBPParams
-from hwr.segment import Observation, column_profile, crop_glyphs, observations
+from hwr.segment import Lattice, Observation, build_lattice, column_profile, crop_glyphs, observations
 from hwr.trie import Trie, build_trie
 
 NETWORKS = ("eq21", "recursion")
@@ -69,6 +69,7 @@ class Observed:
     probs: np.ndarray  # (T, 26)
     profile: np.ndarray  # (W,)
     merged_probs: dict | None = None  # {k: (T, 26)}: inputs t-k+1..t as one glyph, NaN rows if not
+    lattice: Lattice | None = None  # set by observe_lattice: observations are its spans, in its order
 
 
 @dataclass
@@ -100,7 +101,7 @@ class WordRecognizer:
     def __init__(self, recognizer: Recognizer, trie: Trie, params: RBPParams | None = None,
                  post: PostParams = PostParams(), letter_stats: LetterStats | None = None,
                  network: str = DEFAULT_NETWORK, eq_params: EqParams | None = None,
-                 eq_post: PostParams = EQ21_POST):
+                 eq_post: PostParams = EQ21_POST, lattice_params: LatticeParams | None = None):
         if network not in NETWORKS:
             raise InputError(f"unknown belief network {network!r}; expected one of {list(NETWORKS)}")
         self.recognizer = recognizer
@@ -108,6 +109,7 @@ class WordRecognizer:
         self.net = BeliefNetwork(trie, recognizer.confusion, params or RBPParams())  # the recursion variant
         self.eq21 = Eq21Network(trie, recognizer.confusion, eq_params or EqParams())
         self.network = network
+        self._lattice_params = lattice_params or LatticeParams()
         self.post = post
         self.eq_post = eq_post
         self.normalize = bool(recognizer.meta.get("normalized_ink", False))
@@ -119,12 +121,23 @@ class WordRecognizer:
             else:
                 letter_stats = LetterStats.from_dict(ls)
         self.letter_stats = letter_stats
+        self.lattice_net = LatticeNetwork(trie, recognizer.confusion, self._lattice_params,
+                                          letter_stats.width_mean, letter_stats.width_var)
 
     @classmethod
     def load(cls, model_path: str | None = None, words_path: str | None = None, **kw) -> WordRecognizer:
         """Shipped model + full dictionary."""
         rec = load_checkpoint(model_path or default_model_path())
         return cls(rec, default_trie(words_path), **kw)
+
+    @property
+    def lattice_params(self) -> LatticeParams:
+        """Parameters of eq. 2.1 over the lattice."""
+        return self.lattice_net.params
+
+    @lattice_params.setter
+    def lattice_params(self, params: LatticeParams) -> None:
+        self.lattice_net.params = params
 
     @property
     def char_width(self) -> float:
@@ -134,11 +147,7 @@ class WordRecognizer:
     def observe(self, img: np.ndarray, segmentation: bool = True) -> Observed:
         """Normalize an ink image (28, W) (slant, pen: hwr.pens.normalize_ink, when the model was trained
         on normalized ink), segment (or window) it and run LeNet on every observation."""
-        img = np.asarray(img, dtype=np.float32)
-        if img.ndim != 2 or img.shape[0] < 2 or img.shape[1] < 2:
-            raise InputError(f"word image must be 2-D (H, W) with H, W >= 2, got {img.shape}")
-        if not np.all(np.isfinite(img)):
-            raise InputError("word image has non-finite pixels")
+        img = self._checked(img)
         if self.normalize:
             img = normalize_ink(img, deslant=True)
         obs = observations(img, self.char_width, segmentation)
@@ -148,6 +157,32 @@ class WordRecognizer:
             raise InputError("image is blank (no ink found)")
         probs = self.recognizer.probabilities(glyphs)
         return Observed(obs, probs, column_profile(img), self._merged(img, obs))
+
+    def observe_lattice(self, img: np.ndarray) -> Observed:
+        """Normalize an ink image (28, W) as observe does, over-segment it (hwr.segment.build_lattice)
+        and run LeNet once, batched, on every letter hypothesis (span) of the lattice."""
+        img = self._checked(img)
+        if self.normalize:
+            img = normalize_ink(img, deslant=True)
+        lp = self.lattice_net.params
+        lat = build_lattice(img, self.char_width, span_min=lp.span_min, span_max=lp.span_max,
+                            max_pieces=lp.max_pieces, delta_ratio=lp.delta_ratio, max_piece=lp.max_piece)
+        obs = lat.observations()
+        glyphs, kept = crop_glyphs(img, obs)
+        if not kept.any():
+            raise InputError("image is blank (no ink found)")
+        lat = Lattice(lat.cuts, lat.spans[kept])
+        probs = self.recognizer.probabilities(glyphs)
+        return Observed([o for o, k in zip(obs, kept) if k], probs, column_profile(img), lattice=lat)
+
+    @staticmethod
+    def _checked(img: np.ndarray) -> np.ndarray:
+        img = np.asarray(img, dtype=np.float32)
+        if img.ndim != 2 or img.shape[0] < 2 or img.shape[1] < 2:
+            raise InputError(f"word image must be 2-D (H, W) with H, W >= 2, got {img.shape}")
+        if not np.all(np.isfinite(img)):
+            raise InputError("word image has non-finite pixels")
+        return img
 
     def _merged(self, img: np.ndarray, obs: list[Observation]) -> dict[int, np.ndarray]:
         """Recognizer outputs for runs of k = 2, 3 consecutive segments that may be one letter.
@@ -177,23 +212,32 @@ class WordRecognizer:
         """Ranked candidates for an ink image (or for precomputed recognizer outputs).
 
         network: 'eq21' (eq. 2.1, hwr.eq21) or 'recursion' (hwr.rbp); default: self.network.
+        Eq. 2.1 runs over the over-segmentation lattice (observe_lattice; the default when no
+        observations are given) and, given sequence observations (observe), over the sequence.
         """
         network = network or self.network
         if network not in NETWORKS:
             raise InputError(f"unknown belief network {network!r}; expected one of {list(NETWORKS)}")
         net, post = (self.eq21, self.eq_post) if network == "eq21" else (self.net, self.post)
         if observed is None:
-            observed = self.observe(img, stages.segmentation)
+            lattice = network == "eq21" and stages.segmentation and self.eq21.params.variant == "log_domain"
+            observed = self.observe_lattice(img) if lattice else self.observe(img, stages.segmentation)
         ink_cols = np.flatnonzero(observed.profile > 0.5)
         ink_width = float(ink_cols[-1] - ink_cols[0] + 1) if ink_cols.size else 1.0
         if stages.constraints:
             min_len, max_len = length_bounds(ink_width, self.char_width)
         else:
             min_len, max_len = 1, None
-        ids, el = net.run(observed.probs, start_end=stages.constraints,
-                          max_len=max_len, min_len=min_len, merged_probs=observed.merged_probs)
+        if observed.lattice is not None:
+            if network != "eq21":
+                raise InputError("lattice observations are for eq. 2.1; the recursion variant reads observe()")
+            ids, el = self.lattice_net.run(observed.lattice.cuts, observed.lattice.spans, observed.probs,
+                                           max_len=max_len, min_len=min_len)
+        else:
+            ids, el = net.run(observed.probs, start_end=stages.constraints,
+                              max_len=max_len, min_len=min_len, merged_probs=observed.merged_probs)
         words = [self.trie.words[i] for i in ids]
-        if stages.gmm and words:
+        if stages.gmm and words and post.gmm_weight:
             m = min(len(words), post.pre_gmm)
             words, el = words[:m], el[:m]
             nc = ink_width / self.char_width

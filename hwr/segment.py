@@ -156,3 +156,94 @@ def crop_glyphs(img: np.ndarray, obs: list[Observation]) -> tuple[np.ndarray, np
             kept.append(False)
     arr = np.stack(glyphs) if glyphs else np.zeros((0, 28, 28), np.float32)
     return arr, np.asarray(kept, bool)
+
+
+# --- Over-segmentation lattice (Algorithm 1 over-segmenting; the belief network merges) ---
+
+OVERSEG_DELTA = 0.15  # a valley this far (x Delta) below both neighbouring peaks is a candidate cut
+MAX_PIECE = 0.45  # x T_w: longer runs between candidate cuts get evenly spaced extra cuts
+SPAN_MIN = 0.3  # x T_w: narrowest letter hypothesis
+SPAN_MAX = 1.6  # x T_w: widest letter hypothesis
+MAX_PIECES = 6  # a letter hypothesis spans at most this many pieces
+
+
+@dataclass(frozen=True)
+class Lattice:
+    """Candidate cut columns of a word image and the letter hypotheses between them.
+
+    cuts: (C,) increasing columns, cuts[0] = first ink column, cuts[-1] = one past the last;
+    spans: (S, 2) pairs (i, j), i < j, of cut indices: columns cuts[i] .. cuts[j]-1 as one letter.
+    Spans are ordered by end cut, then start cut.
+    """
+
+    cuts: np.ndarray
+    spans: np.ndarray
+
+    def observations(self) -> list[Observation]:
+        """The spans as recognizer inputs (kind 'span', segment = the start cut index)."""
+        return [Observation(int(self.cuts[i]), int(self.cuts[j]), "span", int(i)) for i, j in self.spans]
+
+
+def candidate_cuts(img: np.ndarray, char_width_px: float, delta_ratio: float = OVERSEG_DELTA,
+                   max_piece: float = MAX_PIECE, blank_threshold: float | None = None) -> np.ndarray:
+    """Algorithm 1 tuned to over-segment: every cut a letter boundary may lie at, (C,) columns.
+
+    Candidate cuts: the ends of the ink; the middle of every run of gap columns (profile <= T,
+    as in local_peak_cuts: a single stroke crossing a column counts as a gap) and both ends of
+    a blank run wider than 4 px; every valley of the smoothed profile at least delta_ratio * Delta
+    below both neighbouring peaks; then, between consecutive cuts farther apart than
+    max_piece * T_w, evenly spaced extra cuts (touching letters without a valley).
+    """
+    img = np.asarray(img, dtype=np.float64)
+    s = column_profile(img)
+    cols = np.flatnonzero(s > 0.5)
+    if cols.size == 0:
+        raise InputError("image is blank (no ink found)")
+    x0, x1 = int(cols[0]), int(cols[-1]) + 1
+    if blank_threshold is None:
+        blank_threshold = BLANK_STROKES * stroke_width(img)
+    cuts = {x0, x1}
+    low = s[x0:x1] <= blank_threshold
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], low.astype(np.int8), [0]])))
+    blank = s[x0:x1] <= 0.5
+    for a, b in zip(edges[::2], edges[1::2]):
+        cuts.add(x0 + int((a + b) // 2))
+        if b - a > 4 and blank[a:b].all():
+            cuts.update((x0 + int(a), x0 + int(b)))
+    smooth = np.convolve(np.pad(s, 1, mode="edge"), np.ones(3) / 3, mode="valid")[x0:x1]
+    delta = delta_ratio * (smooth.max() - smooth.min())
+    if delta > 0:
+        peaks, valleys = _peaks_valleys(smooth, delta)
+        for v in valleys:
+            left = [p for p in peaks if p < v]
+            right = [p for p in peaks if p > v]
+            if left and right and min(smooth[left[-1]], smooth[right[0]]) - smooth[v] >= delta:
+                cuts.add(x0 + int(v))
+    cuts = np.array(sorted(c for c in cuts if x0 <= c <= x1), dtype=np.int64)
+    step = max(2.0, max_piece * char_width_px)
+    out = [int(cuts[0])]
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        n = int(np.ceil((b - a) / step))
+        out += [int(round(a + (b - a) * k / n)) for k in range(1, n)] + [int(b)]
+    return np.unique(np.asarray(out, dtype=np.int64))
+
+
+def build_lattice(img: np.ndarray, char_width_px: float, span_min: float = SPAN_MIN, span_max: float = SPAN_MAX,
+                  max_pieces: int = MAX_PIECES, **cut_kw) -> Lattice:
+    """The over-segmentation lattice of a word image: candidate_cuts and every span of 1 ..
+    max_pieces consecutive pieces whose width is span_min .. span_max x T_w and that holds ink
+    (a span of one piece is always kept, so every column is covered)."""
+    cuts = candidate_cuts(img, char_width_px, **cut_kw)
+    ink = np.concatenate([[0.0], np.cumsum(column_profile(img))])
+    spans = []
+    for j in range(1, cuts.size):
+        for i in range(max(0, j - max_pieces), j):
+            w = cuts[j] - cuts[i]
+            if w > span_max * char_width_px and j - i > 1:
+                continue
+            if w < span_min * char_width_px and j - i > 1:
+                continue
+            if ink[cuts[j]] - ink[cuts[i]] <= 0.5 and j - i > 1:
+                continue
+            spans.append((i, j))
+    return Lattice(cuts, np.asarray(spans, dtype=np.int64).reshape(-1, 2))

@@ -8,8 +8,10 @@ from hwr.evaluate import evaluate, metrics
 # Stated floors for the CI-sized run below (12 test-writer words, seed 0). The 200-word
 # benchmarks (benchmarks/results/hwr_real.md) measure real handwriting; these floors only
 # catch a broken pipeline (a random guess over 58k words scores ~0).
-FLOOR_TOP20 = 0.15  # eq. 2.1 (the default network) measured 0.25 on these 12 words
-FLOOR_TOP1 = 0.05
+FLOOR_TOP20 = 0.75  # eq. 2.1 over the lattice (the default) measured 0.833 on these 12 words
+FLOOR_TOP1 = 0.5  # measured 0.583
+FLOOR_GRAMMAR_TOP20 = 0.4  # the grammar graph measured 0.5
+FLOOR_TOP20_40_WORDS = 0.6  # the slow 40-word run (other words): a guard against a broken pipeline
 
 
 def test_metrics_definitions():
@@ -27,7 +29,7 @@ def test_end_to_end_accuracy_floor():
     assert full["top20"] >= FLOOR_TOP20 and full["top1"] >= FLOOR_TOP1
     assert full["top1"] <= full["top5"] <= full["top10"] <= full["top20"]
     assert 0 < full["mean_candidates"] <= 100
-    assert res["systems"]["grammar_graph"]["top20"] >= FLOOR_TOP20
+    assert res["systems"]["grammar_graph"]["top20"] >= FLOOR_GRAMMAR_TOP20
     assert "gain_over_grammar_graph" in res
 
 
@@ -43,5 +45,5 @@ def test_full_eval_with_ablation_and_lexicon_search():
     # the last ablation stage is the full system: same ranks, same candidates
     for k in ("top1", "top20", "mean_candidates", "mrr"):
         assert res["ablation"]["+gmm"][k] == res["systems"]["rbp"][k]
-    assert res["systems"]["rbp"]["top20"] >= FLOOR_TOP20
+    assert res["systems"]["rbp"]["top20"] >= FLOOR_TOP20_40_WORDS
     assert res["systems"]["lexicon_search"]["n_images"] == 40
