@@ -52,7 +52,7 @@ def export(
     output_dir(out, "--out")
     input_file(checkpoint, "model file")
     if calib is not None:
-        npz_input(calib, "calibration file")
+        _check_calibration_arrays(npz_input(calib, "calibration file"))
     prec = None
     if precision is not None:
         from export.precision import load_precision
@@ -67,6 +67,23 @@ def export(
         emit_json(summary)
         return
     _print_summary(summary)
+
+
+def _check_calibration_arrays(path: Path) -> None:
+    """The calibration file's arrays are numbers, finite, with samples: checked before the
+    model (and torch) loads, so such a file is refused at once; the shapes are checked
+    against the model's inputs later (export.calibration)."""
+    import numpy as np
+
+    from export.predict import load_npz
+
+    for name, a in load_npz(path).items():
+        if a.dtype.kind not in "biuf":
+            raise InputError(f"calibration file {path}: array {name!r} must hold real numbers, got {a.dtype}")
+        if a.ndim == 0 or a.shape[0] == 0:
+            raise InputError(f"calibration file {path}: array {name!r} holds no samples (shape {a.shape})")
+        if a.dtype.kind == "f" and not np.isfinite(a).all():
+            raise InputError(f"calibration file {path}: array {name!r} contains NaN or inf")
 
 
 def _print_summary(s: dict) -> None:

@@ -130,11 +130,6 @@ def world(
 
 
 def _world(n, seed, size, tier, difficulty, obstacles, boxes, rooms, solvable, out, plot, json_out):
-    import numpy as np
-
-    from uav import world as w
-    from uav.world_families import family_scenarios
-
     limits.check("world_cells", n * size ** 3, f"grid cells of {n} scenarios of {size}^3")
     if out is not None:
         output_path(out, "--out", (".npz",))
@@ -142,6 +137,11 @@ def _world(n, seed, size, tier, difficulty, obstacles, boxes, rooms, solvable, o
         check_plot_path(plot)
         if out is not None and Path(plot).resolve() == Path(out).resolve():
             raise InputError("--plot and --out name the same file")
+    import numpy as np
+
+    from uav import world as w
+    from uav.world_families import family_scenarios
+
     if tier is not None:
         if obstacles is not None or boxes != "0" or rooms or not solvable:
             raise InputError("--tier sets the worlds itself; leave out --obstacles, --boxes, --rooms, --no-solvable")

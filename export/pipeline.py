@@ -204,6 +204,7 @@ def load_model(path) -> tuple[Graph, dict]:
 
         graph, model = graph_from_pt2(path)
         return graph, {"frontend": "torch.export", "calibration": None, "reference": model}
+    _refuse_non_archive(path)  # before torch loads (seconds): a file of another kind is refused at once
     from export.checkpoint import graph_from_checkpoint, load_checkpoint_file
 
     data = load_checkpoint_file(path)
@@ -255,6 +256,18 @@ def refuse_unsupported_onnx(path) -> None:
     except Exception:  # noqa: BLE001 - not a protobuf this reads: the full import reports it
         return
     first_unsupported(model)
+
+
+def _refuse_non_archive(path) -> None:
+    """InputError unless the file starts like the zip archive torch.save writes (a bundle, a
+    truncated or an empty file given as a checkpoint); a missing file is left to the loader."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4)
+    except OSError:
+        return
+    if head != b"PK\x03\x04":
+        raise InputError(f"{path} is not a readable checkpoint (not the zip archive torch.save writes)")
 
 
 def _model_name(path) -> str:
