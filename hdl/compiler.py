@@ -41,6 +41,7 @@ import numpy as np
 from export.bundle import Bundle, read_bundle, validate
 from export.ndops import pads
 from hdl.alloc import allocate
+from hdl.concat import concat_items
 from hdl.limits import CYCLES_LIMIT, check_work
 from hdl.params import LANE_LATENCY, LAYER_SETUP, MEM_LATENCY, POST_LATENCY, ArrayConfig, Hardware
 from uav.errors import InputError
@@ -394,6 +395,32 @@ class _Builder:
 
     avgpool3d = maxpool3d
 
+    def concat_maps(self, layer):
+        """Channel concat of 4-D maps into a channels-last map (channels contiguous, stride
+        roundup(C, N)): one pass per group of output channels, one step per part in it, each
+        part weighted 2^(S - shift_i) and the sum shifted by S = max shift (each part gets its
+        own rounding shift exactly)."""
+        n = self.n
+        shifts = [int(v) for v in layer["shifts"]]
+        big = max(shifts)
+        if big - min(shifts) > 14:
+            raise InputError(f"layer {layer['name']!r}: op 'concat' shifts {shifts} differ by more than 14")
+        c_all, d, h, w = self.shapes[layer["output"]]
+        out = self.channels_last(layer["output"], (c_all, d, h, w), _roundup(c_all, n))
+        self.place(out)
+        parts = [(self.values[v], sh) for v, sh in zip(layer["inputs"], shifts)]
+        for g, items in sorted(concat_items(layer, parts, n).items()):
+            wb = self.add_weights(np.array([[1 << (big - sh) for _, _, sh in items]] * n, dtype=np.int64))
+            (src, e0, _), cs = items[0], items[0][0].cs
+            inner = ("value_diff", items[1][0], src, items[1][1] - e0) if len(items) == 2 else 0
+            strides = {"e": [0, h * w * cs, w * cs, cs, 0, 0, 0, inner], "wa": [0] * 7 + [1],
+                       "o": [0, h * w * out.cs, w * out.cs, out.cs, 0, 0, 0, 0]}
+            init = {"e": ("value", src, e0), "wa": wb, "o": ("value", out, g * n)}
+            self.ops.append(("concat", f"{layer['name']}[{g}]", [1, d, h, w, 1, 1, 1, len(items)], strides, init,
+                             dict(max_mode=False, split_log2=self.cfg.log2_lanes, reduce_log2=0, dims=[1, 1, 1],
+                                  pad_check=False, macs=0, shift=min(big, self.cfg.acc_bits), leaky_shift=0,
+                                  activation="none", bias_en=False)))
+
     def add(self, layer):
         """Residual add: acc = (a << align0) + (b << align1), then the layer's post-processing.
         Each lane takes one element (N elements per group, the split read of N consecutive
@@ -426,6 +453,8 @@ class _Builder:
                                src.nslots, alias_of=root))
 
     def concat(self, layer):
+        if all(self.values[v].cs is not None for v in layer["inputs"]):
+            return self.concat_maps(layer)
         n = self.n
         parts, off = [], 0
         for s in layer["inputs"]:
@@ -497,7 +526,8 @@ def compile_bundle(bundle: Bundle, config: ArrayConfig | None = None) -> Program
         bias[:cat.size] = cat
     ops = []
     for kind, name, counts, strides, init, kw in bld.ops:
-        strides = {ch: [v[1].base - v[2].base if isinstance(v, tuple) else v for v in vs] for ch, vs in strides.items()}
+        strides = {ch: [v[1].base - v[2].base + (v[3] if len(v) > 3 else 0) if isinstance(v, tuple) else v
+                        for v in vs] for ch, vs in strides.items()}
         resolved = {}
         for ch, v in init.items():
             if isinstance(v, tuple):

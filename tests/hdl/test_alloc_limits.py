@@ -80,3 +80,44 @@ def test_verify_refuses_huge_vector_counts_and_empty_inputs(tmp_path, small_mlp)
     assert proc.returncode == 2
     want = f"error: {tmp_path / 'empty.npy'} holds 0 input rows: nothing to verify"
     assert proc.stderr.strip().splitlines() == [want]
+
+
+def _map_concat_bundle(c1: int, c2: int, seed: int = 0):
+    """conv(1->c1) + relu and conv(1->c2) on the grid, their channel concat, conv(c1+c2 -> 3),
+    flatten, dense 4 (the shipped planner's 4-D concat in small)."""
+    from export.graph import graph_from_layers
+    from export.quantize import quantize_graph
+
+    rng = np.random.default_rng(seed)
+    g = 5
+    state = {"c1.weight": rng.normal(0, 0.3, (c1, 1, 3, 3, 3)), "c1.bias": rng.normal(0, 0.1, c1),
+             "c2.weight": rng.normal(0, 0.3, (c2, 1, 3, 3, 3)), "c2.bias": rng.normal(0, 0.1, c2),
+             "c3.weight": rng.normal(0, 0.2, (3, c1 + c2, 3, 3, 3)), "c3.bias": rng.normal(0, 0.1, 3),
+             "fc.weight": rng.normal(0, 0.1, (4, 3 * g**3)), "fc.bias": rng.normal(0, 0.1, 4)}
+    layers = [
+        {"op": "conv3d", "param": "c1", "name": "a", "input": "grid", "stride": 1, "padding": 1},
+        {"op": "relu", "name": "ra"},
+        {"op": "conv3d", "param": "c2", "name": "b", "input": "grid", "stride": 1, "padding": 1},
+        {"op": "concat", "name": "cat", "inputs": ["ra", "b"]},
+        {"op": "conv3d", "param": "c3", "name": "c", "stride": 1, "padding": 1},
+        {"op": "flatten", "name": "features"},
+        {"op": "dense", "param": "fc", "name": "q"},
+    ]
+    graph = graph_from_layers("map_concat", "planner_q", {"grid": (1, g, g, g)}, layers, state)
+    return quantize_graph(graph, {"grid": rng.integers(-1, 3, (32, 1, g, g, g)).astype(np.float64)})
+
+
+@pytest.mark.parametrize("lanes", [1, 2, 4, 8])
+def test_channel_concat_of_maps_is_bit_exact(lanes):
+    bundle = _map_concat_bundle(2, 1)
+    prog = compile_bundle(bundle, ArrayConfig(lanes=lanes))
+    assert [op.op for op in prog.layers].count("concat") == -(-3 // lanes)  # one pass per group of channels
+    for kind in ("calib", "max", "min"):
+        x = random_codes(bundle, 3, seed=lanes, kind=kind)
+        assert np.array_equal(execute(prog, x)["q"], GoldenModel(bundle).run_codes(x)["q"])
+
+
+def test_channel_concat_straddling_a_group_is_refused():
+    with pytest.raises(InputError, match="straddles a group of the 4 lanes") as err:
+        compile_bundle(_map_concat_bundle(3, 2), ArrayConfig(lanes=4))
+    assert "\n" not in str(err.value)
