@@ -133,6 +133,8 @@ def eval_cmd(words: Annotated[int, typer.Option("--words", help="evaluation word
              images_per_word: Annotated[int, typer.Option(help="images per word")] = 1,
              seed: Annotated[int, typer.Option(help="random seed")] = 0,
              model: Annotated[Path | None, typer.Option(help="checkpoint")] = None,
+             allow_unverified: Annotated[bool, typer.Option(
+                 "--allow-unverified", help="load a checkpoint that has no tensor digest (with a warning)")] = False,
              ablation: Annotated[bool, typer.Option(help="also run the ablation")] = True,
              as_json: Annotated[bool, typer.Option("--json", help="print results as one JSON object")] = False) -> None:
     """Evaluate the full system, the baselines and the ablation on synthetic test-writer words."""
@@ -141,7 +143,7 @@ def eval_cmd(words: Annotated[int, typer.Option("--words", help="evaluation word
 
     if words <= 0 or images_per_word <= 0:
         raise InputError("--words and --images-per-word must be positive")
-    wr = WordRecognizer.load(str(model) if model else None)
+    wr = WordRecognizer.load(str(model) if model else None, allow_unverified=allow_unverified)
     with Progress(console=err, transient=True) as bar:
         task = bar.add_task("hwr eval", total=words * images_per_word)
         res = evaluate(words, images_per_word, seed, wr, ablation, progress=lambda: bar.advance(task))
@@ -168,6 +170,8 @@ def recognize(images: Annotated[list[Path], typer.Argument(help="word images (PN
               dictionary: Annotated[Path | None, typer.Option(
                   help="word list, one word per line (default: the shipped dictionary)")] = None,
               as_json: Annotated[bool, typer.Option("--json", help="print results as one JSON object")] = False,
+              allow_unverified: Annotated[bool, typer.Option(
+                  "--allow-unverified", help="load a checkpoint that has no tensor digest (with a warning)")] = False,
               ) -> None:
     """Recognize word images: ranked candidate words with scores (Table 2.1)."""
     import torch
@@ -184,7 +188,8 @@ def recognize(images: Annotated[list[Path], typer.Argument(help="word images (PN
     torch.set_num_threads(1)
     inks = [read_word_image(p) for p in images]  # validate every input before loading the model
     words = [split_line(ink) if line else [ink] for ink in inks]
-    wr = WordRecognizer.load(str(model) if model else None, str(dictionary) if dictionary else None)
+    wr = WordRecognizer.load(str(model) if model else None, str(dictionary) if dictionary else None,
+                             allow_unverified=allow_unverified)
     results = []
     with Progress(console=err, transient=True, disable=sum(map(len, words)) < 50) as bar:
         task = bar.add_task("hwr recognize", total=sum(map(len, words)))

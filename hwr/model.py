@@ -10,6 +10,8 @@ Must not: import any UAV package, or pickle code objects into checkpoints.
 
 from __future__ import annotations
 
+import hashlib
+import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -87,23 +89,44 @@ class Recognizer:
         return torch.softmax(logits.double(), dim=1).numpy()
 
 
+def tensor_digest(config: dict, state_dict: dict, confusion: torch.Tensor, char_width_px: float) -> str:
+    """SHA-256 over the config, every tensor (name, dtype, shape, values in logical order), the
+    confusion matrix and T_w: what a checkpoint's `digest` field holds."""
+    h = hashlib.sha256()
+    h.update(repr(sorted(config.items())).encode())
+    for name in sorted(state_dict):
+        t = state_dict[name].detach().cpu().contiguous()
+        h.update(f"{name}|{t.dtype}|{tuple(t.shape)}|".encode())
+        h.update(t.numpy().tobytes())
+    h.update(confusion.detach().cpu().double().contiguous().numpy().tobytes())
+    h.update(repr(float(char_width_px)).encode())
+    return h.hexdigest()
+
+
 def save_checkpoint(path: str | Path, rec: Recognizer) -> None:
-    """Write the recognizer as {format, config, state_dict, confusion, char_width_px, meta}."""
+    """Write the recognizer as {format, config, state_dict, confusion, char_width_px, meta, digest}."""
     blob = {
         "format": CHECKPOINT_FORMAT,
         "config": asdict(rec.model.config),
-        "state_dict": {k: v.detach().clone() for k, v in rec.model.state_dict().items()},
+        "state_dict": {k: v.detach().clone().contiguous() for k, v in rec.model.state_dict().items()},
         "confusion": torch.from_numpy(np.asarray(rec.confusion, dtype=np.float64)),
         "char_width_px": float(rec.char_width_px),
         "alphabet": ALPHABET,
         "meta": rec.meta,
     }
+    blob["digest"] = tensor_digest(blob["config"], blob["state_dict"], blob["confusion"], blob["char_width_px"])
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     torch.save(blob, str(path))
 
 
-def load_checkpoint(path: str | Path) -> Recognizer:
-    """Read a checkpoint written by save_checkpoint (weights_only=True: no code is unpickled)."""
+def load_checkpoint(path: str | Path, allow_unverified: bool = False) -> Recognizer:
+    """Read a checkpoint written by save_checkpoint (weights_only=True: no code is unpickled).
+
+    Its fields are checked before anything is allocated, and its tensors against its `digest`
+    (torch's zip reader does not check the CRCs, so a flipped byte would otherwise load as a
+    changed weight). A checkpoint without a digest (written before digests) is refused unless
+    allow_unverified, and then loads with one warning line on stderr.
+    """
     p = Path(path)
     if not p.is_file():
         raise InputError(f"model file not found: {p} (run `hwr train`)")
@@ -139,6 +162,14 @@ def load_checkpoint(path: str | Path) -> Recognizer:
         model.load_state_dict(blob["state_dict"])
     except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as exc:  # fields missing or mis-shaped
         raise InputError(f"model file does not hold a LeNet recognizer: {p}: {type(exc).__name__}") from None
+    digest = blob.get("digest")
+    if digest is None:
+        if not allow_unverified:
+            raise InputError(f"model file has no tensor digest (written before digests): {p}; "
+                             "pass --allow-unverified to load it anyway")
+        print(f"warning: model file has no tensor digest, loaded unverified: {p}", file=sys.stderr)
+    elif digest != tensor_digest(config, blob["state_dict"], blob["confusion"], float(tw)):
+        raise InputError(f"model file is corrupt: its tensors do not match their digest: {p}")
     if not all(torch.isfinite(t).all() for t in model.state_dict().values()):
         raise InputError(f"model file has non-finite weights: {p}")
     rec = Recognizer(model=model, confusion=confusion, char_width_px=float(tw), meta=dict(blob["meta"]))

@@ -125,9 +125,10 @@ class WordRecognizer:
                                           letter_stats.width_mean, letter_stats.width_var)
 
     @classmethod
-    def load(cls, model_path: str | None = None, words_path: str | None = None, **kw) -> WordRecognizer:
-        """Shipped model + full dictionary."""
-        rec = load_checkpoint(model_path or default_model_path())
+    def load(cls, model_path: str | None = None, words_path: str | None = None, allow_unverified: bool = False,
+             **kw) -> WordRecognizer:
+        """Shipped model + full dictionary (allow_unverified: see hwr.model.load_checkpoint)."""
+        rec = load_checkpoint(model_path or default_model_path(), allow_unverified)
         return cls(rec, default_trie(words_path), **kw)
 
     @property

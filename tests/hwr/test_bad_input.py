@@ -112,9 +112,39 @@ def test_malformed_checkpoints_are_bad_input(capsys, tmp_path, changes, needle):
 
 
 def test_non_finite_weights_are_refused(tmp_path):
+    torch.manual_seed(0)
+    model = LeNet()
+    with torch.no_grad():
+        model.features[0].weight[0, 0, 0, 0] = float("nan")
+    save_checkpoint(tmp_path / "nan.pt", Recognizer(model, np.full((26, 26), 1 / 26), 21.5, {}))
+    with pytest.raises(ValueError, match="non-finite"):
+        load_checkpoint(tmp_path / "nan.pt")
+
+
+def test_a_changed_weight_is_caught_by_the_digest(tmp_path):
     path = _checkpoint(tmp_path)
     blob = torch.load(path, weights_only=True)
-    blob["state_dict"]["features.0.weight"][0, 0, 0, 0] = float("nan")
+    blob["state_dict"]["classifier.1.weight"][3, 7] = 60.5  # what a flipped byte in the zip can do
     torch.save(blob, path)
-    with pytest.raises(ValueError, match="non-finite"):
+    with pytest.raises(ValueError, match="digest"):
         load_checkpoint(path)
+
+
+def test_a_flipped_byte_in_the_file_is_refused(capsys, tmp_path):
+    from hwr.model import default_model_path
+
+    data = bytearray(default_model_path().read_bytes())
+    data[len(data) // 2] ^= 0x40  # inside the largest tensor's record; torch's reader does not check CRCs
+    (tmp_path / "flip.pt").write_bytes(bytes(data))
+    with pytest.raises(ValueError, match="corrupt|not a readable"):
+        load_checkpoint(tmp_path / "flip.pt")
+
+
+def test_checkpoint_without_digest_needs_the_flag(capsys, tmp_path):
+    path = _checkpoint(tmp_path, digest=None)
+    with pytest.raises(ValueError, match="allow-unverified"):
+        load_checkpoint(path)
+    rec = load_checkpoint(path, allow_unverified=True)
+    assert rec.char_width_px == 21.5
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("warning: ")
