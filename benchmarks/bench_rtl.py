@@ -22,6 +22,7 @@ planner vector, no Amaranth run, into benchmarks/results/quick/.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import sys
 import tempfile
 import time
@@ -126,7 +127,12 @@ def main() -> None:
     if args.quick:
         _results.use_quick()
         args.lanes, args.vectors, args.planner_vectors, args.synth = [16, 32, 64], 20, 1, False
+    raw = {"planner": Path(args.planner).read_bytes(), "tracker": Path(args.tracker).read_bytes()}
+    digests = {tag: hashlib.sha256(data).hexdigest()[:16] for tag, data in raw.items()}  # the bytes measured
     bundles = {"planner": read_bundle(args.planner), "tracker": read_bundle(args.tracker)}
+    if any(hashlib.sha256(Path(p).read_bytes()).hexdigest()[:16] != digests[t]
+           for t, p in (("planner", args.planner), ("tracker", args.tracker))):
+        sys.exit("error: a bundle changed while it was being read; run again")
 
     if args.synth_lanes:
         args.synth = True
@@ -202,7 +208,10 @@ def main() -> None:
              "calibrated-range codes and (tracker) states recorded in closed-loop flight. Harness speed: clock "
              "cycles simulated per wall-clock second, 'run' over the cycles between start and interrupt only, 'all' "
              "including the AXI4-Lite accesses.")
-    write("rtl_array", "RTL MAC array: cycles, utilization, bit-exactness, simulation speed", rows, cols, notes)
+    notes += " Bundles measured (SHA-256, first 16 hex digits): " + ", ".join(f"{k} {v}" for k, v in digests.items())
+    notes += "."
+    write("rtl_array", "RTL MAC array: cycles, utilization, bit-exactness, simulation speed", rows, cols, notes,
+          extra={"bundle_sha256_16": digests})
 
 
 if __name__ == "__main__":
