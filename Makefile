@@ -73,6 +73,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_fly.py --rtl
 	$(PY) benchmarks/bench_sweep.py
 	$(PY) benchmarks/bench_hwr.py --words 300 --tune
+	$(PY) benchmarks/bench_hardening.py
 
 # The same scripts at reduced sizes (minutes, not hours), a smoke test of every benchmark.
 # Results go to benchmarks/results/quick/, which git ignores: the committed results stay.
@@ -91,6 +92,7 @@ bench-quick: $(STAMP)
 	$(PY) benchmarks/bench_fly.py --quick
 	$(PY) benchmarks/bench_sweep.py --quick
 	$(PY) benchmarks/bench_hwr.py --quick
+	$(PY) benchmarks/bench_hardening.py --quick
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache demo_out benchmarks/results/quick

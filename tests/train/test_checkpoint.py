@@ -56,11 +56,16 @@ def test_a_flipped_weight_byte_is_refused_by_every_loader(tmp_path, loader):
         load(path)
 
 
-def test_a_checkpoint_without_digest_loads_with_one_warning_line(tmp_path, capsys):
+def test_a_checkpoint_without_digest_is_refused_unless_allowed(tmp_path, capsys, monkeypatch):
     path = save_checkpoint(tmp_path / "c.pt", "planner_dqn", {"layers": []}, {"w": torch.ones(3)})
     data = torch.load(path, weights_only=True)
     del data["digest"]
     torch.save(data, path)
+    monkeypatch.delenv("EDGEFLIGHT_ALLOW_NO_DIGEST", raising=False)
+    with pytest.raises(InputError, match="no digest"):
+        load_checkpoint(path)
+    monkeypatch.setenv("EDGEFLIGHT_ALLOW_NO_DIGEST", "1")
+    capsys.readouterr()
     assert torch.equal(load_checkpoint(path)["state_dict"]["w"], torch.ones(3))
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("warning:") and "no digest" in err[0]
