@@ -67,6 +67,22 @@ def _peaks_valleys(s: np.ndarray, delta: float) -> tuple[list[int], list[int]]:
     return peaks, valleys
 
 
+def valley_cuts(prof: np.ndarray, delta_ratio: float) -> list[int]:
+    """Algorithm 1's cut rule: the valleys of a profile at least delta_ratio * Delta below both
+    neighbouring peaks (Delta = max - min of the profile), as indices into prof."""
+    delta = delta_ratio * (prof.max() - prof.min())
+    if delta <= 0:
+        return []
+    peaks, valleys = _peaks_valleys(prof, delta)
+    cuts = []
+    for v in valleys:
+        left = [p for p in peaks if p < v]
+        right = [p for p in peaks if p > v]
+        if left and right and min(prof[left[-1]], prof[right[0]]) - prof[v] >= delta:
+            cuts.append(int(v))
+    return cuts
+
+
 def _median_run(ink: np.ndarray) -> float:
     d = np.diff(np.pad(ink, ((1, 1), (0, 0))).astype(np.int8), axis=0)
     starts, ends = np.nonzero(d.T == 1), np.nonzero(d.T == -1)
@@ -104,17 +120,7 @@ def local_peak_cuts(img: np.ndarray, blank_threshold: float | None = None,
     for b0, b1 in zip(edges[::2], edges[1::2]):
         if b1 - b0 < MIN_SEGMENT_PX:
             continue
-        prof = smooth[b0:b1]
-        delta = delta_ratio * (prof.max() - prof.min())
-        cuts = [b0]
-        if delta > 0:
-            peaks, valleys = _peaks_valleys(prof, delta)
-            for v in valleys:
-                left = [p for p in peaks if p < v]
-                right = [p for p in peaks if p > v]
-                if left and right and min(prof[left[-1]], prof[right[0]]) - prof[v] >= delta:
-                    cuts.append(b0 + v)
-        cuts.append(b1)
+        cuts = [b0] + [b0 + v for v in valley_cuts(smooth[b0:b1], delta_ratio)] + [b1]
         segments += [(a, b) for a, b in zip(cuts[:-1], cuts[1:]) if b - a >= 1]
     return segments
 
@@ -211,14 +217,7 @@ def candidate_cuts(img: np.ndarray, char_width_px: float, delta_ratio: float = O
         if b - a > 4 and blank[a:b].all():
             cuts.update((x0 + int(a), x0 + int(b)))
     smooth = np.convolve(np.pad(s, 1, mode="edge"), np.ones(3) / 3, mode="valid")[x0:x1]
-    delta = delta_ratio * (smooth.max() - smooth.min())
-    if delta > 0:
-        peaks, valleys = _peaks_valleys(smooth, delta)
-        for v in valleys:
-            left = [p for p in peaks if p < v]
-            right = [p for p in peaks if p > v]
-            if left and right and min(smooth[left[-1]], smooth[right[0]]) - smooth[v] >= delta:
-                cuts.add(x0 + int(v))
+    cuts.update(x0 + v for v in valley_cuts(smooth, delta_ratio))
     cuts = np.array(sorted(c for c in cuts if x0 <= c <= x1), dtype=np.int64)
     step = max(2.0, max_piece * char_width_px)
     out = [int(cuts[0])]
