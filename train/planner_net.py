@@ -140,14 +140,21 @@ def plan_config(size: int, steps: int = PLAN_STEPS) -> dict:
                conv(PLAN_FEATURES + 1, PLAN_FEATURES, 1, "plan_gate"), dict(type="relu"),
                dict(type="maxpool3d", kernel=size, stride=size, ceil_mode=False, frozen=True),
                dict(type="flatten"), dict(type="concat_state", features=STATE_DIM)]
+    return _with_tied_head("plan", size, int(steps), layers)
+
+
+def _with_tied_head(preset: str, size: int, steps: int, layers: list) -> dict:
+    """The config of a 'plan' / 'wave' network: its frozen layers (ending at the state join),
+    then the per-move Q head's two dense layers (`TiedPlanHead`)."""
     width = PLAN_FEATURES + STATE_DIM
-    layers += [dict(type="linear", in_features=width, out_features=N_ACTIONS * PLAN_HIDDEN, tied="plan_moves_1"),
-               dict(type="relu"),
-               dict(type="linear", in_features=N_ACTIONS * PLAN_HIDDEN, out_features=N_ACTIONS, tied="plan_moves_2")]
+    layers = layers + [
+        dict(type="linear", in_features=width, out_features=N_ACTIONS * PLAN_HIDDEN, tied="plan_moves_1"),
+        dict(type="relu"),
+        dict(type="linear", in_features=N_ACTIONS * PLAN_HIDDEN, out_features=N_ACTIONS, tied="plan_moves_2")]
     return {
-        "preset": "plan",
+        "preset": preset,
         "grid_size": size,
-        "steps": int(steps),
+        "steps": steps,
         "inputs": {"grid": [1, size, size, size], "state": [STATE_DIM]},
         "input_scale": {"grid": 1.0, "state": 1.0},
         "layers": layers,
@@ -211,20 +218,7 @@ def wave_config(size: int, steps: int = WAVE_STEPS) -> dict:
         if spec["type"] == "add" and spec["inputs"][0] is None:
             spec["inputs"] = [f"v{i - 1}", "cost"]
             layers[i - 1]["name"] = f"v{i - 1}"
-    width = PLAN_FEATURES + STATE_DIM
-    layers += [dict(type="linear", in_features=width, out_features=N_ACTIONS * PLAN_HIDDEN, tied="plan_moves_1"),
-               dict(type="relu"),
-               dict(type="linear", in_features=N_ACTIONS * PLAN_HIDDEN, out_features=N_ACTIONS, tied="plan_moves_2")]
-    return {
-        "preset": "wave",
-        "grid_size": size,
-        "steps": steps,
-        "inputs": {"grid": [1, size, size, size], "state": [STATE_DIM]},
-        "input_scale": {"grid": 1.0, "state": 1.0},
-        "layers": layers,
-        "outputs": N_ACTIONS,
-        "output": "Q values of the 26 actions (uav.world.ACTIONS order)",
-    }
+    return _with_tied_head("wave", size, steps, layers)
 
 
 @torch.no_grad()
@@ -448,7 +442,7 @@ class QNetwork(nn.Module):
         self.grid_scale = float(config["input_scale"]["grid"])
         self.state_scale = float(config["input_scale"]["state"])
         self.reference = False
-        self._fast = None
+        self._fast = self._args = None
         mods = []
         for spec in config["layers"]:
             t = spec["type"]
@@ -492,7 +486,7 @@ class QNetwork(nn.Module):
         return all(not p.requires_grad for m in self.layers[:self.split] for p in m.parameters())
 
     def _load_from_state_dict(self, *args, **kwargs):
-        self._fast = None  # new weights: check again whether the fast path applies
+        self._fast = self._args = None  # new weights: check again whether the fast path applies
         return super()._load_from_state_dict(*args, **kwargs)
 
     def fast_path(self) -> bool:
@@ -511,12 +505,17 @@ class QNetwork(nn.Module):
         return self._fast
 
     def _fast_args(self):
-        by_init = {spec["init"]: mod for spec, mod in zip(self.config["layers"], self.layers) if "init" in spec}
-        mix = [by_init[k] for k in ("wave_start", "wave_fu", "wave_cost")]  # V0, free, u, cost
-        enc = by_init["plan_encode"]
-        return (enc.weight.reshape(5), enc.bias, torch.cat([c.weight.reshape(-1, 5) for c in mix]),
-                torch.cat([c.bias for c in mix]), int(self.config["steps"]), WAVE_BLOCK, PLAN_GATE,
-                PLAN_FEATURE_SCALE, _READOUT_PERM, _offsets_27(int(self.config["grid_size"])), -10.0 * self.grid_scale)
+        """`wave_fast`'s arguments after the input (built once per set of weights)."""
+        if self._args is None:
+            by_init = {spec["init"]: mod for spec, mod in zip(self.config["layers"], self.layers) if "init" in spec}
+            mix = [by_init[k] for k in ("wave_start", "wave_fu", "wave_cost")]  # V0, free, u, cost
+            enc = by_init["plan_encode"]
+            self._args = (enc.weight.detach().reshape(5), enc.bias.detach(),
+                          torch.cat([c.weight.detach().reshape(-1, 5) for c in mix]),
+                          torch.cat([c.bias.detach() for c in mix]), int(self.config["steps"]), WAVE_BLOCK,
+                          PLAN_GATE, PLAN_FEATURE_SCALE, _READOUT_PERM, _offsets_27(int(self.config["grid_size"])),
+                          -10.0 * self.grid_scale)
+        return self._args
 
     def run(self, x: torch.Tensor, stop: int, keep: tuple = ()):
         """The layers before index `stop` on x (named values as in the class docstring); with

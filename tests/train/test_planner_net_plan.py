@@ -1,5 +1,6 @@
-"""The 'plan' Q-network: its frozen layers compute exact arrival times, its readout equals the
-trainer's cached form, its tied head equals its dense form, and its training resumes exactly."""
+"""The 'plan' Q-network: its frozen layers (and the 'wave' network's) compute exact arrival
+times, its readout equals the trainer's cached form, its tied head equals its dense form, and
+its training resumes exactly."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import torch
 
 from train.dqn import preset_config
 from train.dqn_plan import gather_features, plan_fields, train_planner
-from train.planner_net import PLAN_FEATURE_SCALE, PLAN_STEPS, QNetwork, TiedPlanHead, network_config
+from train.planner_net import PLAN_FEATURE_SCALE, PLAN_STEPS, WAVE_STEPS, QNetwork, TiedPlanHead, network_config
 from uav.errors import InputError
 from uav.world import ACTIONS, encode
 from uav.world_families import family_scenarios
@@ -47,13 +48,19 @@ def net():
     return QNetwork(network_config("plan", 10)).eval()
 
 
-def test_features_are_arrival_times_and_free_cells_around_the_uav(worlds, net):
+@pytest.mark.parametrize("preset", ["plan", "wave"])
+def test_features_are_arrival_times_and_free_cells_around_the_uav(worlds, preset):
+    """Both value-propagation networks ('wave' through its fast path) read the exact arrival
+    times K + 1 - (moves to the target) within K moves around the UAV."""
+    net = QNetwork(network_config(preset, 10)).eval()
+    steps = net.config["steps"]
+    assert steps == {"plan": PLAN_STEPS, "wave": WAVE_STEPS}[preset]
     grid = encode(worlds.occupancy, worlds.target, worlds.start)
     with torch.no_grad():
         f = net.features(torch.from_numpy(grid)).numpy() / PLAN_FEATURE_SCALE
     for i in range(len(worlds)):
         d = _bfs(worlds.occupancy[i], worlds.target[i])
-        arrival = np.where((d >= 0) & (d <= PLAN_STEPS), PLAN_STEPS + 1 - d, 0)
+        arrival = np.where((d >= 0) & (d <= steps), steps + 1 - d, 0)
         for j, a in enumerate(list(ACTIONS) + [np.zeros(3, int)]):
             y = worlds.start[i] + a
             inside = bool(np.all((y >= 0) & (y < 10)))

@@ -1,5 +1,5 @@
-"""The 'wave' Q-network: its max-pool wave gives exact arrival times (the 'plan' network's D),
-its fast torch path equals its layer-by-layer forward (and falls back to it when its weights
+"""The 'wave' Q-network (its arrival times are checked with the 'plan' network's, in
+test_planner_net_plan.py): its fast torch path equals its layer-by-layer forward (and falls back to it when its weights
 are not the constructed ones), and its export graph computes what the torch network computes."""
 
 from __future__ import annotations
@@ -11,7 +11,6 @@ import torch
 from train.dqn import preset_config
 from train.dqn_plan import gather_features, plan_fields
 from train.planner_net import (
-    PLAN_FEATURE_SCALE,
     WAVE_STEPS,
     QNetwork,
     TiedPlanHead,
@@ -19,27 +18,8 @@ from train.planner_net import (
     network_config,
 )
 from uav.errors import InputError
-from uav.world import ACTIONS, Scenarios, encode
+from uav.world import Scenarios, encode
 from uav.world_families import family_scenarios
-
-
-def _bfs(occ: np.ndarray, target) -> np.ndarray:
-    """Moves to the target through free cells, 26-connected (-1: unreachable), by growing the
-    reached set one 3^3 dilation at a time (scipy, not the network's ops)."""
-    from scipy.ndimage import binary_dilation
-
-    d = np.full(occ.shape, -1)
-    reached = np.zeros(occ.shape, dtype=bool)
-    reached[tuple(target)] = True
-    d[tuple(target)] = 0
-    k = 0
-    while True:
-        k += 1
-        grown = binary_dilation(reached, structure=np.ones((3, 3, 3), dtype=bool)) & ~occ.astype(bool) & ~reached
-        if not grown.any():
-            return d
-        d[grown] = k
-        reached |= grown
 
 
 @pytest.fixture(scope="module")
@@ -66,23 +46,8 @@ def _reference(net, fn, *args):
         net.reference = False
 
 
-def test_wave_features_are_arrival_times_and_free_cells_around_the_uav(worlds, net):
-    assert net.fast_path()
-    grid = encode(worlds.occupancy, worlds.target, worlds.start)
-    with torch.no_grad():
-        f = net.features(torch.from_numpy(grid)).numpy() / PLAN_FEATURE_SCALE
-    for i in range(len(worlds)):
-        d = _bfs(worlds.occupancy[i], worlds.target[i])
-        arrival = np.where((d >= 0) & (d <= WAVE_STEPS), WAVE_STEPS + 1 - d, 0)
-        for j, a in enumerate(list(ACTIONS) + [np.zeros(3, int)]):
-            y = worlds.start[i] + a
-            inside = bool(np.all((y >= 0) & (y < 10)))
-            assert f[i, j] == (arrival[tuple(y)] if inside else 0)
-            if j < len(ACTIONS):
-                assert f[i, 27 + j] == float(inside and not worlds.occupancy[i][tuple(y)])
-
-
 def test_fast_path_equals_the_layers(worlds, net):
+    assert net.fast_path()
     grid = torch.from_numpy(encode(worlds.occupancy, worlds.target, worlds.start))
     state = torch.randn(len(worlds), 9)
     with torch.no_grad():
