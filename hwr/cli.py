@@ -56,6 +56,16 @@ class _App(typer.Typer):
 app = _App(add_completion=False, no_args_is_help=False,
            help="Handwritten word recognition: LeNet + recurrent belief propagation over a dictionary trie.")
 err = Console(stderr=True)
+MAX_IMAGES = 100_000  # most word images one synth / compose / eval call makes (words x images per word)
+MAX_EPOCHS = 1000
+
+
+def _check_count(words: int, images_per_word: int = 1) -> None:
+    """Refuse non-positive or absurd counts before any work (one line, exit 2)."""
+    if words <= 0 or images_per_word <= 0:
+        raise InputError("--words and --images-per-word must be positive")
+    if words * images_per_word > MAX_IMAGES:
+        raise InputError(f"at most {MAX_IMAGES} word images per call, asked for {words * images_per_word}")
 
 
 def _fail(msg: str, code: int) -> None:
@@ -90,6 +100,7 @@ def synth(words: Annotated[int, typer.Option("--words", help="number of dictiona
 
     if out.exists() and not out.is_dir():
         raise InputError(f"--out exists and is not a folder: {out}")
+    _check_count(words, images_per_word)
     rows = write_dataset(out, words, seed, images_per_word, split)
     if as_json:
         print(json.dumps({"out": str(out), "images": len(rows), "labels": str(out / "labels.csv")}))
@@ -108,8 +119,8 @@ def train(out: Annotated[Path, typer.Option(help="checkpoint to write")] = Path(
     from hwr.model import save_checkpoint
     from hwr.train import TrainConfig, train_recognizer
 
-    if epochs <= 0:
-        raise InputError("--epochs must be positive")
+    if not 0 < epochs <= MAX_EPOCHS:
+        raise InputError(f"--epochs must be 1 .. {MAX_EPOCHS}")
     rec, report = train_recognizer(TrainConfig(epochs=epochs, seed=seed, use_fonts=fonts))
     save_checkpoint(out, rec)
     report["checkpoint"] = str(out)
@@ -141,8 +152,7 @@ def eval_cmd(words: Annotated[int, typer.Option("--words", help="evaluation word
     from hwr.evaluate import evaluate
     from hwr.recognize import WordRecognizer
 
-    if words <= 0 or images_per_word <= 0:
-        raise InputError("--words and --images-per-word must be positive")
+    _check_count(words, images_per_word)
     wr = WordRecognizer.load(str(model) if model else None, allow_unverified=allow_unverified)
     with Progress(console=err, transient=True) as bar:
         task = bar.add_task("hwr eval", total=words * images_per_word)
@@ -237,6 +247,7 @@ def compose(folder: Annotated[Path, typer.Argument(help="folder of <letter>/<n>.
         raise InputError("give --writers or --tail, not both")
     if tail is not None and not 0 < tail <= 1:
         raise InputError(f"--tail must be in (0, 1], got {tail}")
+    _check_count(words)
     files = letters.scan_folder(folder)
     pool = letters.select(files, letters.parse_writers(writers) if writers else None,
                           (1.0 - tail, 1.0) if tail else None)

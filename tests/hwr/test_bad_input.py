@@ -148,3 +148,18 @@ def test_checkpoint_without_digest_needs_the_flag(capsys, tmp_path):
     assert rec.char_width_px == 21.5
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("warning: ")
+
+
+@pytest.mark.parametrize("args", [
+    ("synth", "--words", "100000000000"),
+    ("synth", "--words", "50000", "--images-per-word", "3"),
+    ("compose", ".", "--words", "200000"),
+    ("eval", "--words", "100001"),
+    ("train", "--epochs", "100000"),
+])
+def test_huge_counts_are_refused_before_any_work(capsys, tmp_path, args):
+    args = tuple(str(tmp_path / "out") if a == "." else a for a in args)
+    extra = ("--out", str(tmp_path / "words")) if args[0] in ("synth", "compose") else ()
+    code, _, err = hwr(capsys, *args, *extra)
+    assert_one_line(code, err, "at most" if args[0] != "train" else "--epochs")
+    assert not (tmp_path / "words").exists()
