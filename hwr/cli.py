@@ -12,8 +12,10 @@ an error other than `InputError` into exit status 2.
 
 from __future__ import annotations
 
+import errno
 import functools
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -58,6 +60,26 @@ app = _App(add_completion=False, no_args_is_help=False,
 err = Console(stderr=True)
 MAX_IMAGES = 100_000  # most word images one synth / compose / eval call makes (words x images per word)
 MAX_EPOCHS = 1000
+USER_PATH_ERRNOS = {errno.ENOENT, errno.ENOTDIR, errno.EISDIR, errno.EACCES, errno.EPERM, errno.EROFS,
+                    errno.ENAMETOOLONG, errno.EEXIST}
+"""OSErrors that a path the user gave explains (exit 2); others, such as a full disk, exit 1"""
+
+
+def _check_out(path: Path, folder: bool) -> None:
+    """Refuse an output path that cannot be written, before any work: an existing folder where a
+    file is wanted (or a file where a folder is), or a nearest existing parent that is not a
+    writable folder."""
+    if path.exists() and path.is_dir() != folder:
+        raise InputError(f"--out exists and is {'not ' if folder else ''}a folder: {path}")
+    parent = path if folder else path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise InputError(f"--out is under a file, not a folder: {path}")
+    if not os.access(parent, os.W_OK):
+        raise InputError(f"--out folder is not writable: {parent}")
+    if len(path.name.encode()) > 255:
+        raise InputError(f"--out name is too long ({len(path.name.encode())} bytes): {path.name[:40]}...")
 
 
 def _check_count(words: int, images_per_word: int = 1) -> None:
@@ -74,8 +96,9 @@ def _fail(msg: str, code: int) -> None:
 
 
 def _guard(fn):
-    """InputError -> one line on stderr, exit status 2; an OSError (an output file that
-    cannot be written) -> one line, exit status 1; anything else propagates (traceback, 1)."""
+    """InputError -> one line on stderr, exit status 2; an OSError -> one line, exit status 2
+    when the user's path explains it (missing, not a folder, no permission, read-only, name too
+    long), else 1 (a full disk); anything else propagates (traceback, 1)."""
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
         try:
@@ -83,7 +106,9 @@ def _guard(fn):
         except InputError as exc:
             _fail(str(exc).splitlines()[0] if str(exc) else type(exc).__name__, 2)
         except OSError as exc:
-            _fail(f"{exc.strerror or type(exc).__name__}: {exc.filename or exc}", 1)
+            bad_path = exc.errno in USER_PATH_ERRNOS or isinstance(exc, (FileNotFoundError, NotADirectoryError,
+                                                                         IsADirectoryError, PermissionError))
+            _fail(f"{exc.strerror or type(exc).__name__}: {exc.filename or exc}", 2 if bad_path else 1)
     return wrapper
 
 
@@ -101,6 +126,7 @@ def synth(words: Annotated[int, typer.Option("--words", help="number of dictiona
     if out.exists() and not out.is_dir():
         raise InputError(f"--out exists and is not a folder: {out}")
     _check_count(words, images_per_word)
+    _check_out(out, folder=True)
     rows = write_dataset(out, words, seed, images_per_word, split)
     if as_json:
         print(json.dumps({"out": str(out), "images": len(rows), "labels": str(out / "labels.csv")}))
@@ -121,6 +147,7 @@ def train(out: Annotated[Path, typer.Option(help="checkpoint to write")] = Path(
 
     if not 0 < epochs <= MAX_EPOCHS:
         raise InputError(f"--epochs must be 1 .. {MAX_EPOCHS}")
+    _check_out(out, folder=False)
     rec, report = train_recognizer(TrainConfig(epochs=epochs, seed=seed, use_fonts=fonts))
     save_checkpoint(out, rec)
     report["checkpoint"] = str(out)
@@ -248,6 +275,7 @@ def compose(folder: Annotated[Path, typer.Argument(help="folder of <letter>/<n>.
     if tail is not None and not 0 < tail <= 1:
         raise InputError(f"--tail must be in (0, 1], got {tail}")
     _check_count(words)
+    _check_out(out, folder=True)
     files = letters.scan_folder(folder)
     pool = letters.select(files, letters.parse_writers(writers) if writers else None,
                           (1.0 - tail, 1.0) if tail else None)

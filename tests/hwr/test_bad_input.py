@@ -163,3 +163,14 @@ def test_huge_counts_are_refused_before_any_work(capsys, tmp_path, args):
     code, _, err = hwr(capsys, *args, *extra)
     assert_one_line(code, err, "at most" if args[0] != "train" else "--epochs")
     assert not (tmp_path / "words").exists()
+
+
+@pytest.mark.parametrize("cmd", ["synth", "compose", "train"])
+def test_unwritable_out_paths_are_refused_before_any_work(capsys, tmp_path, cmd):
+    (tmp_path / "afile").write_text("x")
+    args = {"synth": ("synth", "--words", "1"), "compose": ("compose", str(tmp_path), "--words", "1"),
+            "train": ("train", "--epochs", "1")}[cmd]
+    for out, needle in ((tmp_path / "afile" / "sub", "under a file"), (tmp_path / ("a" * 300), "too long")):
+        code, _, err = hwr(capsys, *args, "--out", str(out))
+        assert_one_line(code, err, needle)
+    assert (tmp_path / "afile").read_text() == "x"
