@@ -236,7 +236,16 @@ def _yosys_stat(log: str) -> dict:
 
 RESOURCES = {"lut4": "TRELLIS_COMB", "ff": "TRELLIS_FF", "dsp": "MULT18X18D", "bram": "DP16KD", "io": "TRELLIS_IO"}
 # nextpnr messages that mean "the design is larger than the part", not a tool failure
-_TOO_BIG = re.compile(r"(design uses more|not enough|unable to place|failed to place|than available)", re.I)
+_TOO_BIG = re.compile(r"(design uses more|not enough|unable to place|failed to place|than available|"
+                      r"legal placement|utili[sz]ation limit)", re.I)
+_LOG_UTIL = re.compile(r"Info:\s+(\w+):\s+(\d+)/\s*(\d+)\s+\d+%")
+
+
+def _log_resources(log: str) -> dict:
+    """Per-resource use and capacity from nextpnr's 'Device utilisation' lines (what the
+    design asked for, also when it did not fit)."""
+    found = {m.group(1): (int(m.group(2)), int(m.group(3))) for m in _LOG_UTIL.finditer(log)}
+    return {k: {"used": found[v][0], "available": found[v][1]} for k, v in RESOURCES.items() if v in found}
 
 
 def _run_yosys(program, work: Path, timeout_s: int) -> dict:
@@ -273,7 +282,8 @@ def _place_route(work: Path, device: str, freq_mhz: float, seed: int, timeout_s:
     if proc.returncode != 0 or not report.exists():
         errors = [ln.strip() for ln in log.splitlines() if "ERROR" in ln]
         if errors and _TOO_BIG.search(" ".join(errors)):
-            return {**out, "placed_routed": False, "timing_met": False, "fmax_mhz": None, "error": errors[-1]}
+            return {**out, "placed_routed": False, "timing_met": False, "fmax_mhz": None, "error": errors[-1],
+                    "resources": _log_resources(log)}
         tail = errors[-1] if errors else (log.strip().splitlines() or ["no output"])[-1]
         raise RuntimeError(f"nextpnr-ecp5 failed with status {proc.returncode} (seed {seed}): {tail[:200]} "
                            f"(see {work / f'nextpnr_{tag}.log'})")

@@ -28,6 +28,11 @@ def _fake_tools(fmax_by_seed: dict, crash: str | None = None, too_big: bool = Fa
         seed = int(cmd[cmd.index("--seed") + 1])
         if crash:
             return subprocess.CompletedProcess(cmd, 134, "", crash)
+        if too_big == "placement":  # what nextpnr-ecp5 prints when the LUTs exceed the part
+            return subprocess.CompletedProcess(cmd, 1, "", "Info: \t        TRELLIS_COMB:   25531/  24288   105%\n"
+                                               "Info: \t              DP16KD:      32/     56    57%\n"
+                                               "ERROR: Unable to find legal placement for all cells, design is "
+                                               "probably at utilisation limit.\n")
         if too_big:
             return subprocess.CompletedProcess(cmd, 1, "", "ERROR: Design uses more DP16KD than available\n")
         report = cmd[cmd.index("--report") + 1]
@@ -66,3 +71,11 @@ def test_nextpnr_crash_is_an_error(program, tmp_path, monkeypatch):
     monkeypatch.setattr(synth.subprocess, "run", _fake_tools({}, crash="Segmentation fault"))
     with pytest.raises(RuntimeError, match="nextpnr-ecp5 failed with status 134"):
         synth.synthesize(program, work_dir=tmp_path)
+
+
+def test_no_legal_placement_is_not_placed_with_what_it_needed(program, tmp_path, monkeypatch):
+    monkeypatch.setattr(synth.subprocess, "run", _fake_tools({}, too_big="placement"))
+    res = synth.synthesize(program, work_dir=tmp_path)
+    assert not res["placed_routed"] and not res["fits"] and "legal placement" in res["error"]
+    assert res["resources"]["lut4"] == {"used": 25531, "available": 24288}
+    assert res["resources"]["bram"] == {"used": 32, "available": 56}
