@@ -8,7 +8,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 EXTRAS ?= all
 # Debian packages the project needs at run or test time (installed only when missing).
-APT_PACKAGES ?= verilator gcc gcc-arm-linux-gnueabihf libc6-dev-armhf-cross qemu-user \
+APT_PACKAGES ?= verilator iverilog gcc gcc-arm-linux-gnueabihf libc6-dev-armhf-cross qemu-user \
   fonts-dkg-handwriting fonts-breip fonts-femkeklaver fonts-rufscript fonts-kristi fonts-klee \
   fonts-dancingscript fonts-kaushanscript fonts-comic-neue
 STAMP := $(VENV)/.installed-$(EXTRAS)
