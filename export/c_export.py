@@ -11,7 +11,6 @@ Must not: import torch, or change the arithmetic (it is ef16.c's, which mirrors 
 from __future__ import annotations
 
 import re
-import shutil
 import subprocess
 from pathlib import Path
 
@@ -19,6 +18,7 @@ import numpy as np
 
 from export.bundle import Bundle, validate
 from uav.errors import InputError
+from uav.files import copy_file, write_text
 
 C_DIR = Path(__file__).resolve().parent / "c"
 OPS = {"dense": "EF16_DENSE", "conv3d": "EF16_CONV3D", "maxpool3d": "EF16_MAXPOOL3D", "flatten": "EF16_FLATTEN",
@@ -182,13 +182,13 @@ def write_c(bundle: Bundle, out_dir, prefix: str | None = None) -> list[Path]:
     p = c_identifier(prefix or bundle.name)
     paths = []
     for src in ("ef16.h", "ef16.c"):
-        shutil.copyfile(C_DIR / src, out / src)
+        copy_file(C_DIR / src, out / src)
         paths.append(out / src)
     header = out / f"{p}_model.h"
-    header.write_text(text)
+    write_text(header, text)
     arena = int(sum(int(np.prod(v["shape"])) for v in bundle.values.values()))
     main = out / f"{p}_main.c"
-    main.write_text(DRIVER.format(header=header.name, symbol=symbol, arena=arena))
+    write_text(main, DRIVER.format(header=header.name, symbol=symbol, arena=arena))
     return paths + [header, main]
 
 

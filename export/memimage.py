@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from export.bundle import Bundle, validate
+from uav.files import write_text
 
 DIGITS = {"int16": 4, "int32": 8}
 
@@ -54,7 +55,7 @@ def write_memory_images(bundle: Bundle, out_dir) -> list[Path]:
         words = hex_words(t)
         fname = f"{name}.hex"
         p = out / fname
-        p.write_text("\n".join(words) + "\n")
+        write_text(p, "\n".join(words) + "\n")
         paths.append(p)
         kind = t.dtype.name
         images[kind].append(f"@{addr[kind]:x}")
@@ -65,8 +66,8 @@ def write_memory_images(bundle: Bundle, out_dir) -> list[Path]:
         addr[kind] += int(t.size)
     for kind, fname in manifest["images"].items():
         p = out / fname
-        p.write_text("\n".join(images[kind]) + ("\n" if images[kind] else ""))
+        write_text(p, "\n".join(images[kind]) + ("\n" if images[kind] else ""))
         paths.append(p)
     mp = out / "manifest.json"
-    mp.write_text(json.dumps(manifest, indent=1) + "\n")
+    write_text(mp, json.dumps(manifest, indent=1) + "\n")
     return paths + [mp]

@@ -17,6 +17,7 @@ import numpy as np
 from export.bundle import Bundle, validate
 from export.graph import Graph
 from uav.errors import InputError
+from uav.files import atomic_write
 
 FLOAT_OPSET = 17
 QDQ_OPSET = 21
@@ -227,8 +228,8 @@ def save(model, path) -> Path:
 
     onnx.checker.check_model(model)
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    onnx.save(model, str(path))
+    with atomic_write(path) as tmp:
+        onnx.save(model, str(tmp))
     return path
 
 

@@ -280,3 +280,16 @@ def test_finding_deep_nesting_real_process(tmp_path):
 
 def test_usage_error_real_process():
     _one_line_exit_2(_edgeflight("world", "--bogus"))
+
+
+def test_text_and_copy_writers_replace_whole_files_and_leave_no_temporary(tmp_path):
+    from uav.files import copy_file, write_text
+
+    target = tmp_path / "m.h"
+    target.write_text("old")
+    assert write_text(target, "new\n") == target and target.read_text() == "new\n"
+    src = tmp_path / "src.c"
+    src.write_text("int x;\n")
+    copy_file(src, tmp_path / "dst.c")
+    assert (tmp_path / "dst.c").read_text() == "int x;\n"
+    assert sorted(os.listdir(tmp_path)) == ["dst.c", "m.h", "src.c"]
