@@ -1,0 +1,89 @@
+"""The fast torch path of the 'wave' planner network's frozen layers (`train.planner_net`).
+
+Owns: `wave_fast` (the arithmetic of the constructed wave and readout layers in few torch ops,
+compiled by TorchScript on first use), the readout's feature order (`READOUT_PERM`) and the
+3^3-neighbourhood shifts of its flattened grid (`offsets_27`).
+Must not: hold weights or decide when the fast path applies (`QNetwork` does, and falls back
+on its layers); tests/train compare the two.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from uav.world import ACTIONS
+
+
+def _wave_fast(x: torch.Tensor, enc_w: torch.Tensor, enc_b: torch.Tensor, mix_w: torch.Tensor, mix_b: torch.Tensor,
+               steps: int, block: float, gate: float, scale: float, perm: torch.Tensor, offsets: torch.Tensor,
+               outside: float, field_only: bool) -> torch.Tensor:
+    """The frozen layers of a 'wave' network with their constructed weights (`wave_config`), in
+    few torch ops: x (B, N, N, N) -> the features (B, 53), or with field_only the channels
+    (free, u, D) (B, 3, N, N, N). The grid is padded by one cell of obstacle code `outside`
+    (an obstacle gives free = u = V = 0 and cost -B: what the layers' zero padding gives) and
+    flattened, with a margin of M = (N+2)^2 + (N+2) + 1 on both sides, so a 3^3 neighbourhood is
+    a shift by one of 27 `offsets`: the max-pool of a wave step is three 1-D max-pools
+    (dilation 1, N+2, (N+2)^2) and the readout's one-hot 3^3 conv is a gather. The steps skip
+    the ReLU: with every cost <= 0 and V0 <= B, relu(max W + c) = relu(relu(max W) + c), so one
+    ReLU at the end gives the same D (an input off the encoding that breaks this returns an
+    empty tensor: the caller runs the layers). tests/train compare this with the layers."""
+    b, n = x.shape[0], x.shape[1]
+    p = n + 2
+    m = p * p + p + 1
+    length = p * p * p
+    xp = torch.nn.functional.pad(x, (1, 1, 1, 1, 1, 1), value=outside).reshape(b, length, 1)
+    c = torch.matmul(torch.relu(xp * enc_w + enc_b), mix_w.t()) + mix_b  # (B, L, 4): V0, free, u, cost
+    if bool(c[:, :, 3].max() > 0.0) or bool(c[:, :, 0].max() > min(block, gate)):
+        return torch.empty(0)  # off the encoding (a cost above 0, a start above B): the caller runs the layers
+    src = torch.zeros(b, 2, length + 2 * m, dtype=x.dtype, device=x.device)  # D, free with margins
+    src[:, :, m:m + length] = torch.relu(c[:, :, 0:2]).transpose(1, 2)
+    u = torch.relu(c[:, :, 2])
+    cost = c[:, :, 3].reshape(b, 1, length).contiguous()
+    buf = src[:, 0:1]
+    inner = buf[:, :, m:m + length]
+    mp = torch.nn.functional.max_pool1d
+    for _ in range(steps):
+        torch.add(mp(mp(mp(buf, 3, 1, 0, 1), 3, 1, 0, p), 3, 1, 0, p * p), cost, out=inner)
+    inner.relu_()
+    if field_only:
+        out = torch.stack([src[:, 1, m:m + length], u, src[:, 0, m:m + length]], dim=1).view(b, 3, p, p, p)
+        return out[:, :, 1:-1, 1:-1, 1:-1].contiguous()
+    h = gate - gate * u  # (B, L) G (1 - u): the gate's offset, 0 at the UAV cell
+    at = torch.nonzero(u > 0)  # (n, 2): batch row, cell
+    one_each = at.shape[0] == b and bool(torch.equal(at[:, 0], torch.arange(b, device=x.device)))
+    if not one_each:  # no UAV cell or several: every cell counts
+        win = src.as_strided((b, 2, 2 * m + 1, length), (2 * (length + 2 * m), length + 2 * m, 1, 1))
+        g = torch.relu(win.index_select(2, offsets) - h.view(b, 1, 1, length)).amax(-1).reshape(b, 54)
+        return scale * g.index_select(1, perm)
+    # one cell with u > 0 per row (D <= V0 <= G): every other cell gives relu(R - G) = 0
+    r = src.gather(2, (offsets.view(1, 27) + at[:, 1:2]).view(b, 1, 27).expand(b, 2, 27))  # (B, 2, 27)
+    g = torch.relu(r - h.gather(1, at[:, 1:2]).view(b, 1, 1)).reshape(b, 54)
+    return scale * g.index_select(1, perm)
+
+
+_WAVE_FAST = None
+
+
+def wave_fast(*args):
+    """`_wave_fast`, compiled by TorchScript on first use (fewer interpreter overheads)."""
+    global _WAVE_FAST
+    if _WAVE_FAST is None:
+        _WAVE_FAST = torch.jit.script(_wave_fast)
+    return _WAVE_FAST(*args)
+
+
+def _readout_perm() -> torch.Tensor:
+    """Readout feature j (PLAN_FEATURES order) -> its index in the fast path's (D, free) x 3^3
+    kernel-cell order (`_wave_fast`)."""
+    cell = [(int(a[0]) + 1) * 9 + (int(a[1]) + 1) * 3 + int(a[2]) + 1 for a in ACTIONS]
+    return torch.tensor(cell + [13] + [27 + k for k in cell], dtype=torch.long)
+
+
+READOUT_PERM = _readout_perm()
+
+
+def offsets_27(size: int) -> torch.Tensor:
+    """Shifts of the 27 cells of a 3^3 neighbourhood (kernel order) in `_wave_fast`'s flattened
+    padded grid, from its first cell."""
+    p = size + 2
+    return torch.tensor([i * p * p + j * p + k for i in range(3) for j in range(3) for k in range(3)])
