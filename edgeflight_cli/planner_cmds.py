@@ -13,7 +13,7 @@ from pathlib import Path
 import typer
 
 from artifacts import shipped
-from edgeflight_cli.common import InputError, emit_json, input_file, stderr, user_errors
+from edgeflight_cli.common import InputError, count_option, emit_json, input_file, stderr, user_errors
 
 DEFAULT_MODEL = shipped("planner.pt")
 
@@ -28,12 +28,12 @@ def eval_planner(
     policy: str = typer.Option("masked", help="Decision rule of the DQN and heading: masked (legal-move mask, "
                                               "collided or looping moves rejected and redrawn from the top M) or "
                                               "raw (argmax of Q over all 26 moves; a collision ends the flight)."),
-    scenarios: int = typer.Option(1000, help="Number of seeded scenarios."),
+    scenarios: int = count_option(1000, limit="scenarios", help="Number of seeded scenarios."),
     seed: int = typer.Option(0, help="Scenario seed (never used in training)."),
     tier: str = typer.Option("thesis", help="World family: thesis (10^3, 0-25 obstacle cells), dense (10-20 % "
                                             "occupied), rooms, maze, forest, gaps or bugtrap (docs/worlds.md)."),
     scenario_file: Path | None = typer.Option(None, help="Evaluate on user worlds (.npz: grids, starts, targets)."),
-    w_max: int = typer.Option(100, min=1, help="Decisions before an episode counts as a timeout."),
+    w_max: int = count_option(100, limit="decisions", help="Decisions before an episode counts as a timeout."),
     max_failures: int = typer.Option(5, min=0,
                                      help="DQN: collided moves tolerated (rejected and replaced) per episode."),
     top_m: int = typer.Option(3, min=1, help="DQN: after a failure, choose randomly among the top-M moves."),
@@ -42,8 +42,13 @@ def eval_planner(
     """Evaluate the DQN planner or a classical baseline: success, waypoints, thrust cost, latency."""
 
     def run():
+        from uav import limits
         from uav.planner_policy import POLICIES
-        from uav.world_families import FAMILIES
+        from uav.world_families import DEFAULT_SIZE, FAMILIES
+
+        if scenario_file is None:  # the generated worlds are held together, N^3 cells each
+            limits.check("world_cells", scenarios * DEFAULT_SIZE ** 3,
+                         f"grid cells of {scenarios} scenarios of {DEFAULT_SIZE}^3")
 
         if tier not in FAMILIES:
             raise InputError(f"unknown tier {tier!r}; choose one of {', '.join(FAMILIES)}")

@@ -33,6 +33,7 @@ DEFAULTS: dict[str, tuple[int, str]] = {
     "scenarios": (1_000_000, "scenarios a command generates or evaluates"),
     "world_size": (64, "cells per axis N of an N^3 grid world"),
     "world_cells": (1 << 24, "grid cells of all generated scenarios together (scenarios x N^3)"),
+    "decisions": (100_000, "planner decisions per episode (eval planner --w-max)"),
     "population": (10_000, "GA population"),
     "generations": (10_000, "GA generations"),
     "ga_evaluations": (1_000_000, "GA fitness evaluations (population x generations)"),

@@ -293,3 +293,14 @@ def test_text_and_copy_writers_replace_whole_files_and_leave_no_temporary(tmp_pa
     copy_file(src, tmp_path / "dst.c")
     assert (tmp_path / "dst.c").read_text() == "int x;\n"
     assert sorted(os.listdir(tmp_path)) == ["dst.c", "m.h", "src.c"]
+
+
+@pytest.mark.parametrize("args,named", [
+    (["--scenarios", "100000000000"], "limit scenarios"),
+    (["--scenarios", "100000"], "limit world_cells"),
+    (["--w-max", "100000000000"], "limit decisions"),
+])
+def test_eval_planner_counts_are_bounded_before_any_world_is_drawn(capsys, args, named):
+    assert run(["eval", "planner", "--planner", "astar", *args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error:") and named in err[0]
