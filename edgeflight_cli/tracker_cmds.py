@@ -12,7 +12,7 @@ from pathlib import Path
 
 import typer
 
-from edgeflight_cli.common import InputError, emit_json, input_file, progress, stderr, user_errors
+from edgeflight_cli.common import InputError, emit_json, input_file, output_path, progress, stderr, user_errors
 
 SHAPE_ORDER = ("line", "zshape", "spiral", "circle")
 
@@ -157,6 +157,11 @@ def train_tracker_cmd(
         raise InputError(f"--preset must be 'default', 'robust' or 'ci', got {preset!r}")
     if resume is not None:
         input_file(resume, "checkpoint")
+    output_path(out, "--out")  # every output is checked before any training
+    if curves is not None:
+        output_path(curves, "--curves", suffixes=(".png",))
+    if strip is not None:
+        output_path(strip, "--strip")
     from dataclasses import replace
 
     from train.td3 import TrackerConfig, ci_config, robust_config, strip_checkpoint, train_tracker

@@ -1,5 +1,6 @@
 """The bad-input corpus of the hardening suite: hostile files, paths and counts for every
-`edgeflight` command that takes them (world, gains, export, inspect, predict, prune, demo).
+`edgeflight` command that takes them (world, gains, export, inspect, predict, prune, demo, rtl,
+fly, sitl, eval, train, sweep).
 
 `build(folder)` writes the files under `folder` and returns the cases: each is the command
 line, the files that must be left exactly as they were, and the finding it guards (if any).
@@ -342,6 +343,43 @@ def build(folder: Path) -> list[Case]:
         Case("prune/tracker_flipped_checkpoint", ["prune", "tracker", "--from", str(folder / "tracker_flipped.pt"),
                                                   "--ratios", "net.0=0.5", "--out", str(folder / "pr.pt")],
              keep=[folder / "pr.pt"], finding="2", heavy=True),
+    ]
+    tracker_bundle = str(TRACKER_BUNDLE)
+    cases += [  # the other commands that read bundles, checkpoints, scenario files, specs and keys
+        Case("rtl/compile_512cubed_input", ["rtl", "compile", str(bundles["bundle_512cubed_input"])], finding="1"),
+        Case("rtl/verify_512cubed_input", ["rtl", "verify", str(bundles["bundle_512cubed_input"])], finding="1"),
+        Case("rtl/verify_100k_nested_brackets", ["rtl", "verify", str(bundles["bundle_100k_nested_brackets"])],
+             finding="5"),
+        Case("rtl/verify_name_is_list", ["rtl", "verify", str(bundles["bundle_name_is_list"])], finding="5"),
+        Case("rtl/verify_vectors_1e11", ["rtl", "verify", tracker_bundle, "-k", "100000000000"], finding="7"),
+        Case("rtl/verilog_out_under_a_file", ["rtl", "verilog", tracker_bundle, "--out", str(a_file / "v")],
+             keep=[a_file], finding="6"),
+        Case("fly/planner_512cubed_input", ["fly", "--planner", str(bundles["bundle_512cubed_input"])], finding="1"),
+        Case("fly/empty_signing_key", ["fly", "--signing-key", ""], finding="9"),
+        Case("sitl/duration_nan", ["sitl", "--duration", "nan"], finding="3"),
+        Case("sitl/empty_signing_key", ["sitl", "--signing-key", ""], finding="9"),
+        Case("eval/planner_scenarios_1e11", ["eval", "planner", "--planner", "astar", "--scenarios", "100000000000"],
+             finding="7"),
+        Case("eval/planner_scenario_file_not_zip", ["eval", "planner", "--planner", "astar", "--scenario-file",
+                                                    str(folder / "npz_not_zip.npz")]),
+        Case("eval/planner_scenario_file_no_grids", ["eval", "planner", "--planner", "astar", "--scenario-file",
+                                                     str(folder / "npz_nan.npz")]),
+        Case("eval/planner_model_of_another_kind", ["eval", "planner", "--model", str(TRACKER_CKPT),
+                                                    "--scenarios", "5"], heavy=True),
+        Case("eval/tracker_flipped_checkpoint", ["eval", "tracker", "--model", str(folder / "tracker_flipped.pt"),
+                                                 "--trajectories", "4"], finding="2", heavy=True),
+        Case("eval/tracker_no_digest", ["eval", "tracker", "--model", str(folder / "tracker_no_digest.pt"),
+                                        "--trajectories", "4"], finding="2", heavy=True),
+        Case("train/tracker_out_under_a_file", ["train", "tracker", "--out", str(a_file / "t.pt")], keep=[a_file],
+             finding="6"),
+        Case("train/tracker_curves_not_png", ["train", "tracker", "--out", str(folder / "t.pt"), "--curves",
+                                              str(folder / "c.xyz")], keep=[folder / "t.pt"], finding="6"),
+        Case("train/planner_out_under_a_file", ["train", "planner", "--out", str(a_file / "p")], keep=[a_file],
+             finding="6"),
+        Case("sweep/missing_spec", ["sweep", str(folder / "nope.yaml")]),
+        Case("sweep/spec_not_a_mapping", ["sweep", str(a_file)], keep=[a_file]),
+        Case("prune/planner_from_a_bundle", ["prune", "planner", "--from", str(TRACKER_BUNDLE), "--out",
+                                             str(folder / "pp.pt")], keep=[folder / "pp.pt"], heavy=True),
     ]
     return cases
 

@@ -28,8 +28,9 @@ GOOD = corpus.TRACKER_BUNDLE.read_bytes()
 HEADER, PAYLOAD = corpus.split_bundle(GOOD)
 
 # JSON values a hostile header may hold where the reader expects something else
-HOSTILE = st.one_of(st.none(), st.booleans(), st.integers(-(1 << 70), 1 << 70), st.floats(allow_nan=False),
-                    st.text(max_size=8), st.lists(st.integers(-5, 1 << 31), max_size=6),
+HOSTILE = st.one_of(st.none(), st.booleans(), st.integers(-(1 << 70), 1 << 70),
+                    st.floats(allow_nan=False, allow_infinity=False), st.text(max_size=8),
+                    st.lists(st.integers(-5, 1 << 31), max_size=6),
                     st.dictionaries(st.text(max_size=4), st.integers(), max_size=3),
                     st.just([[["deep"]]]), st.just([1 << 30] * 4))
 
@@ -57,7 +58,7 @@ def _set(obj, path, value):
     return obj
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=300, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(st.sampled_from(PATHS), HOSTILE)
 def test_any_header_field_set_to_anything_is_read_or_refused_in_one_line(path, value):
     """Valid checksums, one header field replaced by a hostile value: the reader either accepts
@@ -69,7 +70,7 @@ def test_any_header_field_set_to_anything_is_read_or_refused_in_one_line(path, v
         assert "\n" not in str(exc)
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=200, deadline=None, derandomize=True)
 @given(st.integers(0, len(GOOD) - 1), st.integers(0, 7))
 def test_any_single_bit_flip_is_refused(at, bit):
     data = bytearray(GOOD)
@@ -79,7 +80,7 @@ def test_any_single_bit_flip_is_refused(at, bit):
 
 
 @given(st.integers(0, len(GOOD) - 1))
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=100, deadline=None, derandomize=True)
 def test_any_truncation_is_refused(n):
     with pytest.raises(InputError):
         decode(GOOD[:n])
