@@ -37,6 +37,9 @@ def eval_planner(
     max_failures: int = typer.Option(5, min=0,
                                      help="DQN: collided moves tolerated (rejected and replaced) per episode."),
     top_m: int = typer.Option(3, min=1, help="DQN: after a failure, choose randomly among the top-M moves."),
+    workers: int = typer.Option(1, min=1, max=1024, help="Classical planners: split the scenarios over this many "
+                                                         "Ray workers (same results as one process)."),
+    address: str | None = typer.Option(None, help="With --workers: a Ray cluster to join (auto or ray://HOST:PORT)."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ) -> None:
     """Evaluate the DQN planner or a classical baseline: success, waypoints, thrust cost, latency."""
@@ -54,6 +57,15 @@ def eval_planner(
             raise InputError(f"unknown tier {tier!r}; choose one of {', '.join(FAMILIES)}")
         if policy not in POLICIES:
             raise InputError(f"unknown policy {policy!r}; choose one of {', '.join(POLICIES)}")
+        if workers > 1 or address:
+            if planner is None or planner == "heading" or model is not None or scenario_file is not None:
+                raise InputError("--workers and --address shard the classical planners (--planner astar, theta, "
+                                 "maze, dstar, voronoi) on generated worlds; the DQN and heading rules draw their "
+                                 "redraws from one random stream over all scenarios")
+            from edgeflight_cli.sweep.shard import evaluate_planner
+
+            return evaluate_planner(planner, scenarios=scenarios, seed=seed, tier=tier, w_max=w_max,
+                                    workers=workers, address=address)
         from train.eval_planner import evaluate
 
         m = model

@@ -79,7 +79,10 @@ def eval_tracker(
         raise InputError(f"--mismatch must be a fraction in [0, 0.9), got {mismatch!r}")
     conditions = Conditions(mismatch=mismatch, noise=noise, gust=gust)
     if model is not None:
-        input_file(model, "model")
+        from train.checkpoint import load_checkpoint
+        from train.td3 import KIND
+
+        load_checkpoint(str(input_file(model, "model")), kind=KIND)  # a bad checkpoint is refused before any work
     if reference_file is not None:
         refs = load_reference_file(str(input_file(reference_file, "reference file")))
         if refs.dt <= 0 or not np.allclose(np.diff(refs.t), refs.dt, rtol=1e-6):

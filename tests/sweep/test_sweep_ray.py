@@ -69,3 +69,20 @@ def test_sharded_planner_evaluation_equals_one_process(local_ray):
     assert got["workers"] == 2
     drop = set(TIMING_KEYS) | {"workers"}
     assert {k: v for k, v in got.items() if k not in drop} == {k: v for k, v in ref.items() if k not in drop}
+
+
+def test_eval_planner_workers_gives_the_one_process_metrics(local_ray, capsys):
+    from edgeflight_cli.main import run
+    from edgeflight_cli.sweep.shard import TIMING_KEYS
+
+    args = ["eval", "planner", "--planner", "astar", "--scenarios", "16", "--seed", "3", "--json"]
+    assert run(args) == 0
+    one = json.loads(capsys.readouterr().out)
+    assert run(args + ["--workers", "2"]) == 0
+    two = json.loads(capsys.readouterr().out)
+    assert two["workers"] == 2
+    drop = set(TIMING_KEYS) | {"workers"}
+    assert {k: v for k, v in two.items() if k not in drop} == {k: v for k, v in one.items() if k not in drop}
+    assert run(["eval", "planner", "--scenarios", "4", "--workers", "2"]) == 2  # the DQN: refused in one line
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error:") and "--workers" in err[0]
