@@ -69,7 +69,7 @@ SPECS = [
                             **{k: PASS_THROUGH for k in ("rounds", "penalty_episodes", "episodes_per_penalty",
                                                          "retrain_episodes", "rho0", "admm_update", "bias_l2",
                                                          "seed")}}),
-    Spec(("eval", "planner"), ("train.eval_planner:evaluate",)),
+    Spec(("eval", "planner"), ("train.eval_planner:evaluate", "edgeflight_cli.sweep.shard:evaluate_planner")),
     Spec(("eval", "tracker"), ("uav.rollout:evaluate", "train.eval_tracker:make_controller"),
          renamed={"controller": "name"},
          not_fields={"trajectories": "how many of the test references are flown (selects the references)",
