@@ -274,7 +274,12 @@ def _place_route(work: Path, device: str, freq_mhz: float, seed: int, timeout_s:
     if textcfg:
         cmd += ["--textcfg", f"top_{tag}.config"]
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, cwd=work, capture_output=True, text=True, timeout=timeout_s)
+    try:
+        proc = subprocess.run(cmd, cwd=work, capture_output=True, text=True, timeout=timeout_s)
+    except subprocess.TimeoutExpired:  # one slow seed is a result of that seed, not a failure of the run
+        return {"seed": seed, "pnr_s": round(time.perf_counter() - t0, 1), "placed_routed": False,
+                "timing_met": False, "fmax_mhz": None, "slack_ns": None,
+                "error": f"nextpnr-ecp5 did not finish within {timeout_s} s", "resources": {}}
     log = proc.stdout + proc.stderr
     (work / f"nextpnr_{tag}.log").write_text(log)
     out = {"seed": seed, "pnr_s": round(time.perf_counter() - t0, 1)}
