@@ -44,6 +44,10 @@ def export(
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ) -> None:
     """Quantize a model to an int16 .ef16 bundle (+ ONNX, C kernel, $readmemh images) and report what was lost."""
+    if checkpoint.suffix.lower() == ".onnx" and checkpoint.is_file():
+        from export.onnx_support import refuse_unsupported_onnx
+
+        refuse_unsupported_onnx(checkpoint)  # before numpy, onnx and the pipeline load: refused at once
     from export.pipeline import export_checkpoint, parse_formats
 
     fmts = parse_formats(formats)

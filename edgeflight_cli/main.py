@@ -12,7 +12,6 @@ import importlib
 import platform
 import sys
 import traceback
-from importlib import metadata
 
 import typer
 
@@ -54,6 +53,8 @@ app.callback()(user_errors(root))
 
 def version(json_out: bool = typer.Option(False, "--json", help="Print one JSON object.")) -> None:
     """Print the edgeflight version and the versions of the libraries it stands on."""
+    from importlib import metadata
+
     info = {"edgeflight": metadata.version("edgeflight"), "python": platform.python_version()}
     for dist in ("numpy", "scipy", "torch", "amaranth", "pymavlink", "onnx"):
         try:

@@ -22,7 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from export.graph import Graph, OutputSpec
-from export.onnx_ops import QONNX_DOMAINS, SUPPORTED, WHY, Builder, attrs, canon, convert_node, fail, node_name
+from export.onnx_ops import Builder, attrs, canon, convert_node
+from export.onnx_support import QONNX_DOMAINS, SUPPORTED, WHY, fail, first_unsupported, node_name
 from uav.errors import InputError
 
 OPSET_MIN, OPSET_MAX = 13, 21
@@ -63,21 +64,6 @@ def _fold_opset(node, opset: list) -> list:
     if node.op_type in ("QuantizeLinear", "DequantizeLinear"):
         return [o for o in opset if o.domain not in ("", "ai.onnx")] + [helper.make_opsetid("", 21)]
     return opset
-
-
-def first_unsupported(model) -> None:
-    """InputError naming the first node that is neither supported nor computable from constants
-    alone (those fold away). Cheap: one pass over the node list, no evaluation."""
-    consts = {i.name for i in model.graph.initializer}
-    for i, node in enumerate(model.graph.node):
-        ins = [s for s in node.input if s]
-        if node.op_type == "Constant" or (ins and all(s in consts for s in ins)) or node.op_type == "Shape":
-            consts.update(node.output)
-            continue
-        if node.op_type not in SUPPORTED:
-            if not node.name:
-                node.name = f"{node.op_type}_{i}"
-            raise fail(node, WHY.get(node.op_type, "the operator has no mapping to the bundle format"))
 
 
 def _opset(model) -> int:

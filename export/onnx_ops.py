@@ -15,30 +15,8 @@ import re
 import numpy as np
 
 from export.graph import Node
+from export.onnx_support import fail
 from uav.errors import InputError
-
-QONNX_DOMAINS = ("qonnx.custom_op.general", "finn.custom_op.general")
-SUPPORTED = ("Gemm", "MatMul", "Add", "Sub", "Mul", "Div", "Conv", "BatchNormalization", "Relu", "LeakyRelu", "Clip",
-             "PRelu", "MaxPool", "AveragePool", "GlobalAveragePool", "GlobalMaxPool", "Flatten", "Reshape", "Squeeze",
-             "Unsqueeze", "Concat", "Identity", "Dropout", "Sigmoid", "Tanh", "QuantizeLinear", "DequantizeLinear",
-             "Quant")
-WHY = {
-    "Softmax": "a normalisation over the whole output has no int16 fixed-point form in the bundle; export the "
-               "logits and apply softmax on the host",
-    "LSTM": "recurrent layers are not in the bundle format", "GRU": "recurrent layers are not in the bundle format",
-    "RNN": "recurrent layers are not in the bundle format",
-    "ConvTranspose": "transposed convolution is not in the bundle format",
-    "Resize": "resampling is not in the bundle format", "Upsample": "resampling is not in the bundle format",
-    "Pad": "explicit padding layers are not in the bundle format (use the convolution's own pads)",
-}
-
-
-def fail(node, why: str) -> InputError:
-    return InputError(f"node {node_name(node)!r} ({node.op_type}) is not supported: {why}")
-
-
-def node_name(node, index: int | None = None) -> str:
-    return node.name or f"{node.op_type}_{index if index is not None else ''}".rstrip("_")
 
 
 def attrs(node) -> dict:

@@ -194,6 +194,7 @@ def load_model(path) -> tuple[Graph, dict]:
     suffix = Path(path).suffix.lower()
     if suffix == ".onnx":
         from export.onnx_import import graph_from_onnx, load_onnx
+        from export.onnx_support import refuse_unsupported_onnx
 
         refuse_unsupported_onnx(path)  # before onnx itself loads (seconds): a refusal is immediate
         model = load_onnx(path)
@@ -210,52 +211,6 @@ def load_model(path) -> tuple[Graph, dict]:
     data = load_checkpoint_file(path)
     return graph_from_checkpoint(data), {"frontend": "checkpoint", "calibration": data["calibration"] or None,
                                          "reference": None}
-
-
-_ONNX_NODES = None
-
-
-def _onnx_node_list_type():
-    """A message type that reads only the node list of an ONNX ModelProto (graph = 7; in the
-    graph node = 1 and initializer = 5 with name = 8; in a node input = 1, output = 2, name = 3,
-    op_type = 4, domain = 7: the field numbers of onnx.proto), built with protobuf in a private
-    descriptor pool; every other field is skipped by protobuf as unknown."""
-    global _ONNX_NODES
-    if _ONNX_NODES is None:
-        from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
-
-        f = descriptor_pb2.FileDescriptorProto(name="edgeflight_onnx_nodes.proto", package="edgeflight_onnx_nodes",
-                                               syntax="proto2")
-        fdp = descriptor_pb2.FieldDescriptorProto
-        opt, rep, string, msg = fdp.LABEL_OPTIONAL, fdp.LABEL_REPEATED, fdp.TYPE_STRING, fdp.TYPE_MESSAGE
-        for name, fields in (("Model", [("graph", 7, opt, msg, "Graph")]),
-                             ("Graph", [("node", 1, rep, msg, "Node"), ("initializer", 5, rep, msg, "Tensor")]),
-                             ("Tensor", [("name", 8, opt, string, None)]),
-                             ("Node", [("input", 1, rep, string, None), ("output", 2, rep, string, None),
-                                       ("name", 3, opt, string, None), ("op_type", 4, opt, string, None),
-                                       ("domain", 7, opt, string, None)])):
-            m = f.message_type.add(name=name)
-            for fname, number, label, ftype, tname in fields:
-                fd = m.field.add(name=fname, number=number, label=label, type=ftype)
-                if tname:
-                    fd.type_name = f".edgeflight_onnx_nodes.{tname}"
-        pool = descriptor_pool.DescriptorPool()
-        pool.Add(f)
-        _ONNX_NODES = message_factory.GetMessageClass(pool.FindMessageTypeByName("edgeflight_onnx_nodes.Model"))
-    return _ONNX_NODES
-
-
-def refuse_unsupported_onnx(path) -> None:
-    """InputError naming the first ONNX node the bundle cannot run (`onnx_import.first_unsupported`,
-    the same message as the full import), from the node list alone, without importing onnx.
-    A file this cannot read is left to the full import, which names the problem."""
-    from export.onnx_import import first_unsupported
-
-    try:
-        model = _onnx_node_list_type().FromString(Path(path).read_bytes())
-    except Exception:  # noqa: BLE001 - not a protobuf this reads: the full import reports it
-        return
-    first_unsupported(model)
 
 
 def _refuse_non_archive(path) -> None:

@@ -50,4 +50,12 @@ Conventions used everywhere in the project:
 
 __all__ = ["GRAVITY", "E3"]
 
-from uav.constants import E3, GRAVITY
+
+def __getattr__(name: str):
+    """`uav.GRAVITY` and `uav.E3` on first use: importing the package (e.g. for `uav.limits`
+    in a command's start-up) does not import numpy."""
+    if name in __all__:
+        from uav import constants
+
+        return getattr(constants, name)
+    raise AttributeError(f"module 'uav' has no attribute {name!r}")

@@ -18,10 +18,12 @@ import json
 import os
 import sys
 from collections.abc import Callable, Mapping
-
-import numpy as np
+from typing import TYPE_CHECKING
 
 from uav.errors import InputError
+
+if TYPE_CHECKING:
+    import numpy as np
 
 DIGEST_ALGORITHM = "sha256"
 ALLOW_ENV = "EDGEFLIGHT_ALLOW_NO_DIGEST"
@@ -40,6 +42,8 @@ def missing_digest_allowed() -> bool:
 
 def tensor_digest(config: Mapping, arrays: Mapping[str, np.ndarray]) -> str:
     """'sha256:<hex>' of the config and the named arrays (order of names does not matter)."""
+    import numpy as np  # here, so that the CLI's start-up (which sets the digest policy) stays numpy-free
+
     h = hashlib.sha256()
     h.update(json.dumps(config, sort_keys=True, separators=(",", ":")).encode())
     for name in sorted(arrays):

@@ -8,9 +8,8 @@ lists, dict keys become strings, and NaN / +-inf become None (JSON has no NaN; n
 from __future__ import annotations
 
 import math
+import sys
 from typing import Any
-
-import numpy as np
 
 __all__ = ["to_plain"]
 
@@ -21,9 +20,10 @@ def to_plain(obj: Any) -> Any:
         return {str(k): to_plain(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
         return [to_plain(v) for v in obj]
-    if isinstance(obj, np.ndarray):
+    np = sys.modules.get("numpy")  # no numpy object can exist before numpy is imported
+    if np is not None and isinstance(obj, np.ndarray):
         return to_plain(obj.tolist())
-    if isinstance(obj, np.generic):
+    if np is not None and isinstance(obj, np.generic):
         return to_plain(obj.item())
     if isinstance(obj, float) and not math.isfinite(obj):
         return None

@@ -107,6 +107,20 @@ def test_unsupported_model_cli_one_line_exit_2_nothing_written(tmp_path):
     assert not out.exists()
 
 
+def test_unsupported_model_refused_before_numpy_or_onnx_load(tmp_path):
+    """The refusal reads the node list alone: the command never imports numpy, onnx or the
+    export pipeline for it (which is what keeps it well under a second)."""
+    path = tmp_path / "bad.onnx"
+    onnx.save(nets.unsupported_20(), str(path))
+    code = ("import sys\nfrom edgeflight_cli.main import run\n"
+            f"rc = run(['export', {str(path)!r}, '--out', {str(tmp_path / 'out')!r}])\n"
+            "heavy = sorted(m for m in ('numpy', 'onnx', 'export.pipeline', 'torch') if m in sys.modules)\n"
+            "print(rc, ','.join(heavy) or '-')\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert proc.stdout.split() == ["2", "-"], proc.stdout + proc.stderr
+    assert "Softmax_12" in proc.stderr
+
+
 def test_refusals_name_node_and_reason():
     from onnx import helper
 
