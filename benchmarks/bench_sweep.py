@@ -82,7 +82,11 @@ def shard_run(scenarios: int, planner: str, seed: int, repeats: int) -> dict:
     drop = set(TIMING_KEYS) | {"workers"}
     one_s, two_s, identical = [], [], True
     try:
-        evaluate_planner(planner, scenarios=20, seed=seed + 1, workers=2)  # warm the two workers (imports)
+        # Warm the two workers (their first task imports the evaluation's modules): 200 scenarios,
+        # so that each of the two tasks takes long enough for Ray to give them to two workers.
+        t0 = time.perf_counter()
+        evaluate_planner(planner, scenarios=200, seed=seed + 1, workers=2)
+        warmup = time.perf_counter() - t0
         for _ in range(repeats):
             t0 = time.perf_counter()
             one = evaluate_planner(planner, scenarios=scenarios, seed=seed, workers=1)
@@ -103,7 +107,7 @@ def shard_run(scenarios: int, planner: str, seed: int, repeats: int) -> dict:
             "one_worker_s": one_s[mid], "two_workers_s": two_s[mid],
             "one_worker_runs_s": one_s, "two_workers_runs_s": two_s, "speedups": ratios, "speedup": speedup,
             "speedup_text": f"{speedup:.3f} (runs {', '.join(f'{r:.3f}' for r in ratios)})", "identical": identical,
-            "success_rate": one["success_rate"], "ray_start_s": start}
+            "success_rate": one["success_rate"], "ray_start_s": start, "warmup_200_s": warmup}
 
 
 def main() -> None:
@@ -111,7 +115,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="reduced size into benchmarks/results/quick/")
     ap.add_argument("--scenarios", type=int, default=2000, help="scenarios of the sharded evaluation")
     ap.add_argument("--planner", default="astar", help="classical planner of the sharded evaluation")
-    ap.add_argument("--repeats", type=int, default=3, help="alternated 1-worker / 2-worker runs (median)")
+    ap.add_argument("--repeats", type=int, default=5, help="alternated 1-worker / 2-worker runs (median)")
     ap.add_argument("--skip-example", action="store_true", help="only the sharded evaluation")
     ap.add_argument("--skip-shard", action="store_true", help="only the README example (start-up overhead)")
     args = ap.parse_args()
@@ -154,7 +158,8 @@ def main() -> None:
          ("identical", "identical metrics"),
          ("success_rate", "success rate")],
         notes="Median of alternated runs (1 process, then 2 Ray workers), side by side in one run on one Ray "
-              "(started before timing; its start is `ray_start_s` in the JSON). "
+              "(started before timing; its start is `ray_start_s` in the JSON, and the first, warming call of 200 "
+              "scenarios on the 2 fresh workers, which import the evaluation's modules, is `warmup_200_s`). "
               "Identical: every metric equal except the measured latencies. Target: speedup >= 1.7.",
         extra={"targets": {"speedup_min": 1.7}})
     print(json.dumps({"shard": shard}, indent=1))

@@ -70,12 +70,15 @@ def concat(parts: Sequence[dict]) -> dict:
 def baseline_arrays(job: tuple) -> dict:
     """Per-scenario results of a classical planner on one shard: job = (name, Scenarios, w_max).
     The same calls as train.eval_planner.evaluate_baseline, stopped before the metrics."""
-    from train.dqn import single_threaded
+    from threadpoolctl import threadpool_limits
+
     from train.eval_planner import COLLISION, SUCCESS, TIMEOUT
     from train.planning_baselines import fly_paths, plan_all
 
     name, scenarios, w_max = job
-    with single_threaded():
+    # One BLAS thread, as train.eval_planner runs the baselines; threadpoolctl directly rather than
+    # train.dqn's wrapper, whose module imports torch (seconds in every fresh Ray worker).
+    with threadpool_limits(limits=1, user_api="blas"):
         paths, times = plan_all(name, scenarios)
         res = fly_paths(scenarios.occupancy, paths, w_max=w_max)
     outcome = np.where(res.reached, SUCCESS, np.where(res.collided, COLLISION, TIMEOUT))
