@@ -191,7 +191,32 @@ def normalize_glyph(img: np.ndarray, level: float = 0.05) -> np.ndarray:
     f = GLYPH_BOX / max(h, w)
     nh, nw = max(1, int(round(h * f))), max(1, int(round(w * f)))
     small = np.asarray(Image.fromarray(box).resize((nw, nh), Image.BILINEAR), dtype=np.float32)
-    small = np.clip(small, 0.0, 1.0)
+    return _place(np.clip(small, 0.0, 1.0))
+
+
+@functools.lru_cache(maxsize=4096)
+def _resize_weights(n_in: int, n_out: int) -> np.ndarray:
+    """Pillow's BILINEAR resampling weights from n_in to n_out positions, (n_out, n_in) float64.
+
+    As Pillow's precompute_coeffs computes them: a triangle filter of support
+    max(1, n_in / n_out), window bounds truncated to ints, weights normalized per output.
+    """
+    scale = n_in / n_out
+    fscale = max(scale, 1.0)
+    center = (np.arange(n_out, dtype=np.float64)[:, None] + 0.5) * scale
+    lo = np.maximum(np.trunc(center - fscale + 0.5), 0.0)
+    hi = np.minimum(np.trunc(center + fscale + 0.5), n_in)
+    x = np.arange(n_in, dtype=np.float64)[None, :]
+    w = np.maximum(1.0 - np.abs((x - center + 0.5) * (1.0 / fscale)), 0.0) * ((x >= lo) & (x < hi))
+    tot = w.sum(axis=1, keepdims=True)
+    w = np.divide(w, tot, out=w, where=tot != 0)
+    w.flags.writeable = False
+    return w
+
+
+def _place(small: np.ndarray) -> np.ndarray:
+    """Paste a resized ink box (nh, nw) into the 28 x 28 glyph, centre of mass at the centre."""
+    nh, nw = small.shape
     out = np.zeros((GLYPH_SIZE, GLYPH_SIZE), np.float32)
     mass = float(small.sum())
     if mass > 0:  # centre of mass (as scipy.ndimage.center_of_mass, without its per-call overhead)
@@ -205,6 +230,78 @@ def normalize_glyph(img: np.ndarray, level: float = 0.05) -> np.ndarray:
     ox = min(max(ox, 0), GLYPH_SIZE - nw)
     out[oy: oy + nh, ox: ox + nw] = small
     return out
+
+
+def normalize_spans(img: np.ndarray, x0: np.ndarray, x1: np.ndarray,
+                    level: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    """normalize_glyph of the column ranges x0[k] .. x1[k]-1 of one image, all at once.
+
+    Gives the glyphs normalize_glyph(img[:, x0[k]:x1[k]]) gives (the same trim, Pillow's
+    bilinear weights, float32 rounding after each resampling pass, the same centre-of-mass
+    placement) with array operations over all crops instead of one Pillow call each; the few
+    crops whose centre of mass lies within 1e-4 px of a rounding tie are placed one by one with
+    normalize_glyph's own arithmetic. Returns (glyphs (K, 28, 28) float32, kept (K,) bool);
+    a range with no ink is not kept.
+    """
+    img = np.asarray(img, dtype=np.float32)
+    x0 = np.asarray(x0, dtype=np.int64).ravel()
+    x1 = np.asarray(x1, dtype=np.int64).ravel()
+    if img.ndim != 2 or x0.shape != x1.shape:
+        raise InputError(f"normalize_spans needs a 2-D image and equal-length ranges, got {img.shape}")
+    height, width = img.shape
+    x0, x1 = np.clip(x0, 0, width), np.clip(x1, 0, width)
+    ink = img > level
+    col_ink = ink.any(axis=0)
+    cols = np.arange(width)
+    nxt = np.append(np.minimum.accumulate(np.where(col_ink, cols, width)[::-1])[::-1], width)  # first ink col >= x
+    prv = np.maximum.accumulate(np.where(col_ink, cols, -1))  # last ink column <= x
+    c0 = nxt[x0]
+    c1 = np.where(x1 > 0, prv[np.maximum(x1 - 1, 0)], -1)
+    kept = (x1 > x0) & (c0 < x1) & (c1 >= c0)
+    c0, c1 = c0[kept], c1[kept]
+    n = int(c0.size)
+    if n == 0:
+        return np.zeros((0, GLYPH_SIZE, GLYPH_SIZE), np.float32), kept
+    csum = np.concatenate([np.zeros((height, 1), np.int64), np.cumsum(ink, axis=1)], axis=1)
+    row_ink = (csum[:, c1 + 1] - csum[:, c0]).T > 0  # (n, H)
+    r0 = np.argmax(row_ink, axis=1)
+    r1 = height - 1 - np.argmax(row_ink[:, ::-1], axis=1)
+    h, w = r1 - r0 + 1, c1 - c0 + 1
+    f = GLYPH_BOX / np.maximum(h, w)
+    nh = np.maximum(1, np.rint(h * f)).astype(np.int64)
+    nw = np.maximum(1, np.rint(w * f)).astype(np.int64)
+    # each crop's columns c0 .. c0 + wmax - 1 (zero weights past its own width)
+    wmax = int(w.max())
+    padded = np.concatenate([img, np.zeros((height, wmax), np.float32)], axis=1).astype(np.float64)
+    patch = padded[:, c0[:, None] + np.arange(wmax)[None, :]].transpose(1, 0, 2)  # (n, H, wmax)
+    wx = np.zeros((n, wmax, GLYPH_BOX))
+    wy = np.zeros((n, GLYPH_BOX, height))
+    for i, (hi, wi, nhi, nwi, ri) in enumerate(zip(h.tolist(), w.tolist(), nh.tolist(), nw.tolist(), r0.tolist())):
+        wx[i, :wi, :nwi] = _resize_weights(wi, nwi).T
+        wy[i, :nhi, ri: ri + hi] = _resize_weights(hi, nhi)
+    # horizontal pass, then vertical, each rounded to float32 as Pillow stores its 'F' images;
+    # rows and columns past a crop's nh x nw are zero
+    tmp = np.matmul(patch, wx).astype(np.float32).astype(np.float64)  # (n, H, 20)
+    small = np.matmul(wy, tmp).astype(np.float32)  # (n, 20, 20)
+    np.clip(small, 0.0, 1.0, out=small)
+    mass = small.sum(axis=(1, 2), dtype=np.float64)
+    grid = np.arange(GLYPH_BOX, dtype=np.float64)
+    safe = np.where(mass > 0, mass, 1.0)
+    cy = np.where(mass > 0, small.sum(axis=2, dtype=np.float64) @ grid / safe, nh / 2)
+    cx = np.where(mass > 0, small.sum(axis=1, dtype=np.float64) @ grid / safe, nw / 2)
+    ty, tx = GLYPH_SIZE / 2 - cy, GLYPH_SIZE / 2 - cx
+    oy = np.clip(np.rint(ty).astype(np.int64), 0, GLYPH_SIZE - nh)
+    ox = np.clip(np.rint(tx).astype(np.int64), 0, GLYPH_SIZE - nw)
+    side = GLYPH_SIZE + GLYPH_BOX
+    big = np.zeros((n, side, side), np.float32)
+    at = (np.arange(n)[:, None, None] * side + oy[:, None, None] + np.arange(GLYPH_BOX)[None, :, None]) * side \
+        + ox[:, None, None] + np.arange(GLYPH_BOX)[None, None, :]
+    big.reshape(-1)[at.reshape(-1)] = small.reshape(-1)
+    out = np.ascontiguousarray(big[:, :GLYPH_SIZE, :GLYPH_SIZE])
+    near_tie = (np.abs(ty - np.floor(ty) - 0.5) < 1e-4) | (np.abs(tx - np.floor(tx) - 0.5) < 1e-4)
+    for i in np.flatnonzero(near_tie):
+        out[i] = _place(np.ascontiguousarray(small[i, : nh[i], : nw[i]]))
+    return out, kept
 
 
 def elastic_distort(img: np.ndarray, rng: np.random.Generator, alpha: float = 3.0,

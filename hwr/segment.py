@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hwr.data import normalize_glyph
+from hwr.data import normalize_spans
 from hwr.errors import InputError
 
 DELTA_RATIO = 0.6  # the "0.6 Delta" rule of Algorithm 1
@@ -151,17 +151,16 @@ def observations(img: np.ndarray, char_width_px: float, segmentation: bool = Tru
 def crop_glyphs(img: np.ndarray, obs: list[Observation]) -> tuple[np.ndarray, np.ndarray]:
     """28 x 28 recognizer inputs of the observations; returns (glyphs (N, 28, 28), kept (N,) bool).
 
-    An observation whose columns hold no ink (possible only for hand-made lists) is dropped.
+    The glyph of an observation is normalize_glyph of its columns, computed for all observations
+    at once (hwr.data.normalize_spans). An observation whose columns hold no ink (possible only
+    for hand-made lists) is dropped.
     """
-    glyphs, kept = [], []
-    for o in obs:
-        try:
-            glyphs.append(normalize_glyph(img[:, o.x0: o.x1]))
-            kept.append(True)
-        except InputError:  # no ink in these columns
-            kept.append(False)
-    arr = np.stack(glyphs) if glyphs else np.zeros((0, 28, 28), np.float32)
-    return arr, np.asarray(kept, bool)
+    img = np.asarray(img, dtype=np.float32)
+    if img.ndim != 2:
+        raise InputError(f"word image must be 2-D (H, W), got shape {img.shape}")
+    x0 = np.fromiter((o.x0 for o in obs), np.int64, len(obs))
+    x1 = np.fromiter((o.x1 for o in obs), np.int64, len(obs))
+    return normalize_spans(img, x0, x1)
 
 
 # --- Over-segmentation lattice (Algorithm 1 over-segmenting; the belief network merges) ---

@@ -93,3 +93,48 @@ def test_missing_data_file_is_a_value_error(tmp_path):
     bad.write_text("{not json")
     with pytest.raises(ValueError, match="JSON"):
         hd.load_strokes(str(bad))
+
+
+def _spans_check(img: np.ndarray, x0: np.ndarray, x1: np.ndarray) -> None:
+    glyphs, kept = hd.normalize_spans(img, x0, x1)
+    assert glyphs.shape == (int(kept.sum()), 28, 28) and glyphs.dtype == np.float32
+    want_kept = []
+    want = []
+    for a, b in zip(x0, x1):
+        try:
+            want.append(hd.normalize_glyph(img[:, a:b]))
+            want_kept.append(True)
+        except ValueError:
+            want_kept.append(False)
+    assert kept.tolist() == want_kept
+    if want:  # the same glyphs, to float32 rounding of the resampling passes
+        assert np.abs(glyphs - np.stack(want)).max() <= 1e-6
+
+
+def test_normalize_spans_gives_normalize_glyph_of_every_range():
+    rng = np.random.default_rng(3)
+    for width in (5, 37, 120):
+        img = np.zeros((28, width), np.float32)
+        for _ in range(width // 4 + 1):  # random strokes and dots, some anti-aliased
+            y, x = rng.integers(0, 28), rng.integers(0, width)
+            img[y: y + rng.integers(1, 12), x: x + rng.integers(1, 4)] = rng.choice([1.0, 0.5, 0.07])
+        x0 = rng.integers(0, width, 300)
+        x1 = x0 + rng.integers(0, 40, 300)  # empty, blank, one-column and wider-than-image ranges
+        _spans_check(img, x0, np.minimum(x1, width))
+    # symmetric crops put the centre of mass exactly on a rounding tie: placed as normalize_glyph does
+    img = np.zeros((28, 12), np.float32)
+    img[3:9, 2] = 1.0
+    img[4:24, 5:7] = 1.0
+    _spans_check(img, np.array([0, 2, 5, 0]), np.array([3, 3, 7, 12]))
+
+
+def test_normalize_spans_on_word_lattice_spans():
+    from hwr import synth
+    from hwr.segment import build_lattice
+
+    rng = np.random.default_rng(0)
+    for word in ("minimum", "jazz", "bookkeeper"):
+        img = synth.synth_word(word, rng, "val").image.astype(np.float32)
+        lat = build_lattice(img, 14.0)
+        obs = lat.observations()
+        _spans_check(img, np.array([o.x0 for o in obs]), np.array([o.x1 for o in obs]))
