@@ -1,7 +1,8 @@
 """The fast torch path of the 'wave' planner network's frozen layers (`train.planner_net`).
 
 Owns: `wave_fast` (the arithmetic of the constructed wave and readout layers in few torch ops,
-compiled by TorchScript on first use), the readout's feature order (`READOUT_PERM`) and the
+compiled by TorchScript on first use), `wave_features_numpy` (the features of inputs on the
+encoding with one UAV cell per row, in numpy int16 with an exact early stop: the batch-1 path), the readout's feature order (`READOUT_PERM`) and the
 3^3-neighbourhood shifts of its flattened grid (`offsets_27`).
 Must not: hold weights or decide when the fast path applies (`QNetwork` does, and falls back
 on its layers); tests/train compare the two.
@@ -9,6 +10,7 @@ on its layers); tests/train compare the two.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from uav.world import ACTIONS
@@ -87,3 +89,61 @@ def offsets_27(size: int) -> torch.Tensor:
     padded grid, from its first cell."""
     p = size + 2
     return torch.tensor([i * p * p + j * p + k for i in range(3) for j in range(3) for k in range(3)])
+
+
+
+_ON_ENCODING = np.zeros(21, dtype=bool)  # code + 10 for the §3.2.1 codes -10, 0, 1, 10
+_ON_ENCODING[[0, 10, 11, 20]] = True
+
+
+def wave_features_numpy(x: np.ndarray, steps: int, block: float, scale: float, perm: np.ndarray,
+                        offsets: np.ndarray) -> np.ndarray | None:
+    """`_wave_fast`'s features (B, 53) in numpy for the common case, or None where it does not
+    apply (the caller then runs `wave_fast`): x (B, N, N, N) float32 holds only the §3.2.1 codes
+    (-10, 0, 1, 10) with one UAV cell (1) per row, so the constructed encoding gives cost -1 on
+    free cells, 0 at a target and -B on obstacles (and outside the grid) and V0 = K + 1 at a
+    target: small integers, so the wave runs exactly in int16. A cell's value is final from the
+    step the wave first reaches it (positive), and the UAV cell's 26 neighbours are at most one
+    step further: the wave stops one step after it has reached every row's UAV cell (or after K
+    steps), and the readout's 27 cells hold the values of all K steps (cells further away, which
+    the readout does not read, may not). The readout's gate is 0 at the UAV cell, so the
+    features are the scaled D and free of its 27 cells. At batch 1 a numpy call costs a few
+    microseconds where a torch op costs tens."""
+    b, n = x.shape[0], x.shape[1]
+    p = n + 2
+    m = p * p + p + 1
+    length = p * p * p
+    flat = x.reshape(b, n * n * n)
+    xi = flat.astype(np.int16)
+    if not np.array_equal(xi, flat):
+        return None
+    code = np.clip(xi + 10, 0, 20)  # -10 -> 0 (obstacle), 0 -> 10, 1 -> 11 (UAV), 10 -> 20 (target)
+    if not _ON_ENCODING[code].all():
+        return None
+    uav_cell = code == 11
+    if not (uav_cell.sum(axis=1) == 1).all():
+        return None
+    cost = np.full((b, p, p, p), -int(block), dtype=np.int16)  # outside the grid: an obstacle
+    grid_cost = np.where(code == 0, np.int16(-int(block)), np.where(code == 20, np.int16(0), np.int16(-1)))
+    cost[:, 1:-1, 1:-1, 1:-1] = grid_cost.reshape(b, n, n, n)
+    cost = cost.reshape(b, length)
+    v = np.zeros((b, length + 2 * m), dtype=np.int16)
+    v[:, m:m + length].reshape(b, p, p, p)[:, 1:-1, 1:-1, 1:-1] = (code == 20).reshape(b, n, n, n) * (steps + 1)
+    f = uav_cell.argmax(axis=1)
+    uav = (f // (n * n) + 1) * p * p + (f // n % n + 1) * p + f % n + 1  # the UAV cells in the padded grid
+    rows, at = np.arange(b), uav + m
+    k = 0
+    while k < steps:
+        a = v
+        for d in (1, p, p * p):  # the 3^3 max-pool as three 1-D max-pools (dilation 1, p, p^2)
+            w = a.shape[1] - 2 * d
+            o = np.maximum(a[:, :w], a[:, d:d + w])
+            a = np.maximum(o, a[:, 2 * d:2 * d + w], out=o)
+        np.add(a, cost, out=v[:, m:m + length])
+        k += 1
+        if k < steps and (v[rows, at] > 0).all():
+            k = steps - 1  # one more step: the UAV cell's neighbours
+    cells = uav[:, None] + offsets[None, :] - m  # (B, 27) padded-grid cells around the UAV (kernel order)
+    d27 = np.maximum(v[rows[:, None], cells + m], 0).astype(np.float32)
+    free27 = (cost[rows[:, None], cells] != -int(block)).astype(np.float32)
+    return np.float32(scale) * np.concatenate([d27, free27], axis=1)[:, perm]

@@ -18,7 +18,7 @@ import torch
 import torch.nn as nn
 
 from train.planner_env import N_ACTIONS, STATE_DIM
-from train.planner_fast import READOUT_PERM, offsets_27, wave_fast
+from train.planner_fast import READOUT_PERM, offsets_27, wave_fast, wave_features_numpy
 from uav.errors import InputError
 from uav.world import ACTIONS
 
@@ -441,6 +441,7 @@ class QNetwork(nn.Module):
                           torch.cat([c.bias.detach() for c in mix]), int(self.config["steps"]), WAVE_BLOCK,
                           PLAN_GATE, PLAN_FEATURE_SCALE, READOUT_PERM, offsets_27(int(self.config["grid_size"])),
                           -10.0 * self.grid_scale)
+            self._perm_np, self._offsets_np = self._args[8].numpy(), self._args[9].numpy()
         return self._args
 
     def run(self, x: torch.Tensor, stop: int, keep: tuple = ()):
@@ -477,7 +478,13 @@ class QNetwork(nn.Module):
     def features(self, grid: torch.Tensor) -> torch.Tensor:
         """grid (B, N, N, N) -> the flattened grid features the 9-vector is joined to."""
         if self.fast_path():
-            out = wave_fast(grid * self.grid_scale, *self._fast_args(), False)
+            x = grid * self.grid_scale
+            if self.grid_scale == 1.0 and x.dtype == torch.float32 and not x.requires_grad and x.device.type == "cpu":
+                a = self._fast_args()
+                out = wave_features_numpy(x.numpy(), a[4], a[5], a[7], self._perm_np, self._offsets_np)
+                if out is not None:
+                    return torch.from_numpy(out)
+            out = wave_fast(x, *self._fast_args(), False)
             if out.numel():
                 return out
         return self.run(grid.unsqueeze(1) * self.grid_scale, self.split)
@@ -485,8 +492,8 @@ class QNetwork(nn.Module):
     def head(self, features: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
         """(features, state (B, 9)) -> Q (B, 26): the layers from the state join on."""
         x = torch.cat([features, state * self.state_scale], dim=1)
-        for layer in self.layers[self.split + 1:]:
-            x = layer(x)
+        for k in range(self.split + 1, len(self.layers)):  # (slicing the ModuleList would build a new module per call)
+            x = self.layers[k](x)
         return x
 
     def forward(self, grid: torch.Tensor, state: torch.Tensor) -> torch.Tensor:

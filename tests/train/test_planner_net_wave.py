@@ -10,12 +10,14 @@ import torch
 
 from train.dqn import preset_config
 from train.dqn_plan import gather_features, plan_fields
+from train.planner_env import N_ACTIONS
 from train.planner_net import (
     WAVE_STEPS,
     QNetwork,
     TiedPlanHead,
     count_flops,
     network_config,
+    wave_config,
 )
 from uav.errors import InputError
 from uav.world import Scenarios, encode
@@ -87,8 +89,6 @@ def test_wave_config_size_and_errors():
     assert preset_config("wave").preset == "wave"
     with pytest.raises(InputError):
         network_config("wavy", 10)
-    from train.planner_net import wave_config
-
     with pytest.raises(InputError):
         wave_config(10, steps=0)
     with pytest.raises(InputError):
@@ -110,3 +110,33 @@ def test_export_graph_computes_the_network(worlds, net, tmp_path):
     with torch.no_grad():
         ref = net(torch.from_numpy(grid), torch.from_numpy(state)).numpy()
     assert np.allclose(q, ref, atol=1e-4)
+
+
+@pytest.mark.parametrize("steps", [3, WAVE_STEPS])
+def test_numpy_features_stop_early_and_equal_the_layers(worlds, steps):
+    """The numpy path (int16 wave that stops one step after reaching the UAV cell) gives the
+    torch fast path's and the layers' features, for UAV cells within and beyond K steps of the
+    target (K = 3 leaves many beyond), at batch 1 and batched; off the encoding it declines."""
+    from train.planner_fast import READOUT_PERM, offsets_27, wave_fast, wave_features_numpy
+
+    torch.manual_seed(0)
+    n = QNetwork(wave_config(10, steps=steps)).eval()
+    TiedPlanHead().load_into(n)
+    grid = encode(worlds.occupancy, worlds.target, worlds.start)
+    args = n._fast_args()
+    perm, offs = READOUT_PERM.numpy(), offsets_27(10).numpy()
+    fast = wave_features_numpy(grid, steps, args[5], args[7], perm, offs)
+    assert fast is not None
+    with torch.no_grad():
+        assert np.array_equal(fast, wave_fast(torch.from_numpy(grid), *args, False).numpy())
+        assert np.array_equal(fast, _reference(n, n.features, torch.from_numpy(grid)).numpy())
+    for i in range(len(grid)):
+        assert np.array_equal(wave_features_numpy(grid[i:i + 1], steps, args[5], args[7], perm, offs), fast[i:i + 1])
+    far = fast[:, N_ACTIONS] == 0  # D of the UAV cell: 0 beyond K steps
+    if steps == 3:
+        assert far.any() and (~far).any()
+    odd = grid[:2].copy()
+    odd[0][odd[0] == 1] = 0  # no UAV cell
+    assert wave_features_numpy(odd, steps, args[5], args[7], perm, offs) is None
+    odd[1] = grid[1] * 0.5  # values off the encoding
+    assert wave_features_numpy(odd[1:], steps, args[5], args[7], perm, offs) is None
