@@ -13,7 +13,6 @@ Must not: import any UAV package.
 
 from __future__ import annotations
 
-import sys
 import time
 from dataclasses import asdict, dataclass
 
@@ -35,7 +34,7 @@ from hwr.synth import GAP_RANGE, MAX_LETTER_WIDTH
 class TrainConfig:
     """Hyperparameters of `hwr train` (defaults trained the shipped hwr/models/hwr_lenet.pt)."""
 
-    epochs: int = 5
+    epochs: int = 3
     """passes over the augmented training stream"""
     real_copies: int = 2
     """renderings per epoch of every real training letter (omniglot_latin, emnist_sample); Chars74K
@@ -50,9 +49,14 @@ class TrainConfig:
     """add glyphs of installed Debian handwriting fonts to the training stream"""
     confusion_words: int = 100
     """validation-writer words per letter source whose observations give the confusion statistics"""
-    window_strings: int = 200
+    window_strings: int = 100
     """random letter strings per epoch composed from training letters with one pen each, from
     which T_w-wide windows near each letter and Algorithm 1 segments are cut (the word views)"""
+    lattice_words: int = 600
+    """dictionary words per epoch composed from training letters whose over-segmentation lattice
+    spans, cropped as recognition crops them, are trained on (hwr.trainset.lattice_views)"""
+    spans_per_word: int = 40
+    """at most this many lattice spans per composed word"""
     seed: int = 0
     """seed of augmentation, initialisation and shuffling"""
     threads: int = 1
@@ -112,11 +116,13 @@ def train_recognizer(cfg: TrainConfig | None = None, model_config: LeNetConfig |
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     char_width = ts.mean_char_width(pool)
     n_real = sum(src != "chars74k" for _, _, src in pool)
-    n_per_epoch = len(pool) + (cfg.real_copies - 1) * n_real + len(fonts) + int(cfg.window_strings * 6)
+    n_per_epoch = (len(pool) + (cfg.real_copies - 1) * n_real + len(fonts) + int(cfg.window_strings * 6)
+                   + cfg.lattice_words * cfg.spans_per_word)
+    words = hd.load_words() if cfg.lattice_words else []
     steps = cfg.epochs * int(np.ceil(1.3 * n_per_epoch / cfg.batch_size))  # headroom: views vary
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=steps,
                                                 pct_start=0.15, anneal_strategy="cos")
-    loss_fn = nn.CrossEntropyLoss()
+    loss_fn = nn.CrossEntropyLoss(reduction="none")
     vrng = np.random.default_rng(cfg.seed + 1)
     val_pool = ts.letter_pool("val")
     val_x = np.stack([ts.glyph(img, vrng) for img, _, _ in val_pool])
@@ -130,18 +136,26 @@ def train_recognizer(cfg: TrainConfig | None = None, model_config: LeNetConfig |
         task = bar.add_task("train", total=cfg.epochs, info="")
         for epoch in range(cfg.epochs):
             x, y = ts.epoch_glyphs(pool, fonts, rng, cfg.real_copies)
+            wt = np.ones(len(y), np.float32)
             if cfg.window_strings:
                 xw, yw = ts.word_views(pool_by_class, cfg.window_strings, char_width, rng)
                 x, y = np.concatenate([x, xw]), np.concatenate([y, yw])
+                wt = np.concatenate([wt, np.ones(len(yw), np.float32)])
+            if cfg.lattice_words:
+                xl, yl, wl = ts.lattice_views(pool_by_class, cfg.lattice_words, char_width, rng, words,
+                                              cfg.spans_per_word)
+                x, y, wt = np.concatenate([x, xl]), np.concatenate([y, yl]), np.concatenate([wt, wl])
             order = rng.permutation(len(y))
             xt, yt = torch.from_numpy(x[order])[:, None], torch.from_numpy(y[order])
+            wtt = torch.from_numpy(wt[order])
             model.train()
             total = 0.0
             for s in range(0, len(yt), cfg.batch_size):
                 if sched.last_epoch + 1 >= steps:
                     break
                 opt.zero_grad()
-                loss = loss_fn(model(xt[s: s + cfg.batch_size]), yt[s: s + cfg.batch_size])
+                wb = wtt[s: s + cfg.batch_size]
+                loss = (loss_fn(model(xt[s: s + cfg.batch_size]), yt[s: s + cfg.batch_size]) * wb).sum() / wb.sum()
                 loss.backward()
                 opt.step()
                 sched.step()
@@ -188,6 +202,43 @@ def train_recognizer(cfg: TrainConfig | None = None, model_config: LeNetConfig |
     return Recognizer(model, confusion, char_width, meta), report
 
 
-if __name__ == "__main__":  # pragma: no cover - convenience for quick experiments
-    r, rep = train_recognizer(TrainConfig(epochs=int(sys.argv[1]) if len(sys.argv) > 1 else 2))
-    print(rep["test_top1"], rep["test_topi_mean"], rep["train_seconds"])
+def validation_words(model_paths: list[str], n_words: int = 150, seed: int = 11) -> dict:
+    """Word-level eq. 2.1 metrics of checkpoints on composed words of the VALIDATION writers of both
+    real letter sets (hwr.evaluate.composed_words, split 'val'): the model-selection check of
+    docs/hwr-training.md. Returns {path: {letter set: metrics}}."""
+    from hwr.evaluate import composed_words, evaluate_images
+    from hwr.recognize import WordRecognizer
+
+    torch.set_num_threads(1)
+    words = hd.load_words()
+    items = {src: composed_words(src, "val", n_words, seed, words) for src in ts.SOURCES[1:]}
+    out = {}
+    for path in model_paths:
+        wr = WordRecognizer.load(path)
+        out[path] = {}
+        for src, its in items.items():
+            m = evaluate_images(its, wr, ablation=False, systems=("rbp",))["systems"]["rbp"]
+            out[path][src] = {k: m[k] for k in ("top1", "top5", "top20", "expected_rank", "mean_candidates",
+                                                "cpu_ms_per_word", "n_images")}
+    return out
+
+
+if __name__ == "__main__":  # pragma: no cover - the model-selection check of docs/hwr-training.md
+    import argparse
+    import json
+    import platform
+
+    ap = argparse.ArgumentParser(description="eq. 2.1 word metrics of checkpoints on validation-writer words")
+    ap.add_argument("models", nargs="+")
+    ap.add_argument("--words", type=int, default=150)
+    ap.add_argument("--seed", type=int, default=11)
+    ap.add_argument("--out", default="")
+    a = ap.parse_args()
+    res = {"measured": time.strftime("%Y-%m-%dT%H:%MZ", time.gmtime()), "python": platform.python_version(),
+           "words_per_letter_set": a.words, "seed": a.seed, "split": "val",
+           "results": validation_words(a.models, a.words, a.seed)}
+    text = json.dumps(res, indent=1)
+    if a.out:
+        with open(a.out, "w") as fh:
+            fh.write(text + "\n")
+    print(text)

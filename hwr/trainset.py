@@ -128,6 +128,79 @@ def word_views(pool_by_class: dict, n_strings: int, char_width: float, rng: np.r
     return np.stack(xs), np.asarray(ys, np.int64)
 
 
+def span_labels(spans: np.ndarray, cuts: np.ndarray, letter_ink: list[np.ndarray], boxes,
+                coverage_full: float = 0.7) -> tuple[np.ndarray, np.ndarray]:
+    """Label and weight of each lattice span of a composed word from its letters' ink.
+
+    letter_ink[i]: the column sums of letter i (its own ink only) over its box boxes[i]. A span
+    takes the letter with the most ink inside its columns; its weight is that letter's share of
+    the span's ink (a span straddling two letters counts less) times min(1, coverage /
+    coverage_full), coverage = the fraction of the letter's ink inside the span (a sliver of a
+    letter counts less). Returns (labels: index into the word, (S,) int; weights (S,) float).
+    """
+    n = len(boxes)
+    ink = np.zeros((len(spans), n))
+    totals = np.array([max(float(c.sum()), 1e-9) for c in letter_ink])
+    for k, ((a, b), col) in enumerate(zip(boxes, letter_ink)):
+        cum = np.concatenate([[0.0], np.cumsum(col)])
+        x0 = np.clip(cuts[spans[:, 0]] - a, 0, b - a)
+        x1 = np.clip(cuts[spans[:, 1]] - a, 0, b - a)
+        ink[:, k] = cum[x1] - cum[x0]
+    lab = ink.argmax(axis=1)
+    span_ink = np.maximum(ink.sum(axis=1), 1e-9)
+    best = ink[np.arange(len(spans)), lab]
+    share = best / span_ink
+    coverage = best / totals[lab]
+    return lab, share * np.minimum(1.0, coverage / coverage_full)
+
+
+def lattice_views(pool_by_class: dict, n_words: int, char_width: float, rng: np.random.Generator,
+                  words: list[str], spans_per_word: int = 40, plain_p: float = 0.5,
+                  min_weight: float = 0.15) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The recognizer's inputs at recognition time, labelled: the over-segmentation lattice's spans
+    (hwr.segment.build_lattice with the default lattice parameters of hwr.eq21) of dictionary
+    words composed from training letters, each span cropped as recognition crops it.
+
+    A word's letters are drawn as they are (scaled to 28 px, as `hwr compose` does) with
+    probability plain_p, otherwise all by one random pen; neighbours touch (gaps -3..+3 px).
+    Labels and weights: span_labels; spans weighing less than min_weight are left out, and at
+    most spans_per_word are kept per word (drawn at random). Returns (glyphs (N, 28, 28),
+    labels (N,), weights (N,)).
+    """
+    from hwr.eq21 import LatticeParams
+    from hwr.segment import build_lattice, crop_glyphs
+
+    lp = LatticeParams()
+    usable = [w for w in words if 2 <= len(w) <= 10 and all(pool_by_class[ALPHABET.index(c)] for c in w)]
+    xs, ys, ws = [], [], []
+    for _ in range(n_words):
+        word = [ALPHABET.index(c) for c in usable[int(rng.integers(len(usable)))]]
+        srcs = [pool_by_class[k][int(rng.integers(len(pool_by_class[k])))] for k in word]
+        if rng.random() < plain_p:
+            glyphs = [hl.fit_height(g, 28) for g in srcs]
+        else:
+            width = pens.random_pen_width(rng)
+            glyphs = [pens.random_pen(g, rng, 28, width, geometric=True) for g in srcs]
+        img, boxes = hl.place(glyphs, rng, 28)
+        img = pens.normalize_ink(img, deslant=False)
+        lat = build_lattice(img, char_width, span_min=lp.span_min, span_max=lp.span_max,
+                            max_pieces=lp.max_pieces, delta_ratio=lp.delta_ratio, max_piece=lp.max_piece)
+        lab, wt = span_labels(lat.spans, lat.cuts, [g.sum(axis=0) for g in glyphs], boxes)
+        keep = np.flatnonzero(wt >= min_weight)
+        if keep.size > spans_per_word:
+            keep = rng.choice(keep, spans_per_word, replace=False)
+        if keep.size == 0:
+            continue
+        obs = lat.observations()
+        g, kept = crop_glyphs(img, [obs[i] for i in keep])
+        xs += list(g)
+        ys += [word[lab[i]] for i, k in zip(keep, kept) if k]
+        ws += [float(wt[i]) for i, k in zip(keep, kept) if k]
+    if not xs:
+        return np.zeros((0, 28, 28), np.float32), np.zeros(0, np.int64), np.zeros(0, np.float32)
+    return np.stack(xs), np.asarray(ys, np.int64), np.asarray(ws, np.float32)
+
+
 def validation_observations(char_width: float, n_words: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """Glyphs (N, 28, 28) and labels of the observations of n_words validation-writer words per
     letter source, composed from dictionary words with random pens (the confusion statistics)."""
