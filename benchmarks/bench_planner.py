@@ -337,6 +337,89 @@ def bench_families(args, loaded, thesis: dict | None = None) -> None:
     print((_results.results_dir() / "planner_families.md").read_text())
 
 
+def _rollout_per(roll: dict) -> dict:
+    """A rollout's per-scenario arrays under the names `ratio_vs_astar` and the tables read."""
+    return {"outcome": roll["outcome"], "waypoints": roll["waypoints"], "thrust": roll["thrust_cost"]}
+
+
+def _field_q(dist: np.ndarray):
+    """Q function for `rollout`: minus the distance (moves) of each move's destination in the
+    per-scenario fields dist (K, N, N, N) (-1 = unreachable: Q -1000; outside the grid: -1e6)."""
+    from uav.world import ACTIONS
+
+    def q(obs, env, rows):
+        c = env.cell[rows][:, None, :] + ACTIONS[None]
+        n = dist.shape[1]
+        inside = np.all((c >= 0) & (c < n), axis=-1)
+        c = np.clip(c, 0, n - 1)
+        d = dist[rows[:, None], c[..., 0], c[..., 1], c[..., 2]]
+        return np.where(inside, np.where(d >= 0, -d, -1000), -1e6).astype(np.float32)
+    return q
+
+
+def bench_field(args, loaded) -> None:
+    """Why the DQN's paths are longer than A*'s (validation worlds, never the test seed): the
+    masked rule flown greedily on the exact no-corner-cutting distance (what A* minimizes), on
+    the network's own wave field (its arrival times), and the DQN itself; with how far the wave's
+    arrival times are from the two distances at the start cells."""
+    from train.planning_baselines import distance_field
+    from uav.world import encode
+
+    net, ck = loaded
+    seed = args.field_seed
+    rows = []
+    for family in args.field_families:
+        sc = family_scenarios(family, args.family_scenarios, seed)
+        env_cfg = policy_env_config(env_config_of(ck, size=sc.size, w_max=100, max_failures=5), "masked")
+        exact = np.stack([distance_field(sc.occupancy[i], sc.target[i]) for i in range(len(sc))])
+        cut = np.stack([distance_field(sc.occupancy[i], sc.target[i], corner_cutting=True) for i in range(len(sc))])
+        import torch
+
+        with torch.no_grad():
+            d = np.concatenate([net.plan_field(torch.from_numpy(encode(sc.occupancy[i:i + 64], sc.target[i:i + 64],
+                                                                          sc.start[i:i + 64])))[:, 2].numpy()
+                                for i in range(0, len(sc), 64)])
+        k = int(net.config["steps"])
+        wave = np.where(d > 0, k + 1 - d, -1).astype(np.int64)
+        astar = run_baselines(sc, planners=("astar",))["astar"]
+        per = {"astar": astar,
+               "exact_field": _rollout_per(rollout(_field_q(exact), sc, env_cfg, seed=seed)),
+               "wave_field": _rollout_per(rollout(_field_q(wave), sc, env_cfg, seed=seed)),
+               "dqn": _rollout_per(rollout_dqn(net, sc, env_cfg, seed=seed))}
+        ratios = ratio_vs_astar(per)
+        e, c, w = (f[np.arange(len(sc)), sc.start[:, 0], sc.start[:, 1], sc.start[:, 2]] for f in (exact, cut, wave))
+        ok = (e >= 0) & (c >= 0)
+        for name in ("astar", "exact_field", "wave_field", "dqn"):
+            sm = summarize(np.asarray(per[name]["outcome"]), np.asarray(per[name]["waypoints"]),
+                           np.asarray(per[name]["thrust"]), sc.distance)
+            rows.append({"family": family, "scenarios": len(sc), "rule": FIELD_RULES[name],
+                         "success_rate": sm["success_rate"], "avg_waypoints": sm["avg_waypoints"],
+                         **ratios[name],
+                         "start_moves_exact": float(e[ok].mean()), "start_moves_corner_cutting": float(c[ok].mean()),
+                         "wave_equals_corner_cutting": float(np.mean(w[ok] == c[ok])),
+                         "wave_equals_exact": float(np.mean(w[ok] == e[ok]))})
+        print(f"field diagnosis {family}: done", file=sys.stderr, flush=True)
+    notes = "\n".join([
+        f"Validation worlds (seed {seed}, not the test seed {args.seed}), {args.family_scenarios} per family, "
+        "difficulty 1. Every rule is flown by the masked rollout of the DQN (legal-move mask, loop rejection, "
+        "top-3 redraw); Q of a move = minus its destination's distance to the target in the named field.",
+        "exact field: fewest moves without corner cutting (the legal-move rule; what A* minimizes); wave field: "
+        "the shipped network's arrival times (K + 1 - D); start moves: the mean of both distances at the start "
+        "cells; 'wave = corner cutting': share of start cells where the wave's arrival time equals the fewest "
+        "moves when diagonals may cut corners.",
+    ])
+    cols = [("family", "family"), ("rule", "rule"), ("success_rate", "success"), ("avg_waypoints", "waypoints"),
+            ("waypoint_ratio_vs_astar", "waypoints / A*"), ("both_reached", "n"),
+            ("start_moves_exact", "start moves, exact"), ("start_moves_corner_cutting", "start moves, corner cutting"),
+            ("wave_equals_corner_cutting", "wave = corner cutting"), ("wave_equals_exact", "wave = exact")]
+    write("planner_field", "Planner diagnosis: the wave's arrival times vs the legal moves' distances", rows, cols,
+          notes=notes, extra={"seed": seed, "model": _repo_relative(args.model), "model_sha256": args.model_sha256})
+    print((_results.results_dir() / "planner_field.md").read_text())
+
+
+FIELD_RULES = {"astar": "A*", "exact_field": "greedy on the exact field", "wave_field": "greedy on the wave field",
+               "dqn": "DQN, masked"}
+
 ABLATION = {
     "traditional": dict(progressive=False, controlled=False, reward="thrust", reinit=False),
     "progressive": dict(progressive=True, controlled=False, reward="thrust", reinit=False),
@@ -407,6 +490,10 @@ def main() -> None:
     p.add_argument("--ablation-minutes", type=float, default=8.0)
     p.add_argument("--ablation-scenarios", type=int, default=300)
     p.add_argument("--quick", action="store_true", help="reduced sizes (see the module docstring) into results/quick/")
+    p.add_argument("--field", action="store_true",
+                   help="only the wave-field diagnosis (planner_field), on validation worlds")
+    p.add_argument("--field-seed", type=int, default=11, help="validation seed of the field diagnosis")
+    p.add_argument("--field-families", default="rooms,dense,maze")
     args = p.parse_args()
     args.families = [f.strip() for f in args.families.split(",") if f.strip()]
     unknown = [f for f in args.families if f not in FAMILIES]
@@ -423,6 +510,12 @@ def main() -> None:
 
     # one model for the whole run (the file may be replaced while a long run goes on)
     args.model_sha256 = hashlib.sha256(Path(args.model).read_bytes()).hexdigest()
+    if args.field:
+        if args.field_seed == args.seed:
+            p.error("--field-seed must differ from the test seed --seed")
+        args.field_families = [f.strip() for f in args.field_families.split(",") if f.strip()]
+        bench_field(args, load_planner(Path(args.model)))
+        return
     loaded = load_planner(Path(args.model)) if not (args.skip_eval and args.skip_families) else None
     thesis = None if args.skip_eval else bench_eval(args, loaded)
     if not args.skip_families:

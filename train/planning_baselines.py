@@ -3,7 +3,8 @@
 Owns: the baseline names (`BASELINES`: the planners below and the heading rule of `Q_RULES`),
 26-connected A*, Theta* (any-angle), Lee's maze routing (BFS wavefront), D* Lite (its
 initial plan: on a fully known static grid it never has to repair) and a Voronoi roadmap, all
-on `uav.world` occupancy grids; and `fly_paths`, which flies any planner's waypoints through
+on `uav.world` occupancy grids; `distance_field` (fewest moves to the target from every cell);
+and `fly_paths`, which flies any planner's waypoints through
 `uav.trajectory` (one 2 s segment per move, chained from the previous segment's final state)
 with the same exact collision test and thrust cost as the DQN environment.
 Must not: know about networks or torch; change the lower level.
@@ -108,6 +109,25 @@ def path_length(path: np.ndarray) -> float:
     """Euclidean length (cells) of a cell path (k, 3)."""
     p = np.asarray(path, dtype=float)
     return float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1))) if len(p) > 1 else 0.0
+
+
+def distance_field(occupancy, target, corner_cutting: bool = False) -> np.ndarray:
+    """(N, N, N) int64 fewest moves from every cell to `target` (breadth-first over the legal
+    moves, which are reversible: a move's box is the reverse move's), -1 where unreachable and
+    on obstacles. corner_cutting=True counts on the plain rule's graph (every free 26-neighbour)."""
+    occ, t, _ = _check(occupancy, target, target)
+    dist = np.full(occ.shape, -1, dtype=np.int64)
+    dist[t] = 0
+    front = [t]
+    while front:
+        nxt = []
+        for c in front:
+            for _, nb in legal_moves(occ, c, corner_cutting=corner_cutting):
+                if dist[nb] < 0:
+                    dist[nb] = dist[c] + 1
+                    nxt.append(nb)
+        front = nxt
+    return dist
 
 
 # --- A* ---------------------------------------------------------------------------------

@@ -188,3 +188,19 @@ def test_baselines_list_heading_next_to_astar_and_astar_solves_every_family():
         for occ, s, t in zip(sc.occupancy, sc.start, sc.target):
             path = plan("astar", occ, s, t, fallback=False)
             assert path is not None and tuple(path[0]) == tuple(s) and tuple(path[-1]) == tuple(t)
+
+
+def test_distance_field_counts_moves_without_corner_cutting():
+    from train.planning_baselines import distance_field
+
+    occ = np.zeros((5, 5, 5), dtype=bool)
+    d = distance_field(occ, (0, 0, 0))
+    cells = np.indices(occ.shape).reshape(3, -1).T
+    assert np.array_equal(d.reshape(-1), cells.max(axis=1))  # empty grid: the Chebyshev distance
+    # a wall at x = 2 with one hole at (2, 2, 2): no diagonal squeezes through the hole
+    occ[2] = True
+    occ[2, 2, 2] = False
+    d, cut = distance_field(occ, (0, 2, 2)), distance_field(occ, (0, 2, 2), corner_cutting=True)
+    assert d[2, 2, 2] == 2 and d[3, 3, 3] == 4 and cut[3, 3, 3] == 3  # through the hole straight, then diagonal
+    assert d[2, 0, 0] == -1 and cut[2, 0, 0] == -1  # obstacles are unreachable
+    assert np.all((cut <= d) | (d < 0))
