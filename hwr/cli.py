@@ -230,14 +230,16 @@ def recognize(images: Annotated[list[Path], typer.Argument(help="word images (PN
     results = []
     with Progress(console=err, transient=True, disable=sum(map(len, words)) < 50) as bar:
         task = bar.add_task("hwr recognize", total=sum(map(len, words)))
+        # LeNet runs batched over the spans of many images at a time
+        flat = iter(wr.recognize_many([ink for pieces in words for ink in pieces],
+                                      progress=lambda n: bar.advance(task, n)))
         for p, pieces in zip(images, words):
             found = []
-            for ink in pieces:
-                c = wr.recognize(ink)
+            for _ in pieces:
+                c = next(flat)
                 found.append({"candidates": [{"word": w, "score": float(s)} for w, s in zip(c.words[:top],
                                                                                            c.scores[:top])],
                               "n_candidates": len(c.words), "n_observations": c.n_observations})
-                bar.advance(task)
             results.append({"image": str(p), **(found[0] if not line else {"words": found})})
     if as_json:
         print(json.dumps({"results": results}))

@@ -232,6 +232,30 @@ def _place(small: np.ndarray) -> np.ndarray:
     return out
 
 
+def ink_columns(img: np.ndarray, x0: np.ndarray, x1: np.ndarray,
+                level: float = 0.05) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The ink box columns normalize_glyph trims the column ranges x0[k] .. x1[k]-1 of img to.
+
+    Returns (c0, c1, kept): the first and last column (inclusive) holding ink above level, and
+    whether the range holds any (c0, c1 are meaningless where not kept). Ranges with the same
+    (c0, c1) give the same glyph.
+    """
+    img = np.asarray(img)
+    x0 = np.asarray(x0, dtype=np.int64).ravel()
+    x1 = np.asarray(x1, dtype=np.int64).ravel()
+    if img.ndim != 2 or x0.shape != x1.shape:
+        raise InputError(f"ink_columns needs a 2-D image and equal-length ranges, got {img.shape}")
+    width = img.shape[1]
+    x0, x1 = np.clip(x0, 0, width), np.clip(x1, 0, width)
+    col_ink = (img > level).any(axis=0)
+    cols = np.arange(width)
+    nxt = np.append(np.minimum.accumulate(np.where(col_ink, cols, width)[::-1])[::-1], width)  # first ink col >= x
+    prv = np.maximum.accumulate(np.where(col_ink, cols, -1))  # last ink column <= x
+    c0 = nxt[x0]
+    c1 = np.where(x1 > 0, prv[np.maximum(x1 - 1, 0)], -1)
+    return c0, c1, (x1 > x0) & (c0 < x1) & (c1 >= c0)
+
+
 def normalize_spans(img: np.ndarray, x0: np.ndarray, x1: np.ndarray,
                     level: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
     """normalize_glyph of the column ranges x0[k] .. x1[k]-1 of one image, all at once.
@@ -244,21 +268,10 @@ def normalize_spans(img: np.ndarray, x0: np.ndarray, x1: np.ndarray,
     a range with no ink is not kept.
     """
     img = np.asarray(img, dtype=np.float32)
-    x0 = np.asarray(x0, dtype=np.int64).ravel()
-    x1 = np.asarray(x1, dtype=np.int64).ravel()
-    if img.ndim != 2 or x0.shape != x1.shape:
-        raise InputError(f"normalize_spans needs a 2-D image and equal-length ranges, got {img.shape}")
-    height, width = img.shape
-    x0, x1 = np.clip(x0, 0, width), np.clip(x1, 0, width)
-    ink = img > level
-    col_ink = ink.any(axis=0)
-    cols = np.arange(width)
-    nxt = np.append(np.minimum.accumulate(np.where(col_ink, cols, width)[::-1])[::-1], width)  # first ink col >= x
-    prv = np.maximum.accumulate(np.where(col_ink, cols, -1))  # last ink column <= x
-    c0 = nxt[x0]
-    c1 = np.where(x1 > 0, prv[np.maximum(x1 - 1, 0)], -1)
-    kept = (x1 > x0) & (c0 < x1) & (c1 >= c0)
+    c0, c1, kept = ink_columns(img, x0, x1, level)
     c0, c1 = c0[kept], c1[kept]
+    height, width = img.shape
+    ink = img > level
     n = int(c0.size)
     if n == 0:
         return np.zeros((0, GLYPH_SIZE, GLYPH_SIZE), np.float32), kept

@@ -231,6 +231,13 @@ class LatticeNetwork:
         self.letter = trie.letter.astype(np.int64)
         self.depth = trie.depth.astype(np.int64)
         self.log_end = trie.log_end
+        self.child_start = trie.child_start.astype(np.int64)
+        self.child_end = trie.child_end.astype(np.int64)
+        self.ln_pred_node = np.zeros(trie.n_nodes)  # ln P(node | parent), by node
+        self.ln_pred_node[trie.prediction.indices] = trie.prediction.data
+        self._slot = np.zeros(trie.n_nodes, np.int64)  # scratch: node -> one of its rows in a scatter-add
+        self._mark = np.zeros(trie.n_nodes, np.int64)  # scratch: node -> stamp of the cut that kept it
+        self._stamp = 0
         self.width_mean = None if width_mean is None else np.asarray(width_mean, np.float64)
         self.width_var = None if width_var is None else np.asarray(width_var, np.float64) + 4.0
 
@@ -243,6 +250,30 @@ class LatticeNetwork:
         if self.width_mean is not None and p.geometry:
             lu = lu - p.geometry * 0.5 * (widths[:, None] - self.width_mean[None, :]) ** 2 / self.width_var[None, :]
         return lu
+
+    def _links(self, idx: np.ndarray, val: np.ndarray, max_len: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+        """The links out of one cut's active prefixes, before any span's evidence.
+
+        Returns (target nodes, ln level the link carries without the input link, target letters,
+        number of prediction links: they come first and have distinct targets):
+        prediction links prefix -> every extension no deeper than max_len (ln level + ln P(t | s)
+        + 2B) and memory links prefix -> itself (ln level + ln(1 - alpha); not the root). A span
+        adds its input link ln u(letter) to each; computed once per cut for all spans leaving it.
+        """
+        p = self.params
+        first = self.child_start[idx]  # breadth-first numbering: a node's children are one range
+        counts = self.child_end[idx] - first
+        owner = np.repeat(np.arange(idx.size), counts)
+        kids = np.arange(owner.size) - np.repeat(np.cumsum(counts) - counts - first, counts)
+        base = val[owner] + self.ln_pred_node[kids] + 2.0 * p.bandgap
+        ok = self.depth[kids] <= max_len
+        tgt, base = kids[ok], base[ok]
+        n_pred = int(tgt.size)
+        if p.alpha < 1:  # memory link: the prefix stays on its letter over the next span too
+            nz = idx > 0
+            tgt = np.concatenate([tgt, idx[nz]])
+            base = np.concatenate([base, val[nz] + np.log(1.0 - p.alpha)])
+        return tgt, base, self.letter[tgt], n_pred
 
     def run(self, cuts: np.ndarray, spans: np.ndarray, probs: np.ndarray, max_len: int | None = None,
             min_len: int = 1) -> tuple[np.ndarray, np.ndarray]:
@@ -258,47 +289,61 @@ class LatticeNetwork:
         lu = self.evidence(probs, widths)
         max_len = int(max_len) if max_len is not None else int(self.depth.max())
         n_cuts = int(cuts.size)
-        n_nodes = self.trie.n_nodes
         states: list[tuple[np.ndarray, np.ndarray] | None] = [None] * n_cuts
         states[0] = (np.array([0]), np.array([0.0]))
-        ln_stay = np.log(1.0 - p.alpha) if p.alpha < 1 else -np.inf
-        indptr, indices = self.pred.indptr, self.pred.indices
-        two_b = 2.0 * p.bandgap
-        by_end = np.split(np.arange(spans.shape[0]), np.flatnonzero(np.diff(spans[:, 1])) + 1)
-        for group in by_end:
-            j = int(spans[group[0], 1])
-            live = [s for s in group if states[int(spans[s, 0])] is not None]
-            if not live:
+        links: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, int]] = {}
+        ln_beam = -p.beam
+        ends = spans[:, 1]
+        starts = spans[:, 0].tolist()
+        bounds = np.flatnonzero(np.diff(ends)) + 1
+        for lo, hi in zip([0, *bounds.tolist()], [*bounds.tolist(), spans.shape[0]]):
+            # every link into cut j, from the states at the start cuts of the spans ending at j
+            tgt, v, widest = [], [], (0, None)
+            for s in range(lo, hi):
+                i = starts[s]
+                out = links.get(i)
+                if out is None:
+                    if states[i] is None:
+                        continue
+                    out = links[i] = self._links(*states[i], max_len)
+                tgt.append(out[0])
+                v.append(out[1] + lu[s][out[2]])
+                if out[3] > widest[0]:
+                    widest = out[3], v[-1][: out[3]]
+            if not tgt:
                 continue
-            # all states feeding cut j in one batch: (node, ln level, span) rows
-            idx = np.concatenate([states[int(spans[s, 0])][0] for s in live])
-            val = np.concatenate([states[int(spans[s, 0])][1] for s in live])
-            src = np.repeat(np.asarray(live), [states[int(spans[s, 0])][0].size for s in live])
-            counts = indptr[idx + 1] - indptr[idx]
-            total = int(counts.sum())
-            owner = np.repeat(np.arange(idx.size), counts)
-            pos = np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts) + np.repeat(indptr[idx], counts)
-            kids = indices[pos].astype(np.int64)
-            tgt = [kids]
-            v = [val[owner] + self.ln_pred[pos] + lu[src[owner], self.letter[kids]] + two_b]
-            if np.isfinite(ln_stay):  # memory link: the prefix stays on its letter over this span too
-                nz = idx > 0
-                tgt.append(idx[nz])
-                v.append(val[nz] + ln_stay + lu[src[nz], self.letter[idx[nz]]])
             tgt, v = np.concatenate(tgt), np.concatenate(v)
-            ok = np.isfinite(v) & (self.depth[tgt] <= max_len)
-            if not ok.any():
-                continue
-            tgt, v = tgt[ok], v[ok]
-            # the links into one neuron add in the linear domain (one dense scatter, no sort)
             top = float(v.max())
-            acc = np.bincount(tgt, weights=np.exp(v - top), minlength=n_nodes)
-            idx = np.flatnonzero(acc >= np.exp(-p.beam) * acc.max())
-            val = np.log(acc[idx]) + top
+            if not np.isfinite(top):
+                continue
+            # Exact pruning before the sums: a target gets at most 2 links per span (prediction
+            # from its parent, memory from itself), so one whose links all lie below `floor` sums
+            # below e^(floor + ln(2 spans)): under the beam (top - beam), or under the max_active
+            # distinct targets of one span's prediction links that reach that level; it cannot
+            # stay active, and only targets with a link above floor are summed.
+            floor = top - p.beam
+            if widest[0] > p.max_active:
+                floor = max(floor, float(np.partition(widest[1], -p.max_active)[-p.max_active]))
+            strong = v >= floor - np.log(2.0 * (hi - lo))
+            if not strong.all():
+                self._stamp += 1
+                self._mark[tgt[strong]] = self._stamp
+                sel = self._mark[tgt] == self._stamp
+                tgt, v = tgt[sel], v[sel]
+            # the links into one neuron add in the linear domain: one compact scatter-add over
+            # the distinct targets (slot maps a node to one of its rows; no sort, no dense scan)
+            rows = np.arange(tgt.size)
+            self._slot[tgt] = rows
+            rep = self._slot[tgt]
+            acc = np.bincount(rep, weights=np.exp(v - top), minlength=tgt.size)
+            first = rep == rows
+            idx, acc = tgt[first], acc[first]
+            keep = acc >= np.exp(ln_beam) * acc.max()
+            idx, val = idx[keep], np.log(acc[keep]) + top
             if idx.size > p.max_active:
-                keep = np.argpartition(-val, p.max_active - 1)[: p.max_active]
-                idx, val = idx[keep], val[keep]
-            states[j] = (idx, val)
+                sel = np.argpartition(-val, p.max_active - 1)[: p.max_active]
+                idx, val = idx[sel], val[sel]
+            states[int(ends[lo])] = (idx, val)
         last = states[n_cuts - 1]
         if last is None:
             return np.zeros(0, np.int64), np.zeros(0)

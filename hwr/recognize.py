@@ -29,6 +29,7 @@ NETWORKS = ("eq21", "recursion")
 DEFAULT_NETWORK = "eq21"
 MERGE_GAP = 0.25  # x T_w: segments at most this far apart may be one split letter
 MERGE_WIDTH = 1.6  # x T_w: ... if together they are at most this wide
+LENET_BATCH = 2048  # glyphs per LeNet call when several images are observed together
 
 
 @dataclass(frozen=True)
@@ -162,19 +163,39 @@ class WordRecognizer:
     def observe_lattice(self, img: np.ndarray) -> Observed:
         """Normalize an ink image (28, W) as observe does, over-segment it (hwr.segment.build_lattice)
         and run LeNet once, batched, on every letter hypothesis (span) of the lattice."""
-        img = self._checked(img)
-        if self.normalize:
-            img = normalize_ink(img, deslant=True)
+        return self.observe_lattices([img])[0]
+
+    def observe_lattices(self, images: list[np.ndarray], batch: int = LENET_BATCH) -> list[Observed]:
+        """observe_lattice of several images, with LeNet batched over the spans of all of them.
+
+        Spans whose ink boxes are the same columns give the same glyph; each distinct glyph is
+        normalized (hwr.data.normalize_spans) and scored once.
+        """
         lp = self.lattice_net.params
-        lat = build_lattice(img, self.char_width, span_min=lp.span_min, span_max=lp.span_max,
-                            max_pieces=lp.max_pieces, delta_ratio=lp.delta_ratio, max_piece=lp.max_piece)
-        obs = lat.observations()
-        glyphs, kept = crop_glyphs(img, obs)
-        if not kept.any():
-            raise InputError("image is blank (no ink found)")
-        lat = Lattice(lat.cuts, lat.spans[kept])
-        probs = self.recognizer.probabilities(glyphs)
-        return Observed([o for o, k in zip(obs, kept) if k], probs, column_profile(img), lattice=lat)
+        pending = []
+        for img in images:
+            img = self._checked(img)
+            if self.normalize:
+                img = normalize_ink(img, deslant=True)
+            lat = build_lattice(img, self.char_width, span_min=lp.span_min, span_max=lp.span_max,
+                                max_pieces=lp.max_pieces, delta_ratio=lp.delta_ratio, max_piece=lp.max_piece)
+            x0, x1 = lat.cuts[lat.spans[:, 0]], lat.cuts[lat.spans[:, 1]]
+            c0, c1, kept = hd.ink_columns(img, x0, x1)
+            if not kept.any():
+                raise InputError("image is blank (no ink found)")
+            lat = Lattice(lat.cuts, lat.spans[kept])
+            boxes, inverse = np.unique(np.stack([c0[kept], c1[kept]], axis=1), axis=0, return_inverse=True)
+            glyphs, _ = hd.normalize_spans(img, boxes[:, 0], boxes[:, 1] + 1)
+            pending.append((img, lat, glyphs, inverse.ravel()))
+        allg = np.concatenate([g for _, _, g, _ in pending]) if pending else np.zeros((0, 28, 28), np.float32)
+        probs = np.concatenate([self.recognizer.probabilities(allg[k: k + batch])
+                                for k in range(0, max(len(allg), 1), batch)])
+        out, at = [], 0
+        for img, lat, glyphs, inverse in pending:
+            p = probs[at: at + len(glyphs)][inverse]
+            at += len(glyphs)
+            out.append(Observed(lat.observations(), p, column_profile(img), lattice=lat))
+        return out
 
     @staticmethod
     def _checked(img: np.ndarray) -> np.ndarray:
@@ -206,6 +227,19 @@ class WordRecognizer:
                 glyphs, kept = crop_glyphs(img, spans)
                 arr[np.asarray(rows)[kept]] = self.recognizer.probabilities(glyphs)
             out[k] = arr
+        return out
+
+    def recognize_many(self, images: list[np.ndarray], chunk: int = 64, progress=None) -> list[Candidates]:
+        """recognize of several images with the default network and stages, LeNet batched over
+        the spans of `chunk` images at a time; progress(n) is called after every n images."""
+        if self.network != "eq21" or self.eq21.params.variant != "log_domain":
+            return [self.recognize(img) for img in images]
+        out = []
+        for k in range(0, len(images), chunk):
+            part = self.observe_lattices(images[k: k + chunk])
+            out += [self.recognize(observed=o) for o in part]
+            if progress is not None:
+                progress(len(part))
         return out
 
     def recognize(self, img: np.ndarray | None = None, stages: Stages = Stages(),
