@@ -185,6 +185,8 @@ def main() -> None:
                     row[f"{tag}_vl_cycles_match"] = seen == [prog.predicted_cycles]
                     row[f"{tag}_vl_cycles_per_s"] = round(res.sim_cycles_per_s)
                     row[f"{tag}_vl_run_cycles_per_s"] = round(res.run_cycles / res.run_wall_s)
+                    cpu = res.run_cpu_s
+                    row[f"{tag}_vl_run_cycles_per_cpu_s"] = round(res.run_cycles / cpu) if cpu else None
             if n == 16 and not args.quick:
                 prog = compile_bundle(bundles["tracker"], ArrayConfig(lanes=n))
                 feeds = _mixed(bundles["tracker"], 1, seed=n + 100)
@@ -197,7 +199,9 @@ def main() -> None:
     cols = [("lanes", "N"), ("tracker_predicted", "tracker cycles"), ("tracker_utilization", "tracker util"),
             ("tracker_vl_vectors", "VL vectors"), ("tracker_vl_mismatches", "VL mism."),
             ("tracker_vl_cycles_match", "cycles = predicted"), ("tracker_vl_run_cycles_per_s", "harness cyc/s (run)"),
-            ("tracker_vl_cycles_per_s", "harness cyc/s (all)"), ("tracker_pysim_cycles_per_s", "Amaranth cyc/s"),
+            ("tracker_vl_cycles_per_s", "harness cyc/s (all)"),
+            ("tracker_vl_run_cycles_per_cpu_s", "harness cyc per CPU s (run)"),
+            ("tracker_pysim_cycles_per_s", "Amaranth cyc/s"),
             ("planner_predicted", "planner cycles"), ("planner_utilization", "planner util"),
             ("planner_vl_vectors", "planner VL vectors"), ("planner_vl_mismatches", "planner mism."),
             ("planner_vl_cycles_match", "planner cycles = predicted")]
@@ -207,7 +211,8 @@ def main() -> None:
              "mismatches count output codes differing from export.golden over +32767, -32767, zeros, uniform int16, "
              "calibrated-range codes and (tracker) states recorded in closed-loop flight. Harness speed: clock "
              "cycles simulated per wall-clock second, 'run' over the cycles between start and interrupt only, 'all' "
-             "including the AXI4-Lite accesses.")
+             "including the AXI4-Lite accesses; 'per CPU s': the same cycles per second of the harness process's "
+             "CPU time (what a shared, loaded machine does not inflate).")
     notes += " Bundles measured (SHA-256, first 16 hex digits): " + ", ".join(f"{k} {v}" for k, v in digests.items())
     notes += "."
     write("rtl_array", "RTL MAC array: cycles, utilization, bit-exactness, simulation speed", rows, cols, notes,

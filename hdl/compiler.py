@@ -12,6 +12,11 @@ Layout (N lanes, N activation banks, N bias banks; slot s lives in bank s % N, w
   slot = base + ((d*H + h)*W + w)*cs + c, with channel stride cs = C for graph inputs and
   cs = roundup(C, N) for conv3d/maxpool3d outputs, so the N channels a group produces land
   in N different banks and are written in one cycle.
+- 1-channel maps that conv3d, a pool or an add computes are compact (cs = 1) when N > 1 and
+  every op that reads them can (conv3d, pools, add, flatten): a pool or a conv with one
+  output channel then spreads output positions over the lanes (`slide`: lane l takes the
+  position w + l of an output row, reads slot e + l and writes slot o + l, for the first
+  wcount = OW lanes), and an add of two such maps takes N consecutive elements per step.
 - flatten is free: its output aliases its input's slots (the permutation C-order ->
   channels-last is folded into the next dense layer's weight columns).
 - concat copies each input (with its rounding shift) to an N-aligned part of the output;
@@ -101,6 +106,9 @@ class LayerOp:
     steps: int
     macs: int  # multiply-accumulates of the bundle layer done in this pass (0 for data moves)
     cycles: int  # predicted cycles of this pass
+    slide: bool = False  # lanes take consecutive positions: lane l reads slot e + l (w coordinate w + l)
+    rot_write: bool = False  # lane l writes slot o + l, lanes l < wcount only (else: the aligned block of o)
+    wcount: int = 0  # lanes that write when rot_write
 
 
 @dataclass
@@ -222,6 +230,27 @@ class _Builder:
         self.ops: list = []
         self.wbase = 0
         self.bbase = 0
+        self.readers: dict = {}  # value -> [(op, output)] of the layers that read it
+        for layer in bundle.layers:
+            for v in layer.get("inputs", []):
+                self.readers.setdefault(v, []).append((layer["op"], layer["output"]))
+
+    def compact_ok(self, name: str) -> bool:
+        """A 1-channel map `name` may be compact (cs = 1): N > 1 and every reader can take it
+        (a pool or an add passes the layout on to its output, so its readers must too)."""
+        if self.n == 1:
+            return False
+        for op, out in self.readers.get(name, []):
+            if op not in ("conv3d", "maxpool3d", "avgpool3d", "add", "flatten"):
+                return False
+            if op in ("maxpool3d", "avgpool3d", "add") and not self.compact_ok(out):
+                return False
+        return True
+
+    def slides(self, src_cs: int, sw: int, ow: int) -> bool:
+        """Output positions of a row can go over the lanes: a compact input, stride 1 along w
+        and a row that fits the N lanes."""
+        return self.n > 1 and src_cs == 1 and sw == 1 and ow <= self.n
 
     # layouts
     def identity(self, name, shape) -> ValueLayout:
@@ -322,6 +351,8 @@ class _Builder:
         sd, sh, sw = layer["stride"]
         (pd, ph, pw), end = pads(layer["padding"])  # the end padding only shapes the output
         od, oh, ow = self.shapes[layer["output"]][1:]
+        if m_out == 1 and self.compact_ok(layer["output"]):
+            return self.conv3d_one(layer, src, w, bias)
         groups = -(-m_out // n)
         t_steps = kd * kh * kw * c_in
         # weight stream: lane l, group g, step (i, j, l', c) -> W[g*N + l, c, i, j, l']
@@ -352,22 +383,87 @@ class _Builder:
                               pad_check=bool(pd or ph or pw or any(end)), macs=m_out * od * oh * ow * t_steps,
                               **self.post_fields(layer))))
 
+    def conv3d_one(self, layer, src, w, bias):
+        """conv3d with one output channel into a compact map: output positions over the lanes
+        (slide) when the input is compact, stride 1 along w and a row fits the lanes; else
+        one lane computes every position (the others hold zero weights) and writes it alone."""
+        n = self.n
+        _, c_in, kd, kh, kw = w.shape
+        _, d_in, h_in, w_in = src.shape
+        cs = src.cs
+        sd, sh, sw = layer["stride"]
+        (pd, ph, pw), end = pads(layer["padding"])
+        od, oh, ow = self.shapes[layer["output"]][1:]
+        t_steps = kd * kh * kw * c_in
+        wt = np.transpose(w, (0, 2, 3, 4, 1)).reshape(1, t_steps)
+        slide = self.slides(cs, sw, ow)
+        stream = np.repeat(wt, n, axis=0) if slide else np.vstack([wt, np.zeros((n - 1, t_steps), dtype=np.int64)])
+        wb = self.add_weights(stream)
+        out = self.channels_last(layer["output"], (1, od, oh, ow), 1)
+        self.place(out)
+        bb = self.add_bias(np.full(n, bias[0], dtype=np.int64))  # every post-processor adds the one bias
+        hw = h_in * w_in
+        counts = [1, od, oh, 1 if slide else ow, kd, kh, kw, c_in]
+        strides = {
+            "e": [0, sd * hw * cs, sh * w_in * cs, sw * cs, hw * cs, w_in * cs, cs, 1],
+            "wa": [0, 0, 0, 0, kh * kw * c_in, kw * c_in, c_in, 1],
+            "o": [0, oh * ow, ow, 1, 0, 0, 0, 0],
+            "d": [0, sd, 0, 0, 1, 0, 0, 0], "h": [0, 0, sh, 0, 0, 1, 0, 0], "w": [0, 0, 0, sw, 0, 0, 1, 0],
+        }
+        init = {"e": ("value", src, (-pd * hw - ph * w_in - pw) * cs), "wa": wb, "o": ("value", out), "b": bb,
+                "d": -pd, "h": -ph, "w": -pw}
+        self.ops.append(("conv3d", layer["name"], counts, strides, init,
+                         dict(max_mode=False, split_log2=self.cfg.log2_lanes if slide else 0, reduce_log2=0,
+                              dims=[d_in, h_in, w_in], pad_check=bool(pd or ph or pw or any(end)),
+                              macs=od * oh * ow * t_steps, slide=slide, rot_write=True, wcount=ow if slide else 1,
+                              **self.post_fields(layer))))
+
+    def pool_compact(self, layer, src):
+        """A pool over a compact 1-channel map: output positions over the lanes (slide) when
+        the stride along w is 1 and a row fits the lanes, else one lane (the others idle)."""
+        _, d_in, h_in, w_in = src.shape
+        kd, kh, kw = layer["kernel"]
+        sd, sh, sw = layer["stride"]
+        od, oh, ow = self.shapes[layer["output"]][1:]
+        out = self.channels_last(layer["output"], (1, od, oh, ow), 1)
+        self.place(out)
+        slide = self.slides(1, sw, ow)
+        hw = h_in * w_in
+        counts = [1, od, oh, 1 if slide else ow, kd, kh, kw, 1]
+        strides = {"e": [0, sd * hw, sh * w_in, sw, hw, w_in, 1, 0], "o": [0, oh * ow, ow, 1, 0, 0, 0, 0]}
+        init = {"e": ("value", src), "o": ("value", out)}
+        kw_ = dict(split_log2=self.cfg.log2_lanes if slide else 0, reduce_log2=0, dims=[1, 1, 1], pad_check=False,
+                   leaky_shift=0, activation="none", bias_en=False, slide=slide, rot_write=True,
+                   wcount=ow if slide else 1)
+        if layer["op"] == "avgpool3d":
+            strides["wa"] = [0] * LEVELS
+            init["wa"] = self.add_weights(np.full((self.n, 1), int(layer["multiplier"]), dtype=np.int64))
+            self.ops.append(("avgpool3d", layer["name"], counts, strides, init,
+                             dict(max_mode=False, macs=od * oh * ow * kd * kh * kw,
+                                  shift=min(int(layer["shift"]), self.cfg.acc_bits), **kw_)))
+        else:
+            self.ops.append(("maxpool3d", layer["name"], counts, strides, init,
+                             dict(max_mode=True, macs=0, shift=0, **kw_)))
+
     def maxpool3d(self, layer):
         n = self.n
         src = self.values[layer["inputs"][0]]
         if src.cs is None:
             raise InputError(f"layer {layer['name']!r}: maxpool3d input {src.name!r} is not a 4-D feature map")
-        if src.cs % n:
-            raise InputError(f"layer {layer['name']!r}: maxpool3d input {src.name!r} has {src.cs} channel slots, "
-                             f"not a multiple of the {n} lanes (a graph input must be pooled by a conv first)")
         c, d_in, h_in, w_in = src.shape
-        kd, kh, kw = layer["kernel"]
-        sd, sh, sw = layer["stride"]
-        od, oh, ow = self.shapes[layer["output"]][1:]
-        for o, k, st, dim in zip((od, oh, ow), (kd, kh, kw), (sd, sh, sw), (d_in, h_in, w_in)):
+        for o, k, st, dim in zip(self.shapes[layer["output"]][1:], layer["kernel"], layer["stride"],
+                                 (d_in, h_in, w_in)):
             if (o - 1) * st + k > dim:
                 raise InputError(f"layer {layer['name']!r}: op {layer['op']!r} with windows past the edge (ceil_mode) "
                                  f"is not supported by the MAC array")
+        if src.cs == 1 and n > 1:
+            return self.pool_compact(layer, src)
+        if src.cs % n:
+            raise InputError(f"layer {layer['name']!r}: maxpool3d input {src.name!r} has {src.cs} channel slots, "
+                             f"not a multiple of the {n} lanes (a graph input must be pooled by a conv first)")
+        kd, kh, kw = layer["kernel"]
+        sd, sh, sw = layer["stride"]
+        od, oh, ow = self.shapes[layer["output"]][1:]
         cs = src.cs
         out = self.channels_last(layer["output"], (c, od, oh, ow), cs)
         self.place(out)

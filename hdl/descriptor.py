@@ -24,6 +24,11 @@ def split_bits(hw: Hardware) -> int:
     return max(1, hw.log2_lanes.bit_length())
 
 
+def wcount_bits(hw: Hardware) -> int:
+    """Width of the write-lane count (0..N)."""
+    return hw.lanes.bit_length()
+
+
 def layout(hw: Hardware) -> list:
     """[(field, width, signed)] in bit order (field names: last_idx<k>, jump_<ch><k>,
     init_<ch>, dim_<d|h|w>, then the static fields)."""
@@ -35,7 +40,8 @@ def layout(hw: Hardware) -> list:
     lg = split_bits(hw)
     out += [("pad_check", 1, False), ("drain", DRAIN_BITS, False), ("max_mode", 1, False), ("split_log2", lg, False),
             ("reduce_log2", lg, False), ("shift", SHIFT_BITS, False), ("leaky_shift", LEAKY_BITS, False),
-            ("activation", 2, False), ("bias_en", 1, False), ("last_pass", 1, False)]
+            ("activation", 2, False), ("bias_en", 1, False), ("last_pass", 1, False), ("slide", 1, False),
+            ("rot_write", 1, False), ("wcount", wcount_bits(hw), False)]
     return out
 
 
@@ -59,7 +65,8 @@ def field_values(op, last: bool) -> dict:
     vals.update({f"dim_{c}": d for c, d in zip("dhw", op.dims)})
     vals.update(pad_check=int(op.pad_check), drain=layer_drain(op.reduce_log2) - 1, max_mode=int(op.max_mode),
                 split_log2=op.split_log2, reduce_log2=op.reduce_log2, shift=op.shift, leaky_shift=op.leaky_shift,
-                activation=ACTIVATIONS[op.activation], bias_en=int(op.bias_en), last_pass=int(last))
+                activation=ACTIVATIONS[op.activation], bias_en=int(op.bias_en), last_pass=int(last),
+                slide=int(op.slide), rot_write=int(op.rot_write), wcount=op.wcount)
     return vals
 
 

@@ -28,16 +28,20 @@ def execute(program: Program, inputs) -> dict:
     for op in program.layers:
         ch = loop_channels(op)
         s = 1 << op.split_log2
-        word = np.floor_divide(ch["e"], n)
-        bank = (ch["e"] % n)[:, None]
-        lane_bank = (bank + (lanes % s)[None, :]) % n  # (steps, N)
-        slot = word[:, None] * n + lane_bank
+        if op.slide:  # lane l reads slot e + l: banks below e's bank read the next word
+            slot = ch["e"][:, None] + lanes[None, :]
+        else:  # one word for every bank: the split read rotates within the row
+            word = np.floor_divide(ch["e"], n)
+            bank = (ch["e"] % n)[:, None]
+            slot = word[:, None] * n + (bank + (lanes % s)[None, :]) % n  # (steps, N)
         x = mem[:, np.clip(slot, 0, program.act_depth - 1)]  # (B, steps, N)
         if op.pad_check:
-            inside = np.ones(op.steps, dtype=bool)
-            for c, dim in zip("dhw", op.dims):
-                inside &= (ch[c] >= 0) & (ch[c] < dim)
-            x = np.where(inside[None, :, None], x, 0)
+            inside = np.ones((op.steps, 1), dtype=bool)
+            for c, dim in zip("dh", op.dims[:2]):
+                inside &= ((ch[c] >= 0) & (ch[c] < dim))[:, None]
+            wl = ch["w"][:, None] + (lanes[None, :] if op.slide else 0)  # lane l's w coordinate
+            inside = inside & (wl >= 0) & (wl < op.dims[2])
+            x = np.where(inside[None], x, 0)
         group = np.cumsum(ch["first"]) - 1  # reduction index of each step
         if op.max_mode:
             acc = np.full((batch, int(group[-1]) + 1, n), np.iinfo(np.int64).min)
@@ -65,8 +69,12 @@ def execute(program: Program, inputs) -> dict:
             if op.activation == "relu":
                 t = np.maximum(t, 0)
         y = sat16(t)
-        dest = (o_slot // n)[:, None] * n + p[None, :]
-        gi, pi = np.nonzero(active)
-        mem[:, dest[gi, pi]] = y[:, gi, pi]
+        if op.rot_write:  # lane l's result goes to slot o + l, for the first wcount lanes
+            dest = o_slot[:, None] + p[None, :op.wcount]
+            mem[:, dest] = y[:, :, :op.wcount]
+        else:
+            dest = (o_slot // n)[:, None] * n + p[None, :]
+            gi, pi = np.nonzero(active)
+            mem[:, dest[gi, pi]] = y[:, gi, pi]
     return {name: mem[:, program.output_slots(name)].reshape((batch,) + program.shapes[name]).astype(np.int16)
             for name in program.outputs}

@@ -14,7 +14,7 @@ cycle. Register widths come from the `Hardware` sizes, never from a particular b
 
 from __future__ import annotations
 
-from amaranth.hdl import Module, Signal, signed, unsigned
+from amaranth.hdl import Module, Mux, Signal, signed, unsigned
 from amaranth.lib import wiring
 from amaranth.lib.memory import Memory
 from amaranth.lib.wiring import In, Out
@@ -45,10 +45,11 @@ class Sequencer(wiring.Component):
     `desc_en`), honoured while idle. The program ends after the pass flagged `last_pass` (or
     after the last descriptor slot).
     Out, per cycle: `valid` (a step is issued), channel values `e`, `wa`, `o`, `b`, `zero`
-    (the step reads padding), `first`/`last` (reduction boundaries), and the current pass's
+    (the step reads padding), `zero_lane` (per lane: in a `slide` pass lane l's w coordinate
+    is w + l), `first`/`last` (reduction boundaries), and the current pass's
     static fields (max_mode, split_log2, reduce_log2, shift, leaky_shift, activation,
-    bias_en), stable from SETUP to one cycle after DRAIN. `busy`, `done` (sticky until the next
-    start), `cycles` (cycles since the last start, frozen when done), `layer`.
+    bias_en, slide, rot_write, wcount), stable from SETUP to one cycle after DRAIN. `busy`,
+    `done` (sticky until the next start), `cycles` (cycles since the last start, frozen when done), `layer`.
     """
 
     def __init__(self, target):
@@ -67,6 +68,10 @@ class Sequencer(wiring.Component):
             "desc_en": In(1),
             "valid": Out(1),
             "zero": Out(1),
+            "zero_lane": Out(hw.lanes),
+            "slide": Out(1),
+            "rot_write": Out(1),
+            "wcount": Out(descriptor.wcount_bits(hw)),
             "first": Out(1),
             "last": Out(1),
             "max_mode": Out(1),
@@ -117,7 +122,8 @@ class Sequencer(wiring.Component):
         m.d.comb += [self.max_mode.eq(fields["max_mode"]), self.split_log2.eq(fields["split_log2"]),
                      self.reduce_log2.eq(fields["reduce_log2"]), self.shift.eq(fields["shift"]),
                      self.leaky_shift.eq(fields["leaky_shift"]), self.activation.eq(fields["activation"]),
-                     self.bias_en.eq(fields["bias_en"])]
+                     self.bias_en.eq(fields["bias_en"]), self.slide.eq(fields["slide"]),
+                     self.rot_write.eq(fields["rot_write"]), self.wcount.eq(fields["wcount"])]
 
         # --- loop nest ------------------------------------------------------------------
         # the counters and channels are loaded in SETUP before they are used: no reset
@@ -151,6 +157,14 @@ class Sequencer(wiring.Component):
 
         inside = Signal()
         m.d.comb += inside.eq(sum_all([(val[c] >= 0) & (val[c] < d) for c, d in zip("dhw", dims)]))
+        # per lane: d and h as above; w + l in a slide pass (lane l takes the position w + l)
+        inside_dh = Signal()
+        m.d.comb += inside_dh.eq(sum_all([(val[c] >= 0) & (val[c] < d) for c, d in zip("dh", dims[:2])]))
+        for lane in range(self.hw.lanes):
+            wl = Signal(signed(len(val["w"]) + 1), name=f"w_lane{lane}")
+            in_w = Signal(name=f"in_w{lane}")
+            m.d.comb += [wl.eq(val["w"] + lane), in_w.eq((wl >= 0) & (wl < dims[2])),
+                         self.zero_lane[lane].eq(fields["pad_check"] & ~Mux(fields["slide"], inside_dh & in_w, inside))]
         m.d.comb += [
             self.e.eq(val["e"]), self.wa.eq(val["wa"]), self.o.eq(val["o"]), self.b.eq(val["b"]),
             self.zero.eq(fields["pad_check"] & ~inside),

@@ -31,6 +31,8 @@ class SimResult:
     info: int
     run_cycles: int | None = None  # cycles between start and irq only (Verilator harness)
     run_wall_s: float | None = None
+    cpu_s: float | None = None  # the simulator process's CPU time (Verilator harness)
+    run_cpu_s: float | None = None  # ... over the cycles between start and irq only
 
     @property
     def sim_cycles_per_s(self) -> float:

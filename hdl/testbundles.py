@@ -152,3 +152,32 @@ def random_residual_bundle(grid: int = 6, channels: int = 4, seed: int = 0, cali
     graph = graph_from_layers(name, "planner_q", {"grid": (1, grid, grid, grid)}, layers, state)
     g = rng.integers(-1, 3, (calib, 1, grid, grid, grid)).astype(np.float64)
     return quantize_graph(graph, {"grid": g})
+
+
+def random_wave_bundle(grid: int = 4, channels: int = 2, seed: int = 0, calib: int = 64,
+                       name: str = "random_wave") -> Bundle:
+    """The planner's wave propagation in small, on 1-channel maps: cost = conv3d(1->1, 1^3) and
+    h = conv3d(1->1, 3^3, padding 2) on the grid -> maxpool 3 stride 1 -> add(h, cost) + relu
+    -> conv3d(1->c, 3^3, padding 1) + relu -> conv3d(c->1, 1^3) -> flatten -> dense 4."""
+    rng = np.random.default_rng(seed)
+    c = channels
+    state = {"cost.weight": _he(rng, 1, (1, 1, 1, 1, 1)), "cost.bias": rng.normal(0, 0.1, 1),
+             "h.weight": _he(rng, 27, (1, 1, 3, 3, 3)), "h.bias": rng.normal(0, 0.1, 1),
+             "f.weight": _he(rng, 27, (c, 1, 3, 3, 3)), "f.bias": rng.normal(0, 0.1, c),
+             "g1.weight": _he(rng, c, (1, c, 1, 1, 1)), "g1.bias": rng.normal(0, 0.1, 1),
+             "fc.weight": _he(rng, grid**3, (4, grid**3)), "fc.bias": rng.normal(0, 0.1, 4)}
+    layers = [
+        {"op": "conv3d", "param": "cost", "name": "cost", "input": "grid", "stride": 1, "padding": 0},
+        {"op": "conv3d", "param": "h", "name": "h", "input": "grid", "stride": 1, "padding": 2},
+        {"op": "maxpool3d", "name": "v", "kernel": 3, "stride": 1},
+        {"op": "add", "name": "wave", "inputs": ["v", "cost"]},
+        {"op": "relu", "name": "wave_relu"},
+        {"op": "conv3d", "param": "f", "name": "f", "stride": 1, "padding": 1},
+        {"op": "relu", "name": "f_relu"},
+        {"op": "conv3d", "param": "g1", "name": "g1", "stride": 1, "padding": 0},
+        {"op": "flatten", "name": "features"},
+        {"op": "dense", "param": "fc", "name": "q"},
+    ]
+    graph = graph_from_layers(name, "planner_q", {"grid": (1, grid, grid, grid)}, layers, state)
+    g = rng.integers(-1, 3, (calib, 1, grid, grid, grid)).astype(np.float64)
+    return quantize_graph(graph, {"grid": g})

@@ -145,13 +145,23 @@ class Accelerator(wiring.Component):
                          b_wr[p].en.eq(write & in_bias & equals(host_bank, p))]
 
         # --- step issue: memory addresses ---------------------------------------------
+        # one word for every bank, except in a slide pass (lane l reads slot e + l): the banks
+        # below e's bank hold the row's continuation, one word further
+        e_word = Signal(signed(len(seq.e)))
+        m.d.comb += e_word.eq(seq.e >> lg)
         for p in range(n):
-            m.d.comb += [act_rd[p].addr.eq(Mux(busy, seq.e >> lg, host_word)), w_rd[p].addr.eq(seq.wa)]
+            rd_addr = e_word
+            if p < n - 1:  # bank p reads the next word when p < e mod N (never for the last bank)
+                bump = Signal(name=f"rd_bump{p}")
+                rd_addr = Signal(signed(len(seq.e)), name=f"rd_word{p}")
+                m.d.comb += [bump.eq(seq.slide & (Const(p, lg) < seq.e[:lg])), rd_addr.eq(e_word + bump)]
+            m.d.comb += [act_rd[p].addr.eq(Mux(busy, rd_addr, host_word)), w_rd[p].addr.eq(seq.wa)]
 
         # --- one cycle later: bank select in front of the lanes ------------------------
-        v1, zero1, first1, last1 = Signal(), Signal(), Signal(), Signal()
+        v1, first1, last1 = Signal(), Signal(), Signal()
+        zero1 = Signal(n, reset_less=True)
         rb1 = Signal(max(1, lg), reset_less=True)
-        m.d.sync += [v1.eq(seq.valid), zero1.eq(seq.zero), first1.eq(seq.first), last1.eq(seq.last),
+        m.d.sync += [v1.eq(seq.valid), zero1.eq(seq.zero_lane), first1.eq(seq.first), last1.eq(seq.last),
                      rb1.eq(seq.e[:lg] if lg else 0)]
         smask = Signal(max(1, lg))
         m.d.comb += smask.eq(select([Const((1 << k) - 1, max(1, lg)) for k in range(lg + 1)], seq.split_log2))
@@ -159,7 +169,7 @@ class Accelerator(wiring.Component):
         for lane in range(n):
             sel = Signal(max(1, lg), name=f"sel{lane}")
             m.d.comb += sel.eq(rb1 + (lane & smask))
-            m.d.comb += [arr.x[lane].eq(Mux(zero1, 0, banks[sel] if n > 1 else act_rd[0].data)),
+            m.d.comb += [arr.x[lane].eq(Mux(zero1[lane], 0, banks[sel] if n > 1 else act_rd[0].data)),
                          arr.w[lane].eq(w_rd[lane].data)]
         m.d.comb += [arr.valid.eq(v1), arr.first.eq(first1), arr.last.eq(last1), arr.max_mode.eq(seq.max_mode),
                      arr.reduce_log2.eq(seq.reduce_log2), arr.bias_en.eq(seq.bias_en), arr.shift.eq(seq.shift),
@@ -198,19 +208,34 @@ class Accelerator(wiring.Component):
             mine = select([Const(p >> (lg - k), max(1, lg)) for k in range(lg + 1)], r)
             theirs = select([rot >> (lg - k) for k in range(lg + 1)], r) if lg else Const(0, 1)
             m.d.comb += wmask[p].eq(mine == theirs)
-        wa_d, wm_d = [o_now >> lg], [wmask]
+        wa_d, wm_d, rot_d = [o_now >> lg], [wmask], [rot]
         for k in range(POST_LATENCY):
             a = Signal(len(seq.o), name=f"waddr_d{k + 1}", reset_less=True)
             mk = Signal(n, name=f"wmask_d{k + 1}", reset_less=True)
-            m.d.sync += [a.eq(wa_d[-1]), mk.eq(wm_d[-1])]
+            rt = Signal(len(rot), name=f"wrot_d{k + 1}", reset_less=True)
+            m.d.sync += [a.eq(wa_d[-1]), mk.eq(wm_d[-1]), rt.eq(rot_d[-1])]
             wa_d.append(a)
             wm_d.append(mk)
+            rot_d.append(rt)
         for p in range(n):
             host_we = write & in_act & equals(host_bank, p)
+            w_addr, w_data, w_mine = wa_d[-1], arr.y[p], wm_d[-1][p]
+            if n > 1:
+                # rot_write: lane l's result goes to slot o + l (l < wcount): bank p takes lane
+                # (p - o) mod N, one word further for the banks below o's bank
+                src = Signal(lg, name=f"wlane{p}")
+                w_data = Signal(signed(WORD_BITS), name=f"wdata{p}")
+                w_mine = Signal(name=f"wen{p}")
+                m.d.comb += [src.eq(Const(p, lg) - rot_d[-1]),
+                             w_data.eq(Mux(seq.rot_write, select(list(arr.y), src), arr.y[p])),
+                             w_mine.eq(Mux(seq.rot_write, src < seq.wcount, wm_d[-1][p]))]
+                if p < n - 1:
+                    w_addr = Signal(len(seq.o), name=f"waddr{p}")
+                    m.d.comb += w_addr.eq(wa_d[-1] + (seq.rot_write & (Const(p, lg) < rot_d[-1])))
             m.d.comb += [
-                act_wr[p].addr.eq(Mux(busy, wa_d[-1], host_word)),
-                act_wr[p].data.eq(Mux(busy, arr.y[p], self.w_data[:WORD_BITS])),
-                act_wr[p].en.eq(Mux(busy, arr.y_valid & wm_d[-1][p], host_we)),
+                act_wr[p].addr.eq(Mux(busy, w_addr, host_word)),
+                act_wr[p].data.eq(Mux(busy, w_data, self.w_data[:WORD_BITS])),
+                act_wr[p].en.eq(Mux(busy, arr.y_valid & w_mine, host_we)),
             ]
 
         # --- host reads -----------------------------------------------------------------

@@ -78,5 +78,6 @@ def verify(bundle, program: Program, inputs, reference=None, vcd: str | None = N
         "sim_cycles_per_s": res.sim_cycles_per_s,
         "simulator": "amaranth-pysim" if simulator == "amaranth" else "verilator",
         "run_cycles_per_s": (res.run_cycles / res.run_wall_s if res.run_cycles and res.run_wall_s else None),
+        "run_cycles_per_cpu_s": (res.run_cycles / res.run_cpu_s if res.run_cycles and res.run_cpu_s else None),
         "layers": program.layer_table(),
     }

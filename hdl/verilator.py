@@ -29,13 +29,15 @@ HARNESS = r"""
 // access goes through the AXI4-Lite slave, no Python per cycle.
 // Input file: "B n_in n_out [n_writes]", n_writes lines "word_address data" (the program
 // load), the input slots, the output slots, then B lines of input codes.
-// Output: per vector "CYCLES out...", then "ticks TOTAL SECONDS RUN_TICKS RUN_SECONDS"
-// (RUN_*: the cycles between start and irq only).
+// Output: per vector "CYCLES out...", then "ticks TOTAL SECONDS RUN_TICKS RUN_SECONDS CPU_SECONDS
+// RUN_CPU_SECONDS" (RUN_*: the cycles between start and irq only; CPU_*: this process's CPU time,
+// which a machine shared with other work does not inflate).
 #include <cstdio>
 #include <cstdint>
 #include <cstring>
 #include <vector>
 #include <chrono>
+#include <ctime>
 #include "verilated.h"
 #include "V@TOP@.h"
 
@@ -80,8 +82,9 @@ int main(int argc, char** argv) {
     for (int i = 0; i < nin; i++) if (fscanf(in, "%d", &islot[i]) != 1) return 3;
     for (int i = 0; i < nout; i++) if (fscanf(in, "%d", &oslot[i]) != 1) return 3;
     auto t0 = std::chrono::steady_clock::now();
+    std::clock_t c0 = std::clock();
     uint64_t run_ticks = 0;
-    double run_s = 0;
+    double run_s = 0, run_cpu = 0;
     for (int v = 0; v < nvec; v++) {
         for (int i = 0; i < nin; i++) {
             int x;
@@ -90,23 +93,27 @@ int main(int argc, char** argv) {
         }
         wr(@CTRL@, 1);
         auto r0 = std::chrono::steady_clock::now();
+        std::clock_t rc0 = std::clock();
         uint64_t k0 = ticks;
         while (!top->irq) tick();
         run_ticks += ticks - k0;
         run_s += std::chrono::duration<double>(std::chrono::steady_clock::now() - r0).count();
+        run_cpu += double(std::clock() - rc0) / CLOCKS_PER_SEC;
         fprintf(out, "%u", rd(@CYCLES@));
         for (int i = 0; i < nout; i++) fprintf(out, " %d", (int32_t)rd(@ACT@ + oslot[i]));
         fprintf(out, "\n");
     }
     double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-    fprintf(out, "ticks %llu %.6f %llu %.6f\n", (unsigned long long)ticks, s, (unsigned long long)run_ticks, run_s);
+    double cpu = double(std::clock() - c0) / CLOCKS_PER_SEC;
+    fprintf(out, "ticks %llu %.6f %llu %.6f %.6f %.6f\n", (unsigned long long)ticks, s, (unsigned long long)run_ticks,
+            run_s, cpu, run_cpu);
     fclose(out);
     delete top;
     return 0;
 }
 """
 VERILATOR_FLAGS = ["-O3", "--x-assign", "fast", "--x-initial", "fast", "--noassert"]
-CXX_FLAGS = "-O2"
+CXX_FLAGS = "-O3"
 
 
 def available() -> bool:
@@ -125,7 +132,7 @@ def build_verilog(text: str, cache_dir=None, jobs: int = 2, files: dict | None =
     if not available():
         raise RuntimeError("verilator (Debian package 'verilator') and a C++ compiler are needed for --sim verilator")
     files = files or {}
-    h = hashlib.sha256(text.encode() + HARNESS.encode() + " ".join(VERILATOR_FLAGS).encode())
+    h = hashlib.sha256(text.encode() + HARNESS.encode() + " ".join(VERILATOR_FLAGS).encode() + CXX_FLAGS.encode())
     for k in sorted(files):
         h.update(k.encode() + files[k].encode())
     digest = h.hexdigest()[:16]
@@ -206,4 +213,5 @@ def simulate(program: Program, inputs, cache_dir=None, build_dir=None, load_prog
         pos += size
     res = SimResult(outs, cycles, int(ticks_line[1]), float(ticks_line[2]) or wall, 0)
     res.run_cycles, res.run_wall_s = int(ticks_line[3]), float(ticks_line[4])
+    res.cpu_s, res.run_cpu_s = float(ticks_line[5]), float(ticks_line[6])
     return res
