@@ -235,8 +235,8 @@ class LatticeNetwork:
         self.child_end = trie.child_end.astype(np.int64)
         self.ln_pred_node = np.zeros(trie.n_nodes)  # ln P(node | parent), by node
         self.ln_pred_node[trie.prediction.indices] = trie.prediction.data
-        self._slot = np.zeros(trie.n_nodes, np.int64)  # scratch: node -> one of its rows in a scatter-add
-        self._mark = np.zeros(trie.n_nodes, np.int64)  # scratch: node -> stamp of the cut that kept it
+        self._slot = np.zeros(trie.n_nodes, np.int32)  # scratch: node -> one of its rows in a scatter-add
+        self._mark = np.zeros(trie.n_nodes, np.int32)  # scratch: node -> stamp of the cut that kept it
         self._stamp = 0
         self.width_mean = None if width_mean is None else np.asarray(width_mean, np.float64)
         self.width_var = None if width_var is None else np.asarray(width_var, np.float64) + 4.0
@@ -266,8 +266,8 @@ class LatticeNetwork:
         owner = np.repeat(np.arange(idx.size), counts)
         kids = np.arange(owner.size) - np.repeat(np.cumsum(counts) - counts - first, counts)
         base = val[owner] + self.ln_pred_node[kids] + 2.0 * p.bandgap
-        ok = self.depth[kids] <= max_len
-        tgt, base = kids[ok], base[ok]
+        ok = np.flatnonzero(self.depth.take(kids) <= max_len)
+        tgt, base = kids.take(ok), base.take(ok)
         n_pred = int(tgt.size)
         if p.alpha < 1:  # memory link: the prefix stays on its letter over the next span too
             nz = idx > 0
@@ -324,22 +324,22 @@ class LatticeNetwork:
             floor = top - p.beam
             if widest[0] > p.max_active:
                 floor = max(floor, float(np.partition(widest[1], -p.max_active)[-p.max_active]))
-            strong = v >= floor - np.log(2.0 * (hi - lo))
-            if not strong.all():
+            strong = np.flatnonzero(v >= floor - np.log(2.0 * (hi - lo)))  # (index arrays: faster than masks)
+            if strong.size < v.size:
                 self._stamp += 1
-                self._mark[tgt[strong]] = self._stamp
-                sel = self._mark[tgt] == self._stamp
-                tgt, v = tgt[sel], v[sel]
+                self._mark[tgt.take(strong)] = self._stamp
+                sel = np.flatnonzero(self._mark.take(tgt) == self._stamp)
+                tgt, v = tgt.take(sel), v.take(sel)
             # the links into one neuron add in the linear domain: one compact scatter-add over
             # the distinct targets (slot maps a node to one of its rows; no sort, no dense scan)
-            rows = np.arange(tgt.size)
+            rows = np.arange(tgt.size, dtype=np.int32)
             self._slot[tgt] = rows
-            rep = self._slot[tgt]
+            rep = self._slot.take(tgt)
             acc = np.bincount(rep, weights=np.exp(v - top), minlength=tgt.size)
-            first = rep == rows
-            idx, acc = tgt[first], acc[first]
-            keep = acc >= np.exp(ln_beam) * acc.max()
-            idx, val = idx[keep], np.log(acc[keep]) + top
+            first = np.flatnonzero(rep == rows)
+            idx, acc = tgt.take(first), acc.take(first)
+            keep = np.flatnonzero(acc >= np.exp(ln_beam) * acc.max())
+            idx, val = idx.take(keep), np.log(acc.take(keep)) + top
             if idx.size > p.max_active:
                 sel = np.argpartition(-val, p.max_active - 1)[: p.max_active]
                 idx, val = idx[sel], val[sel]
