@@ -5,11 +5,15 @@ Measures (targets in brackets):
   controller process answering every frame with SET_ACTUATOR_CONTROL_TARGET (the way
   `edgeflight fly` does), for both integrators; plus the physics+autopilot loop alone
   (no MAVLink), the upper bound;
+- the flight loop's batch-1 pieces, reference vs fast path, in CPU microseconds per call
+  (export.golden vs export.golden_fast, TrackerObservation vs uav.observation_scalar,
+  filterpy vs the estimator's Kalman update, pymavlink's parser vs the datagram decoder);
 - messages/s the vehicle sustains: valid setpoints blasted at it from another process
   as fast as loopback allows, while it flies in real time (reports processed messages/s
   and the real-time factor it kept), and COMMAND_LONG -> COMMAND_ACK round trips.
 
-Writes benchmarks/results/sitl_lockstep.{json,md} and sitl_messages.{json,md}.
+Writes benchmarks/results/sitl_lockstep.{json,md}, sitl_fastpaths.{json,md} and
+sitl_messages.{json,md}.
 
     .venv/bin/python benchmarks/bench_sitl.py [--quick]
 """
@@ -272,10 +276,102 @@ def bench_commands(n: int) -> dict:
             "commands_per_s": len(rtts) / total}
 
 
+def _cpu_us(fn, n: int) -> float:
+    """CPU microseconds per call of fn (this thread), best of 3 runs of n calls."""
+    best = float("inf")
+    for _ in range(3):
+        c0 = time.thread_time()
+        for _ in range(n):
+            fn()
+        best = min(best, (time.thread_time() - c0) / n * 1e6)
+    return best
+
+
+def bench_fastpaths(n: int) -> list[dict]:
+    """Reference vs fast path of the flight loop's per-frame pieces, at batch 1, same inputs."""
+    import numpy as np
+    from filterpy.kalman import update as filterpy_update
+    from pymavlink.dialects.v20 import common as M
+
+    from artifacts import shipped
+    from export.golden import GoldenModel
+    from export.golden_fast import DenseFastPath
+    from firmware_sim.controller.estimation import kf_update
+    from firmware_sim.mavlink_datagram import decode_datagram
+    from uav.controllers import ReferenceSample, TrackerObservation
+    from uav.dynamics import QuadState
+    from uav.observation_scalar import ScalarTrackerObservation
+    from uav.so3 import rotation_from_euler
+
+    rng = np.random.default_rng(0)
+    model = GoldenModel.load(shipped("tracker.ef16"))
+    fast = DenseFastPath(model)
+    name = model.input_names[0]
+    x = rng.normal(0, 0.5, fast.size)
+    rows = []
+
+    def row(what, ref, new, same):
+        a, b = _cpu_us(ref, n), _cpu_us(new, n)
+        rows.append({"what": what, "reference_us": a, "fast_us": b, "speedup": a / b, "same_result": same})
+        print(f"{what}: {a:.1f} -> {b:.1f} us", file=sys.stderr)
+
+    row("int16 actor inference (quantize, 4 dense layers, dequantize)",
+        lambda: model.predict_raw({name: x[None]}), lambda: fast.predict_raw(x),
+        bool(np.array_equal(model.predict_raw({name: x[None]})[model.output_names[0]], fast.predict_raw(x))))
+    z = np.zeros(1)
+    state = QuadState(rng.normal(size=(1, 3)), rng.normal(size=(1, 3)), rotation_from_euler(0.1, -0.2, 2.0)[None],
+                      rng.normal(size=(1, 3)))
+    ref = ReferenceSample(rng.normal(size=(1, 3)), rng.normal(size=(1, 3)), rng.normal(size=(1, 3)),
+                          np.zeros((1, 3)), np.zeros((1, 3)), z, z, z, rotation_from_euler(0.0, 0.1, 1.0)[None],
+                          rng.normal(size=(1, 3)), np.zeros((1, 3)), np.full(1, 42.0))
+    acc = rng.normal(size=3)
+    obs, sobs = TrackerObservation(extended=fast.size == 42), ScalarTrackerObservation(extended=fast.size == 42)
+    row("tracker observation (42 values)", lambda: obs.build(state, ref, acc[None]),
+        lambda: sobs.build(state, ref, acc),
+        bool(np.max(np.abs(obs.build(state, ref, acc[None]) - sobs.build(state, ref, acc))) <= 1e-12))
+    P, xs, zs, r, h = np.eye(6) * 0.01, rng.normal(size=6), rng.normal(size=6), np.eye(6) * 0.0025, np.eye(6)
+    row("Kalman update (position + velocity, 6 x 6, Joseph form)", lambda: filterpy_update(xs, P, zs, r, h),
+        lambda: kf_update(xs, P, zs, r, h),
+        bool(np.allclose(filterpy_update(xs, P, zs, r, h)[1], kf_update(xs, P, zs, r, h)[1], rtol=0, atol=1e-12)))
+    mav = M.MAVLink(None, 1, 1)
+    frame = b"".join(m.pack(mav) for m in (
+        M.MAVLink_attitude_quaternion_message(1000, 1.0, 0.0, 0.0, 0.0, 0.01, 0.02, 0.03, [0.0] * 4),
+        M.MAVLink_local_position_ned_message(1000, 1.0, 2.0, -3.0, 0.1, 0.2, 0.3),
+        M.MAVLink_highres_imu_message(1000000, 0.1, 0.2, -9.8, 0.01, 0.02, 0.03, 0.2, 0.0, 0.4, 1013.0, 0.0, 0.0,
+                                      20.0, 0x1FFF, 0),
+        M.MAVLink_hil_state_quaternion_message(1000000, [1.0, 0.0, 0.0, 0.0], 0.01, 0.02, 0.03, 473977000,
+                                               85456000, 488000, 1, 2, 3, 100, 100, 0, 0, -1000)))
+
+    def pymavlink_parse():
+        parser = M.MAVLink(None, 245, 191)
+        parser.robust_parsing = True
+        return parser.parse_buffer(frame)
+
+    same = [m.to_dict() for m in pymavlink_parse()] == [m.to_dict() for m in decode_datagram(frame)]
+    row("lockstep frame datagram decoded (4 messages)", pymavlink_parse, lambda: decode_datagram(frame), same)
+    return rows
+
+
+def _write_fastpaths(rows: list, start_load) -> None:
+    load = os.getloadavg()
+    write("sitl_fastpaths", "Flight loop pieces at batch 1: reference vs fast path (CPU time per call)", rows,
+          [("what", "what"), ("reference_us", "reference [us]"), ("fast_us", "fast path [us]"),
+           ("speedup", "speed-up"), ("same_result", "same result")],
+          notes="CPU time of this thread per call, best of 3 runs. Reference: export.golden.GoldenModel.predict_raw, "
+                "uav.controllers.TrackerObservation.build, filterpy.kalman.update, a pymavlink parser "
+                "(parse_buffer on a fresh MAVLink object, as one datagram of a lockstep frame). Fast: "
+                "export.golden_fast.DenseFastPath (identical codes), uav.observation_scalar (equal to 1e-12), "
+                "firmware_sim.controller.estimation.kf_update (filterpy's operations), "
+                "firmware_sim.mavlink_datagram.decode_datagram (the same message objects). Shipped tracker bundle. "
+                f"Load average at the start {start_load[0]:.1f}, when done {load[0]:.1f} on {os.cpu_count()} cores.",
+          extra={"load_average": load, "load_average_at_start": start_load})
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="short runs (smoke test of the script)")
-    parser.add_argument("--parts", default="lockstep,fly,messages", help="comma-separated: lockstep, fly, messages")
+    parser.add_argument("--parts", default="lockstep,fly,fastpaths,messages",
+                        help="comma-separated: lockstep, fly, fastpaths, messages")
     args = parser.parse_args()
     if args.quick:
         _results.use_quick()
@@ -297,6 +393,8 @@ def main() -> None:
               file=sys.stderr)
     if rows:
         _write_lockstep(rows, load_before)
+    if "fastpaths" in parts:
+        _write_fastpaths(bench_fastpaths(200 if args.quick else 2000), os.getloadavg())
     if "messages" in parts:
         _messages(args.quick)
 

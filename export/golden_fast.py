@@ -12,7 +12,9 @@ Why the float64 arithmetic is exact: every input code, weight and bias is an int
 dense layer's sum of K int16 x int16 products and the int32 bias stays below 2^53 (checked
 when the path is built), so the BLAS dot product, the bias and the rounding offset 2^(n-1)
 add without rounding, and the round-half-up right shift floor((acc + 2^(n-1)) / 2^n) is a
-multiplication by the power of two 2^-n (exact) and a floor (exact).
+multiplication by the power of two 2^-n (exact) and a floor (exact). The multiplication by
+2^-n is folded into the weights and the bias beforehand: scaling by a power of two changes
+no mantissa, so every product and partial sum is the same number times 2^-n, still exact.
 
 `unsupported(model)` says in one line why a bundle cannot take this path (any other op, a
 branching graph, bounds past the exact range); callers then use the reference model.
@@ -62,21 +64,25 @@ def unsupported(model: GoldenModel) -> str | None:
 
 
 class _Dense:
-    __slots__ = ("weight", "bias", "raw_bias", "scale", "leaky_bias", "leaky_scale", "lo", "hi", "relu")
+    """One dense layer with the shift folded in: t = floor(q . (W 2^-n) + (b + 2^(n-1)) 2^-n),
+    every term an exact multiple of 2^-n (a power-of-two scaling changes no mantissa)."""
+
+    __slots__ = ("weight", "bias", "raw_bias", "leaky_bias", "leaky_scale", "lo", "hi", "relu")
 
     def __init__(self, step):
         layer = step.layer
         act = layer.get("activation", "none")
         n = int(layer.get("shift", 0))
-        self.weight = np.ascontiguousarray(step.weight_f)  # (K, M) exact float64
-        self.raw_bias = step.bias.astype(np.float64)
-        self.bias = self.raw_bias + (float(1 << (n - 1)) if n > 0 else 0.0)  # + the rounding offset, exact
-        self.scale = 2.0**-n
+        scale = 2.0**-n
+        self.weight = np.ascontiguousarray(step.weight_f * scale)  # (K, M), exact
+        bias = step.bias.astype(np.float64)
+        self.raw_bias = bias * scale
+        self.bias = (bias + (float(1 << (n - 1)) if n > 0 else 0.0)) * scale  # + the rounding offset, exact
         self.leaky_bias = self.leaky_scale = None
         if act == "leaky_relu":
             m = n + int(layer.get("leaky_shift", 0))
-            self.leaky_bias = self.raw_bias + (float(1 << (m - 1)) if m > 0 else 0.0)
-            self.leaky_scale = 2.0**-m
+            self.leaky_scale = 2.0 ** (n - m)  # acc 2^-n -> acc 2^-m
+            self.leaky_bias = (bias + (float(1 << (m - 1)) if m > 0 else 0.0)) * 2.0**-m
         self.relu = act == "relu"
         self.lo, self.hi = -32768.0, 32767.0
         if act == "clip":
@@ -111,19 +117,23 @@ class DenseFastPath:
         if not np.isfinite(x).all():
             raise InputError("cannot quantize NaN or infinite values")
         q = np.floor(x * self._element_scale * self._frac_scale + 0.5)
-        return np.clip(q, -32768.0, 32767.0, out=q)
+        np.maximum(q, -32768.0, out=q)
+        return np.minimum(q, 32767.0, out=q)
 
     def _run(self, q: np.ndarray) -> np.ndarray:
+        dot, add, floor, maximum, minimum = np.dot, np.add, np.floor, np.maximum, np.minimum
         for layer in self._layers:
-            acc = q @ layer.weight  # exact sums (module docstring)
-            t = np.floor((acc + layer.bias) * layer.scale)
-            if layer.leaky_bias is not None:
-                neg = acc + layer.raw_bias < 0.0  # the accumulator (bias included) is negative
-                if neg.any():
-                    t[neg] = np.floor((acc[neg] + layer.leaky_bias[neg]) * layer.leaky_scale)
-            elif layer.relu:
-                np.maximum(t, 0.0, out=t)
-            q = np.clip(t, layer.lo, layer.hi, out=t)
+            acc = dot(q, layer.weight)  # exact sums 2^-n (module docstring)
+            t = floor(add(acc, layer.bias))
+            if layer.relu:
+                maximum(t, 0.0, out=t)
+            else:
+                if layer.leaky_bias is not None:
+                    neg = add(acc, layer.raw_bias) < 0.0  # the accumulator (bias included) is negative
+                    if neg.any():
+                        t[neg] = floor(acc[neg] * layer.leaky_scale + layer.leaky_bias[neg])
+                maximum(t, layer.lo, out=t)
+            q = minimum(t, layer.hi, out=t)
         return q
 
     def codes(self, x) -> np.ndarray:

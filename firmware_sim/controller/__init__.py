@@ -2,7 +2,7 @@
 
 Modules, each owning one thing:
 - `link`: the MAVLink connection (pymavlink), connection URLs, the .tlog writer;
-- `estimation`: position/velocity from IMU + position reports (filterpy Kalman filter);
+- `estimation`: position/velocity from IMU + position reports (Kalman filter, filterpy's steps);
 - `mission`: the world's grid in the local frame, the DQN planner (int16 bundle) and the A*
   fallback, the lower-level trajectory (takeoff climb + planned moves);
 - `backends`: golden (int16 numpy), rtl (simulated MAC array), pid and geometric trackers;
@@ -15,7 +15,7 @@ Modules, each owning one thing:
 - `results`: the metrics dict and the output files of a flight;
 - `fly`: the loop (receive, link faults, control step) and `fly` / `prepare`.
 
-numpy + pymavlink + filterpy only: never imports torch, train or hwr.
+numpy + pymavlink only: never imports torch, train or hwr.
 """
 
 from firmware_sim.controller.config import FlightConfig

@@ -14,9 +14,10 @@ Must not: talk MAVLink or import torch; hdl is imported only when the rtl backen
 Every backend takes a `uav.dynamics.QuadState` (batch 1, the estimate), a
 `uav.controllers.ReferenceSample` (batch 1) and the estimated world acceleration (3,)
 [m/s^2] and returns (thrust [N], torque (3,) [N m]) saturated to the vehicle's limits.
-The actor's observation is `uav.controllers.TrackerObservation.build` with that
-acceleration (the IMU's, instead of a backward difference of velocities, which at 8-10 ms
-periods multiplies the velocity noise by ~140).
+The actor's observation is `uav.controllers.TrackerObservation.build`'s vector (computed by
+its batch-1 twin `uav.observation_scalar`) with that acceleration (the IMU's, instead of a
+backward difference of velocities, which at 8-10 ms periods multiplies the velocity noise
+by ~140).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import numpy as np
 from uav.controllers import CascadedPID, GeometricController, TrackerObservation, command_from_output
 from uav.dynamics import QuadrotorParams
 from uav.errors import InputError
+from uav.observation_scalar import ScalarTrackerObservation
 from uav.rate_control import rate_limits, rates_from_output
 
 __all__ = ["TrackerBackend", "ControllerBackend", "ActorBackend", "BACKENDS", "make_backend", "normalized_controls",
@@ -37,10 +39,9 @@ BACKENDS = ("golden", "rtl", "pid", "geometric")
 def normalized_controls(thrust: float, torque, params: QuadrotorParams) -> list[float]:
     """SET_ACTUATOR_CONTROL_TARGET group 0: [roll, pitch, yaw torque / torque_max (each in
     [-1, 1]), thrust / thrust_max (in [0, 1]), 0, 0, 0, 0]."""
-    t = np.asarray(params.torque_max, dtype=float)
-    u = np.clip(np.asarray(torque, dtype=float) / t, -1.0, 1.0)
-    f = float(np.clip(thrust / params.thrust_max, 0.0, 1.0))
-    return [float(u[0]), float(u[1]), float(u[2]), f, 0.0, 0.0, 0.0, 0.0]
+    u = [min(max(float(q) / float(t), -1.0), 1.0) for q, t in zip(torque, params.torque_max)]
+    f = min(max(float(thrust) / params.thrust_max, 0.0), 1.0)
+    return [u[0], u[1], u[2], f, 0.0, 0.0, 0.0, 0.0]
 
 
 class TrackerBackend:
@@ -118,7 +119,9 @@ class ActorBackend(TrackerBackend):
 
     y = actor(observation) is the bundle output's real value q * 2^-frac (before any output
     scaling in the bundle), and the command is `uav.controllers.command_from_output(y)`, the
-    scaling the actor was trained with.
+    scaling the actor was trained with. The golden model runs on `export.golden_fast` (the
+    same codes at batch 1, without the reference interpreter's per-call overhead) when the
+    bundle is a dense chain; any other bundle runs on `export.golden` (`info()` says which).
     """
 
     def __init__(self, model, rtl: dict | None = None, params: QuadrotorParams | None = None, dt: float = 0.01):
@@ -128,6 +131,11 @@ class ActorBackend(TrackerBackend):
         self.output = model.output_names[0]
         size = int(model.shapes[self.input][0])
         self.observation = TrackerObservation(extended=size == 42, dt=dt)
+        self.scalar_observation = ScalarTrackerObservation(extended=size == 42)
+        from export.golden_fast import DenseFastPath, unsupported
+
+        self.fast_reason = unsupported(model)
+        self.fast = DenseFastPath(model) if self.fast_reason is None else None
         self.name = "golden" if rtl is None else "rtl"
         source = model.bundle.meta.get("source_config", {}) if isinstance(model.bundle.meta, dict) else {}
         self.action = source.get("action", "torque") if isinstance(source, dict) else "torque"
@@ -160,6 +168,8 @@ class ActorBackend(TrackerBackend):
 
     def infer(self, obs: np.ndarray) -> np.ndarray:
         """Actor outputs y (B, 4) for observations (B, D)."""
+        if self.fast is not None and self.rtl is None and obs.shape[0] == 1:
+            return self.fast.predict_raw(obs)
         codes = self.model.quantize_inputs({self.input: obs})
         golden = self.model.run_codes(codes)[self.output]
         if self.rtl is not None:
@@ -172,7 +182,7 @@ class ActorBackend(TrackerBackend):
 
     def command(self, t, state, ref, acceleration):
         self.calls += 1
-        obs = self.observation.build(state, ref, np.asarray(acceleration, dtype=float).reshape(1, 3))
+        obs = self.scalar_observation.build(state, ref, acceleration)
         y = self.infer(obs)
         if self.action != "torque":
             raise InputError("this tracker bundle is a rates (CTBR) actor: fly it with --offboard rates")
@@ -183,13 +193,14 @@ class ActorBackend(TrackerBackend):
         if self.action != "rates":
             return super().rates_command(t, state, ref, acceleration)
         self.calls += 1
-        obs = self.observation.build(state, ref, np.asarray(acceleration, dtype=float).reshape(1, 3))
+        obs = self.scalar_observation.build(state, ref, acceleration)
         thrust, rates = rates_from_output(self.infer(obs), self.params)
         return float(thrust[0]), rates[0]
 
     def info(self) -> dict:
         out = super().info()
         out["observation"] = self.observation.size
+        out["golden_path"] = "export.golden_fast" if self.fast is not None else f"export.golden ({self.fast_reason})"
         if self.rtl is not None:
             cyc = self.rtl_cycles
             out.update(rtl_simulator=self.rtl["simulator"], rtl_lanes=self.rtl["lanes"],

@@ -19,7 +19,9 @@ a = R f + g e3 and
 
 Given R the model is linear in x, so the EKF's Jacobians are the exact matrices
 F = [[I, dt I], [0, I]] and B = [dt^2/2 I; dt I]; the filter runs filterpy's Kalman
-`predict` / `update` (Joseph-form covariance update) with those per-step F, B and the
+`predict` / `update` (Joseph-form covariance update; `kf_predict` / `kf_update` here are the
+same operations in the same order, without filterpy's per-call argument handling, which
+costs more than the 6x6 arithmetic: tested equal to filterpy's results) with those per-step F, B and the
 discrete white-acceleration process noise Q = B B^T sigma_a^2. Measurements
 (LOCAL_POSITION_NED): position, and by default velocity,
 z = H x + noise with H = I (6 x 6) or [I 0] (position only).
@@ -33,13 +35,29 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from filterpy.kalman import predict as kf_predict
-from filterpy.kalman import update as kf_update
 
 from uav.constants import GRAVITY
 from uav.errors import InputError
 
-__all__ = ["NavigationFilter", "world_acceleration"]
+__all__ = ["NavigationFilter", "world_acceleration", "kf_predict", "kf_update"]
+
+_EYE6 = np.eye(6)
+
+
+def kf_predict(x: np.ndarray, P: np.ndarray, F: np.ndarray, Q: np.ndarray, u: np.ndarray, B: np.ndarray):
+    """filterpy.kalman.predict (alpha = 1): x' = F x + B u, P' = F P F^T + Q."""
+    return F @ x + B @ u, (F @ P) @ F.T + Q
+
+
+def kf_update(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray, H: np.ndarray):
+    """filterpy.kalman.update for a 1-d state and measurement: K = P H^T (H P H^T + R)^-1,
+    x' = x + K (z - H x), Joseph form P' = (I - K H) P (I - K H)^T + K R K^T."""
+    ht = H.T
+    y = z - H @ x
+    K = (P @ ht) @ np.linalg.inv((H @ P) @ ht + R)
+    x = x + K @ y
+    i_kh = _EYE6 - K @ H
+    return x, (i_kh @ P) @ i_kh.T + (K @ R) @ K.T
 
 _E3G = np.array([0.0, 0.0, GRAVITY])
 

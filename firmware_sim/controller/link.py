@@ -25,6 +25,7 @@ os.environ.setdefault("MAVLINK20", "1")  # pymavlink speaks MAVLink 2 only with 
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from firmware_sim.mavlink_datagram import decode_datagram  # noqa: E402
 from uav.errors import InputError  # noqa: E402
 
 __all__ = ["parse_connection", "VehicleLink", "TlogWriter", "mavlink"]
@@ -185,7 +186,9 @@ class VehicleLink:
     def _receive_udp(self, limit: int) -> list:
         """UDP: one recvfrom per datagram and all its messages parsed at once, instead of
         mavutil's recv_msg (a recvfrom per message, and its bookkeeping, which nothing here
-        reads). The peer is remembered as mavutil.mavudp.recv does, so replies still go to it."""
+        reads). The peer is remembered as mavutil.mavudp.recv does, so replies still go to it. A
+        datagram of unsigned MAVLink 2 frames is decoded whole (`firmware_sim.mavlink_datagram`),
+        anything else by pymavlink's parser."""
         conn, parsed = self.conn, []
         while len(parsed) < limit:
             try:
@@ -203,6 +206,12 @@ class VehicleLink:
                 conn.last_address = addr
             if conn.first_byte and data:
                 conn.auto_mavlink_version(data)  # as recv_msg: answer a MAVLink 1 vehicle in MAVLink 1
+            fast = None
+            if conn.mav.signing.secret_key is None and conn.mav.buf_len() == 0:
+                fast = decode_datagram(data)  # None: pymavlink parses it (firmware_sim.mavlink_datagram)
+            if fast is not None:
+                parsed.extend(fast)
+                continue
             try:
                 parsed.extend(conn.mav.parse_buffer(data) or ())
             except Exception:  # pymavlink raises on a few malformed inputs even when robust

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from firmware_sim.mavlink_datagram import decode_datagram
 from firmware_sim.signing import signing_key_from_text
 from uav.errors import InputError
 
@@ -95,6 +96,11 @@ class _Link:
         mav.have_prefix_error = False
         c = self.counters
         c.rx_bytes += len(data)
+        if not self.signing:  # well-formed unsigned MAVLink 2 datagrams: decoded whole, same messages
+            fast = decode_datagram(data)
+            if fast is not None:
+                c.rx_messages += len(fast)
+                return fast
         try:
             parsed = mav.parse_buffer(data) or []
         except Exception:  # pymavlink raises on a few malformed inputs even when robust
