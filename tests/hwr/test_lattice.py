@@ -91,3 +91,60 @@ def test_length_bounds_and_bad_input():
         nw.run(cuts, spans, probs[:-1])
     with pytest.raises(InputError):
         nw.run(cuts, spans, np.full_like(probs, np.nan))
+
+
+def _reference_run(nw, cuts, spans, probs, max_len, min_len=1):
+    """Eq. 2.1 over the lattice written plainly: every link summed per target, then the beam and
+    max_active applied (what LatticeNetwork.run computes with its pruning before the sums)."""
+    p, trie = nw.params, nw.trie
+    lu = nw.evidence(probs, (cuts[spans[:, 1]] - cuts[spans[:, 0]]).astype(float))
+    states = {0: {0: 0.0}}
+    for j in sorted(set(spans[:, 1].tolist())):
+        acc = {}
+        for s in np.flatnonzero(spans[:, 1] == j):
+            for node, val in states.get(int(spans[s, 0]), {}).items():
+                for kid in range(trie.child_start[node], trie.child_end[node]):
+                    if trie.depth[kid] <= max_len:
+                        acc.setdefault(kid, []).append(val + np.log(trie.count[kid] / trie.count[node])
+                                                       + 2 * p.bandgap + lu[s, trie.letter[kid]])
+                if node > 0:
+                    acc.setdefault(node, []).append(val + np.log(1 - p.alpha) + lu[s, trie.letter[node]])
+        sums = {t: np.logaddexp.reduce(v) for t, v in acc.items() if np.isfinite(np.max(v))}
+        if sums:
+            best = max(sums.values())
+            kept = sorted(((v, t) for t, v in sums.items() if v >= best - p.beam), reverse=True)[: p.max_active]
+            states[j] = {t: v for v, t in kept}
+    last = states.get(int(cuts.size - 1), {})
+    scored = [(v + trie.log_end[t], trie.word_id[t]) for t, v in last.items()
+              if trie.word_id[t] >= 0 and trie.depth[t] >= min_len]
+    return sorted(scored, reverse=True)
+
+
+def test_pruning_before_the_sums_is_exact():
+    from hwr.data import load_words
+
+    words = load_words()[::20]  # about 2,900 words
+    rng = np.random.default_rng(4)
+    for max_active, beam in ((25, 12.0), (400, 3.0)):
+        nw = LatticeNetwork(build_trie(words), np.eye(26) + 0.05,
+                            LatticeParams(geometry=0.0, max_active=max_active, beam=beam))
+        cuts, spans, _ = lattice_for(list("abcdefg"))
+        probs = rng.dirichlet(np.full(26, 0.3), size=len(spans))
+        ids, el = nw.run(cuts, spans, probs, max_len=9)
+        ref = _reference_run(nw, cuts, spans, probs, max_len=9)
+        assert len(ids) == len(ref) > 0
+        assert np.allclose(el, [v for v, _ in ref], rtol=0, atol=1e-9)
+        assert sorted(ids[:10].tolist()) == sorted(int(i) for _, i in ref[:10])
+
+
+def test_recognize_many_gives_what_recognize_gives():
+    from hwr import synth
+    from hwr.recognize import WordRecognizer
+
+    wr = WordRecognizer.load()
+    rng = np.random.default_rng(2)
+    images = [synth.synth_word(w, rng, "val").image for w in ("house", "apple", "zebra")]
+    many = wr.recognize_many(images, chunk=2)
+    for img, c in zip(images, many):
+        one = wr.recognize(img)
+        assert one.words == c.words and np.allclose(one.scores, c.scores, rtol=0, atol=1e-9)
