@@ -385,8 +385,9 @@ class _Builder:
 
     def conv3d_one(self, layer, src, w, bias):
         """conv3d with one output channel into a compact map: output positions over the lanes
-        (slide) when the input is compact, stride 1 along w and a row fits the lanes; else
-        one lane computes every position (the others hold zero weights) and writes it alone."""
+        (slide) when the input is compact, stride 1 along w and a row fits the lanes; input
+        channels over the lanes when the input's channel stride is a multiple of N; else one
+        lane computes every position (the others hold zero weights) and writes it alone."""
         n = self.n
         _, c_in, kd, kh, kw = w.shape
         _, d_in, h_in, w_in = src.shape
@@ -394,9 +395,11 @@ class _Builder:
         sd, sh, sw = layer["stride"]
         (pd, ph, pw), end = pads(layer["padding"])
         od, oh, ow = self.shapes[layer["output"]][1:]
+        slide = self.slides(cs, sw, ow)
+        if not slide and cs % n == 0:
+            return self.conv3d_one_split(layer, src, w, bias)
         t_steps = kd * kh * kw * c_in
         wt = np.transpose(w, (0, 2, 3, 4, 1)).reshape(1, t_steps)
-        slide = self.slides(cs, sw, ow)
         stream = np.repeat(wt, n, axis=0) if slide else np.vstack([wt, np.zeros((n - 1, t_steps), dtype=np.int64)])
         wb = self.add_weights(stream)
         out = self.channels_last(layer["output"], (1, od, oh, ow), 1)
@@ -416,6 +419,42 @@ class _Builder:
                          dict(max_mode=False, split_log2=self.cfg.log2_lanes if slide else 0, reduce_log2=0,
                               dims=[d_in, h_in, w_in], pad_check=bool(pd or ph or pw or any(end)),
                               macs=od * oh * ow * t_steps, slide=slide, rot_write=True, wcount=ow if slide else 1,
+                              **self.post_fields(layer))))
+
+    def conv3d_one_split(self, layer, src, w, bias):
+        """conv3d with one output channel over a map whose channel stride is a multiple of N:
+        lane l takes input channels l, l + N, ... of each kernel offset (the split read of one
+        bank row), the reduction tree adds the N partial sums, one output position per group
+        (written to its own bank; every bias bank holds the one bias)."""
+        n = self.n
+        _, c_in, kd, kh, kw = w.shape
+        _, d_in, h_in, w_in = src.shape
+        cs = src.cs
+        sd, sh, sw = layer["stride"]
+        (pd, ph, pw), end = pads(layer["padding"])
+        od, oh, ow = self.shapes[layer["output"]][1:]
+        chunks = cs // n
+        wfull = np.zeros((cs, kd, kh, kw), dtype=np.int64)
+        wfull[:c_in] = w[0]
+        stream = wfull.reshape(chunks, n, kd, kh, kw).transpose(1, 2, 3, 4, 0).reshape(n, -1)
+        wb = self.add_weights(stream)
+        out = self.channels_last(layer["output"], (1, od, oh, ow), 1)
+        self.place(out)
+        bb = self.add_bias(np.full(n, bias[0], dtype=np.int64))
+        hw = h_in * w_in
+        counts = [1, od, oh, ow, kd, kh, kw, chunks]
+        strides = {
+            "e": [0, sd * hw * cs, sh * w_in * cs, sw * cs, hw * cs, w_in * cs, cs, n],
+            "wa": [0, 0, 0, 0, kh * kw * chunks, kw * chunks, chunks, 1],
+            "o": [0, oh * ow, ow, 1, 0, 0, 0, 0],
+            "d": [0, sd, 0, 0, 1, 0, 0, 0], "h": [0, 0, sh, 0, 0, 1, 0, 0], "w": [0, 0, 0, sw, 0, 0, 1, 0],
+        }
+        init = {"e": ("value", src, (-pd * hw - ph * w_in - pw) * cs), "wa": wb, "o": ("value", out), "b": bb,
+                "d": -pd, "h": -ph, "w": -pw}
+        lg = self.cfg.log2_lanes
+        self.ops.append(("conv3d", layer["name"], counts, strides, init,
+                         dict(max_mode=False, split_log2=lg, reduce_log2=lg, dims=[d_in, h_in, w_in],
+                              pad_check=bool(pd or ph or pw or any(end)), macs=od * oh * ow * kd * kh * kw * c_in,
                               **self.post_fields(layer))))
 
     def pool_compact(self, layer, src):

@@ -1,7 +1,8 @@
 """Output positions over the lanes on 1-channel maps (the planner's wave propagation in small):
 compact maps (channel stride 1), a conv with one output channel and a stride-1 pool take an
 output row on the lanes (`slide`: lane l reads slot e + l, writes slot o + l), with a
-per-lane padding check; where a row does not fit the lanes one lane does the work. Bit-exact
+per-lane padding check; where a row does not fit the lanes one lane does the work; a conv
+from a multi-channel map to one channel takes the input channels on the lanes. Bit-exact
 against the golden model in the numpy model of the program (every lane count) and in the RTL
 (Amaranth simulation, cycles = predicted)."""
 
@@ -23,6 +24,8 @@ def test_numpy_model_bit_exact(lanes):
     slid = {op.name for op in prog.layers if op.slide}
     # rows of 6 (cost, pool) and 8 (h, padded) fit 8 lanes or more; g1 reads a 2-channel map
     assert slid == ({"cost", "h", "v"} if lanes >= 8 else set())
+    g1 = next(op for op in prog.layers if op.name == "g1")  # 2 channels -> 1: channels over the lanes, tree sum
+    assert g1.reduce_log2 == (lanes.bit_length() - 1 if lanes > 1 else 0)
     for kind in ("random", "max", "min", "calib"):
         x = random_codes(bundle, 4, seed=lanes, kind=kind)
         got, want = execute(prog, x), GoldenModel(bundle).run_codes(x)
