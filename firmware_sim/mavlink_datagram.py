@@ -27,18 +27,25 @@ _HEADER = 10
 
 
 def _decoder(msgtype):
-    """(unpacker, size, crc extra, field plan) of one message class, as MAVLink.decode reads it."""
+    """(unpacker, size, crc extra, field order, array plan, has strings) of one message class,
+    as MAVLink.decode reads it."""
     lengths, orders = msgtype.lengths, msgtype.orders
     plan = None
     if sum(lengths) != len(lengths):  # arrays: (start index in the unpacked tuple, length) per field
         plan = [(sum(lengths[:o]), lengths[o]) for o in orders]
-    return msgtype.unpacker, msgtype.unpacker.size, msgtype.crc_extra, tuple(orders), plan
+    strings = any(c in msgtype.unpacker.format for c in "sc")
+    return msgtype.unpacker, msgtype.unpacker.size, msgtype.crc_extra, tuple(orders), plan, strings
 
 
 _DECODERS = {msg_id: _decoder(cls) for msg_id, cls in mavlink.mavlink_map.items()}
 
 
+_MCRF4XX = getattr(mavlink, "mcrf4xx", None)  # pymavlink's own CRC-16/MCRF4XX (fastcrc) when installed
+
+
 def _crc(buf: bytes, extra: int) -> int:
+    if _MCRF4XX is not None:
+        return _MCRF4XX(bytes((extra,)), _MCRF4XX(buf, 0xFFFF))
     crc = mavlink.x25crc(buf)
     crc.accumulate(bytes((extra,)))
     return crc.crc
@@ -59,7 +66,7 @@ def decode_datagram(data: bytes):
         dec = _DECODERS.get(msg_id)
         if dec is None:
             return None
-        unpacker, size, extra, orders, plan = dec
+        unpacker, size, extra, orders, plan, strings = dec
         crc = data[end - 2] | (data[end - 1] << 8)
         if crc != _crc(data[i + 1:end - 2], extra):
             return None
@@ -72,7 +79,8 @@ def decode_datagram(data: bytes):
         else:
             fields = [t[tip] if (size_ == 1 or isinstance(t[tip], bytes)) else list(t[tip:tip + size_])
                       for tip, size_ in plan]
-        fields = [f.rstrip(b"\x00") if isinstance(f, bytes) else f for f in fields]
+        if strings:
+            fields = [f.rstrip(b"\x00") if isinstance(f, bytes) else f for f in fields]
         try:
             m = mavlink.mavlink_map[msg_id](*fields)
         except Exception:  # as MAVLink.decode: pymavlink decides

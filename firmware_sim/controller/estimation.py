@@ -66,7 +66,7 @@ def world_acceleration(rotation: np.ndarray, specific_force) -> np.ndarray:
     """a = R f + g e3 (3,) [m/s^2]: accelerometer specific force f (3,) body [m/s^2], R body -> world."""
     f = np.asarray(specific_force, dtype=float)
     r = np.asarray(rotation, dtype=float)
-    if f.shape != (3,) or r.shape != (3, 3) or not (np.all(np.isfinite(f)) and np.all(np.isfinite(r))):
+    if f.shape != (3,) or r.shape != (3, 3) or not (np.isfinite(f).all() and np.isfinite(r).all()):
         raise InputError("IMU sample or attitude is not finite")
     return r @ f + _E3G
 
@@ -164,8 +164,8 @@ class NavigationFilter:
         """A position report at time t [s]: position (3,) m and velocity (3,) m/s (NED)."""
         p = np.asarray(position, dtype=float)
         v = None if velocity is None else np.asarray(velocity, dtype=float)
-        if p.shape != (3,) or not np.all(np.isfinite(p)) or (v is not None and (v.shape != (3,)
-                                                                              or not np.all(np.isfinite(v)))):
+        if p.shape != (3,) or not np.isfinite(p).all() or (v is not None and (v.shape != (3,)
+                                                                            or not np.isfinite(v).all())):
             raise InputError("position report must be finite 3-vectors")
         if self.initialized and self.t_measured is not None and t == self.t_measured:
             return  # the same report again (a repeated lockstep frame): fusing it twice would change the estimate

@@ -85,7 +85,7 @@ class VehicleState:
             t = msg.time_boot_ms * 1e-3
             r = np.array(rotation_rows_from_quaternion((msg.q1, msg.q2, msg.q3, msg.q4)))
             w = np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed], dtype=float)
-            if not np.all(np.isfinite(w)):
+            if not np.isfinite(w).all():
                 raise InputError("body rate not finite")
             self._clock(t)
             self.rotation, self.body_rate, self.t_attitude = r, w, t
