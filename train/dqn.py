@@ -539,6 +539,8 @@ PRESETS = {
 
 # 'wave': the 'plan' recipe on the max-pool wave (cheaper per decision, more moves of reach)
 PRESETS["wave"] = {**PRESETS["plan"], "preset": "wave"}
+# 'wave_safe': the same recipe on the wave over the legal moves only (arrival times without corner cutting)
+PRESETS["wave_safe"] = {**PRESETS["plan"], "preset": "wave_safe"}
 DEMO_STAGE = {"demo_episodes": 500, "demo_updates": 2_000}  # the demonstration stage of --demos
 
 

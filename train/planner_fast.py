@@ -1,9 +1,11 @@
-"""The fast torch path of the 'wave' planner network's frozen layers (`train.planner_net`).
+"""The fast paths of the 'wave' / 'wave_safe' planner networks' frozen layers (`train.planner_net`).
 
 Owns: `wave_fast` (the arithmetic of the constructed wave and readout layers in few torch ops,
-compiled by TorchScript on first use), `wave_features_numpy` (the features of inputs on the
-encoding with one UAV cell per row, in numpy int16 with an exact early stop: the batch-1 path), the readout's feature order (`READOUT_PERM`) and the
-3^3-neighbourhood shifts of its flattened grid (`offsets_27`).
+compiled by TorchScript on first use), `wave_features_numpy` (the features, or the fields, of
+inputs on the encoding with one UAV cell per row, in numpy int16 with an exact early stop: the
+batch-1 path, and the only fast path of 'wave_safe'), the readout's feature order
+(`READOUT_PERM`), the 3^3-neighbourhood shifts of the flattened grid (`offsets_27`) and the
+layer layout of the 'wave_safe' steps (`safe_steps`, plain data) that the numpy path computes.
 Must not: hold weights or decide when the fast path applies (`QNetwork` does, and falls back
 on its layers); tests/train compare the two.
 """
@@ -63,6 +65,36 @@ def _wave_fast(x: torch.Tensor, enc_w: torch.Tensor, enc_b: torch.Tensor, mix_w:
     return scale * g.index_select(1, perm)
 
 
+def safe_steps(layers: list, steps: int) -> None:
+    """Append the 'wave_safe' wave steps (`wave_config`) to `layers`; the convs of every step
+    share the first step's weights."""
+    first = {}
+
+    def add(spec):
+        if spec["type"] == "conv3d":
+            key = (spec["init"], spec["in_channels"])
+            if key in first:
+                spec["share"] = first[key]
+            else:
+                first[key] = len(layers)
+        spec.setdefault("name", f"v{len(layers)}")
+        layers.append(spec)
+        return spec["name"]
+
+    conv = lambda cin, cout, init, inp, k=1: dict(type="conv3d", in_channels=cin, out_channels=cout, kernel=k,  # noqa: E731
+                                                  stride=1, padding=k // 2, init=init, frozen=True, input=inp)
+    v = layers[-1].setdefault("name", "v0")
+    for _ in range(steps):
+        x = add(dict(type="add", inputs=[add(conv(1, 27, "safe_shift", v, k=3)), "pen"]))
+        c = 27
+        while c > 1:  # pairwise maxima of channels (2i, 2i + 1); an odd last channel passes
+            h = (c + 1) // 2
+            d = add(dict(type="relu", input=add(conv(c, h, "safe_diff", x))))
+            x = add(dict(type="add", inputs=[d, add(conv(c, h, "safe_select", x))]))
+            c = h
+        v = add(dict(type="relu", input=add(dict(type="add", inputs=[x, "cost"]))))
+
+
 _WAVE_FAST = None
 
 
@@ -96,19 +128,32 @@ _ON_ENCODING = np.zeros(21, dtype=bool)  # code + 10 for the §3.2.1 codes -10, 
 _ON_ENCODING[[0, 10, 11, 20]] = True
 
 
+def _shifts(p: int) -> tuple[np.ndarray, np.ndarray]:
+    """In a flattened padded grid of side p: the shift of each move (ACTIONS order, then 0 for
+    the cell itself) (27,), and of each move's box cells (26, 7; a smaller box repeats a cell)."""
+    from uav.moves import MOVE_BOXES
+
+    flat = lambda o: int(o[0]) * p * p + int(o[1]) * p + int(o[2])  # noqa: E731
+    moves = np.array([flat(a) for a in ACTIONS] + [0])
+    boxes = np.array([[flat(o) for o in box] + [flat(box[0])] * (7 - len(box)) for box in MOVE_BOXES])
+    return moves, boxes
+
+
 def wave_features_numpy(x: np.ndarray, steps: int, block: float, scale: float, perm: np.ndarray,
-                        offsets: np.ndarray) -> np.ndarray | None:
-    """`_wave_fast`'s features (B, 53) in numpy for the common case, or None where it does not
-    apply (the caller then runs `wave_fast`): x (B, N, N, N) float32 holds only the §3.2.1 codes
+                        offsets: np.ndarray, safe: bool = False, field_only: bool = False) -> np.ndarray | None:
+    """`_wave_fast`'s features (B, 53), or with field_only the channels (free, u, D)
+    (B, 3, N, N, N), in numpy for the common case, or None where it does not apply (the caller
+    then runs `wave_fast` or the layers): x (B, N, N, N) float32 holds only the §3.2.1 codes
     (-10, 0, 1, 10) with one UAV cell (1) per row, so the constructed encoding gives cost -1 on
     free cells, 0 at a target and -B on obstacles (and outside the grid) and V0 = K + 1 at a
-    target: small integers, so the wave runs exactly in int16. A cell's value is final from the
-    step the wave first reaches it (positive), and the UAV cell's 26 neighbours are at most one
-    step further: the wave stops one step after it has reached every row's UAV cell (or after K
-    steps), and the readout's 27 cells hold the values of all K steps (cells further away, which
-    the readout does not read, may not). The readout's gate is 0 at the UAV cell, so the
-    features are the scaled D and free of its 27 cells. At batch 1 a numpy call costs a few
-    microseconds where a torch op costs tens."""
+    target: small integers, so the wave runs exactly in int16. safe: the 'wave_safe' step (max
+    over the legal moves and the cell itself, `wave_config`), else the 3^3 max-pool. The steps
+    skip the ReLU (one at the end gives the same D: a positive value comes only from a walk from
+    the target over legal moves). A cell's value is final from the step the wave first reaches
+    it (positive), so the features' wave stops once each of the 27 cells the readout reads is
+    reached or an obstacle (or after K steps); cells further away may then differ from all K
+    steps. The readout's gate is 0 at the UAV cell, so the features are the scaled D and free of
+    its 27 cells. At batch 1 a numpy call costs a few microseconds where a torch op costs tens."""
     b, n = x.shape[0], x.shape[1]
     p = n + 2
     m = p * p + p + 1
@@ -123,27 +168,45 @@ def wave_features_numpy(x: np.ndarray, steps: int, block: float, scale: float, p
     uav_cell = code == 11
     if not (uav_cell.sum(axis=1) == 1).all():
         return None
-    cost = np.full((b, p, p, p), -int(block), dtype=np.int16)  # outside the grid: an obstacle
-    grid_cost = np.where(code == 0, np.int16(-int(block)), np.where(code == 20, np.int16(0), np.int16(-1)))
-    cost[:, 1:-1, 1:-1, 1:-1] = grid_cost.reshape(b, n, n, n)
+    blk = -int(block)
+    cost = np.full((b, p, p, p), blk, dtype=np.int16)  # outside the grid: an obstacle
+    cost[:, 1:-1, 1:-1, 1:-1] = np.where(code == 0, np.int16(blk), np.where(code == 20, np.int16(0), np.int16(-1))
+                                         ).reshape(b, n, n, n)
     cost = cost.reshape(b, length)
     v = np.zeros((b, length + 2 * m), dtype=np.int16)
     v[:, m:m + length].reshape(b, p, p, p)[:, 1:-1, 1:-1, 1:-1] = (code == 20).reshape(b, n, n, n) * (steps + 1)
     f = uav_cell.argmax(axis=1)
     uav = (f // (n * n) + 1) * p * p + (f // n % n + 1) * p + f % n + 1  # the UAV cells in the padded grid
-    rows, at = np.arange(b), uav + m
+    rows = np.arange(b)
+    cells = uav[:, None] + offsets[None, :] - m  # (B, 27) padded-grid cells around the UAV (kernel order)
+    obstacle27 = cost[rows[:, None], cells] == blk
+    if safe:
+        moves, boxes = _shifts(p)
+        idx = m + np.arange(length)
+        blocked = np.ones((b, length + 2 * m), dtype=bool)
+        blocked[:, m:] = False
+        blocked[:, m:m + length] = cost == blk
+        pen = np.zeros((b, 27, length), dtype=np.int16)
+        pen[:, :26] = np.where(blocked[:, idx[None, None, :] + boxes[:, :, None]].any(axis=2), np.int16(blk), 0)
+        pen += cost[:, None, :]  # the cell's cost rides along (max(x + c) = max(x) + c)
+        gather = idx[None, :] + moves[:, None]  # (27, L)
     k = 0
     while k < steps:
-        a = v
-        for d in (1, p, p * p):  # the 3^3 max-pool as three 1-D max-pools (dilation 1, p, p^2)
-            w = a.shape[1] - 2 * d
-            o = np.maximum(a[:, :w], a[:, d:d + w])
-            a = np.maximum(o, a[:, 2 * d:2 * d + w], out=o)
-        np.add(a, cost, out=v[:, m:m + length])
+        if safe:
+            np.max(v[:, gather] + pen, axis=1, out=v[:, m:m + length])
+        else:
+            a = v
+            for d in (1, p, p * p):  # the 3^3 max-pool as three 1-D max-pools (dilation 1, p, p^2)
+                w = a.shape[1] - 2 * d
+                o = np.maximum(a[:, :w], a[:, d:d + w])
+                a = np.maximum(o, a[:, 2 * d:2 * d + w], out=o)
+            np.add(a, cost, out=v[:, m:m + length])
         k += 1
-        if k < steps and (v[rows, at] > 0).all():
-            k = steps - 1  # one more step: the UAV cell's neighbours
-    cells = uav[:, None] + offsets[None, :] - m  # (B, 27) padded-grid cells around the UAV (kernel order)
+        if not field_only and k < steps and ((v[rows[:, None], cells + m] > 0) | obstacle27).all():
+            break
+    if field_only:
+        d = np.maximum(v[:, m:m + length], 0).reshape(b, p, p, p)[:, 1:-1, 1:-1, 1:-1]
+        out = np.stack([(code != 0).reshape(b, n, n, n), uav_cell.reshape(b, n, n, n), d], axis=1)
+        return out.astype(np.float32)
     d27 = np.maximum(v[rows[:, None], cells + m], 0).astype(np.float32)
-    free27 = (cost[rows[:, None], cells] != -int(block)).astype(np.float32)
-    return np.float32(scale) * np.concatenate([d27, free27], axis=1)[:, perm]
+    return np.float32(scale) * np.concatenate([d27, (~obstacle27).astype(np.float32)], axis=1)[:, perm]

@@ -18,7 +18,7 @@ import torch
 import torch.nn as nn
 
 from train.planner_env import N_ACTIONS, STATE_DIM
-from train.planner_fast import READOUT_PERM, offsets_27, wave_fast, wave_features_numpy
+from train.planner_fast import READOUT_PERM, offsets_27, safe_steps, wave_fast, wave_features_numpy
 from uav.errors import InputError
 from uav.world import ACTIONS
 
@@ -40,6 +40,8 @@ def network_config(preset: str, size: int) -> dict:
         return plan_config(size)
     if preset == "wave":
         return wave_config(size)
+    if preset == "wave_safe":
+        return wave_config(size, safe=True)
     if preset == "default":
         c1, c2, c3, fc = 16, 32, 64, (128, 128)
     elif preset == "thesis":
@@ -169,10 +171,10 @@ def _with_tied_head(preset: str, size: int, steps: int, layers: list) -> dict:
 # ---------------------------------------------------------------------------------------
 WAVE_STEPS = 20  # wave steps K of the 'wave' preset: arrival times exact up to K moves
 WAVE_BLOCK = 32.0  # cost of entering an obstacle cell: more than any arrival time (K + 1 < 32)
-PLAN_PRESETS = ("plan", "wave")  # presets with frozen value-propagation features and the tied Q head
+PLAN_PRESETS = ("plan", "wave", "wave_safe")  # presets with frozen value-propagation features and the tied Q head
 
 
-def wave_config(size: int, steps: int = WAVE_STEPS) -> dict:
+def wave_config(size: int, steps: int = WAVE_STEPS, safe: bool = False) -> dict:
     """'wave' preset: the 'plan' network's readout and Q head on a cheaper wave. Encode (1x1x1
     convs, integer weights) into 'fu' (free, u as in 'plan'), 'cost' (-1 on free cells, 0 at
     the target, -WAVE_BLOCK on obstacles) and V0 = (K + 1) at the target, zero-padded by one
@@ -184,7 +186,13 @@ def wave_config(size: int, steps: int = WAVE_STEPS) -> dict:
     The readout is the 'plan' readout on (free, u, D), split in two 3^3 convs (one on D, one on
     fu) whose outputs are added (the RTL adds feature maps; it joins only flat vectors). Layers with a 'name'
     store their value under it; 'input' / 'inputs' name the values a layer reads (default: the
-    previous layer's output). The layers up to the pool are frozen (`plan_init`)."""
+    previous layer's output). The layers up to the pool are frozen (`plan_init`).
+    safe=True ('wave_safe'): the wave moves only along the legal moves (`uav.moves`' safe rule,
+    no corner cutting), so D counts the moves the planner may fly: a step brings V of the 26
+    neighbours and of the cell itself into 27 channels (a one-hot 3^3 conv, zero padding),
+    adds the penalty -B x (blocked cells of each move's box; outside the grid counts as blocked,
+    computed once from 'free'), takes the max over the 27 channels as a tree of pairwise maxima
+    max(a, b) = a + relu(b - a) (1x1x1 convs, ReLU, add), adds 'cost' and applies the ReLU."""
     if size < 3:
         raise InputError(f"the Q-network needs grids of at least 3 cells per axis, got {size}")
     if not 1 <= int(steps) <= int(PLAN_GATE) - 2:
@@ -195,9 +203,12 @@ def wave_config(size: int, steps: int = WAVE_STEPS) -> dict:
     layers = [conv(1, 5, "plan_encode"), dict(type="relu", name="enc"),
               conv(5, 2, "wave_fu", input="enc"), dict(type="relu", name="fu"),
               conv(5, 1, "wave_cost", input="enc", name="cost"),
-              conv(5, 1, "wave_start", pad=1, input="enc", steps=steps), dict(type="relu")]
+              conv(5, 1, "wave_start", pad=0 if safe else 1, input="enc", steps=steps), dict(type="relu")]
+    if safe:
+        layers.insert(5, dict(conv(2, N_ACTIONS + 1, "safe_penalty", input="fu", name="pen"), kernel=3, padding=1))
+        safe_steps(layers, steps)
     pad_at = None
-    for k in range(steps):
+    for k in range(0 if safe else steps):
         layers += [dict(type="maxpool3d", kernel=3, stride=1, ceil_mode=False, frozen=True),
                    dict(type="add", inputs=[None, "cost"]), dict(type="relu", name=f"wave{k}")]
         if k < steps - 1:
@@ -219,7 +230,7 @@ def wave_config(size: int, steps: int = WAVE_STEPS) -> dict:
         if spec["type"] == "add" and spec["inputs"][0] is None:
             spec["inputs"] = [f"v{i - 1}", "cost"]
             layers[i - 1]["name"] = f"v{i - 1}"
-    return _with_tied_head("wave", size, steps, layers)
+    return _with_tied_head("wave_safe" if safe else "wave", size, steps, layers)
 
 
 @torch.no_grad()
@@ -268,6 +279,25 @@ def plan_init(conv: nn.Conv3d, init: str, steps: int | None = None) -> None:
         if steps is None:
             raise InputError("the 'wave_start' init needs the wave steps")
         w[0, 4, 0, 0, 0] = float(steps) + 1.0
+    elif init == "safe_shift":  # channel j: V of neighbour j (ACTIONS order), channel 26: V of the cell
+        for j, a in enumerate(ACTIONS):
+            w[j, 0, int(a[0]) + 1, int(a[1]) + 1, int(a[2]) + 1] = 1.0
+        w[N_ACTIONS, 0, 1, 1, 1] = 1.0
+    elif init == "safe_penalty":  # from free: -B x (blocked cells of move j's box); channel 26: 0
+        from uav.moves import MOVE_BOXES
+
+        for j, box in enumerate(MOVE_BOXES):
+            for o in box:
+                w[j, 0, o[0] + 1, o[1] + 1, o[2] + 1] = WAVE_BLOCK
+            b[j] = -WAVE_BLOCK * len(box)
+    elif init in ("safe_diff", "safe_select"):  # channels (2i, 2i + 1) -> x_2i+1 - x_2i, or x_2i
+        c = w.shape[1]
+        for i in range(c // 2):
+            w[i, 2 * i + 1 if init == "safe_diff" else 2 * i] = 1.0
+            if init == "safe_diff":
+                w[i, 2 * i] = -1.0
+        if c % 2 and init == "safe_select":
+            w[c // 2, c - 1] = 1.0
     elif init == "wave_pad":  # identity (the conv's padding adds the zero border)
         w[0, 0, 0, 0, 0] = 1.0
     elif init in ("wave_readout_d", "wave_readout_fu"):  # the 'plan' readout's weights on D, or on (free, u)
@@ -418,7 +448,7 @@ class QNetwork(nn.Module):
     def fast_path(self) -> bool:
         """True for a 'wave' network whose frozen layers hold exactly their constructed weights
         (then `wave_fast` computes them); checked once per set of weights."""
-        if self.reference or self.config.get("preset") != "wave":
+        if self.reference or self.config.get("preset") not in ("wave", "wave_safe"):
             return False
         if self._fast is None:
             ok = True
@@ -463,11 +493,15 @@ class QNetwork(nn.Module):
     def plan_field(self, grid: torch.Tensor) -> torch.Tensor:
         """'plan' / 'wave' networks: grid (B, N, N, N) -> the channels (free, u, D) (B, 3, N, N, N)
         that the readout reads. free and D do not depend on where the UAV is (u only rides along)."""
-        if self.fast_path():
+        if self.fast_path() and self.config["preset"] == "wave_safe":
+            out = self._numpy_path(grid, True)
+            if out is not None:
+                return out
+        elif self.fast_path():
             out = wave_fast(grid * self.grid_scale, *self._fast_args(), True)
             if out.numel():
                 return out
-        if self.config.get("preset") == "wave":  # the readout reads fu and the last wave step
+        if self.config.get("preset") in ("wave", "wave_safe"):  # the readout reads fu and the last wave step
             layers = self.config["layers"]
             stop = next(i for i, spec in enumerate(layers) if spec.get("init") == "wave_readout_d")
             d, fu = self.run(grid.unsqueeze(1) * self.grid_scale, stop, keep=("fu",))
@@ -478,16 +512,24 @@ class QNetwork(nn.Module):
     def features(self, grid: torch.Tensor) -> torch.Tensor:
         """grid (B, N, N, N) -> the flattened grid features the 9-vector is joined to."""
         if self.fast_path():
-            x = grid * self.grid_scale
-            if self.grid_scale == 1.0 and x.dtype == torch.float32 and not x.requires_grad and x.device.type == "cpu":
-                a = self._fast_args()
-                out = wave_features_numpy(x.numpy(), a[4], a[5], a[7], self._perm_np, self._offsets_np)
-                if out is not None:
-                    return torch.from_numpy(out)
-            out = wave_fast(x, *self._fast_args(), False)
-            if out.numel():
+            out = self._numpy_path(grid, False)
+            if out is not None:
                 return out
+            if self.config["preset"] == "wave":
+                out = wave_fast(grid * self.grid_scale, *self._fast_args(), False)
+                if out.numel():
+                    return out
         return self.run(grid.unsqueeze(1) * self.grid_scale, self.split)
+
+    def _numpy_path(self, grid: torch.Tensor, field_only: bool):
+        """`wave_features_numpy` on this network's input when it applies, else None."""
+        x = grid * self.grid_scale
+        if self.grid_scale != 1.0 or x.dtype != torch.float32 or x.requires_grad or x.device.type != "cpu":
+            return None
+        a = self._fast_args()
+        out = wave_features_numpy(x.numpy(), a[4], a[5], a[7], self._perm_np, self._offsets_np,
+                                  safe=self.config["preset"] == "wave_safe", field_only=field_only)
+        return None if out is None else torch.from_numpy(out)
 
     def head(self, features: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
         """(features, state (B, 9)) -> Q (B, 26): the layers from the state join on."""

@@ -140,3 +140,43 @@ def test_numpy_features_stop_early_and_equal_the_layers(worlds, steps):
     assert wave_features_numpy(odd, steps, args[5], args[7], perm, offs) is None
     odd[1] = grid[1] * 0.5  # values off the encoding
     assert wave_features_numpy(odd[1:], steps, args[5], args[7], perm, offs) is None
+
+
+
+@pytest.fixture(scope="module")
+def safe_net():
+    torch.manual_seed(0)
+    n = QNetwork(network_config("wave_safe", 10)).eval()
+    TiedPlanHead().load_into(n)
+    return n
+
+
+def test_wave_safe_counts_the_legal_moves(worlds, safe_net):
+    """'wave_safe': its arrival times (fast path) are the fewest moves without corner cutting
+    (what A* and the legal-move mask count), where the 'wave' preset's cut corners."""
+    from train.planning_baselines import distance_field
+
+    assert safe_net.fast_path()
+    grid = torch.from_numpy(encode(worlds.occupancy, worlds.target, worlds.start))
+    with torch.no_grad():
+        field, wave = safe_net.plan_field(grid), plan_fields(QNetwork(network_config("wave", 10)).eval(), grid.numpy())
+    k = safe_net.config["steps"]
+    cut = 0
+    for i in range(len(worlds)):
+        exact = distance_field(worlds.occupancy[i], worlds.target[i])
+        corner = distance_field(worlds.occupancy[i], worlds.target[i], corner_cutting=True)
+        d = field[i, 2].numpy()
+        assert np.array_equal(np.where(d > 0, k + 1 - d, -1), np.where(exact <= k, exact, -1))
+        assert np.array_equal(np.where(wave[i, 2] > 0, k + 1 - wave[i, 2], -1), np.where(corner <= k, corner, -1))
+        cut += int((corner != exact).sum())
+    assert cut > 0  # the worlds have corners to cut
+
+
+@pytest.mark.slow
+def test_wave_safe_fast_path_equals_the_layers(worlds, safe_net):
+    """The numpy path of 'wave_safe' (its 500 layers are slow to run one by one) equals its layers."""
+    sub = worlds[np.array([6, 12])]  # a room world and a bugtrap
+    grid = torch.from_numpy(encode(sub.occupancy, sub.target, sub.start))
+    with torch.no_grad():
+        assert torch.equal(safe_net.plan_field(grid), _reference(safe_net, safe_net.plan_field, grid))
+        assert torch.equal(safe_net.features(grid), _reference(safe_net, safe_net.features, grid))
