@@ -6,7 +6,8 @@ Two parts, each writing a JSON file and a markdown table with benchmarks/_result
   writers 13-16, emnist_sample's validation files, Chars74K samples 32-41), composed into
   words in memory: eq. 2.1 as written, the gated reading and the log-domain reading over a
   grid of (B, alpha, iterations, p0, theta); the chosen setting maximizes top-20 among those with
-  at most 39 mean candidates.
+  at most 39 mean candidates; then its candidate set (theta x cap), per letter set, against the
+  grammar graph as the benchmark runs it: the highest top-20 with no more candidates.
 - the benchmark (hwr_real): `hwr compose` writes N dictionary words (default 300) from the
   held-out test writers of each letter set (omniglot_latin writers 17-20: `--writers 17-20`;
   emnist_sample: the last 20 % of each letter's files: `--tail 0.2`), 28 px high, neighbours
@@ -48,6 +49,8 @@ import _results  # noqa: E402
 
 TARGETS = {"top20": 0.80, "top1": 0.50, "expected_rank": 5.91, "mean_candidates": 39, "ms_per_word": 50,
            "recognize_300_seconds": 25.0, "top20_gain_points": 5.8}
+CANDIDATE_THETAS = (1.5, 2.0, 2.5, 3.0, 4.0)  # candidate-set grid of --tune (chosen network)
+CANDIDATE_CAPS = (100, 40, 30, 20)
 TEST_SETS = {"omniglot_latin": ["--writers", "17-20"], "emnist_sample": ["--tail", "0.2"]}
 SYSTEM_NAMES = {"rbp": "eq. 2.1 (default)", "rbp_recursion": "recursion variant",
                 "grammar_graph": "grammar graph", "lexicon_search": "lexicon search"}
@@ -85,10 +88,10 @@ def _diagnose(items: list[tuple], wr: WordRecognizer) -> dict:
 
 def tune(n_words: int, seed: int) -> None:
     from hwr import letters
-    from hwr.baselines import grammar_graph_decode
+    from hwr.baselines import grammar_graph_decode, with_merged_arcs
 
     wr = WordRecognizer.load()
-    items, diag = [], {}
+    items, item_sets, diag = [], [], {}
     for k, src in enumerate(("omniglot_latin", "emnist_sample")):
         pool = letters.split_files(src, "val")
         usable = [w for w in wr.trie.words if set(w) <= set(pool)]
@@ -100,6 +103,7 @@ def tune(n_words: int, seed: int) -> None:
             part.append((img, w, boxes, wr.observe_lattice(img)))
         diag[src] = _diagnose(part, wr)
         items += part
+        item_sets += [src] * len(part)
     print(json.dumps({"diagnostics": diag}), file=sys.stderr)
     thetas = (2.0, 3.0, 4.0, 1e9)
     rows = []
@@ -114,7 +118,7 @@ def tune(n_words: int, seed: int) -> None:
                 ranks.append(r if r is not None and r <= keep else None)
                 cands.append(keep)
             m = metrics(ranks, cands, [0.0] * len(ranks))
-            out.append({**label, "theta": "none" if th >= 1e9 else th, "images": len(ranks),
+            out.append({**label, "theta": "none" if th >= 1e9 else th, "max_candidates": 100, "images": len(ranks),
                         **{k: m[k] for k in ("top1", "top20", "expected_rank", "mean_candidates")}})
         return out
 
@@ -149,8 +153,49 @@ def tune(n_words: int, seed: int) -> None:
     ok = [r for r in rows if r["network"].endswith("lattice") and r["network"].startswith("eq")
           and r["mean_candidates"] <= TARGETS["mean_candidates"]]
     best = max(ok, key=lambda r: (r["top20"], r["top1"]))
-    cols = [("network", "network"), ("bandgap", "B"), ("alpha", "alpha"), ("p0", "p0"), ("geometry", "geometry"),
-            ("evidence_power", "power"), ("max_active", "max active"), ("theta", "theta"), ("images", "words"),
+    # the candidate set of the chosen network, per letter set, against the grammar graph as the
+    # benchmark runs it (Algorithm 1's segments + merged arcs, its own theta and cap)
+    chosen = replace(base, **{k: best[k] for k in ("bandgap", "alpha", "geometry", "evidence_power", "max_active")})
+    wr.lattice_params = chosen
+    per_set = {}
+    for src in ("omniglot_latin", "emnist_sample"):
+        mine = [(img, w, lat) for (img, w, _, lat), s in zip(items, item_sets) if s == src]
+        gg = []
+        for img, w, _ in mine:
+            graph = with_merged_arcs(img, wr.observe(img, segmentation=True), wr.recognizer, wr.char_width)
+            gg.append((grammar_graph_decode(graph, wr.trie, wr.char_width), w))
+        m = metrics([c.rank_of(w) for c, w in gg], [len(c.words) for c, _ in gg], [0.0] * len(gg))
+        per_set[src] = {"grammar_graph": m, "ranked": [(wr.recognize(observed=lat), w) for _, w, lat in mine]}
+        rows.append({"network": "grammar graph (benchmark setting)", "letters": src, "images": len(gg),
+                     **{k: m[k] for k in ("top1", "top20", "expected_rank", "mean_candidates")}})
+    cand_rows = []
+    for th in CANDIDATE_THETAS:
+        for cap in CANDIDATE_CAPS:
+            row = {"network": "eq. 2.1 log-domain, lattice, chosen", "theta": th, "max_candidates": cap}
+            for src, d in per_set.items():
+                ranks, cands = [], []
+                for c, w in d["ranked"]:
+                    keep = int(min(np.sum(c.scores >= c.scores[0] - th), cap)) if len(c.scores) else 0
+                    r = c.rank_of(w)
+                    ranks.append(r if r is not None and r <= keep else None)
+                    cands.append(keep)
+                m = metrics(ranks, cands, [0.0] * len(ranks))
+                sub = {"letters": src, "images": len(ranks),
+                       **{k: m[k] for k in ("top1", "top20", "expected_rank", "mean_candidates")}}
+                rows.append({**{k: v for k, v in row.items() if k != "by_set"}, **sub})
+                row.setdefault("by_set", {})[src] = sub
+            cand_rows.append(row)
+    gg_cands = {src: d["grammar_graph"]["mean_candidates"] for src, d in per_set.items()}
+    fits = [r for r in cand_rows if all(r["by_set"][src]["mean_candidates"] <= gg_cands[src] for src in per_set)]
+    pick = max(fits or cand_rows, key=lambda r: (np.mean([v["top20"] for v in r["by_set"].values()]),
+                                                 np.mean([v["top1"] for v in r["by_set"].values()]),
+                                                 -np.mean([v["mean_candidates"] for v in r["by_set"].values()])))
+    best = {**{k: best[k] for k in ("bandgap", "alpha", "geometry", "evidence_power", "max_active")},
+            "candidates_theta": pick["theta"], "max_candidates": pick["max_candidates"],
+            "by_set": pick["by_set"], "grammar_graph_candidates": gg_cands}
+    cols = [("network", "network"), ("letters", "letters"), ("bandgap", "B"), ("alpha", "alpha"), ("p0", "p0"),
+            ("geometry", "geometry"), ("evidence_power", "power"), ("max_active", "max active"), ("theta", "theta"),
+            ("max_candidates", "max cand."), ("images", "words"),
             ("top1", "top-1"), ("top20", "top-20"), ("expected_rank", "E[rank]"), ("mean_candidates", "candidates")]
     for r in rows:
         for k, _ in cols:
@@ -165,12 +210,18 @@ def tune(n_words: int, seed: int) -> None:
                        f"Validation writers only ({len(items)} composed words: {n_words} from omniglot_latin "
                        "writers 13-16, {n_words} from emnist_sample's validation files (60-80 % of each letter's "
                        "files)); theta 'none' = the 100 best, so top-20 there says whether the network keeps the "
-                       "word at all. Chosen (highest top-20 with at most 39 candidates, lattice rows): "
-                       + ", ".join(f"{k}={best[k]}" for k in ("bandgap", "alpha", "geometry", "evidence_power",
-                                                             "max_active", "theta")) + ".",
+                       "word at all. Chosen (highest top-20 with at most 39 candidates, lattice rows, both letter "
+                       "sets): " + ", ".join(f"{k}={best[k]}" for k in ("bandgap", "alpha", "geometry",
+                                                                          "evidence_power", "max_active")) + ".",
+                       "",
+                       "Candidate set of the chosen network ('chosen' rows, per letter set): the theta and cap with "
+                       "the highest mean top-20 (then top-1, then fewer candidates) among those giving no more "
+                       "candidates than the grammar graph as the benchmark runs it on the same words, on each "
+                       f"letter set: theta={best['candidates_theta']}, max_candidates={best['max_candidates']}.",
                        "", "Per-stage diagnostics on the same words:", "", *diag_lines]).replace("{n_words}",
                                                                                                    str(n_words)),
-                   extra={"chosen": best, "validation_words": len(items), "diagnostics": diag})
+                   extra={"chosen": {k: v for k, v in best.items()}, "validation_words": len(items),
+                          "diagnostics": diag})
     print(json.dumps({"chosen": best}))
 
 

@@ -58,8 +58,9 @@ class PostParams:
     """candidates handed to the GMM (best by excitation)"""
 
 
-EQ21_POST = PostParams(theta=3.0, max_candidates=100, gmm_weight=0.0, pre_gmm=300)
-"""Candidate selection for eq. 2.1's levels (tuned on validation-writer words)."""
+EQ21_POST = PostParams(theta=3.0, max_candidates=20, gmm_weight=0.0, pre_gmm=300)
+"""Candidate selection for eq. 2.1's levels (tuned on validation-writer words: the highest top-20
+with no more candidates than the grammar graph on each validation letter set)."""
 
 
 @dataclass
