@@ -6,6 +6,7 @@ vehicles, nominal and under realistic conditions; the dissertation's protocol ro
 Usage: python benchmarks/bench_tracker.py [--model artifacts/tracker.pt]
        [--rates-model artifacts/tracker_rates.pt] [--basic-model runs/tracker_basic.pt]
        [--seed 0] [--trajectories 800] [--quick] [--no-cache]
+       python benchmarks/bench_tracker.py --diagnose [NAME=CKPT ...]   (validation diagnosis only)
 Writes benchmarks/results/tracker.{json,md}, tracker_paths.png (Fig. 4.5-like) and
 tracker_gusts.png (Fig. 4.10-like). Condition sets: nominal (the §4.3 protocol) and robust
 (`--mismatch 0.2 --noise --gust large`: per-flight mass/inertia factors in [0.8, 1.2], 20-50 ms
@@ -202,6 +203,61 @@ def plot_gusts(gust_flights: dict, path: Path) -> None:
     plt.close(fig)
 
 
+PHASES = (("0-1 s", 0, 100), ("1-3 s", 100, 300), ("3-10 s", 300, None))
+"""Phases of a validation flight: joining the trajectory, settling, steady state (control steps)."""
+GAIN_VARIANTS = (("geometric, Lee's gains", {}),
+                 ("geometric, stiffer position (k_x 36 m, k_v 9 m, feedback <= 1.5 g)",
+                  {"kx": 36.0, "kv": 9.0, "max_feedback_acc": 1.5 * 9.81}),
+                 ("geometric, softer attitude (k_R 4.4)", {"kr": 4.4}),
+                 ("geometric, more attitude damping (k_W 5.0)", {"kw": 5.0}))
+"""Gain variants of the geometric law flown in the diagnosis (k_x, k_v per unit mass)."""
+
+
+def diagnose(models: dict, seed: int) -> None:
+    """Where the errors come from, on the validation references of training (never the test set):
+    per-phase position error and per-axis steady-state error, nominal and robust, for PID, the
+    geometric law (with gain variants) and the given actors. Writes tracker_diagnosis.{json,md}."""
+    from train.td3 import ROBUST, split_references
+    from uav.controllers import GeometricController
+    from uav.rollout import fly
+
+    _, val = split_references(seed, 8)
+    seed_val = seed + 12345  # the training run's validation flights
+    mass = ev.make_controller(name="geometric").params.mass
+    ctrls = {"pid": ev.make_controller(name="pid")}
+    for label, gains in GAIN_VARIANTS:
+        g = {k: v * mass if k in ("kx", "kv") else v for k, v in gains.items()}
+        ctrls[label] = GeometricController(**g)
+    ctrls.update({name: ev.make_controller(model=path) for name, path in models.items()})
+    rows = []
+    for cond_name, cond in (("nominal", None), ("robust", ROBUST)):
+        for name, c in ctrls.items():
+            f = fly(c, val, seed=seed_val, conditions=cond, record=True)
+            ok = ~f.crashed
+            e = np.abs(f.positions[ok, 300:] - val.pos[ok, 300:]).mean(axis=(0, 1))
+            row = {"conditions": cond_name, "controller": name, "flights": len(val), "crashed": float(f.crashed.mean()),
+                   "pos_err_l1": float(f.pos_err_l1[ok].mean())}
+            row |= {f"pos_err_l1 {label}": float(f.pos_err_l1[ok, a:b].mean()) for label, a, b in PHASES}
+            row |= {f"steady |e_{ax}|": float(v) for ax, v in zip("xyz", e)}
+            rows.append(row)
+            print(f"diagnosis {cond_name} {name}: {row}", file=sys.stderr, flush=True)
+    cols = [("conditions", "conditions"), ("controller", "controller"), ("pos_err_l1", "pos_err_l1 [m]")]
+    cols += [(f"pos_err_l1 {label}", f"{label} [m]") for label, _, _ in PHASES]
+    cols += [(f"steady |e_{ax}|", f"3-10 s |e_{ax}| [m]") for ax in "xyz"] + [("crashed", "crashed")]
+    notes = f"""
+Validation references: the last 8 per shape of `uav.references.training_set({seed})` (the ones the
+training run holds out; never the test set), flown with the evaluation protocol (seed {seed_val}).
+pos_err_l1 per phase: time mean of |p - p_d|_1 over 0-1 s (joining the trajectory from rest, 0.5 m
+away), 1-3 s (settling) and 3-10 s (steady state); |e_x| etc.: per-axis mean |p - p_d| (world frame)
+over 3-10 s. robust = {ROBUST.label()}. Gains per unit mass (k_x = 16 m etc.); the geometric rows with
+other gains are diagnosis only: the comparison tables use Lee's gains.
+Models: {", ".join(f"{k} = `{v}`" for k, v in models.items())}.
+"""
+    write("tracker_diagnosis", "Tracker diagnosis on validation references: error by flight phase and axis",
+          rows, cols, notes=notes, extra={"models": models, "seed": seed, "gain_variants": dict(GAIN_VARIANTS)})
+    print((_results.results_dir() / "tracker_diagnosis.md").read_text())
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--model", default="artifacts/tracker.pt")
@@ -214,7 +270,16 @@ def main() -> None:
     ap.add_argument("--fill", default=None, help="only fill the cache for this controller (pid, geometric, "
                                                  "geometric-rates, actor, actor-rates) and stop: parallel runs")
     ap.add_argument("--fill-conditions", default=",".join(CONDITIONS), help="with --fill: these condition sets")
+    ap.add_argument("--diagnose", nargs="*", metavar="NAME=CKPT", default=None,
+                    help="only the validation diagnosis (tracker_diagnosis.*) of these actors (default: --model)")
     args = ap.parse_args()
+    if args.diagnose is not None:
+        import torch
+
+        torch.set_num_threads(1)
+        pairs = [a.split("=", 1) for a in args.diagnose] or [["actor", args.model]]
+        diagnose({k: v for k, v in pairs}, args.seed)
+        return
     if args.quick:
         _results.use_quick()
         args.trajectories = 40

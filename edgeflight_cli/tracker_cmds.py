@@ -134,7 +134,10 @@ def train_tracker_cmd(
     seed: int = typer.Option(0, help="Seed of references, environments, networks and noise."),
     minutes: float = typer.Option(55.0, min=0.1, help="Wall-clock budget; fine-tuning stops when spent."),
     preset: str = typer.Option("default", help="'default' (the nominal recipe), 'robust' (domain randomization, "
-                                               "shaping, curriculum: docs/tracker.md) or 'ci' (about a minute)."),
+                                               "shaping, curriculum: docs/tracker.md), 'finetune' (TD3 from "
+                                               "--init-from) or 'ci' (about a minute)."),
+    init_from: Path | None = typer.Option(None, help="Start TD3 from this tracker checkpoint's actor (no "
+                                                     "pre-training); needed by --preset finetune."),
     pretrain_rounds: int | None = typer.Option(None, min=1, help="Override: DAgger rounds."),
     td3_steps: int | None = typer.Option(None, min=0, help="Override: TD3 environment steps."),
     action: str = typer.Option("torque", help="Action space: torque (thrust + body torques) or rates (thrust + "
@@ -156,10 +159,14 @@ def train_tracker_cmd(
         raise InputError(f"--mismatch must be a fraction in [0, 0.9), got {mismatch!r}")
     if not (0.0 <= gust_rate <= 1.0):
         raise InputError(f"--gust-rate must be a probability, got {gust_rate!r}")
-    if preset not in ("default", "robust", "ci"):
-        raise InputError(f"--preset must be 'default', 'robust' or 'ci', got {preset!r}")
+    if preset not in ("default", "robust", "finetune", "ci"):
+        raise InputError(f"--preset must be 'default', 'robust', 'finetune' or 'ci', got {preset!r}")
+    if (preset == "finetune") != (init_from is not None):
+        raise InputError("--preset finetune and --init-from go together")
     if resume is not None:
         input_file(resume, "checkpoint")
+    if init_from is not None:
+        input_file(init_from, "checkpoint")
     output_path(out, "--out")  # every output is checked before any training
     if curves is not None:
         output_path(curves, "--curves", suffixes=(".png",))
@@ -167,9 +174,12 @@ def train_tracker_cmd(
         output_path(strip, "--strip")
     from dataclasses import replace
 
-    from train.td3 import TrackerConfig, ci_config, robust_config, strip_checkpoint, train_tracker
+    from train.td3 import TrackerConfig, ci_config, finetune_config, robust_config, strip_checkpoint, train_tracker
 
-    cfg = {"ci": ci_config, "robust": robust_config, "default": TrackerConfig}[preset]()
+    if preset == "finetune":
+        cfg = finetune_config(str(init_from))
+    else:
+        cfg = {"ci": ci_config, "robust": robust_config, "default": TrackerConfig}[preset]()
     cfg = replace(cfg, seed=seed, extended=state == "extended", time_budget_s=minutes * 60.0, action=action)
     for name, value in (("mismatch", mismatch), ("noise", noise), ("gust_rate", gust_rate)):
         if value:  # an option left at its default keeps the preset's value

@@ -39,7 +39,7 @@ from __future__ import annotations
 import copy
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 import torch
@@ -51,6 +51,7 @@ from train.tracker_env import EnvConfig, Randomization, TrackerEnv
 from uav.controllers import (
     OBSERVATION_LAYOUT,
     OUTPUT_NEGATIVE_SLOPE,
+    CascadedPID,
     GeometricController,
     PolicyController,
     TrackerObservation,
@@ -139,6 +140,16 @@ class TrackerConfig(Randomization):
     validate_robust: bool = False
     """Also validate under `--mismatch 0.2 --noise --gust large` (a validation split) and
     select the actor on the mean of the nominal and robust scores."""
+    select: str = "absolute"
+    """'absolute': the validation score is the position error (crashes 1 m; with robust
+    validation the mean of both conditions, which the larger robust errors dominate);
+    'relative': each condition's score divided by the better of PID's and the geometric
+    controller's on the same validation flights, then averaged (both conditions weigh alike,
+    as in the targets)."""
+    init_from: str | None = None
+    """Start fine-tuning from this tracker checkpoint's actor instead of pre-training (same
+    observation, widths and action); its normalisation and the label scales are measured on
+    one round of states it visits."""
     # --- validation, budget
     val_per_shape: int = 8
     """Held-out training references per shape used for validation flights (10 s each)."""
@@ -306,23 +317,39 @@ def validate(actor: Actor, refs: References, seed: int, params: QuadrotorParams,
     also under ROBUST (keys prefixed robust_)."""
     ctrl = PolicyController(policy_function(actor.eval()), TrackerObservation(extended=actor.obs_dim > 36),
                             params=params, action=action)
+    out = validate_controller(ctrl, refs, seed, robust)
+    actor.train()
+    return out
+
+
+def validate_controller(ctrl, refs: References, seed: int, robust: bool = False) -> dict:
+    """The validation flights of `validate` for any `uav.controllers.Controller`."""
     out = {}
     for prefix, cond in (("", None), ("robust_", ROBUST))[:2 if robust else 1]:
         m = flight_metrics(fly(ctrl, refs, seed=seed + 12345, conditions=cond))
         out |= {prefix + k: finite_mean(m[k]) for k in ("pos_err_l1", "vel_err_l1", "track_time", "power")}
         out[prefix + "crashed"] = float(m["crashed"].mean())
-    actor.train()
     return out
 
 
-def _score(v: dict) -> float:
-    """Validation score: position error, with crashes counted as 1 m each (with robust
-    flights: the mean of the nominal and the robust score)."""
-    def one(prefix):
-        pe = v[prefix + "pos_err_l1"] if np.isfinite(v[prefix + "pos_err_l1"]) else 1.0
-        return pe * (1 - v[prefix + "crashed"]) + 1.0 * v[prefix + "crashed"]
+def baseline_scores(refs: References, seed: int, params: QuadrotorParams, robust: bool) -> dict:
+    """Per condition ('' nominal, 'robust_'), the better validation score of PID and geometric."""
+    rows = [validate_controller(c, refs, seed, robust) for c in (CascadedPID(params=params),
+                                                                 GeometricController(params))]
+    return {prefix: min(_one(v, prefix) for v in rows) for prefix in ("", "robust_")[:2 if robust else 1]}
 
-    return 0.5 * (one("") + one("robust_")) if "robust_pos_err_l1" in v else one("")
+
+def _one(v: dict, prefix: str) -> float:
+    """One condition's validation score: position error, crashes counted as 1 m each."""
+    pe = v[prefix + "pos_err_l1"] if np.isfinite(v[prefix + "pos_err_l1"]) else 1.0
+    return pe * (1 - v[prefix + "crashed"]) + 1.0 * v[prefix + "crashed"]
+
+
+def _score(v: dict, reference: dict | None = None) -> float:
+    """Validation score: the mean over the validated conditions of `_one`, each divided by
+    `reference[prefix]` when given (TrackerConfig.select 'relative')."""
+    prefixes = ("", "robust_") if "robust_pos_err_l1" in v else ("",)
+    return float(np.mean([_one(v, p) / (reference[p] if reference else 1.0) for p in prefixes]))
 
 
 # ====================================================================== training
@@ -370,6 +397,12 @@ def train_tracker(cfg: TrackerConfig, out_path=None, resume: str | None = None,
         rng = np.random.default_rng([cfg.seed, state["round"], state["td3_step"]])
         torch.manual_seed(cfg.seed + 1 + state["td3_step"])
     targets = None
+    reference = None
+    if cfg.select == "relative":
+        reference = state.setdefault("baseline_scores", baseline_scores(val_refs, cfg.seed, params,
+                                                                        cfg.validate_robust))
+    elif cfg.select != "absolute":
+        raise InputError(f"unknown selection {cfg.select!r}; choose 'absolute' or 'relative'")
 
     def checkpoint(final: bool = False) -> None:
         if out_path is None:
@@ -391,11 +424,21 @@ def train_tracker(cfg: TrackerConfig, out_path=None, resume: str | None = None,
         v = validate(actor, val_refs, cfg.seed, params, robust=cfg.validate_robust, action=cfg.action)
         v.update(phase=tag, wall_s=time.time() - t_start, round=state["round"], td3_step=state["td3_step"])
         curves["validation"].append(v)
-        if _score(v) < state["best_score"]:
-            state["best_score"] = _score(v)
+        v["score"] = _score(v, reference)
+        if v["score"] < state["best_score"]:
+            state["best_score"] = v["score"]
             state["best_val"] = v
             best = copy.deepcopy(actor.state_dict())
         log("validation", v)
+
+    if cfg.init_from and ts is None:  # fine-tune a trained actor: no pre-training
+        label_scale = _init_from_checkpoint(actor, cfg, env, expert, rng)
+        state["phase"] = "td3"
+        consider("init")
+        state["pretrained_val"] = state.get("best_val")
+        for c in critics:
+            c.obs_mean.copy_(actor.obs_mean)
+            c.obs_std.copy_(actor.obs_std)
 
     # ---------------------------------------------------------------- phase 1: DAgger
     obs_buf, lab_buf = [], []
@@ -535,6 +578,36 @@ def train_tracker(cfg: TrackerConfig, out_path=None, resume: str | None = None,
     return {"actor": final, "curves": curves, "state": state, "config": cfg}
 
 
+def _init_from_checkpoint(actor: Actor, cfg: TrackerConfig, env: TrackerEnv, expert, rng) -> torch.Tensor:
+    """Load `cfg.init_from`'s folded actor into `actor` (unfolded with the normalisation of the
+    states it visits over `pretrain_steps` steps); returns the label scales measured there."""
+    data = load_checkpoint(cfg.init_from, kind=KIND)
+    conf = data["config"]
+    widths = [layer["out"] for layer in conf["layers"][:-1]]
+    if (conf["input_dim"] != actor.obs_dim or tuple(widths) != tuple(cfg.hidden)
+            or conf.get("action", "torque") != cfg.action):
+        raise InputError(f"{cfg.init_from}: actor {conf['input_dim']} -> {widths} ({conf.get('action', 'torque')}) "
+                         f"does not match the run's {actor.obs_dim} -> {list(cfg.hidden)} ({cfg.action})")
+    net = build_actor(conf, data["state_dict"])
+    policy = policy_function(net)
+    obs_rows, labels = [], []
+    obs, _ = env.reset(seed=int(rng.integers(1 << 31)))
+    for _ in range(cfg.pretrain_steps):
+        labels.append(env.expert_output(expert).astype(np.float32))
+        obs_rows.append(obs.astype(np.float32))
+        obs, *_ = env.step(policy(obs))
+    x, y = torch.as_tensor(np.concatenate(obs_rows)), torch.as_tensor(np.concatenate(labels))
+    with torch.no_grad():
+        actor.obs_mean.copy_(x.mean(0))
+        actor.obs_std.copy_(x.std(0).clamp_min(1e-2))
+        sd = {k: v.clone() for k, v in net.state_dict().items()}
+        w = sd["0.weight"].double()  # undo the fold: W x + b = (W std) (x - mean) / std + (b + W mean)
+        sd["0.bias"] = (sd["0.bias"].double() + w @ actor.obs_mean.double()).float()
+        sd["0.weight"] = (w * actor.obs_std.double()).float()
+        actor.net.load_state_dict(sd)
+    return y.std(0).clamp_min(1e-4)
+
+
 def robust_config(action: str = "torque") -> TrackerConfig:
     """The domain-randomized recipe (`--preset robust`, docs/tracker.md): mismatch 0.2, noise,
     gusts, protocol starts, distance shaping, a curriculum, lighter BC, selection on nominal +
@@ -543,6 +616,14 @@ def robust_config(action: str = "torque") -> TrackerConfig:
                          shaping=2.0, curriculum_steps=4000, validate_robust=True, val_per_shape=8,
                          pretrain_rounds=8, pretrain_steps=400, bc_weight=0.5, actor_lr=5e-5, validate_every=1000,
                          critic_warmup=2000, checkpoint_every_s=240.0)
+
+
+def finetune_config(init_from: str, action: str = "torque") -> TrackerConfig:
+    """`--preset finetune --init-from CKPT`: TD3 (+BC) from a trained actor under the robust recipe's
+    randomization, with 30 % nominal episodes, no curriculum, and selection on the validation
+    scores relative to the baselines' (docs/tracker.md)."""
+    return replace(robust_config(action), init_from=init_from, nominal_episodes=0.3, select="relative",
+                   curriculum_steps=0, validate_every=500, critic_warmup=2000)
 
 
 def ci_config() -> TrackerConfig:

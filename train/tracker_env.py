@@ -20,7 +20,8 @@ episode's mass and inertia factors, motor lag and one-step delay (`uav.mismatch.
 `noise` makes the observation the noisy state estimate (`uav.sensor_noise.EstimatorNoise`)
 while reward, crashes and the expert's labels use the true state (a privileged teacher);
 `gust_rate` starts, per step and vehicle, a 5-step horizontal gust of up to `gust_max` N.
-`set_difficulty(level)` scales F, the noise levels and the gust force by level in [0, 1]
+`nominal_episodes` is the fraction of episodes that fly the nominal vehicle and observe the
+true state even so. `set_difficulty(level)` scales F, the noise levels and the gust force by level in [0, 1]
 (the curriculum of train/td3.py). `protocol_starts` is the fraction of episodes that start
 like an evaluation flight (at rest, 0.5 m from p_d(0), R_d(0)), so the joining transient
 is trained on. Reward: eq. 4.1 plus, with `shaping` w > 0, the potential-based term
@@ -92,6 +93,10 @@ class Randomization:
     """Fraction of episodes that start like an evaluation flight (rest, 0.5 m off, t = 0)."""
     shaping: float = 0.0
     """Weight w of the potential-based shaping term (module docstring)."""
+    nominal_episodes: float = 0.0
+    """Fraction of episodes that fly the nominal vehicle and observe the true state (no mismatch,
+    lag, delay or noise; gusts as configured), so that a randomized recipe still sees the nominal
+    conditions it is evaluated under too."""
     teacher: str = "estimate"
     """State the expert labels are computed from (`expert_output`): 'estimate', the one the policy
     observes (with `noise` the noisy estimate), or 'truth', the true state (a privileged teacher).
@@ -178,6 +183,7 @@ class TrackerEnv(VectorEnv):
         self.steps = np.zeros(n, dtype=int)  # reference time index of each vehicle
         self.age = np.zeros(n, dtype=int)  # steps since the episode started
         self.state = QuadState.hover(n)
+        self.clean = np.zeros(n, dtype=bool)  # episodes of the nominal vehicle (`nominal_episodes`)
         self.observed: QuadState | None = None  # the state the latest observation was built from
 
     # ------------------------------------------------------------------ helpers
@@ -194,7 +200,11 @@ class TrackerEnv(VectorEnv):
         state = self.state if state is None else state
         if self.noise is None:
             return state
-        return self.noise.observe(state) if draw else self.noise.peek(state)
+        seen = self.noise.observe(state) if draw else self.noise.peek(state)
+        if self.clean.any():  # nominal episodes observe the truth
+            for name in ("position", "velocity", "rotation", "body_rate"):
+                getattr(seen, name)[self.clean] = getattr(state, name)[self.clean]
+        return seen
 
     def reference(self, offset: int = 0) -> ReferenceSample:
         """Current (offset=0) or next (offset=1) reference sample of every vehicle."""
@@ -240,8 +250,10 @@ class TrackerEnv(VectorEnv):
                 self.state.velocity[proto] = 0.0
                 self.state.rotation[proto] = r0.rotation
                 self.state.body_rate[proto] = 0.0
+        if c.nominal_episodes > 0:
+            self.clean[idx] = rng.uniform(0.0, 1.0, m) < c.nominal_episodes
         self.plant.mismatch = c.mismatch * self.level
-        self.plant.restart(mask, rng)
+        self.plant.restart(mask, rng, nominal=self.clean)
         if self.noise is not None:
             self.noise.restart(mask)
         self.gust_left[idx] = 0

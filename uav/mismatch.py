@@ -84,7 +84,9 @@ class Plant:
     it is saturated to the nominal limits here) and returns (next state, applied thrust (B,),
     applied torque (B, 3)): what the rotors produced over the period. `restart(rows, rng)`
     draws new factors for the vehicles in the boolean mask `rows` and resets their lag and
-    delay memories to hover (a new flight starts from hover-like rotor speeds).
+    delay memories to hover (a new flight starts from hover-like rotor speeds); those of them
+    also in the mask `nominal` fly the nominal vehicle instead (factors 1, no lag, no delay:
+    training mixes such episodes in, evaluation never does).
     """
 
     def __init__(self, batch: int, params: QuadrotorParams | None = None, mismatch: float = 0.0,
@@ -103,11 +105,15 @@ class Plant:
         self.motor_tau = np.zeros(self.batch)
         self._lag = np.zeros((self.batch, 4))
         self._pending = np.zeros((self.batch, 4))
+        self.direct = np.zeros(self.batch, dtype=bool)  # vehicles flying the nominal model (restart's mask)
         if self.active:
             self.restart(np.ones(self.batch, dtype=bool), rng)
 
-    def restart(self, rows: np.ndarray, rng: np.random.Generator | int | None) -> None:
-        """New flights for the vehicles in the mask `rows`: factors drawn, memories at hover."""
+    def restart(self, rows: np.ndarray, rng: np.random.Generator | int | None,
+                nominal: np.ndarray | None = None) -> None:
+        """New flights for the vehicles in the mask `rows`: factors drawn, memories at hover;
+        rows also in the mask `nominal` (B,) fly the nominal vehicle (the draws are made anyway,
+        so the random stream does not depend on the mask)."""
         idx = np.flatnonzero(rows)
         if idx.size == 0 or not self.active:
             return
@@ -121,6 +127,10 @@ class Plant:
         hover[0] = self.params.hover_thrust
         self._lag[idx] = hover
         self._pending[idx] = hover
+        self.direct[idx] = False if nominal is None else np.asarray(nominal, dtype=bool)[idx]
+        plain = idx[self.direct[idx]]
+        self.mass_factor[plain] = 1.0
+        self.inertia_factor[plain] = 1.0
 
     def step(self, state: QuadState, thrust, torque, dt: float, force=None) -> tuple[QuadState, np.ndarray, np.ndarray]:
         thrust, torque, _ = self.nominal.saturate(thrust, torque)
@@ -128,11 +138,15 @@ class Plant:
             return self.nominal.step(state, thrust, torque, dt, force=force), thrust, torque
         cmd = np.concatenate([np.broadcast_to(thrust, (self.batch,))[:, None],
                               np.broadcast_to(torque, (self.batch, 3))], axis=1)
+        now = cmd
         cmd, self._pending = self._pending, cmd  # DELAY_STEPS = 1: last period's command acts now
         a = np.exp(-dt / self.motor_tau)[:, None]
         frac = (self.motor_tau / dt)[:, None] * (1.0 - a)  # mean of e^{-t/tau} over the period
         applied = cmd + (self._lag - cmd) * frac
         self._lag = cmd + (self._lag - cmd) * a
+        if self.direct.any():  # nominal vehicles: this period's command, no lag
+            applied = np.where(self.direct[:, None], now, applied)
+            self._lag = np.where(self.direct[:, None], now, self._lag)
         km, kj = self.mass_factor, self.inertia_factor
         f_ext = None if force is None else np.asarray(force, dtype=float) / km[:, None]
         nxt = self._free.step(state, applied[:, 0] / km, applied[:, 1:] / kj[:, None], dt, force=f_ext)

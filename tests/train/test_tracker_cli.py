@@ -59,6 +59,9 @@ def test_reference_file_eval(tmp_path):
     ("eval", "tracker", "--controller", "lqr", "--trajectories", "4"),
     ("eval", "tracker", "--model", "/no/such/tracker.pt", "--trajectories", "4"),
     ("train", "tracker", "--state", "huge"),
+    ("train", "tracker", "--preset", "finetune"),
+    ("train", "tracker", "--init-from", "artifacts/tracker.pt"),
+    ("train", "tracker", "--preset", "finetune", "--init-from", "/no/such/tracker.pt"),
 ])
 def test_bad_input_is_one_line_exit_2(args):
     proc = run(*args)

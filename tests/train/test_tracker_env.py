@@ -143,3 +143,23 @@ def test_randomization_fields_have_one_home():
     cfg = TrackerConfig(mismatch=0.1, noise=True, teacher="truth")
     assert Randomization.pick(cfg) == {**Randomization.pick(Randomization()), "mismatch": 0.1, "noise": True,
                                        "teacher": "truth"}
+
+
+def test_nominal_episodes_observe_the_truth_on_the_nominal_vehicle(refs):
+    """`nominal_episodes`: that fraction of episodes flies the nominal vehicle (plant rows marked
+    direct) and observes the true state; the others the noisy estimate of a mismatched vehicle."""
+    cfg = EnvConfig(n_envs=64, extended=True, episode_steps=5, noise=True, mismatch=0.2, nominal_episodes=0.4)
+    env = TrackerEnv(refs, cfg, seed=3)
+    env.reset(seed=1)
+    expert = GeometricController()
+    fractions = []
+    for _ in range(12):  # autoresets redraw the mask
+        clean = env.clean.copy()
+        fractions.append(clean.mean())
+        np.testing.assert_array_equal(env.plant.direct, clean)
+        np.testing.assert_array_equal(env.plant.mass_factor[clean], 1.0)
+        np.testing.assert_array_equal(env.observed.position[clean], env.state.position[clean])
+        assert np.abs(env.observed.position[~clean] - env.state.position[~clean]).min() > 0
+        env.step(env.expert_output(expert))
+    assert 0.25 < np.mean(fractions) < 0.55
+    assert not TrackerEnv(refs, EnvConfig(n_envs=8, noise=True, mismatch=0.2), seed=3).clean.any()

@@ -143,3 +143,32 @@ def test_robust_preset_randomizes_and_validates_robustly():
     assert cfg.teacher == "estimate"  # labels are a function of what the actor observes
     v = {"pos_err_l1": 0.04, "crashed": 0.0, "robust_pos_err_l1": 0.2, "robust_crashed": 0.5}
     assert _score(v) == pytest.approx(0.5 * (0.04 + 0.5 * 0.2 + 0.5))
+
+
+def test_init_from_unfolds_the_checkpoint_and_relative_score(short_run, tmp_path):
+    """`init_from` starts TD3 from a checkpoint's actor: the unfolded network computes what the
+    folded one does; 'relative' selection divides each condition's score by the baselines'."""
+    from dataclasses import replace
+
+    from train.td3 import _init_from_checkpoint
+    from train.tracker_env import EnvConfig, TrackerEnv
+    from uav.controllers import GeometricController
+    from uav.references import sample_family
+
+    path, _ = short_run
+    cfg = replace(ci_config(), init_from=str(path), pretrain_steps=20)
+    env = TrackerEnv(sample_family("line", 4, seed=3, n_samples=400), EnvConfig(n_envs=8, extended=True), seed=0)
+    actor = Actor(42)
+    scale = _init_from_checkpoint(actor, cfg, env, GeometricController(), np.random.default_rng(0))
+    assert scale.shape == (4,) and bool((scale > 0).all()) and bool((actor.obs_std != 1).any())
+    data = load_checkpoint(path, kind=KIND)
+    folded = build_actor(data["config"], data["state_dict"])
+    x = torch.randn(32, 42) * actor.obs_std + actor.obs_mean
+    with torch.no_grad():
+        np.testing.assert_allclose(actor(x).numpy(), folded(x).numpy(), rtol=1e-4, atol=1e-5)
+    with pytest.raises(Exception, match="does not match"):
+        _init_from_checkpoint(Actor(42, (32, 32, 32)), replace(cfg, hidden=(32, 32, 32)), env,
+                              GeometricController(), np.random.default_rng(0))
+    v = {"pos_err_l1": 0.04, "crashed": 0.0, "robust_pos_err_l1": 0.3, "robust_crashed": 0.5}
+    assert _score(v) == pytest.approx(0.5 * (0.04 + 0.65))
+    assert _score(v, {"": 0.02, "robust_": 0.65}) == pytest.approx(0.5 * (2.0 + 1.0))

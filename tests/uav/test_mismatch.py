@@ -123,3 +123,30 @@ def test_hover_is_held_under_mismatch_at_the_scaled_weight():
     np.testing.assert_allclose(acc[plant.mass_factor > 1.05] > 0, True)
     np.testing.assert_allclose(acc[plant.mass_factor < 0.95] < 0, True)
     assert np.abs(acc).max() < GRAVITY
+
+
+def test_restart_nominal_rows_fly_the_nominal_vehicle_bit_for_bit():
+    """Rows in restart's `nominal` mask: factors 1, no lag, no delay (the command of this period
+    acts now, as on the nominal Quadrotor); the other rows keep their mismatch."""
+    rng = np.random.default_rng(4)
+    state = QuadState.hover(6, rng.normal(size=(6, 3)))
+    plant = Plant(6, mismatch=0.2, rng=1)
+    nominal = np.array([True, False, True, False, False, True])
+    plant.restart(np.ones(6, dtype=bool), np.random.default_rng(2), nominal=nominal)
+    np.testing.assert_array_equal(plant.mass_factor[nominal], 1.0)
+    np.testing.assert_array_equal(plant.inertia_factor[nominal], 1.0)
+    assert np.all(plant.mass_factor[~nominal] != 1.0)
+    quad = Quadrotor()
+    for _ in range(3):
+        f, tau = rng.uniform(20, 70, 6), rng.normal(size=(6, 3))
+        got, f_app, _ = plant.step(state, f, tau, 0.01)
+        f_sat, tau_sat, _ = quad.saturate(f, tau)
+        want = quad.step(state, f_sat, tau_sat, 0.01)
+        np.testing.assert_array_equal(got.to_vector()[nominal], want.to_vector()[nominal])
+        np.testing.assert_array_equal(f_app[nominal], f_sat[nominal])
+        assert np.abs(f_app[~nominal] - f_sat[~nominal]).min() > 1e-6  # delayed and lagged
+        state = got
+    # the same seeds draw the same factors for the mismatched rows with or without the mask
+    other = Plant(6, mismatch=0.2, rng=1)
+    other.restart(np.ones(6, dtype=bool), np.random.default_rng(2))
+    np.testing.assert_array_equal(other.mass_factor[~nominal], plant.mass_factor[~nominal])
