@@ -400,6 +400,7 @@ def bench_field(args, loaded) -> None:
                          "wave_equals_exact": float(np.mean(w[ok] == e[ok]))})
         print(f"field diagnosis {family}: done", file=sys.stderr, flush=True)
     notes = "\n".join([
+        f"Model: {_repo_relative(args.model)} (preset '{ck['config'].get('preset')}'). "
         f"Validation worlds (seed {seed}, not the test seed {args.seed}), {args.family_scenarios} per family, "
         "difficulty 1. Every rule is flown by the masked rollout of the DQN (legal-move mask, loop rejection, "
         "top-3 redraw); Q of a move = minus its destination's distance to the target in the named field.",
@@ -412,9 +413,10 @@ def bench_field(args, loaded) -> None:
             ("waypoint_ratio_vs_astar", "waypoints / A*"), ("both_reached", "n"),
             ("start_moves_exact", "start moves, exact"), ("start_moves_corner_cutting", "start moves, corner cutting"),
             ("wave_equals_corner_cutting", "wave = corner cutting"), ("wave_equals_exact", "wave = exact")]
-    write("planner_field", "Planner diagnosis: the wave's arrival times vs the legal moves' distances", rows, cols,
-          notes=notes, extra={"seed": seed, "model": _repo_relative(args.model), "model_sha256": args.model_sha256})
-    print((_results.results_dir() / "planner_field.md").read_text())
+    write(args.field_name, "Planner diagnosis: the wave's arrival times vs the legal moves' distances", rows, cols,
+          notes=notes, extra={"seed": seed, "model": _repo_relative(args.model), "model_sha256": args.model_sha256,
+                              "preset": ck["config"].get("preset")})
+    print((_results.results_dir() / f"{args.field_name}.md").read_text())
 
 
 FIELD_RULES = {"astar": "A*", "exact_field": "greedy on the exact field", "wave_field": "greedy on the wave field",
@@ -494,6 +496,7 @@ def main() -> None:
                    help="only the wave-field diagnosis (planner_field), on validation worlds")
     p.add_argument("--field-seed", type=int, default=11, help="validation seed of the field diagnosis")
     p.add_argument("--field-families", default="rooms,dense,maze")
+    p.add_argument("--field-name", default="planner_field", help="results name of the field diagnosis")
     args = p.parse_args()
     args.families = [f.strip() for f in args.families.split(",") if f.strip()]
     unknown = [f for f in args.families if f not in FAMILIES]

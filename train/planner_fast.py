@@ -66,33 +66,100 @@ def _wave_fast(x: torch.Tensor, enc_w: torch.Tensor, enc_b: torch.Tensor, mix_w:
 
 
 def safe_steps(layers: list, steps: int) -> None:
-    """Append the 'wave_safe' wave steps (`wave_config`) to `layers`; the convs of every step
-    share the first step's weights."""
+    """Append the 'wave_safe' wave steps (`train.planner_net.wave_config`) to `layers`, which end
+    with the state (V0, free, target); the convs of every step share the first step's weights
+    (the last step's final conv has its own: it gives D alone)."""
     first = {}
-
-    def add(spec):
-        if spec["type"] == "conv3d":
-            key = (spec["init"], spec["in_channels"])
-            if key in first:
-                spec["share"] = first[key]
+    for k in range(steps):
+        c = 3
+        for init, kernel in [("safe_first", 3)] + [("safe_level", 1)] * 4 + [
+                ("safe_final_last" if k == steps - 1 else "safe_final", 1)]:
+            out = _level_channels(c, init)
+            spec = dict(type="conv3d", in_channels=c, out_channels=out, kernel=kernel, stride=1, padding=kernel // 2,
+                        init=init, frozen=True)
+            if (init, c) in first:
+                spec["share"] = first[(init, c)]
             else:
-                first[key] = len(layers)
-        spec.setdefault("name", f"v{len(layers)}")
-        layers.append(spec)
-        return spec["name"]
+                first[(init, c)] = len(layers)
+            layers += [spec, dict(type="relu")]
+            c = out
 
-    conv = lambda cin, cout, init, inp, k=1: dict(type="conv3d", in_channels=cin, out_channels=cout, kernel=k,  # noqa: E731
-                                                  stride=1, padding=k // 2, init=init, frozen=True, input=inp)
-    v = layers[-1].setdefault("name", "v0")
-    for _ in range(steps):
-        x = add(dict(type="add", inputs=[add(conv(1, 27, "safe_shift", v, k=3)), "pen"]))
-        c = 27
-        while c > 1:  # pairwise maxima of channels (2i, 2i + 1); an odd last channel passes
-            h = (c + 1) // 2
-            d = add(dict(type="relu", input=add(conv(c, h, "safe_diff", x))))
-            x = add(dict(type="add", inputs=[d, add(conv(c, h, "safe_select", x))]))
-            c = h
-        v = add(dict(type="relu", input=add(dict(type="add", inputs=[x, "cost"]))))
+
+def _groups(c: int) -> tuple[int, int]:
+    """A tree level's input of c channels: (triples, couples) before the 2 ride-along channels."""
+    rest = c - 2
+    return (rest // 3, 0) if rest % 3 == 0 else ((rest - 2) // 3, 1)
+
+
+def _level_channels(c: int, init: str) -> int:
+    """Output channels of a 'wave_safe' conv with c input channels."""
+    if init == "safe_first":
+        values = 27
+    elif init == "safe_final":
+        return 3
+    elif init == "safe_final_last":
+        return 1
+    else:
+        t, u = _groups(c)
+        values = t + u
+    return 3 * (values // 2) + 2 * (values % 2) + 2
+
+
+def safe_level_init(w: torch.Tensor, b: torch.Tensor, init: str, block: float) -> None:
+    """The constructed weights of a 'wave_safe' conv (`safe_steps`; w, b zeroed): the values of
+    the level (each a linear map of the input) paired into (z - y, y, -y) triples (a last odd
+    value into (y, -y)), then free and target."""
+    from uav.moves import MOVE_BOXES
+
+    cin = w.shape[1]
+    if init == "safe_first":  # values: the 27 candidates from the state (V, free, target), kernel 3^3
+        values = []
+        for j, a in enumerate(ACTIONS):
+            v = torch.zeros(cin, 3, 3, 3, dtype=w.dtype)
+            v[0, int(a[0]) + 1, int(a[1]) + 1, int(a[2]) + 1] = 1.0
+            for o in MOVE_BOXES[j]:
+                v[1, o[0] + 1, o[1] + 1, o[2] + 1] += block
+            values.append((v, -block * len(MOVE_BOXES[j])))
+        v = torch.zeros(cin, 3, 3, 3, dtype=w.dtype)
+        v[0, 1, 1, 1] = 1.0
+        values.append((v, 0.0))
+        ride = [(1, (1, 1, 1)), (2, (1, 1, 1))]
+    else:  # values from the previous level's triples (sum r1 + r2 - r3) and couple (r1 - r2), kernel 1
+        t, u = _groups(cin)
+        values = []
+        for i in range(t):
+            v = torch.zeros(cin, 1, 1, 1, dtype=w.dtype)
+            v[3 * i], v[3 * i + 1], v[3 * i + 2] = 1.0, 1.0, -1.0
+            values.append((v, 0.0))
+        if u:
+            v = torch.zeros(cin, 1, 1, 1, dtype=w.dtype)
+            v[3 * t], v[3 * t + 1] = 1.0, -1.0
+            values.append((v, 0.0))
+        ride = [(cin - 2, (0, 0, 0)), (cin - 1, (0, 0, 0))]
+    if init in ("safe_final", "safe_final_last"):  # relu(max + cost), cost = -B + (B - 1) free + target
+        (v, _), = values
+        w[0] = v
+        w[0, ride[0][0]][ride[0][1]] += block - 1.0
+        w[0, ride[1][0]][ride[1][1]] += 1.0
+        b[0] = -block
+        if init == "safe_final":
+            w[1, ride[0][0]][ride[0][1]] = 1.0
+            w[2, ride[1][0]][ride[1][1]] = 1.0
+        return
+    o = 0
+    for i in range(0, len(values) - 1, 2):
+        (y, by), (z, bz) = values[i], values[i + 1]
+        w[o], b[o] = z - y, bz - by
+        w[o + 1], b[o + 1] = y, by
+        w[o + 2], b[o + 2] = -y, -by
+        o += 3
+    if len(values) % 2:
+        y, by = values[-1]
+        w[o], b[o] = y, by
+        w[o + 1], b[o + 1] = -y, -by
+        o += 2
+    w[o, ride[0][0]][ride[0][1]] = 1.0
+    w[o + 1, ride[1][0]][ride[1][1]] = 1.0
 
 
 _WAVE_FAST = None

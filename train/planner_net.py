@@ -18,7 +18,7 @@ import torch
 import torch.nn as nn
 
 from train.planner_env import N_ACTIONS, STATE_DIM
-from train.planner_fast import READOUT_PERM, offsets_27, safe_steps, wave_fast, wave_features_numpy
+from train.planner_fast import READOUT_PERM, offsets_27, safe_level_init, safe_steps, wave_fast, wave_features_numpy
 from uav.errors import InputError
 from uav.world import ACTIONS
 
@@ -188,11 +188,14 @@ def wave_config(size: int, steps: int = WAVE_STEPS, safe: bool = False) -> dict:
     store their value under it; 'input' / 'inputs' name the values a layer reads (default: the
     previous layer's output). The layers up to the pool are frozen (`plan_init`).
     safe=True ('wave_safe'): the wave moves only along the legal moves (`uav.moves`' safe rule,
-    no corner cutting), so D counts the moves the planner may fly: a step brings V of the 26
-    neighbours and of the cell itself into 27 channels (a one-hot 3^3 conv, zero padding),
-    adds the penalty -B x (blocked cells of each move's box; outside the grid counts as blocked,
-    computed once from 'free'), takes the max over the 27 channels as a tree of pairwise maxima
-    max(a, b) = a + relu(b - a) (1x1x1 convs, ReLU, add), adds 'cost' and applies the ReLU."""
+    no corner cutting), so D counts the moves the planner may fly. Its state is (V, free,
+    target). A step takes the max over 27 candidates x_a = V(c + a) - B x (blocked cells of
+    move a's box; outside the grid counts as blocked) and x = V(c) as a tree of pairwise maxima,
+    max(y, z) = relu(z - y) + relu(y) - relu(-y): a 3^3 conv (zero padding) + ReLU forms the
+    first level's (z - y, y, -y) triples from the state, four 1x1x1 convs + ReLU the next
+    levels (each reads the triples' sums and pairs them again; free and target ride along), and
+    a last 1x1x1 conv + ReLU gives relu(max + cost) (cost = -1 free, 0 target, -B obstacle) with
+    free and target, or, after the last step, D alone. Only conv3d and ReLU (`safe_steps`)."""
     if size < 3:
         raise InputError(f"the Q-network needs grids of at least 3 cells per axis, got {size}")
     if not 1 <= int(steps) <= int(PLAN_GATE) - 2:
@@ -201,12 +204,13 @@ def wave_config(size: int, steps: int = WAVE_STEPS, safe: bool = False) -> dict:
     conv = lambda cin, cout, init, pad=0, **kw: dict(type="conv3d", in_channels=cin, out_channels=cout,  # noqa: E731
                                                      kernel=1, stride=1, padding=pad, init=init, frozen=True, **kw)
     layers = [conv(1, 5, "plan_encode"), dict(type="relu", name="enc"),
-              conv(5, 2, "wave_fu", input="enc"), dict(type="relu", name="fu"),
-              conv(5, 1, "wave_cost", input="enc", name="cost"),
-              conv(5, 1, "wave_start", pad=0 if safe else 1, input="enc", steps=steps), dict(type="relu")]
-    if safe:
-        layers.insert(5, dict(conv(2, N_ACTIONS + 1, "safe_penalty", input="fu", name="pen"), kernel=3, padding=1))
+              conv(5, 2, "wave_fu", input="enc"), dict(type="relu", name="fu")]
+    if safe:  # the state (V, free, target) of the wave, then its steps
+        layers += [conv(5, 3, "safe_state", input="enc", steps=steps), dict(type="relu")]
         safe_steps(layers, steps)
+    else:
+        layers += [conv(5, 1, "wave_cost", input="enc", name="cost"),
+                   conv(5, 1, "wave_start", pad=1, input="enc", steps=steps), dict(type="relu")]
     pad_at = None
     for k in range(0 if safe else steps):
         layers += [dict(type="maxpool3d", kernel=3, stride=1, ceil_mode=False, frozen=True),
@@ -279,25 +283,14 @@ def plan_init(conv: nn.Conv3d, init: str, steps: int | None = None) -> None:
         if steps is None:
             raise InputError("the 'wave_start' init needs the wave steps")
         w[0, 4, 0, 0, 0] = float(steps) + 1.0
-    elif init == "safe_shift":  # channel j: V of neighbour j (ACTIONS order), channel 26: V of the cell
-        for j, a in enumerate(ACTIONS):
-            w[j, 0, int(a[0]) + 1, int(a[1]) + 1, int(a[2]) + 1] = 1.0
-        w[N_ACTIONS, 0, 1, 1, 1] = 1.0
-    elif init == "safe_penalty":  # from free: -B x (blocked cells of move j's box); channel 26: 0
-        from uav.moves import MOVE_BOXES
-
-        for j, box in enumerate(MOVE_BOXES):
-            for o in box:
-                w[j, 0, o[0] + 1, o[1] + 1, o[2] + 1] = WAVE_BLOCK
-            b[j] = -WAVE_BLOCK * len(box)
-    elif init in ("safe_diff", "safe_select"):  # channels (2i, 2i + 1) -> x_2i+1 - x_2i, or x_2i
-        c = w.shape[1]
-        for i in range(c // 2):
-            w[i, 2 * i + 1 if init == "safe_diff" else 2 * i] = 1.0
-            if init == "safe_diff":
-                w[i, 2 * i] = -1.0
-        if c % 2 and init == "safe_select":
-            w[c // 2, c - 1] = 1.0
+    elif init == "safe_state":  # (V0, free, target) = ((K + 1) target, relu(x + 1) - relu(x), relu(x - 9))
+        if steps is None:
+            raise InputError("the 'safe_state' init needs the wave steps")
+        w[0, 4, 0, 0, 0] = float(steps) + 1.0
+        w[1, 0, 0, 0, 0], w[1, 1, 0, 0, 0] = 1.0, -1.0
+        w[2, 4, 0, 0, 0] = 1.0
+    elif init in ("safe_first", "safe_level", "safe_final", "safe_final_last"):
+        safe_level_init(w, b, init, WAVE_BLOCK)
     elif init == "wave_pad":  # identity (the conv's padding adds the zero border)
         w[0, 0, 0, 0, 0] = 1.0
     elif init in ("wave_readout_d", "wave_readout_fu"):  # the 'plan' readout's weights on D, or on (free, u)
@@ -464,8 +457,8 @@ class QNetwork(nn.Module):
         """`wave_fast`'s arguments after the input (built once per set of weights)."""
         if self._args is None:
             by_init = {spec["init"]: mod for spec, mod in zip(self.config["layers"], self.layers) if "init" in spec}
-            mix = [by_init[k] for k in ("wave_start", "wave_fu", "wave_cost")]  # V0, free, u, cost
-            enc = by_init["plan_encode"]
+            enc, mix = by_init["plan_encode"], [by_init.get(k) for k in ("wave_start", "wave_fu", "wave_cost")]
+            mix = [c if c is not None else nn.Conv3d(5, 1, 1) for c in mix]  # 'wave_safe': only its numpy path
             self._args = (enc.weight.detach().reshape(5), enc.bias.detach(),
                           torch.cat([c.weight.detach().reshape(-1, 5) for c in mix]),
                           torch.cat([c.bias.detach() for c in mix]), int(self.config["steps"]), WAVE_BLOCK,
