@@ -1,12 +1,14 @@
 """Training the LeNet character recognizer on CPU, and its per-class top-i test accuracy.
 
 Owns: the training configuration (one documented dataclass; defaults = the shipped model),
-the augmented training stream (32 training writers per letter + optional font glyphs, fresh
-random style/elastic augmentation every epoch), the loop (Adam, cosine learning rate, one
+the augmented training stream (every training letter of the three sources + optional font
+glyphs, fresh random pens every epoch, word views and lattice-span views of composed words;
+hwr.trainset), the loop (Adam, cosine learning rate, one
 torch thread), the recognizer statistics the word recognizer needs (confusion matrix from
 the 10 validation writers, mean letter width T_w from the training writers) and the test
 report of Fig. 2.9 (fraction of test glyphs whose true letter is within the i highest
-scores, per class). Never trains or tunes on test writers.
+scores, per class) and the model-selection check on validation-writer words
+(validation_words). Never trains or tunes on test writers.
 
 Must not: import any UAV package.
 """
@@ -34,7 +36,7 @@ from hwr.synth import GAP_RANGE, MAX_LETTER_WIDTH
 class TrainConfig:
     """Hyperparameters of `hwr train` (defaults trained the shipped hwr/models/hwr_lenet.pt)."""
 
-    epochs: int = 3
+    epochs: int = 5
     """passes over the augmented training stream"""
     real_copies: int = 2
     """renderings per epoch of every real training letter (omniglot_latin, emnist_sample); Chars74K
@@ -49,12 +51,13 @@ class TrainConfig:
     """add glyphs of installed Debian handwriting fonts to the training stream"""
     confusion_words: int = 100
     """validation-writer words per letter source whose observations give the confusion statistics"""
-    window_strings: int = 100
+    window_strings: int = 200
     """random letter strings per epoch composed from training letters with one pen each, from
     which T_w-wide windows near each letter and Algorithm 1 segments are cut (the word views)"""
-    lattice_words: int = 600
-    """dictionary words per epoch composed from training letters whose over-segmentation lattice
-    spans, cropped as recognition crops them, are trained on (hwr.trainset.lattice_views)"""
+    lattice_words: int = 0
+    """dictionary words per epoch, each composed from the training letters of one source, whose
+    over-segmentation lattice spans, cropped as recognition crops them, are trained on
+    (hwr.trainset.lattice_views); 0 (the shipped model): none (docs/hwr-training.md)"""
     spans_per_word: int = 40
     """at most this many lattice spans per composed word"""
     seed: int = 0
@@ -112,6 +115,7 @@ def train_recognizer(cfg: TrainConfig | None = None, model_config: LeNetConfig |
     fonts = tuple((np.pad(g, 2), k) for g, k in fonts)
     pool = ts.letter_pool("train")
     pool_by_class = ts.by_class(pool)
+    source_pools = [ts.by_class([p for p in pool if p[2] == src]) for src in ts.SOURCES]
     model = LeNet(model_config)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     char_width = ts.mean_char_width(pool)
@@ -142,7 +146,7 @@ def train_recognizer(cfg: TrainConfig | None = None, model_config: LeNetConfig |
                 x, y = np.concatenate([x, xw]), np.concatenate([y, yw])
                 wt = np.concatenate([wt, np.ones(len(yw), np.float32)])
             if cfg.lattice_words:
-                xl, yl, wl = ts.lattice_views(pool_by_class, cfg.lattice_words, char_width, rng, words,
+                xl, yl, wl = ts.lattice_views(source_pools, cfg.lattice_words, char_width, rng, words,
                                               cfg.spans_per_word)
                 x, y, wt = np.concatenate([x, xl]), np.concatenate([y, yl]), np.concatenate([wt, wl])
             order = rng.permutation(len(y))

@@ -6,7 +6,10 @@ one epoch of training glyphs (every pool letter redrawn by a random pen (hwr.pen
 recognition-time normalization, then the canonical 28 x 28 crop; real letters oversampled),
 the word views (random letter strings composed with one pen per word and touching neighbours;
 T_w-wide windows centred near each letter and Algorithm 1 segments lying mostly inside one
-letter, labelled with that letter: the views the word recognizer gives its LeNet), and the
+letter, labelled with that letter: the views the word recognizer gives its LeNet), the
+lattice views (the spans of hwr.segment.build_lattice over dictionary words composed from
+training letters, cropped as recognition crops them, labelled by the letter with the most ink
+in the span and weighted by its share and coverage), and the
 labelled observations of composed validation words from which the confusion statistics come.
 
 Must not: import any UAV package or torch; use test writers.
@@ -154,14 +157,16 @@ def span_labels(spans: np.ndarray, cuts: np.ndarray, letter_ink: list[np.ndarray
     return lab, share * np.minimum(1.0, coverage / coverage_full)
 
 
-def lattice_views(pool_by_class: dict, n_words: int, char_width: float, rng: np.random.Generator,
+def lattice_views(pools: dict | list[dict], n_words: int, char_width: float, rng: np.random.Generator,
                   words: list[str], spans_per_word: int = 40, plain_p: float = 0.5,
                   min_weight: float = 0.15) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The recognizer's inputs at recognition time, labelled: the over-segmentation lattice's spans
     (hwr.segment.build_lattice with the default lattice parameters of hwr.eq21) of dictionary
     words composed from training letters, each span cropped as recognition crops it.
 
-    A word's letters are drawn as they are (scaled to 28 px, as `hwr compose` does) with
+    pools: one by_class pool, or several (one per letter source): then every word takes all its
+    letters from one of them, drawn uniformly, as a word of one writer or scan would. A word's
+    letters are drawn as they are (scaled to 28 px, as `hwr compose` does) with
     probability plain_p, otherwise all by one random pen; neighbours touch (gaps -3..+3 px).
     Labels and weights: span_labels; spans weighing less than min_weight are left out, and at
     most spans_per_word are kept per word (drawn at random). Returns (glyphs (N, 28, 28),
@@ -171,10 +176,15 @@ def lattice_views(pool_by_class: dict, n_words: int, char_width: float, rng: np.
     from hwr.segment import build_lattice, crop_glyphs
 
     lp = LatticeParams()
-    usable = [w for w in words if 2 <= len(w) <= 10 and all(pool_by_class[ALPHABET.index(c)] for c in w)]
+    pools = [pools] if isinstance(pools, dict) else list(pools)
+    usable = [[w for w in words if 2 <= len(w) <= 10 and all(p[ALPHABET.index(c)] for c in w)] for p in pools]
     xs, ys, ws = [], [], []
     for _ in range(n_words):
-        word = [ALPHABET.index(c) for c in usable[int(rng.integers(len(usable)))]]
+        s = int(rng.integers(len(pools)))
+        if not usable[s]:
+            continue
+        pool_by_class = pools[s]
+        word = [ALPHABET.index(c) for c in usable[s][int(rng.integers(len(usable[s])))]]
         srcs = [pool_by_class[k][int(rng.integers(len(pool_by_class[k])))] for k in word]
         if rng.random() < plain_p:
             glyphs = [hl.fit_height(g, 28) for g in srcs]

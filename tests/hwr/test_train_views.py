@@ -47,3 +47,14 @@ def test_lattice_views_are_recognizer_inputs_of_the_words_letters():
     assert x.min() >= 0.0 and x.max() <= 1.0 and np.all(x.reshape(len(x), -1).max(axis=1) > 0.05)
     x2, y2, w2 = ts.lattice_views(pool, 6, 10.0, np.random.default_rng(3), words, spans_per_word=20)
     assert np.array_equal(x, x2) and np.array_equal(y, y2) and np.array_equal(w, w2)
+
+
+def test_lattice_views_take_each_word_from_one_source():
+    pool = _small_pool()
+    other = {k: [] for k in range(26)}
+    other[ALPHABET.index("o")] = pool[ALPHABET.index("o")]  # this source can spell no word but "oo"
+    x, y, w = ts.lattice_views([pool, other], 8, 10.0, np.random.default_rng(4), ["banana", "oo"],
+                               spans_per_word=10)
+    assert len(x) > 0 and set(y.tolist()) <= {ALPHABET.index(c) for c in "abno"}
+    x1, _, _ = ts.lattice_views([other], 3, 10.0, np.random.default_rng(4), ["banana"])
+    assert len(x1) == 0  # no word can be composed from that source alone
