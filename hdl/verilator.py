@@ -112,8 +112,10 @@ int main(int argc, char** argv) {
     return 0;
 }
 """
-VERILATOR_FLAGS = ["-O3", "--x-assign", "fast", "--x-initial", "fast", "--noassert"]
-CXX_FLAGS = "-O3"
+# Verilator's makefile compiles the model's hot code with OPT_FAST (-Os by default, which
+# overrides -CFLAGS); -O2 there runs the 16-lane array about 10 % faster per CPU second
+VERILATOR_FLAGS = ["-O3", "--x-assign", "fast", "--x-initial", "fast", "--noassert", "-MAKEFLAGS", "OPT_FAST=-O2"]
+CXX_FLAGS = "-O2"
 
 
 def available() -> bool:
