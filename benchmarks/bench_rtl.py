@@ -82,7 +82,7 @@ def _for(bundle, hw: Hardware):
 
 
 def synth_rows(tracker, seeds: int, device: str, freq: float, lanes: int = 16, jobs: int = 1,
-               timeout_s: int = 1800) -> tuple:
+               timeout_s: int = 1800, work_dir=None) -> tuple:
     from hdl.synth import synthesize
 
     prog = compile_bundle(tracker, ArrayConfig(lanes=lanes))
@@ -91,7 +91,7 @@ def synth_rows(tracker, seeds: int, device: str, freq: float, lanes: int = 16, j
     print(f"synthesizing the {lanes}-lane generic array ({hw.as_dict()}), {seeds} seeds ...", file=sys.stderr,
           flush=True)
     t0 = time.perf_counter()
-    res = synthesize(hw, device=device, freq_mhz=freq, seeds=seeds, jobs=jobs, timeout_s=timeout_s,
+    res = synthesize(hw, device=device, freq_mhz=freq, seeds=seeds, jobs=jobs, timeout_s=timeout_s, work_dir=work_dir,
                      cycles_per_inference=prog.predicted_cycles)
     res.pop("work_dir", None)
     res["hardware"] = hw.as_dict()
@@ -120,6 +120,8 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=4)
     ap.add_argument("--jobs", type=int, default=1, help="nextpnr seeds placed at a time (1: one after another)")
     ap.add_argument("--tool-timeout", type=int, default=1800, help="seconds allowed to yosys and to each nextpnr run")
+    ap.add_argument("--synth-dir", type=Path, default=None,
+                    help="synthesis folder; a finished yosys netlist of the same design there is reused")
     ap.add_argument("--device", default="ecp5-25k")
     ap.add_argument("--freq", type=float, default=100.0)
     ap.add_argument("--quick", action="store_true", help="reduced sizes (see the module docstring) into results/quick/")
@@ -140,7 +142,7 @@ def main() -> None:
         rows, every = [], {}
         for n in args.synth_lanes or [16]:
             part, res = synth_rows(bundles["tracker"], args.seeds, args.device, args.freq, n, args.jobs,
-                                   args.tool_timeout)
+                                   args.tool_timeout, args.synth_dir)
             rows += part
             every[n] = res
         cols = [("lanes", "N"), ("seed", "nextpnr seed"), ("fmax_mhz", "Fmax MHz"), ("slack_ns", "slack ns"),
