@@ -31,12 +31,16 @@ def worlds():
                      np.concatenate([p.target for p in parts]))
 
 
-@pytest.fixture(scope="module")
-def net():
+def _with_head(preset: str) -> QNetwork:
     torch.manual_seed(0)
-    n = QNetwork(network_config("wave", 10)).eval()
+    n = QNetwork(network_config(preset, 10)).eval()
     TiedPlanHead().load_into(n)
     return n
+
+
+@pytest.fixture(scope="module")
+def net():
+    return _with_head("wave")
 
 
 def _reference(net, fn, *args):
@@ -145,10 +149,7 @@ def test_numpy_features_stop_early_and_equal_the_layers(worlds, steps):
 
 @pytest.fixture(scope="module")
 def safe_net():
-    torch.manual_seed(0)
-    n = QNetwork(network_config("wave_safe", 10)).eval()
-    TiedPlanHead().load_into(n)
-    return n
+    return _with_head("wave_safe")
 
 
 def test_wave_safe_counts_the_legal_moves(worlds, safe_net):
