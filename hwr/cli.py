@@ -137,7 +137,7 @@ def synth(words: Annotated[int, typer.Option("--words", help="number of dictiona
 @app.command()
 @_guard
 def train(out: Annotated[Path, typer.Option(help="checkpoint to write")] = Path("hwr_lenet.pt"),
-          epochs: Annotated[int, typer.Option(help="training epochs")] = 5,
+          epochs: Annotated[int, typer.Option(help="training epochs")] = 3,
           seed: Annotated[int, typer.Option(help="random seed")] = 0,
           fonts: Annotated[bool, typer.Option(help="use installed handwriting fonts")] = True,
           as_json: Annotated[bool, typer.Option("--json", help="print the report as JSON")] = False) -> None:

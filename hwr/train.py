@@ -36,7 +36,7 @@ from hwr.synth import GAP_RANGE, MAX_LETTER_WIDTH
 class TrainConfig:
     """Hyperparameters of `hwr train` (defaults trained the shipped hwr/models/hwr_lenet.pt)."""
 
-    epochs: int = 5
+    epochs: int = 3
     """passes over the augmented training stream"""
     real_copies: int = 2
     """renderings per epoch of every real training letter (omniglot_latin, emnist_sample); Chars74K
@@ -51,13 +51,13 @@ class TrainConfig:
     """add glyphs of installed Debian handwriting fonts to the training stream"""
     confusion_words: int = 100
     """validation-writer words per letter source whose observations give the confusion statistics"""
-    window_strings: int = 200
+    window_strings: int = 100
     """random letter strings per epoch composed from training letters with one pen each, from
     which T_w-wide windows near each letter and Algorithm 1 segments are cut (the word views)"""
-    lattice_words: int = 0
+    lattice_words: int = 600
     """dictionary words per epoch, each composed from the training letters of one source, whose
     over-segmentation lattice spans, cropped as recognition crops them, are trained on
-    (hwr.trainset.lattice_views); 0 (the shipped model): none (docs/hwr-training.md)"""
+    (hwr.trainset.lattice_views); 0: none (docs/hwr-training.md)"""
     spans_per_word: int = 40
     """at most this many lattice spans per composed word"""
     seed: int = 0
