@@ -383,18 +383,21 @@ class _Builder:
                               pad_check=bool(pd or ph or pw or any(end)), macs=m_out * od * oh * ow * t_steps,
                               **self.post_fields(layer))))
 
+    def conv_geometry(self, layer, src, w) -> tuple:
+        """c_in, kernel, input dims, stride, begin padding, end padding, output dims."""
+        _, c_in, kd, kh, kw = w.shape
+        begin, end = pads(layer["padding"])
+        return (c_in, (kd, kh, kw), tuple(src.shape[1:]), tuple(layer["stride"]), tuple(begin), end,
+                tuple(self.shapes[layer["output"]][1:]))
+
     def conv3d_one(self, layer, src, w, bias):
         """conv3d with one output channel into a compact map: output positions over the lanes
         (slide) when the input is compact, stride 1 along w and a row fits the lanes; input
         channels over the lanes when the input's channel stride is a multiple of N; else one
         lane computes every position (the others hold zero weights) and writes it alone."""
-        n = self.n
-        _, c_in, kd, kh, kw = w.shape
-        _, d_in, h_in, w_in = src.shape
-        cs = src.cs
-        sd, sh, sw = layer["stride"]
-        (pd, ph, pw), end = pads(layer["padding"])
-        od, oh, ow = self.shapes[layer["output"]][1:]
+        n, cs = self.n, src.cs
+        c_in, (kd, kh, kw), (d_in, h_in, w_in), (sd, sh, sw), (pd, ph, pw), end, (od, oh, ow) = \
+            self.conv_geometry(layer, src, w)
         slide = self.slides(cs, sw, ow)
         if not slide and cs % n == 0:
             return self.conv3d_one_split(layer, src, w, bias)
@@ -426,13 +429,9 @@ class _Builder:
         lane l takes input channels l, l + N, ... of each kernel offset (the split read of one
         bank row), the reduction tree adds the N partial sums, one output position per group
         (written to its own bank; every bias bank holds the one bias)."""
-        n = self.n
-        _, c_in, kd, kh, kw = w.shape
-        _, d_in, h_in, w_in = src.shape
-        cs = src.cs
-        sd, sh, sw = layer["stride"]
-        (pd, ph, pw), end = pads(layer["padding"])
-        od, oh, ow = self.shapes[layer["output"]][1:]
+        n, cs = self.n, src.cs
+        c_in, (kd, kh, kw), (d_in, h_in, w_in), (sd, sh, sw), (pd, ph, pw), end, (od, oh, ow) = \
+            self.conv_geometry(layer, src, w)
         chunks = cs // n
         wfull = np.zeros((cs, kd, kh, kw), dtype=np.int64)
         wfull[:c_in] = w[0]
