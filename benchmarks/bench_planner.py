@@ -71,7 +71,7 @@ def run_baselines(scenarios, cache: Path | None = None, planners=PLANNERS) -> di
     hash, so the slow pure-Python planners run once per scenario set)."""
     import hashlib
 
-    from train.dqn import single_threaded
+    from train.threads import single_threaded
 
     raw = scenarios.occupancy.tobytes() + scenarios.start.tobytes() + scenarios.target.tobytes()
     key = hashlib.sha1(raw).hexdigest()[:12]
@@ -100,7 +100,8 @@ def run_baselines(scenarios, cache: Path | None = None, planners=PLANNERS) -> di
 def run_rules(net, ck, scenarios, seed: int, latency: bool = True) -> dict:
     """Per-scenario results of the DQN and the heading rule under both policies, one rollout each
     (the same scenarios, seeds and lower level), with batch-1 one-thread decision latencies."""
-    from train.dqn import count_flops, count_params, single_threaded
+    from train.dqn import count_flops, count_params
+    from train.threads import single_threaded
 
     per = {}
     with single_threaded():

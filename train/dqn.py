@@ -58,6 +58,7 @@ import torch.nn.functional as F
 from train.checkpoint import load_checkpoint, save_checkpoint
 from train.planner_env import N_ACTIONS, STATE_DIM, BatchedPlannerEnv, PlannerEnvConfig
 from train.planner_net import QNetwork, count_flops, count_params, network_config
+from train.threads import single_threaded
 from uav.errors import InputError
 from uav.planner_policy import NEG, ReinitPolicy, masked_argmax, random_legal
 
@@ -320,18 +321,6 @@ def epsilon(cfg: DQNConfig, episode: int) -> float:
 # ---------------------------------------------------------------------------------------
 def _meta_config(cfg: DQNConfig) -> dict:
     return asdict(cfg)
-
-
-def single_threaded():
-    """Limit BLAS to one thread: the env's small matrix products are 5x faster that way on the
-    shared 2 cores (OpenBLAS threads otherwise spin against torch). No-op without threadpoolctl."""
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # pragma: no cover
-        import contextlib
-
-        return contextlib.nullcontext()
-    return threadpool_limits(limits=1, user_api="blas")
 
 
 def train(cfg: DQNConfig, run_dir: str | Path, resume: bool = True,

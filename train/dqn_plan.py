@@ -42,7 +42,7 @@ import torch
 import torch.nn.functional as F
 
 from train.checkpoint import load_checkpoint, save_checkpoint
-from train.dqn import KIND, TRAIN_STREAM, DQNConfig, curriculum, epsilon, plot_curves, single_threaded
+from train.dqn import KIND, TRAIN_STREAM, DQNConfig, curriculum, epsilon, plot_curves
 from train.dqn import train as train_dqn
 from train.planner_env import N_ACTIONS, RECOVERED, RUNNING, STATE_DIM, SUCCESS, BatchedPlannerEnv, PlannerEnvConfig
 from train.planner_net import (
@@ -54,6 +54,7 @@ from train.planner_net import (
     count_params,
     network_config,
 )
+from train.threads import single_threaded
 from uav.errors import InputError
 from uav.planner_policy import NEG, make_policy, masked_argmax, random_legal, raw_argmax
 from uav.trajectory import gains_data

@@ -57,6 +57,7 @@ from train.planner_env import (
     PlannerEnvConfig,
 )
 from train.planning_baselines import BASELINES, PLANNERS, fly_paths, plan_all
+from train.threads import single_threaded
 from uav.errors import InputError
 from uav.moves import N_ACTIONS
 from uav.planner_policy import POLICIES, heading_q, make_policy, masked_argmax, raw_argmax
@@ -245,7 +246,6 @@ def decision_latency_ms(net, scenarios: Scenarios, env_config: PlannerEnvConfig,
 def evaluate_model(path, scenarios: Scenarios, w_max: int = 100, max_failures: int = 5, top_m: int = 3,
                    seed: int = 0, policy: str = "masked") -> dict:
     """Metrics of the DQN checkpoint at `path` on `scenarios` under `policy` (module docstring)."""
-    from train.dqn import single_threaded
     from train.planner_net import count_flops, count_params
 
     with single_threaded():
@@ -287,7 +287,6 @@ def evaluate_heading(scenarios: Scenarios, w_max: int = 100, max_failures: int =
                      policy: str = "masked") -> dict:
     """Metrics of the no-learning heading rule (Q = minus the angle between the move and the
     direction to the target) under exactly the DQN's rollout and `policy`."""
-    from train.dqn import single_threaded
 
     env_cfg = policy_env_config(PlannerEnvConfig(size=scenarios.size, w_max=w_max, max_failures=max_failures),
                                 policy)
@@ -304,24 +303,36 @@ def evaluate_heading(scenarios: Scenarios, w_max: int = 100, max_failures: int =
 
 
 # --- baselines --------------------------------------------------------------------------
-def evaluate_baseline(name: str, scenarios: Scenarios, w_max: int = 100) -> dict:
-    """Metrics of a classical planner (train.planning_baselines.PLANNERS) on `scenarios`."""
-    if name not in PLANNERS:
-        raise InputError(f"unknown planner {name!r}; choose one of {', '.join(BASELINES)}")
-    from train.dqn import single_threaded
-
+def baseline_arrays(name: str, scenarios: Scenarios, w_max: int = 100) -> dict:
+    """Per-scenario results of a classical planner on `scenarios`: outcome codes, waypoints,
+    thrust cost, planning time (s) and path vertices (None where it found no path). A
+    scenario's results depend on that scenario alone, so slices can run apart (sharded
+    evaluation) and be joined."""
     with single_threaded():
         paths, times = plan_all(name, scenarios)
         res = fly_paths(scenarios.occupancy, paths, w_max=w_max)
     outcome = np.where(res.reached, SUCCESS, np.where(res.collided, COLLISION, TIMEOUT))
+    return {"outcome": outcome, "waypoints": np.asarray(res.waypoints), "thrust_cost": np.asarray(res.thrust_cost),
+            "plan_s": np.asarray(times), "vertices": [len(p) if p is not None else None for p in paths]}
+
+
+def baseline_metrics(name: str, arrays: dict, distance: np.ndarray) -> dict:
+    """The `eval planner` metrics of a classical planner from its per-scenario `baseline_arrays`."""
     out = {"planner": name, "policy": None}
-    out.update(summarize(outcome, res.waypoints, res.thrust_cost, scenarios.distance))
-    out["path_vertices"] = float(np.mean([len(p) for p in paths if p is not None])) if any(
-        p is not None for p in paths) else None
-    p50 = float(np.median(times) * 1e3)
-    out.update({"latency_ms_p50": p50, "latency_ms_p99": float(np.percentile(times, 99) * 1e3), "plan_ms_p50": p50,
-                "params": None, "flops": None})
+    out.update(summarize(arrays["outcome"], arrays["waypoints"], arrays["thrust_cost"], distance))
+    vertices = [v for v in arrays["vertices"] if v is not None]
+    out["path_vertices"] = float(np.mean(vertices)) if vertices else None
+    p50 = float(np.median(arrays["plan_s"]) * 1e3)
+    out.update({"latency_ms_p50": p50, "latency_ms_p99": float(np.percentile(arrays["plan_s"], 99) * 1e3),
+                "plan_ms_p50": p50, "params": None, "flops": None})
     return out
+
+
+def evaluate_baseline(name: str, scenarios: Scenarios, w_max: int = 100) -> dict:
+    """Metrics of a classical planner (train.planning_baselines.PLANNERS) on `scenarios`."""
+    if name not in PLANNERS:
+        raise InputError(f"unknown planner {name!r}; choose one of {', '.join(BASELINES)}")
+    return baseline_metrics(name, baseline_arrays(name, scenarios, w_max), scenarios.distance)
 
 
 def evaluate(model=None, planner=None, scenarios: int = 1000, seed: int = 0, tier: str = "thesis",

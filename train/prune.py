@@ -55,7 +55,7 @@ import torch.nn as nn
 
 from train.checkpoint import load_checkpoint, save_checkpoint
 from train.dqn import KIND as PLANNER_KIND
-from train.dqn import DQNConfig, ReplayBuffer, curriculum, q_values, single_threaded, td_loss
+from train.dqn import DQNConfig, ReplayBuffer, curriculum, q_values, td_loss
 from train.flops import FlopLedger
 from train.planner_env import BatchedPlannerEnv, PlannerEnvConfig
 from train.planner_net import QNetwork, count_flops, count_params
@@ -68,6 +68,7 @@ from train.structured_pruning import (
     physically_prune,
     project,
 )
+from train.threads import single_threaded
 from uav.errors import InputError
 from uav.planner_policy import masked_argmax, random_legal
 

@@ -68,29 +68,18 @@ def concat(parts: Sequence[dict]) -> dict:
 
 
 def baseline_arrays(job: tuple) -> dict:
-    """Per-scenario results of a classical planner on one shard: job = (name, Scenarios, w_max).
-    The same calls as train.eval_planner.evaluate_baseline, stopped before the metrics."""
-    from threadpoolctl import threadpool_limits
+    """Per-scenario results of a classical planner on one shard: job = (name, Scenarios, w_max)
+    (train.eval_planner.baseline_arrays, the one-process evaluation's own calls)."""
+    from train.eval_planner import baseline_arrays as arrays
 
-    from train.eval_planner import COLLISION, SUCCESS, TIMEOUT
-    from train.planning_baselines import fly_paths, plan_all
-
-    name, scenarios, w_max = job
-    # One BLAS thread, as train.eval_planner runs the baselines; threadpoolctl directly rather than
-    # train.dqn's wrapper, whose module imports torch (seconds in every fresh Ray worker).
-    with threadpool_limits(limits=1, user_api="blas"):
-        paths, times = plan_all(name, scenarios)
-        res = fly_paths(scenarios.occupancy, paths, w_max=w_max)
-    outcome = np.where(res.reached, SUCCESS, np.where(res.collided, COLLISION, TIMEOUT))
-    return {"outcome": outcome, "waypoints": np.asarray(res.waypoints), "thrust_cost": np.asarray(res.thrust_cost),
-            "plan_s": np.asarray(times), "vertices": [len(p) if p is not None else None for p in paths]}
+    return arrays(*job)
 
 
 def evaluate_planner(planner: str, scenarios: int = 1000, seed: int = 0, tier: str = "thesis", w_max: int = 100,
                      workers: int = 1, address: str | None = None) -> dict:
     """`edgeflight eval planner --planner NAME --json` with the scenarios split over `workers`
     Ray tasks; the same object as train.eval_planner.evaluate (plus `workers`)."""
-    from train.eval_planner import scenarios_for, summarize
+    from train.eval_planner import baseline_metrics, scenarios_for
     from train.planning_baselines import PLANNERS
 
     if planner not in PLANNERS:
@@ -98,13 +87,6 @@ def evaluate_planner(planner: str, scenarios: int = 1000, seed: int = 0, tier: s
     sc = scenarios_for(tier, scenarios, seed)
     parts = map_shards(baseline_arrays, [(planner, sc[a:b], w_max) for a, b in shard_bounds(len(sc), workers)],
                        address=address)
-    arr = concat(parts)
-    out = {"planner": planner, "policy": None}
-    out.update(summarize(arr["outcome"], arr["waypoints"], arr["thrust_cost"], sc.distance))
-    vertices = [v for v in arr["vertices"] if v is not None]
-    out["path_vertices"] = float(np.mean(vertices)) if vertices else None
-    p50 = float(np.median(arr["plan_s"]) * 1e3)
-    out.update({"latency_ms_p50": p50, "latency_ms_p99": float(np.percentile(arr["plan_s"], 99) * 1e3),
-                "plan_ms_p50": p50, "params": None, "flops": None})
+    out = baseline_metrics(planner, concat(parts), sc.distance)
     out.update({"tier": tier, "seed": seed, "scenario_file": None, "grid_size": sc.size, "workers": len(parts)})
     return out
