@@ -175,3 +175,45 @@ def evaluate_images(items: list[tuple], recognizer: WordRecognizer, ablation: bo
     if ablation:
         out["ablation"] = {s: res[s] for s in ABLATION}
     return out
+
+
+def validation_words(model_paths: list[str], n_words: int = 150, seed: int = 11) -> dict:
+    """Word-level eq. 2.1 metrics of checkpoints on composed words of the VALIDATION writers of both
+    real letter sets (hwr.evaluate.composed_words, split 'val'): the model-selection check of
+    docs/hwr-training.md. Returns {path: {letter set: metrics}}."""
+    from hwr import data as hd
+    from hwr.trainset import SOURCES
+
+    torch.set_num_threads(1)
+    words = hd.load_words()
+    items = {src: composed_words(src, "val", n_words, seed, words) for src in SOURCES[1:]}
+    out = {}
+    for path in model_paths:
+        wr = WordRecognizer.load(path)
+        out[path] = {}
+        for src, its in items.items():
+            m = evaluate_images(its, wr, ablation=False, systems=("rbp",))["systems"]["rbp"]
+            out[path][src] = {k: m[k] for k in ("top1", "top5", "top20", "expected_rank", "mean_candidates",
+                                                "cpu_ms_per_word", "n_images")}
+    return out
+
+
+if __name__ == "__main__":  # pragma: no cover - the model-selection check of docs/hwr-training.md
+    import argparse
+    import json
+    import platform
+
+    ap = argparse.ArgumentParser(description="eq. 2.1 word metrics of checkpoints on validation-writer words")
+    ap.add_argument("models", nargs="+")
+    ap.add_argument("--words", type=int, default=150)
+    ap.add_argument("--seed", type=int, default=11)
+    ap.add_argument("--out", default="")
+    a = ap.parse_args()
+    res = {"measured": time.strftime("%Y-%m-%dT%H:%MZ", time.gmtime()), "python": platform.python_version(),
+           "words_per_letter_set": a.words, "seed": a.seed, "split": "val",
+           "results": validation_words(a.models, a.words, a.seed)}
+    text = json.dumps(res, indent=1)
+    if a.out:
+        with open(a.out, "w") as fh:
+            fh.write(text + "\n")
+    print(text)

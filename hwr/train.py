@@ -7,8 +7,8 @@ hwr.trainset), the loop (Adam, cosine learning rate, one
 torch thread), the recognizer statistics the word recognizer needs (confusion matrix from
 the 10 validation writers, mean letter width T_w from the training writers) and the test
 report of Fig. 2.9 (fraction of test glyphs whose true letter is within the i highest
-scores, per class) and the model-selection check on validation-writer words
-(validation_words). Never trains or tunes on test writers.
+scores, per class). Never trains or tunes on test writers (the model-selection check on
+validation-writer words is hwr.evaluate.validation_words).
 
 Must not: import any UAV package.
 """
@@ -204,45 +204,3 @@ def train_recognizer(cfg: TrainConfig | None = None, model_config: LeNetConfig |
     meta["letter_stats"] = default_letter_stats().to_dict()
     meta["normalized_ink"] = True  # trained on hwr.pens.normalize_ink'd glyphs
     return Recognizer(model, confusion, char_width, meta), report
-
-
-def validation_words(model_paths: list[str], n_words: int = 150, seed: int = 11) -> dict:
-    """Word-level eq. 2.1 metrics of checkpoints on composed words of the VALIDATION writers of both
-    real letter sets (hwr.evaluate.composed_words, split 'val'): the model-selection check of
-    docs/hwr-training.md. Returns {path: {letter set: metrics}}."""
-    from hwr.evaluate import composed_words, evaluate_images
-    from hwr.recognize import WordRecognizer
-
-    torch.set_num_threads(1)
-    words = hd.load_words()
-    items = {src: composed_words(src, "val", n_words, seed, words) for src in ts.SOURCES[1:]}
-    out = {}
-    for path in model_paths:
-        wr = WordRecognizer.load(path)
-        out[path] = {}
-        for src, its in items.items():
-            m = evaluate_images(its, wr, ablation=False, systems=("rbp",))["systems"]["rbp"]
-            out[path][src] = {k: m[k] for k in ("top1", "top5", "top20", "expected_rank", "mean_candidates",
-                                                "cpu_ms_per_word", "n_images")}
-    return out
-
-
-if __name__ == "__main__":  # pragma: no cover - the model-selection check of docs/hwr-training.md
-    import argparse
-    import json
-    import platform
-
-    ap = argparse.ArgumentParser(description="eq. 2.1 word metrics of checkpoints on validation-writer words")
-    ap.add_argument("models", nargs="+")
-    ap.add_argument("--words", type=int, default=150)
-    ap.add_argument("--seed", type=int, default=11)
-    ap.add_argument("--out", default="")
-    a = ap.parse_args()
-    res = {"measured": time.strftime("%Y-%m-%dT%H:%MZ", time.gmtime()), "python": platform.python_version(),
-           "words_per_letter_set": a.words, "seed": a.seed, "split": "val",
-           "results": validation_words(a.models, a.words, a.seed)}
-    text = json.dumps(res, indent=1)
-    if a.out:
-        with open(a.out, "w") as fh:
-            fh.write(text + "\n")
-    print(text)
