@@ -217,7 +217,7 @@ def diagnose(models: dict, seed: int) -> None:
     """Where the errors come from, on the validation references of training (never the test set):
     per-phase position error and per-axis steady-state error, nominal and robust, for PID, the
     geometric law (with gain variants) and the given actors. Writes tracker_diagnosis.{json,md}."""
-    from train.td3 import ROBUST, split_references
+    from train.tracker_validation import ROBUST, split_references
     from uav.controllers import GeometricController
     from uav.rollout import fly
 

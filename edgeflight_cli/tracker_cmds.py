@@ -174,7 +174,8 @@ def train_tracker_cmd(
         output_path(strip, "--strip")
     from dataclasses import replace
 
-    from train.td3 import TrackerConfig, ci_config, finetune_config, robust_config, strip_checkpoint, train_tracker
+    from train.td3 import TrackerConfig, strip_checkpoint, train_tracker
+    from train.tracker_presets import ci_config, finetune_config, robust_config
 
     if preset == "finetune":
         cfg = finetune_config(str(init_from))

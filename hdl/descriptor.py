@@ -10,8 +10,8 @@ Must not: import amaranth or torch.
 
 from __future__ import annotations
 
-from hdl.compiler import CHANNELS, LEVELS, layer_drain
 from hdl.params import COUNT_BITS, DIM_BITS, HOST_DATA_BITS, Hardware
+from hdl.program import CHANNELS, LEVELS, layer_drain
 from uav.errors import InputError
 
 ACTIVATIONS = {"none": 0, "relu": 1, "leaky_relu": 2}
@@ -71,7 +71,7 @@ def field_values(op, last: bool) -> dict:
 
 
 def pack(op, hw: Hardware, last: bool) -> list:
-    """The descriptor words of pass `op` (a hdl.compiler.LayerOp); `last`: the program ends
+    """The descriptor words of pass `op` (a hdl.program.LayerOp); `last`: the program ends
     after this pass."""
     value, pos = 0, 0
     vals = field_values(op, last)

@@ -11,7 +11,8 @@ from __future__ import annotations
 import numpy as np
 
 from export.fixedpoint import rshift, sat16
-from hdl.compiler import Program, _int16_codes, loop_channels
+from hdl.compiler import _int16_codes
+from hdl.program import Program, loop_channels
 
 
 def execute(program: Program, inputs) -> dict:

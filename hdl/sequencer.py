@@ -8,7 +8,7 @@ cycle counter: IDLE -> SETUP0 (the descriptor memory reads the pass's entry) -> 
 loop nest loads its initial values) -> RUN (one step per cycle) -> DRAIN (until the pass's
 last result is written) -> next pass ... -> FINISH -> IDLE.
 Must not: touch the other memories or arithmetic (that is `hdl.array` / `hdl.top`); its
-timing is the one `hdl.compiler.op_cycles` predicts, and a test checks they agree cycle for
+timing is the one `hdl.program.op_cycles` predicts, and a test checks they agree cycle for
 cycle. Register widths come from the `Hardware` sizes, never from a particular bundle.
 """
 
@@ -20,10 +20,10 @@ from amaranth.lib.memory import Memory
 from amaranth.lib.wiring import In, Out
 
 from hdl import descriptor
-from hdl.compiler import KER0, LEVELS, Program, loop_channels
 from hdl.descriptor import CHANNELS, DRAIN_BITS
 from hdl.params import COUNT_BITS, HOST_DATA_BITS, Hardware
 from hdl.postproc import LEAKY_BITS, SHIFT_BITS, Activation
+from hdl.program import KER0, LEVELS, Program, loop_channels
 from hdl.widths import equals, is_zero
 
 IDLE, SETUP0, SETUP, RUN, DRAIN, FINISH = range(6)  # layer FSM states
@@ -35,7 +35,7 @@ def hardware_of(target) -> tuple:
         return target.hardware, target
     if isinstance(target, Hardware):
         return target, None
-    raise TypeError("expected a hdl.compiler.Program or a hdl.params.Hardware")
+    raise TypeError("expected a hdl.program.Program or a hdl.params.Hardware")
 
 
 class Sequencer(wiring.Component):

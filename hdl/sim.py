@@ -16,7 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 from amaranth.sim import Simulator
 
-from hdl.compiler import Program, _int16_codes
+from hdl.compiler import _int16_codes
+from hdl.program import Program
 from hdl.top import ACT_WINDOW, REG_CTRL, REG_CYCLES, REG_INFO, Accelerator
 
 CLOCK_PERIOD = 1e-8  # 100 MHz in the waveform (the simulation itself has no notion of speed)

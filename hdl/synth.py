@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hdl.compiler import Program
+from hdl.program import Program
 from uav.errors import InputError
 
 DEVICES = {  # name -> (nextpnr flag, package, LUT4, FF, MULT18X18D, DP16KD available)

@@ -14,7 +14,7 @@ import numpy as np
 
 from export.golden import GoldenModel
 from hdl import verilator
-from hdl.compiler import Program
+from hdl.program import Program
 from hdl.sim import simulate
 from uav.errors import InputError
 

@@ -19,7 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hdl.compiler import Program, _int16_codes
+from hdl.compiler import _int16_codes
+from hdl.program import Program
 from hdl.sim import SimResult
 from hdl.synth import TOP, to_verilog
 from hdl.top import ACT_WINDOW, REG_CTRL, REG_CYCLES, load_writes

@@ -39,7 +39,7 @@ from __future__ import annotations
 import copy
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 
 import numpy as np
 import torch
@@ -48,10 +48,10 @@ import torch.nn.functional as F
 
 from train.checkpoint import load_checkpoint, save_checkpoint
 from train.tracker_env import EnvConfig, Randomization, TrackerEnv
+from train.tracker_validation import _score, baseline_scores, split_references, validate_controller
 from uav.controllers import (
     OBSERVATION_LAYOUT,
     OUTPUT_NEGATIVE_SLOPE,
-    CascadedPID,
     GeometricController,
     PolicyController,
     TrackerObservation,
@@ -59,11 +59,8 @@ from uav.controllers import (
 )
 from uav.dynamics import QuadrotorParams
 from uav.errors import InputError
-from uav.metrics import finite_mean, flight_metrics
-from uav.mismatch import Conditions
 from uav.rate_control import RATE_DEFAULTS, rate_limits, rates_output_scaling
-from uav.references import SHAPES, References, training_set
-from uav.rollout import fly
+from uav.references import References
 
 KIND = "tracker_actor"
 
@@ -297,59 +294,16 @@ def load_actor_controller(path, params: QuadrotorParams | None = None) -> Policy
                             rate_params=cfg.get("rate_control", {}).get("params"))
 
 
-# ====================================================================== data helpers
-def split_references(seed: int, val_per_shape: int, n_samples: int = 1000) -> tuple[References, References]:
-    """(training references, validation references): the last `val_per_shape` members of
-    each shape of training_set(seed) are held out for validation."""
-    full = training_set(seed, n_samples=n_samples)
-    val = np.concatenate([np.flatnonzero(full.shape == s)[-val_per_shape:] for s in SHAPES]) if val_per_shape else []
-    train = np.setdiff1d(np.arange(len(full)), val)
-    return full[train], full[np.asarray(val, dtype=int)]
-
-
-ROBUST = Conditions(mismatch=0.2, noise=True, gust="large")
-"""The robust evaluation conditions (validation flights use them on held-out references)."""
-
-
+# ====================================================================== validation
 def validate(actor: Actor, refs: References, seed: int, params: QuadrotorParams, robust: bool = False,
              action: str = "torque") -> dict:
     """Evaluation-protocol flights (`uav.rollout`) on validation references; with `robust`
-    also under ROBUST (keys prefixed robust_)."""
+    also under train.tracker_validation.ROBUST (keys prefixed robust_)."""
     ctrl = PolicyController(policy_function(actor.eval()), TrackerObservation(extended=actor.obs_dim > 36),
                             params=params, action=action)
     out = validate_controller(ctrl, refs, seed, robust)
     actor.train()
     return out
-
-
-def validate_controller(ctrl, refs: References, seed: int, robust: bool = False) -> dict:
-    """The validation flights of `validate` for any `uav.controllers.Controller`."""
-    out = {}
-    for prefix, cond in (("", None), ("robust_", ROBUST))[:2 if robust else 1]:
-        m = flight_metrics(fly(ctrl, refs, seed=seed + 12345, conditions=cond))
-        out |= {prefix + k: finite_mean(m[k]) for k in ("pos_err_l1", "vel_err_l1", "track_time", "power")}
-        out[prefix + "crashed"] = float(m["crashed"].mean())
-    return out
-
-
-def baseline_scores(refs: References, seed: int, params: QuadrotorParams, robust: bool) -> dict:
-    """Per condition ('' nominal, 'robust_'), the better validation score of PID and geometric."""
-    rows = [validate_controller(c, refs, seed, robust) for c in (CascadedPID(params=params),
-                                                                 GeometricController(params))]
-    return {prefix: min(_one(v, prefix) for v in rows) for prefix in ("", "robust_")[:2 if robust else 1]}
-
-
-def _one(v: dict, prefix: str) -> float:
-    """One condition's validation score: position error, crashes counted as 1 m each."""
-    pe = v[prefix + "pos_err_l1"] if np.isfinite(v[prefix + "pos_err_l1"]) else 1.0
-    return pe * (1 - v[prefix + "crashed"]) + 1.0 * v[prefix + "crashed"]
-
-
-def _score(v: dict, reference: dict | None = None) -> float:
-    """Validation score: the mean over the validated conditions of `_one`, each divided by
-    `reference[prefix]` when given (TrackerConfig.select 'relative')."""
-    prefixes = ("", "robust_") if "robust_pos_err_l1" in v else ("",)
-    return float(np.mean([_one(v, p) / (reference[p] if reference else 1.0) for p in prefixes]))
 
 
 # ====================================================================== training
@@ -606,31 +560,6 @@ def _init_from_checkpoint(actor: Actor, cfg: TrackerConfig, env: TrackerEnv, exp
         sd["0.weight"] = (w * actor.obs_std.double()).float()
         actor.net.load_state_dict(sd)
     return y.std(0).clamp_min(1e-4)
-
-
-def robust_config(action: str = "torque") -> TrackerConfig:
-    """The domain-randomized recipe (`--preset robust`, docs/tracker.md): mismatch 0.2, noise,
-    gusts, protocol starts, distance shaping, a curriculum, lighter BC, selection on nominal +
-    robust validation; shorter pre-training (8 x 400 steps) so that TD3 gets most of the budget."""
-    return TrackerConfig(action=action, mismatch=0.2, noise=True, gust_rate=0.002, gust_max=40.0, protocol_starts=0.3,
-                         shaping=2.0, curriculum_steps=4000, validate_robust=True, val_per_shape=8,
-                         pretrain_rounds=8, pretrain_steps=400, bc_weight=0.5, actor_lr=5e-5, validate_every=1000,
-                         critic_warmup=2000, checkpoint_every_s=240.0)
-
-
-def finetune_config(init_from: str, action: str = "torque") -> TrackerConfig:
-    """`--preset finetune --init-from CKPT`: TD3 (+BC) from a trained actor under the robust recipe's
-    randomization, with 30 % nominal episodes, no curriculum, and selection on the validation
-    scores relative to the baselines' (docs/tracker.md)."""
-    return replace(robust_config(action), init_from=init_from, nominal_episodes=0.3, select="relative",
-                   curriculum_steps=0, validate_every=500, critic_warmup=2000)
-
-
-def ci_config() -> TrackerConfig:
-    """A run of about a minute on one core (tests, `--preset ci`): small but real."""
-    return TrackerConfig(n_envs=64, pretrain_rounds=4, pretrain_steps=150, pretrain_epochs=4, td3_steps=100,
-                         critic_warmup=100, validate_every=50, val_per_shape=2, buffer_size=20_000,
-                         time_budget_s=600.0)
 
 
 def strip_checkpoint(src, dst) -> None:

@@ -55,7 +55,7 @@ SPECS = [
     Spec(("train", "tracker"), ("train.td3:TrackerConfig",),
          renamed={"state": "extended", "minutes": "time_budget_s"},
          not_fields={"out": "the checkpoint to write, an argument of train.td3.train_tracker",
-                     "preset": "chooses TrackerConfig() or train.td3.ci_config()",
+                     "preset": "chooses TrackerConfig() or train.tracker_presets.ci_config()",
                      "resume": "an argument of train.td3.train_tracker",
                      "curves": "plot of the curves: train.td3.plot_curves",
                      "strip": "also write the small artifact: train.td3.strip_checkpoint"},

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from export.golden import GoldenModel
-from hdl.compiler import compile_bundle, loop_channels, op_cycles
+from hdl.compiler import compile_bundle
 from hdl.params import ArrayConfig
+from hdl.program import loop_channels, op_cycles
 from hdl.program_model import execute
 from hdl.testbundles import random_codes, random_mlp_bundle, random_planner_bundle
 from uav.errors import InputError

@@ -5,8 +5,9 @@ exactly op_cycles cycles (setup + steps + drain)."""
 import numpy as np
 from amaranth.sim import Simulator
 
-from hdl.compiler import compile_bundle, layer_drain, loop_channels
+from hdl.compiler import compile_bundle
 from hdl.params import LAYER_SETUP, ArrayConfig
+from hdl.program import layer_drain, loop_channels
 from hdl.sequencer import Sequencer
 
 

@@ -12,14 +12,14 @@ from train.td3 import (
     KIND,
     Actor,
     Critic,
-    _score,
     actor_config,
     build_actor,
-    ci_config,
     load_actor_controller,
     macs_per_decision,
     train_tracker,
 )
+from train.tracker_presets import ci_config
+from train.tracker_validation import _score
 from uav.controllers import OUTPUT_NEGATIVE_SLOPE, command_from_output
 from uav.dynamics import QuadrotorParams
 
@@ -136,7 +136,7 @@ def test_rates_checkpoint_flies_through_the_rate_loop(tmp_path):
 
 
 def test_robust_preset_randomizes_and_validates_robustly():
-    from train.td3 import robust_config
+    from train.tracker_presets import robust_config
 
     cfg = robust_config("rates")
     assert cfg.action == "rates" and cfg.mismatch == 0.2 and cfg.noise and cfg.validate_robust

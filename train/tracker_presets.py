@@ -1,0 +1,35 @@
+"""The named recipes of `edgeflight train tracker --preset`: robust, finetune and ci
+(docs/tracker.md). Owns only these TrackerConfig constructors; the defaults of TrackerConfig
+itself (train.td3) are the thesis-shaped torque actor's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+from train.td3 import TrackerConfig
+
+
+def robust_config(action: str = "torque") -> TrackerConfig:
+    """The domain-randomized recipe (`--preset robust`, docs/tracker.md): mismatch 0.2, noise,
+    gusts, protocol starts, distance shaping, a curriculum, lighter BC, selection on nominal +
+    robust validation; shorter pre-training (8 x 400 steps) so that TD3 gets most of the budget."""
+    return TrackerConfig(action=action, mismatch=0.2, noise=True, gust_rate=0.002, gust_max=40.0, protocol_starts=0.3,
+                         shaping=2.0, curriculum_steps=4000, validate_robust=True, val_per_shape=8,
+                         pretrain_rounds=8, pretrain_steps=400, bc_weight=0.5, actor_lr=5e-5, validate_every=1000,
+                         critic_warmup=2000, checkpoint_every_s=240.0)
+
+
+def finetune_config(init_from: str, action: str = "torque") -> TrackerConfig:
+    """`--preset finetune --init-from CKPT`: TD3 (+BC) from a trained actor under the robust recipe's
+    randomization, with 30 % nominal episodes, no curriculum, and selection on the validation
+    scores relative to the baselines' (docs/tracker.md)."""
+    return replace(robust_config(action), init_from=init_from, nominal_episodes=0.3, select="relative",
+                   curriculum_steps=0, validate_every=500, critic_warmup=2000)
+
+
+def ci_config() -> TrackerConfig:
+    """A run of about a minute on one core (tests, `--preset ci`): small but real."""
+    return TrackerConfig(n_envs=64, pretrain_rounds=4, pretrain_steps=150, pretrain_epochs=4, td3_steps=100,
+                         critic_warmup=100, validate_every=50, val_per_shape=2, buffer_size=20_000,
+                         time_budget_s=600.0)
