@@ -26,6 +26,7 @@ change `uav.dynamics` (its default behaviour is what the scalar physics elsewher
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass, replace
 
@@ -131,6 +132,18 @@ class Plant:
         plain = idx[self.direct[idx]]
         self.mass_factor[plain] = 1.0
         self.inertia_factor[plain] = 1.0
+
+    def rows(self, first: int, count: int) -> Plant:
+        """Vehicles first .. first + count - 1 of this batch as a Plant of their own (factors,
+        memories and nominal mask copied): a shard of a batched evaluation flies exactly the
+        vehicles that the whole batch would fly in those rows."""
+        if not (0 <= first and count >= 1 and first + count <= self.batch):
+            raise InputError(f"rows {first}..{first + count - 1} are outside the batch of {self.batch}")
+        sub = copy.copy(self)
+        sub.batch = int(count)
+        for name in ("mass_factor", "inertia_factor", "motor_tau", "_lag", "_pending", "direct"):
+            setattr(sub, name, getattr(self, name)[first:first + count].copy())
+        return sub
 
     def step(self, state: QuadState, thrust, torque, dt: float, force=None) -> tuple[QuadState, np.ndarray, np.ndarray]:
         thrust, torque, _ = self.nominal.saturate(thrust, torque)

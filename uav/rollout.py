@@ -3,7 +3,7 @@
 Owns the protocol (start offset, crash rules, gust timing), `initial_state` (the protocol's
 start states), `control_step` (one control period: command, saturation, one dynamics step),
 `fly` (batched flights of any `uav.controllers.Controller` over K references, optional
-gusts) and `evaluate` (fly + `uav.metrics`). Input checks raise `uav.errors.InputError`.
+gusts, optionally one shard of a bigger batch) and `evaluate` (fly + `uav.metrics`). Input checks raise `uav.errors.InputError`.
 Must not: define metrics (`uav.metrics`), load networks, import torch or anything beyond
 numpy, scipy and `uav`.
 
@@ -50,16 +50,28 @@ GUST_EARLIEST = 300  # step (3 s): gusts hit after the joining transient
 
 
 def initial_state(refs: References, seed: int | np.random.Generator,
-                  offset: float = INITIAL_OFFSET) -> QuadState:
+                  offset: float = INITIAL_OFFSET, part: tuple[int, int] | None = None) -> QuadState:
     """Start states of the protocol: at rest, R_d(0), p_d(0) + `offset` m in a seeded random
     direction (one draw per trajectory from np.random.default_rng(seed); a Generator passed
-    as `seed` is drawn from and goes on from there)."""
+    as `seed` is drawn from and goes on from there). `part` = (first, total): `refs` are rows
+    first .. of a batch of `total` trajectories, and get those rows' directions."""
+    first, total = _part(refs, part)
     rng = np.random.default_rng(seed)
-    d = rng.normal(size=(len(refs), 3))
+    d = rng.normal(size=(total, 3))[first:first + len(refs)]
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     state = QuadState.hover(len(refs), refs.pos[:, 0] + offset * d)
     state.rotation[:] = refs.rotation[:, 0]
     return state
+
+
+def _part(refs: References, part: tuple[int, int] | None) -> tuple[int, int]:
+    """(first row, batch size) of `refs` within the batch they were cut from (see `fly`)."""
+    if part is None:
+        return 0, len(refs)
+    first, total = (int(v) for v in part)
+    if not (0 <= first and first + len(refs) <= total):
+        raise InputError(f"part {part}: {len(refs)} trajectories from row {first} do not fit a batch of {total}")
+    return first, total
 
 
 def control_step(controller: Controller, quad: Quadrotor, n: int, dt: float, state: QuadState,
@@ -75,28 +87,38 @@ def control_step(controller: Controller, quad: Quadrotor, n: int, dt: float, sta
 
 def fly(controller: Controller, refs: References, seed: int = 0, gust: str | float | None = None,
         offset: float = INITIAL_OFFSET, record: bool = False, params: QuadrotorParams | None = None,
-        conditions: Conditions | None = None) -> Flight:
+        conditions: Conditions | None = None, part: tuple[int, int] | None = None) -> Flight:
     """Fly `controller` along all K references at once (see the module docstring).
 
-    `conditions` adds mismatch and noise (and a gust, if `gust` is not given)."""
+    `conditions` adds mismatch and noise (and a gust, if `gust` is not given). `part` =
+    (first, total): `refs` are rows first .. first + K - 1 of a batch of `total` trajectories
+    (a shard of a sharded evaluation); every random stream is drawn for the whole batch and
+    these rows keep their share, so the flights are those rows of the whole batch's flight."""
     params = params or controller.params
     cond = conditions or Conditions()
     if gust is None:
         gust = cond.gust
+    first, total = _part(refs, part)
     k = len(refs)
-    plant = Plant(k, params, cond.mismatch, rng=np.random.default_rng([seed, 11]))
-    noise = EstimatorNoise(k, refs.dt, np.random.default_rng([seed, 13])) if cond.noise else None
+    plant = Plant(total, params, cond.mismatch, rng=np.random.default_rng([seed, 11]))
+    noise = EstimatorNoise(total, refs.dt, np.random.default_rng([seed, 13])) if cond.noise else None
+    if part is not None:
+        plant = plant.rows(first, k)
+        noise = noise.rows(first, k) if noise is not None else None
     k, t_len = refs.pos.shape[:2]
     dt = refs.dt
     if abs(dt - controller.dt) > 1e-12:
         raise InputError(f"reference dt {dt} s differs from the controller period {controller.dt} s")
-    state = initial_state(refs, seed, offset)
+    state = initial_state(refs, seed, offset, part=(first, total))
     schedule = None
     if gust is not None:
         if t_len < GUST_EARLIEST + 100:
             raise InputError(f"gust evaluation needs references of at least {GUST_EARLIEST + 100} samples")
-        schedule = GustSchedule.sample(k, t_len - 100 + 5, gust, np.random.default_rng([seed, 7]),
+        schedule = GustSchedule.sample(total, t_len - 100 + 5, gust, np.random.default_rng([seed, 7]),
                                        earliest=GUST_EARLIEST)
+        if part is not None:
+            rows = slice(first, first + k)
+            schedule = GustSchedule(schedule.onset_steps[rows].copy(), schedule.forces[rows].copy(), schedule.duration)
     out = {name: np.zeros((k, t_len)) for name in ("pos_err_l1", "vel_err_l1", "distance", "power")}
     positions = np.zeros((k, t_len, 3)) if record else None
     alive = np.ones(k, dtype=bool)

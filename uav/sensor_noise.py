@@ -17,6 +17,7 @@ Input checks raise `uav.errors.InputError`. Must not: import anything beyond num
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 
@@ -106,10 +107,13 @@ class EstimatorNoise:
         self.e_vel = np.zeros((self.batch, 3))
         self.e_att = np.zeros((self.batch, 3))
         self.gyro_bias = np.zeros((self.batch, 3))
+        self._draws, self._first = self.batch, 0  # per-step draws are made for _draws vehicles (`rows`)
         self.restart(np.ones(self.batch, dtype=bool))
 
     def restart(self, rows: np.ndarray) -> None:
         """Fresh stationary initial errors and gyro biases for the vehicles in the mask `rows`."""
+        if self._draws != self.batch:
+            raise InputError("restart() is not available on a row view of the noise (EstimatorNoise.rows)")
         idx = np.flatnonzero(rows)
         if idx.size == 0:
             return
@@ -119,6 +123,20 @@ class EstimatorNoise:
         self.e_vel[idx] = w[:, 3:6] * n.velocity_std
         self.e_att[idx] = w[:, 6:9] * n.attitude_std
         self.gyro_bias[idx] = w[:, 9:12] * n.gyro_bias_std
+
+    def rows(self, first: int, count: int) -> EstimatorNoise:
+        """Vehicles first .. first + count - 1 as noise of their own that goes on drawing the
+        whole batch's stream (and keeps its rows of every draw): a shard of a batched
+        evaluation sees exactly the errors those rows see in the whole batch. This instance
+        must not be used after (the two share the generator)."""
+        if not (0 <= first and count >= 1 and first + count <= self.batch):
+            raise InputError(f"rows {first}..{first + count - 1} are outside the batch of {self.batch}")
+        sub = copy.copy(self)
+        sub.batch = int(count)
+        sub._first = self._first + int(first)
+        for name in ("e_pos", "e_vel", "e_att", "gyro_bias"):
+            setattr(sub, name, getattr(self, name)[first:first + count].copy())
+        return sub
 
     def peek(self, state: QuadState) -> QuadState:
         """The estimate with the current errors and no new draws (gyro: bias only)."""
@@ -131,7 +149,7 @@ class EstimatorNoise:
         if state.batch_size != self.batch:
             raise InputError(f"state batch {state.batch_size} differs from the noise batch {self.batch}")
         n, a, b = self.noise, self._a, self._b
-        w = self._rng.standard_normal((self.batch, 9))
+        w = self._rng.standard_normal((self._draws, 9))[self._first:self._first + self.batch]
         self.e_pos *= a
         self.e_pos += b * n.position_std * w[:, 0:3]
         self.e_vel *= a
