@@ -56,6 +56,7 @@ from hdl.program import (
     _roundup,
     op_cycles,
 )
+from hdl.rows import conv3d_rows, plan_rows
 from uav.errors import InputError
 
 SUPPORTED_OPS = ("dense", "conv3d", "maxpool3d", "avgpool3d", "add", "flatten", "concat")
@@ -78,6 +79,8 @@ class _Builder:
         for layer in bundle.layers:
             for v in layer.get("inputs", []):
                 self.readers.setdefault(v, []).append((layer["op"], layer["output"]))
+        self.rows = plan_rows(bundle.layers, self.shapes, bundle.tensors, bundle.inputs, self.readers, self.n,
+                              self.compact_ok)
 
     def compact_ok(self, name: str) -> bool:
         """A 1-channel map `name` may be compact (cs = 1): N > 1 and every reader can take it
@@ -91,10 +94,10 @@ class _Builder:
                 return False
         return True
 
-    def slides(self, src_cs: int, sw: int, ow: int) -> bool:
-        """Output positions of a row can go over the lanes: a compact input, stride 1 along w
-        and a row that fits the N lanes."""
-        return self.n > 1 and src_cs == 1 and sw == 1 and ow <= self.n
+    def slides(self, src_st_w: int, sw: int, ow: int) -> bool:
+        """Output positions of a row can go over the lanes: an input whose row positions are
+        consecutive slots (compact, or a row layout), stride 1 along w and a row that fits the N lanes."""
+        return self.n > 1 and src_st_w == 1 and sw == 1 and ow <= self.n
 
     # layouts
     def identity(self, name, shape) -> ValueLayout:
@@ -105,7 +108,8 @@ class _Builder:
         c, d, h, w = shape
         cc, dd, hh, ww = np.meshgrid(np.arange(c), np.arange(d), np.arange(h), np.arange(w), indexing="ij")
         rel = ((dd * h + hh) * w + ww) * cs + cc
-        return ValueLayout(name, tuple(shape), rel.astype(np.int64), _roundup(d * h * w * cs, self.n), cs=cs)
+        return ValueLayout(name, tuple(shape), rel.astype(np.int64), _roundup(d * h * w * cs, self.n), cs=cs,
+                           st=(h * w * cs, w * cs, cs, 1))
 
     def place(self, layout: ValueLayout):
         self.values[layout.name] = layout
@@ -191,12 +195,14 @@ class _Builder:
         m_out, c_in, kd, kh, kw = w.shape
         self.need_fan_in(layer["name"], c_in * kd * kh * kw)
         _, d_in, h_in, w_in = src.shape
-        cs = src.cs
         sd, sh, sw = layer["stride"]
         (pd, ph, pw), end = pads(layer["padding"])  # the end padding only shapes the output
         od, oh, ow = self.shapes[layer["output"]][1:]
         if m_out == 1 and self.compact_ok(layer["output"]):
             return self.conv3d_one(layer, src, w, bias)
+        if layer["output"] in self.rows:
+            return conv3d_rows(self, layer, src, w, bias)
+        st_d, st_h, st_w, st_c = src.st
         groups = -(-m_out // n)
         t_steps = kd * kh * kw * c_in
         # weight stream: lane l, group g, step (i, j, l', c) -> W[g*N + l, c, i, j, l']
@@ -211,16 +217,15 @@ class _Builder:
         bslots = np.zeros(groups * n, dtype=np.int64)
         bslots[:m_out] = bias
         bb = self.add_bias(bslots)
-        hw = h_in * w_in
         counts = [groups, od, oh, ow, kd, kh, kw, c_in]
         strides = {
-            "e": [0, sd * hw * cs, sh * w_in * cs, sw * cs, hw * cs, w_in * cs, cs, 1],
+            "e": [0, sd * st_d, sh * st_h, sw * st_w, st_d, st_h, st_w, st_c],
             "wa": [t_steps, 0, 0, 0, kh * kw * c_in, kw * c_in, c_in, 1],
             "o": [n, oh * ow * cs_out, ow * cs_out, cs_out, 0, 0, 0, 0],
             "b": [n, 0, 0, 0, 0, 0, 0, 0],
             "d": [0, sd, 0, 0, 1, 0, 0, 0], "h": [0, 0, sh, 0, 0, 1, 0, 0], "w": [0, 0, 0, sw, 0, 0, 1, 0],
         }
-        init = {"e": ("value", src, (-pd * hw - ph * w_in - pw) * cs), "wa": wb, "o": ("value", out), "b": bb,
+        init = {"e": ("value", src, -(pd * st_d + ph * st_h + pw * st_w)), "wa": wb, "o": ("value", out), "b": bb,
                 "d": -pd, "h": -ph, "w": -pw}
         self.ops.append(("conv3d", layer["name"], counts, strides, init,
                          dict(max_mode=False, split_log2=0, reduce_log2=0, dims=[d_in, h_in, w_in],
@@ -242,8 +247,9 @@ class _Builder:
         n, cs = self.n, src.cs
         c_in, (kd, kh, kw), (d_in, h_in, w_in), (sd, sh, sw), (pd, ph, pw), end, (od, oh, ow) = \
             self.conv_geometry(layer, src, w)
-        slide = self.slides(cs, sw, ow)
-        if not slide and cs % n == 0:
+        st_d, st_h, st_w, st_c = src.st
+        slide = self.slides(st_w, sw, ow)
+        if not slide and st_c == 1 and cs % n == 0:
             return self.conv3d_one_split(layer, src, w, bias)
         t_steps = kd * kh * kw * c_in
         wt = np.transpose(w, (0, 2, 3, 4, 1)).reshape(1, t_steps)
@@ -252,15 +258,14 @@ class _Builder:
         out = self.channels_last(layer["output"], (1, od, oh, ow), 1)
         self.place(out)
         bb = self.add_bias(np.full(n, bias[0], dtype=np.int64))  # every post-processor adds the one bias
-        hw = h_in * w_in
         counts = [1, od, oh, 1 if slide else ow, kd, kh, kw, c_in]
         strides = {
-            "e": [0, sd * hw * cs, sh * w_in * cs, sw * cs, hw * cs, w_in * cs, cs, 1],
+            "e": [0, sd * st_d, sh * st_h, sw * st_w, st_d, st_h, st_w, st_c],
             "wa": [0, 0, 0, 0, kh * kw * c_in, kw * c_in, c_in, 1],
             "o": [0, oh * ow, ow, 1, 0, 0, 0, 0],
             "d": [0, sd, 0, 0, 1, 0, 0, 0], "h": [0, 0, sh, 0, 0, 1, 0, 0], "w": [0, 0, 0, sw, 0, 0, 1, 0],
         }
-        init = {"e": ("value", src, (-pd * hw - ph * w_in - pw) * cs), "wa": wb, "o": ("value", out), "b": bb,
+        init = {"e": ("value", src, -(pd * st_d + ph * st_h + pw * st_w)), "wa": wb, "o": ("value", out), "b": bb,
                 "d": -pd, "h": -ph, "w": -pw}
         self.ops.append(("conv3d", layer["name"], counts, strides, init,
                          dict(max_mode=False, split_log2=self.cfg.log2_lanes if slide else 0, reduce_log2=0,
@@ -332,6 +337,9 @@ class _Builder:
         src = self.values[layer["inputs"][0]]
         if src.cs is None:
             raise InputError(f"layer {layer['name']!r}: maxpool3d input {src.name!r} is not a 4-D feature map")
+        if src.rows:
+            raise InputError(f"layer {layer['name']!r}: {layer['op']} input {src.name!r} is in the row layout "
+                             f"(internal layout error)")
         c, d_in, h_in, w_in = src.shape
         for o, k, st, dim in zip(self.shapes[layer["output"]][1:], layer["kernel"], layer["stride"],
                                  (d_in, h_in, w_in)):
@@ -413,7 +421,8 @@ class _Builder:
             raise InputError(f"layer {layer['name']!r}: op 'add' alignment shift {max(aligns)} exceeds the 14 an "
                              f"int16 weight 2^k holds")
         wb = self.add_weights(np.array([[1 << aligns[0], 1 << aligns[1]]] * n, dtype=np.int64))
-        out = ValueLayout(layer["output"], self.shapes[layer["output"]], a.rel.copy(), a.nslots, cs=a.cs)
+        out = ValueLayout(layer["output"], self.shapes[layer["output"]], a.rel.copy(), a.nslots, cs=a.cs, st=a.st,
+                          rows=a.rows)
         self.place(out)
         groups = a.nslots // n
         counts = [groups, 1, 1, 1, 1, 1, 1, 2]
@@ -432,6 +441,8 @@ class _Builder:
 
     def concat(self, layer):
         if all(self.values[v].cs is not None for v in layer["inputs"]):
+            if any(self.values[v].rows for v in layer["inputs"]):
+                raise InputError(f"layer {layer['name']!r}: concat of a map in the row layout (internal layout error)")
             return self.concat_maps(layer)
         n = self.n
         parts, off = [], 0

@@ -41,7 +41,7 @@ def layout(hw: Hardware) -> list:
     out += [("pad_check", 1, False), ("drain", DRAIN_BITS, False), ("max_mode", 1, False), ("split_log2", lg, False),
             ("reduce_log2", lg, False), ("shift", SHIFT_BITS, False), ("leaky_shift", LEAKY_BITS, False),
             ("activation", 2, False), ("bias_en", 1, False), ("last_pass", 1, False), ("slide", 1, False),
-            ("rot_write", 1, False), ("wcount", wcount_bits(hw), False)]
+            ("rot_write", 1, False), ("wcount", wcount_bits(hw), False), ("seg", wcount_bits(hw), False)]
     return out
 
 
@@ -66,7 +66,7 @@ def field_values(op, last: bool) -> dict:
     vals.update(pad_check=int(op.pad_check), drain=layer_drain(op.reduce_log2) - 1, max_mode=int(op.max_mode),
                 split_log2=op.split_log2, reduce_log2=op.reduce_log2, shift=op.shift, leaky_shift=op.leaky_shift,
                 activation=ACTIVATIONS[op.activation], bias_en=int(op.bias_en), last_pass=int(last),
-                slide=int(op.slide), rot_write=int(op.rot_write), wcount=op.wcount)
+                slide=int(op.slide), rot_write=int(op.rot_write), wcount=op.wcount, seg=op.seg)
     return vals
 
 

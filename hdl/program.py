@@ -42,6 +42,8 @@ class ValueLayout:
     cs: int | None = None  # channel stride of a channels-last 4-D value
     alias_of: str | None = None
     base: int = 0
+    st: tuple | None = None  # slot strides of d, h, w, c in a 4-D value
+    rows: bool = False  # the row layout of hdl.rows (else channels-last)
 
     @property
     def slots(self) -> np.ndarray:
@@ -73,6 +75,16 @@ class LayerOp:
     slide: bool = False  # lanes take consecutive positions: lane l reads slot e + l (w coordinate w + l)
     rot_write: bool = False  # lane l writes slot o + l, lanes l < wcount only (else: the aligned block of o)
     wcount: int = 0  # lanes that write when rot_write
+    seg: int = 0  # slide pass: lane l takes position l mod seg (0: position l)
+
+
+def lane_offsets(op: LayerOp, n: int):
+    """Lane l's offset from `e` (and from the w coordinate in a slide pass): l mod seg in a
+    slide pass (l when seg is 0), else l mod 2^split_log2 (the split read)."""
+    lanes = np.arange(n)
+    if op.slide:
+        return lanes % op.seg if op.seg else lanes
+    return lanes % (1 << op.split_log2)
 
 
 @dataclass

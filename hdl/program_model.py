@@ -12,7 +12,7 @@ import numpy as np
 
 from export.fixedpoint import rshift, sat16
 from hdl.compiler import _int16_codes
-from hdl.program import Program, loop_channels
+from hdl.program import Program, lane_offsets, loop_channels
 
 
 def execute(program: Program, inputs) -> dict:
@@ -28,19 +28,19 @@ def execute(program: Program, inputs) -> dict:
     lanes = np.arange(n)
     for op in program.layers:
         ch = loop_channels(op)
-        s = 1 << op.split_log2
-        if op.slide:  # lane l reads slot e + l: banks below e's bank read the next word
-            slot = ch["e"][:, None] + lanes[None, :]
+        off = lane_offsets(op, n)
+        if op.slide:  # lane l reads slot e + off(l): banks below e's bank read the next word
+            slot = ch["e"][:, None] + off[None, :]
         else:  # one word for every bank: the split read rotates within the row
             word = np.floor_divide(ch["e"], n)
             bank = (ch["e"] % n)[:, None]
-            slot = word[:, None] * n + (bank + (lanes % s)[None, :]) % n  # (steps, N)
+            slot = word[:, None] * n + (bank + off[None, :]) % n  # (steps, N)
         x = mem[:, np.clip(slot, 0, program.act_depth - 1)]  # (B, steps, N)
         if op.pad_check:
             inside = np.ones((op.steps, 1), dtype=bool)
             for c, dim in zip("dh", op.dims[:2]):
                 inside &= ((ch[c] >= 0) & (ch[c] < dim))[:, None]
-            wl = ch["w"][:, None] + (lanes[None, :] if op.slide else 0)  # lane l's w coordinate
+            wl = ch["w"][:, None] + (off[None, :] if op.slide else 0)  # lane l's w coordinate
             inside = inside & (wl >= 0) & (wl < op.dims[2])
             x = np.where(inside[None], x, 0)
         group = np.cumsum(ch["first"]) - 1  # reduction index of each step

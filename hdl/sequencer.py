@@ -14,7 +14,7 @@ cycle. Register widths come from the `Hardware` sizes, never from a particular b
 
 from __future__ import annotations
 
-from amaranth.hdl import Module, Mux, Signal, signed, unsigned
+from amaranth.hdl import Const, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import wiring
 from amaranth.lib.memory import Memory
 from amaranth.lib.wiring import In, Out
@@ -24,7 +24,7 @@ from hdl.descriptor import CHANNELS, DRAIN_BITS
 from hdl.params import COUNT_BITS, HOST_DATA_BITS, Hardware
 from hdl.postproc import LEAKY_BITS, SHIFT_BITS, Activation
 from hdl.program import KER0, LEVELS, Program, loop_channels
-from hdl.widths import equals, is_zero
+from hdl.widths import equals, is_zero, select
 
 IDLE, SETUP0, SETUP, RUN, DRAIN, FINISH = range(6)  # layer FSM states
 
@@ -72,6 +72,7 @@ class Sequencer(wiring.Component):
             "slide": Out(1),
             "rot_write": Out(1),
             "wcount": Out(descriptor.wcount_bits(hw)),
+            "lane_off": Out(max(1, hw.log2_lanes) * hw.lanes),
             "first": Out(1),
             "last": Out(1),
             "max_mode": Out(1),
@@ -160,10 +161,21 @@ class Sequencer(wiring.Component):
         # per lane: d and h as above; w + l in a slide pass (lane l takes the position w + l)
         inside_dh = Signal()
         m.d.comb += inside_dh.eq(sum_all([(val[c] >= 0) & (val[c] < d) for c, d in zip("dh", dims[:2])]))
-        for lane in range(self.hw.lanes):
+        # lane l's offset from e (and from w in a slide pass), loaded with the loop nest:
+        # l mod seg in a slide pass (l when seg is 0), else l mod 2^split_log2 (the split read)
+        n, lgo = self.hw.lanes, max(1, self.hw.log2_lanes)
+        seg_bits = descriptor.wcount_bits(self.hw)
+        smask = select([Const((1 << k) - 1, lgo) for k in range(self.hw.log2_lanes + 1)], fields["split_log2"])
+        for lane in range(n):
+            off = Signal(lgo, name=f"lane_off{lane}", reset_less=True)
+            mods = [Const(lane if s == 0 or s > n else lane % s, lgo) for s in range(1 << seg_bits)]
+            with m.If(load):
+                m.d.sync += off.eq(Mux(fields["slide"], select(mods, fields["seg"]),
+                                       Const(lane % (1 << lgo), lgo) & smask))
+            m.d.comb += self.lane_off[lane * lgo:(lane + 1) * lgo].eq(off)
             wl = Signal(signed(len(val["w"]) + 1), name=f"w_lane{lane}")
             in_w = Signal(name=f"in_w{lane}")
-            m.d.comb += [wl.eq(val["w"] + lane), in_w.eq((wl >= 0) & (wl < dims[2])),
+            m.d.comb += [wl.eq(val["w"] + off), in_w.eq((wl >= 0) & (wl < dims[2])),
                          self.zero_lane[lane].eq(fields["pad_check"] & ~Mux(fields["slide"], inside_dh & in_w, inside))]
         m.d.comb += [
             self.e.eq(val["e"]), self.wa.eq(val["wa"]), self.o.eq(val["o"]), self.b.eq(val["b"]),

@@ -181,3 +181,39 @@ def random_wave_bundle(grid: int = 4, channels: int = 2, seed: int = 0, calib: i
     graph = graph_from_layers(name, "planner_q", {"grid": (1, grid, grid, grid)}, layers, state)
     g = rng.integers(-1, 3, (calib, 1, grid, grid, grid)).astype(np.float64)
     return quantize_graph(graph, {"grid": g})
+
+
+def random_rows_bundle(grid=(3, 4, 5), channels=(3, 5, 4, 2), seed: int = 0, calib: int = 64,
+                       name: str = "random_rows") -> Bundle:
+    """The shipped planner's wave step in small, on multi-channel maps: enc = conv3d(1->c0, 1^3)
+    + relu on the grid, fu = conv3d(c0->2, 1^3) + relu; conv3d(c0->c1, 3^3, padding 1) + relu
+    -> conv3d(c1->c2, 1^3) + relu -> conv3d(c2->c3, 1^3) + relu -> conv3d(c3->1, 1^3) + relu
+    = d; add(conv3d(d: 1->6, 3^3, padding 1), conv3d(fu: 2->6, 3^3, padding 1)) + relu ->
+    conv3d(6->5, 1^3) + relu -> global maxpool -> flatten -> dense 4. grid = (D, H, W)."""
+    rng = np.random.default_rng(seed)
+    c0, c1, c2, c3 = channels
+    gd, gh, gw = grid
+    state = {}
+
+    def conv(key, m, c, k):
+        state[f"{key}.weight"] = _he(rng, c * k**3, (m, c, k, k, k))
+        state[f"{key}.bias"] = rng.normal(0, 0.1, m)
+
+    for key, m, c, k in (("enc", c0, 1, 1), ("fu", 2, c0, 1), ("a", c1, c0, 3), ("b", c2, c1, 1), ("c", c3, c2, 1),
+                         ("d", 1, c3, 1), ("rd", 6, 1, 3), ("rf", 6, 2, 3), ("e", 5, 6, 1)):
+        conv(key, m, c, k)
+    state.update({"fc.weight": _he(rng, 5, (4, 5)), "fc.bias": rng.normal(0, 0.1, 4)})
+
+    def c3d(key, inp=None, pad=0, relu=True):
+        out = [{"op": "conv3d", "param": key, "name": key, "stride": 1, "padding": pad}
+               | ({"input": inp} if inp else {})]
+        return out + ([{"op": "relu", "name": f"{key}_relu"}] if relu else [])
+
+    layers = (c3d("enc", "grid") + c3d("fu") + c3d("a", "enc_relu", 1) + c3d("b") + c3d("c") + c3d("d")
+              + c3d("rd", "d_relu", 1, relu=False) + c3d("rf", "fu_relu", 1, relu=False)
+              + [{"op": "add", "name": "sum", "inputs": ["rd", "rf"]}, {"op": "relu", "name": "sum_relu"}]
+              + c3d("e") + [{"op": "maxpool3d", "name": "pool", "kernel": list(grid), "stride": list(grid)},
+                            {"op": "flatten", "name": "features"}, {"op": "dense", "param": "fc", "name": "q"}])
+    graph = graph_from_layers(name, "planner_q", {"grid": (1, gd, gh, gw)}, layers, state)
+    g = rng.integers(-1, 3, (calib, 1, gd, gh, gw)).astype(np.float64)
+    return quantize_graph(graph, {"grid": g})

@@ -163,12 +163,11 @@ class Accelerator(wiring.Component):
         rb1 = Signal(max(1, lg), reset_less=True)
         m.d.sync += [v1.eq(seq.valid), zero1.eq(seq.zero_lane), first1.eq(seq.first), last1.eq(seq.last),
                      rb1.eq(seq.e[:lg] if lg else 0)]
-        smask = Signal(max(1, lg))
-        m.d.comb += smask.eq(select([Const((1 << k) - 1, max(1, lg)) for k in range(lg + 1)], seq.split_log2))
+        lgo = max(1, lg)
         banks = Array(rp.data for rp in act_rd)
         for lane in range(n):
-            sel = Signal(max(1, lg), name=f"sel{lane}")
-            m.d.comb += sel.eq(rb1 + (lane & smask))
+            sel = Signal(lgo, name=f"sel{lane}")
+            m.d.comb += sel.eq(rb1 + seq.lane_off[lane * lgo:(lane + 1) * lgo])  # the sequencer's lane offset
             m.d.comb += [arr.x[lane].eq(Mux(zero1[lane], 0, banks[sel] if n > 1 else act_rd[0].data)),
                          arr.w[lane].eq(w_rd[lane].data)]
         m.d.comb += [arr.valid.eq(v1), arr.first.eq(first1), arr.last.eq(last1), arr.max_mode.eq(seq.max_mode),

@@ -22,10 +22,11 @@ def test_numpy_model_bit_exact(lanes):
     bundle = random_wave_bundle(grid=6, seed=1)
     prog = compile_bundle(bundle, ArrayConfig(lanes=lanes))
     slid = {op.name for op in prog.layers if op.slide}
-    # rows of 6 (cost, pool) and 8 (h, padded) fit 8 lanes or more; g1 reads a 2-channel map
-    assert slid == ({"cost", "h", "v"} if lanes >= 8 else set())
-    g1 = next(op for op in prog.layers if op.name == "g1")  # 2 channels -> 1: channels over the lanes, tree sum
-    assert g1.reduce_log2 == (lanes.bit_length() - 1 if lanes > 1 else 0)
+    # rows of 6 (cost, pool, f) and 8 (h, padded) fit 8 lanes or more: f (1 -> 2 channels) takes
+    # (channel, position) pairs (hdl.rows), g1 slides over f's row layout
+    assert slid == ({"cost", "h", "v", "f", "g1"} if lanes >= 8 else set())
+    g1 = next(op for op in prog.layers if op.name == "g1")  # below 8 lanes: 2 channels -> 1 over the lanes, tree sum
+    assert g1.reduce_log2 == (lanes.bit_length() - 1 if 1 < lanes < 8 else 0)
     for kind in ("random", "max", "min", "calib"):
         x = random_codes(bundle, 4, seed=lanes, kind=kind)
         got, want = execute(prog, x), GoldenModel(bundle).run_codes(x)
@@ -41,10 +42,11 @@ def test_positions_over_lanes_cut_cycles():
 
 @pytest.mark.parametrize("lanes", [8, pytest.param(4, marks=pytest.mark.slow)])
 def test_rtl_bit_exact_and_cycles(lanes):
-    # N = 8: every 1-channel pass slides; N = 4: the padded conv's rows of 5 do not fit (one lane)
+    # N = 8: every pass but the dense one slides; N = 4: the padded conv's rows of 5 do not fit (one lane)
     bundle = random_wave_bundle(grid=3, seed=3)
     prog = compile_bundle(bundle, ArrayConfig(lanes=lanes))
-    assert {op.name for op in prog.layers if op.slide} == ({"cost", "h", "v"} if lanes == 8 else {"cost", "v"})
+    assert {op.name for op in prog.layers if op.slide} == ({"cost", "h", "v", "f", "g1"} if lanes == 8
+                                                           else {"cost", "v", "f", "g1"})
     x = {k: np.concatenate([random_codes(bundle, 1, 5, kind)[k] for kind in ("calib", "max", "min")])
          for k in prog.inputs}
     rep = verify(bundle, prog, x)
