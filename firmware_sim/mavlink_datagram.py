@@ -1,4 +1,5 @@
-"""Decoding whole UDP datagrams of unsigned MAVLink 2 frames without pymavlink's byte-by-byte parser.
+"""Decoding whole UDP datagrams of unsigned MAVLink 2 frames without pymavlink's byte-by-byte parser,
+and packing unsigned MAVLink 2 frames without pymavlink's per-message header and CRC objects.
 
 Owns `decode_datagram(data)`: the pymavlink message objects of a datagram that consists only
 of well-formed, unsigned MAVLink 2 frames of known message ids (each frame's header, length,
@@ -13,14 +14,22 @@ Anything else (MAVLink 1, a signed frame, garbage, a bad CRC or length, an unkno
 None and the caller hands the datagram to pymavlink unchanged, so malformed input is counted
 and reported exactly as before. Used by both ends: the flight loop (`controller.link`) and the
 simulated vehicle (`sitl.mavlink_link`). tests/firmware_sim/test_fly_fastpaths.py compares the two.
+`encode_message(mav, msg)` gives the bytes `msg.pack(mav)` gives for an unsigned MAVLink 2
+frame (zero-truncated payload, header with mav's sequence and ids, CRC with the CRC extra)
+and leaves the message's buffer, header and CRC as pymavlink's pack leaves them; pymavlink
+builds a header object, a bytearray and a CRC object per message, which costs more than the
+payload itself. Signed links keep pymavlink's pack (the caller decides).
 Must not: accept anything pymavlink would not.
 """
 
 from __future__ import annotations
 
+import operator
+import struct
+
 from pymavlink.dialects.v20 import common as mavlink
 
-__all__ = ["decode_datagram"]
+__all__ = ["decode_datagram", "encode_message"]
 
 _STX_V2 = 0xFD
 _HEADER = 10
@@ -34,7 +43,7 @@ def _decoder(msgtype):
     if sum(lengths) != len(lengths):  # arrays: (start index in the unpacked tuple, length) per field
         plan = [(sum(lengths[:o]), lengths[o]) for o in orders]
     strings = any(c in msgtype.unpacker.format for c in "sc")
-    return msgtype.unpacker, msgtype.unpacker.size, msgtype.crc_extra, tuple(orders), plan, strings
+    return msgtype.unpacker, msgtype.unpacker.size, bytes((msgtype.crc_extra,)), tuple(orders), plan, strings
 
 
 _DECODERS = {msg_id: _decoder(cls) for msg_id, cls in mavlink.mavlink_map.items()}
@@ -43,11 +52,12 @@ _DECODERS = {msg_id: _decoder(cls) for msg_id, cls in mavlink.mavlink_map.items(
 _MCRF4XX = getattr(mavlink, "mcrf4xx", None)  # pymavlink's own CRC-16/MCRF4XX (fastcrc) when installed
 
 
-def _crc(buf: bytes, extra: int) -> int:
+def _crc(buf: bytes, extra: bytes) -> int:
+    """CRC-16/MCRF4XX of buf, then the message's CRC extra byte."""
     if _MCRF4XX is not None:
-        return _MCRF4XX(bytes((extra,)), _MCRF4XX(buf, 0xFFFF))
+        return _MCRF4XX(extra, _MCRF4XX(buf, 0xFFFF))
     crc = mavlink.x25crc(buf)
-    crc.accumulate(bytes((extra,)))
+    crc.accumulate(extra)
     return crc.crc
 
 
@@ -73,7 +83,7 @@ def decode_datagram(data: bytes):
         payload = data[i + _HEADER:end - 2]
         if len(payload) < size:
             payload = payload + bytes(size - len(payload))
-        t = unpacker.unpack(payload[:size])
+        t = unpacker.unpack(payload if len(payload) == size else payload[:size])
         if plan is None:
             fields = [t[o] for o in orders]
         else:
@@ -94,3 +104,50 @@ def decode_datagram(data: bytes):
         out.append(m)
         i = end
     return out
+
+
+_HEADER_V2 = struct.Struct("<BBBBBBBHB")
+_CRC_BYTES = struct.Struct("<H")
+
+
+def _encoder(msgtype):
+    """(payload packer, getter of the wire-order values (strings: pymavlink's raw bytes; None:
+    the message has arrays, see `_values`), wire-order attribute names, array lengths, crc extra)."""
+    types = dict(zip(msgtype.fieldnames, msgtype.fieldtypes))
+    names = tuple(f"_{n}_raw" if types[n] == "char" else n for n in msgtype.ordered_fieldnames)
+    lengths = tuple(msgtype.lengths)
+    getter = operator.attrgetter(*names) if sum(lengths) == len(lengths) and len(names) > 1 else None
+    return msgtype.unpacker.pack, getter, names, lengths, bytes((msgtype.crc_extra,))
+
+
+_ENCODERS = {msg_id: _encoder(cls) for msg_id, cls in mavlink.mavlink_map.items()}
+
+
+def _values(msg, names, lengths) -> list:
+    values = []
+    for name, size in zip(names, lengths):
+        if size == 1:
+            values.append(getattr(msg, name))
+        else:
+            values.extend(getattr(msg, name)[:size])
+    return values
+
+
+def encode_message(mav, msg) -> bytes:
+    """`msg.pack(mav)` for an unsigned MAVLink 2 link (module docstring): the frame's bytes;
+    the caller advances `mav.seq` as after pymavlink's pack. Messages pymavlink would pack
+    differently (no CRC module, signing on) go through `msg.pack(mav)`."""
+    if _MCRF4XX is None or mav.signing.sign_outgoing:
+        return msg.pack(mav)
+    header = msg._header
+    msg_id = header.msgId
+    pack, getter, names, lengths, extra = _ENCODERS[msg_id]
+    payload = pack(*getter(msg)) if getter is not None else pack(*_values(msg, names, lengths))
+    payload = payload.rstrip(b"\x00") or payload[:1]  # MAVLink 2 drops trailing zeros, keeps one byte
+    seq, mlen = mav.seq, len(payload)
+    head = _HEADER_V2.pack(_STX_V2, mlen, 0, 0, seq, mav.srcSystem, mav.srcComponent, msg_id & 0xFFFF, msg_id >> 16)
+    crc = _MCRF4XX(extra, _MCRF4XX(head[1:] + payload, 0xFFFF))
+    buf = head + payload + _CRC_BYTES.pack(crc)
+    msg._header = mavlink.MAVLink_header(msg_id, 0, 0, mlen, seq, mav.srcSystem, mav.srcComponent)
+    msg._payload, msg._crc, msg._msgbuf = payload, crc, bytearray(buf)
+    return buf

@@ -52,6 +52,12 @@ def kf_predict(x: np.ndarray, P: np.ndarray, F: np.ndarray, Q: np.ndarray, u: np
 def kf_update(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray, H: np.ndarray):
     """filterpy.kalman.update for a 1-d state and measurement: K = P H^T (H P H^T + R)^-1,
     x' = x + K (z - H x), Joseph form P' = (I - K H) P (I - K H)^T + K R K^T."""
+    if H is _EYE6 or (H.shape == (6, 6) and np.array_equal(H, _EYE6)):
+        # H = I: H x = x, P H^T = H P H^T = P and K H = K exactly, so the same numbers without 4 products
+        K = P @ np.linalg.inv(P + R)
+        x = x + K @ (z - x)
+        i_kh = _EYE6 - K
+        return x, (i_kh @ P) @ i_kh.T + (K @ R) @ K.T
     ht = H.T
     y = z - H @ x
     K = (P @ ht) @ np.linalg.inv((H @ P) @ ht + R)
@@ -93,7 +99,7 @@ class NavigationFilter:
         self.fuse_velocity = bool(fuse_velocity)
         self.max_dt = float(max_dt)
         self.reset_after = float(reset_after)
-        self._h_full, self._h_pos = np.eye(6), np.eye(6)[:3].copy()
+        self._h_full, self._h_pos = _EYE6, np.eye(6)[:3].copy()
         self._r = np.diag([self.position_std**2] * 3 + [self.velocity_std**2] * 3)
         self._cache: dict[float, tuple] = {}
         self.reset()
@@ -162,10 +168,10 @@ class NavigationFilter:
 
     def update_position(self, t: float, position, velocity=None) -> None:
         """A position report at time t [s]: position (3,) m and velocity (3,) m/s (NED)."""
-        p = np.asarray(position, dtype=float)
-        v = None if velocity is None else np.asarray(velocity, dtype=float)
-        if p.shape != (3,) or not np.isfinite(p).all() or (v is not None and (v.shape != (3,)
-                                                                            or not np.isfinite(v).all())):
+        p = np.array(position, dtype=float)
+        v = None if velocity is None else np.array(velocity, dtype=float)
+        if p.shape != (3,) or (v is not None and v.shape != (3,)) or not all(map(math.isfinite, p.tolist())) or (
+                v is not None and not all(map(math.isfinite, v.tolist()))):
             raise InputError("position report must be finite 3-vectors")
         if self.initialized and self.t_measured is not None and t == self.t_measured:
             return  # the same report again (a repeated lockstep frame): fusing it twice would change the estimate

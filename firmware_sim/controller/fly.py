@@ -258,8 +258,13 @@ class Flight(PhaseMachine):
         if tracking:
             t = self._trajectory_time()
             hold = self.hold_at if self.phase in HOLDING else None
+            ref = None
             if hold is None:
-                pos, vel, acc, _ = self.traj.sample(t)
+                row = self.ref_table.row(t) if self.ref_table is not None else None
+                if row is not None:
+                    pos, vel, acc, ref = row
+                else:
+                    pos, vel, acc, _ = self.traj.sample(t)
             else:
                 pos, vel, acc = np.asarray(hold, dtype=float), np.zeros(3), np.zeros(3)
             if self.cfg.setpoints:
@@ -267,14 +272,14 @@ class Flight(PhaseMachine):
                 controls = [float("nan")] * 4
                 msg = self._send_setpoint("position", stamp_us, pos=pos, vel=vel, acc=acc, yaw=self.traj.yaw)
             elif self.cfg.offboard == "rates":
-                ref = self.traj.reference(t, hold=hold)
+                ref = ref if ref is not None else self.traj.reference(t, hold=hold)
                 thrust, rates = self.backend.rates_command(v.vt, v.quad_state(), ref, v.nav.acceleration)
                 torque = np.full(3, np.nan)  # the vehicle's rate loop makes the torque
                 controls = [float(rates[0]), float(rates[1]), float(rates[2]),
                             float(np.clip(thrust / self.params.thrust_max, 0.0, 1.0))]
                 msg = self._send_setpoint("rates", stamp_us, controls=controls)
             else:
-                ref = self.traj.reference(t, hold=hold)
+                ref = ref if ref is not None else self.traj.reference(t, hold=hold)
                 thrust, torque = self.backend.command(v.vt, v.quad_state(), ref, v.nav.acceleration)
                 controls = normalized_controls(thrust, torque, self.params)
                 msg = self._send_setpoint("actuator", stamp_us, controls=controls)

@@ -25,7 +25,7 @@ os.environ.setdefault("MAVLINK20", "1")  # pymavlink speaks MAVLink 2 only with 
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from firmware_sim.mavlink_datagram import decode_datagram  # noqa: E402
+from firmware_sim.mavlink_datagram import decode_datagram, encode_message  # noqa: E402
 from uav.errors import InputError  # noqa: E402
 
 __all__ = ["parse_connection", "VehicleLink", "TlogWriter", "mavlink"]
@@ -235,8 +235,16 @@ class VehicleLink:
     # ------------------------------------------------------------------ sending
     def send(self, msg) -> None:
         """Send a message object (built with `mavlink.MAVLink_*_message`) and log it."""
+        mav = self.mav
         try:
-            self.mav.send(msg)
+            if mav.send_callback is None:  # msg.pack's bytes (pymavlink's own pack when signing), as MAVLink.send
+                buf = encode_message(mav, msg)
+                self.conn.write(buf)
+                mav.seq = (mav.seq + 1) % 256
+                mav.total_packets_sent += 1
+                mav.total_bytes_sent += len(buf)
+            else:
+                mav.send(msg)
         except OSError:
             return
         self.sent_at = time.perf_counter()  # the moment the datagram left (loop latency ends here)

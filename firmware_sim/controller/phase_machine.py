@@ -43,6 +43,7 @@ import numpy as np
 from firmware_sim.controller.link import mavlink as M
 from firmware_sim.controller.mission import DesiredTrajectory, WorldFrame, mission_trajectory
 from firmware_sim.controller.phases import TRACKED, TRACKING, Phase
+from firmware_sim.controller.reference_table import ReferenceTable
 from uav.px4 import MAIN, SUB
 
 __all__ = ["PhaseMachine"]
@@ -65,6 +66,7 @@ class PhaseMachine:
         """Forget the mission's progress (the vehicle restarted: it starts again from the ground)."""
         self.world: WorldFrame | None = None
         self.traj: DesiredTrajectory | None = None
+        self.ref_table: ReferenceTable | None = None
         self.t0 = None  # vehicle time the trajectory started
         self.paused_s = 0.0  # vehicle seconds the trajectory clock stood still (holds)
         self.hold_at = None  # hover point (hold, settle, landing)
@@ -143,6 +145,8 @@ class PhaseMachine:
         home = self.vehicle.nav.position
         self.world = self.cfg.world.placed(home, self.cfg.floor_clearance)
         self.traj = mission_trajectory(self.world, self.plan, home, self.vehicle.yaw(), self.generator, self.params)
+        # lockstep: every frame's reference from one batched pass over the frame times
+        self.ref_table = ReferenceTable(self.traj, self.cfg.control_dt) if self.cfg.lockstep else None
         self._event(f"home {np.round(home, 2).tolist()}, trajectory {self.traj.duration:.1f} s, "
                     f"{self.plan.waypoints} waypoints ({self.plan.outcome})")
 

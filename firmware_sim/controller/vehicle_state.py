@@ -65,6 +65,7 @@ class VehicleState:
         self.landed_state = None
         self.crashed = False
         self.home_geo = None  # (lat, lon, alt) of HOME_POSITION
+        self._geo_scale = None  # (lat0, m per degree of latitude, of longitude) of home_geo
         self.home_local = np.zeros(3)
         self.truth = None  # (t, ned (3,))
         self.acks: dict = {}  # command id -> last MAV_RESULT
@@ -84,9 +85,10 @@ class VehicleState:
         if kind == "ATTITUDE_QUATERNION":
             t = msg.time_boot_ms * 1e-3
             r = np.array(rotation_rows_from_quaternion((msg.q1, msg.q2, msg.q3, msg.q4)))
-            w = np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed], dtype=float)
-            if not np.isfinite(w).all():
+            rates = (msg.rollspeed, msg.pitchspeed, msg.yawspeed)
+            if not all(map(math.isfinite, rates)):
                 raise InputError("body rate not finite")
+            w = np.array(rates, dtype=float)
             self._clock(t)
             self.rotation, self.body_rate, self.t_attitude = r, w, t
             self.wall_any = time.monotonic()
@@ -134,10 +136,12 @@ class VehicleState:
     def geo_to_local(self, lat: float, lon: float, alt: float) -> np.ndarray:
         """Local NED [m] of a WGS84 position, about HOME_POSITION (flat earth at home)."""
         lat0, lon0, alt0 = self.home_geo
-        phi = math.radians(lat0)
-        s2 = 1.0 - _E2_WGS84 * math.sin(phi) ** 2
-        m_lat = _A_WGS84 * (1.0 - _E2_WGS84) / s2**1.5 * math.pi / 180.0
-        m_lon = _A_WGS84 / math.sqrt(s2) * math.cos(phi) * math.pi / 180.0
+        if self._geo_scale is None or self._geo_scale[0] != lat0:  # metres per degree, once per home
+            phi = math.radians(lat0)
+            s2 = 1.0 - _E2_WGS84 * math.sin(phi) ** 2
+            self._geo_scale = (lat0, _A_WGS84 * (1.0 - _E2_WGS84) / s2**1.5 * math.pi / 180.0,
+                               _A_WGS84 / math.sqrt(s2) * math.cos(phi) * math.pi / 180.0)
+        _, m_lat, m_lon = self._geo_scale
         dlon = (lon - lon0 + 180.0) % 360.0 - 180.0
         return self.home_local + np.array([(lat - lat0) * m_lat, dlon * m_lon, alt0 - alt])
 

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from firmware_sim.mavlink_datagram import decode_datagram
+from firmware_sim.mavlink_datagram import decode_datagram, encode_message
 from firmware_sim.signing import signing_key_from_text
 from uav.errors import InputError
 
@@ -83,7 +83,7 @@ class _Link:
             sg.allow_unsigned_callback = lambda _mav, msg_id: msg_id in _ALWAYS_UNSIGNED_OK
 
     def pack(self, msg) -> bytes:
-        buf = msg.pack(self.mav)
+        buf = encode_message(self.mav, msg)  # msg.pack's bytes (pymavlink's own pack when signing)
         self.mav.seq = (self.mav.seq + 1) % 256
         return buf
 

@@ -1,6 +1,8 @@
 """The flight loop's batch-1 fast paths give the reference results: the estimator's Kalman
 steps equal filterpy's, the datagram decoder builds pymavlink's own message objects (and
-leaves anything unusual to pymavlink), and the golden backend's command (scalar observation + the golden
+leaves anything unusual to pymavlink), the frame encoder gives pymavlink's bytes for every
+message of the dialect, the lockstep reference table equals the trajectory's own samples, and
+the golden backend's command (scalar observation + the golden
 fast path) equals the one built from uav.controllers.TrackerObservation and export.golden."""
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from pymavlink.dialects.v20 import common as M  # noqa: E402
 
 from firmware_sim.controller.backends import load_tracker_model, make_backend  # noqa: E402
 from firmware_sim.controller.estimation import kf_predict, kf_update  # noqa: E402
-from firmware_sim.mavlink_datagram import decode_datagram  # noqa: E402
+from firmware_sim.mavlink_datagram import decode_datagram, encode_message  # noqa: E402
 from uav.controllers import ReferenceSample, TrackerObservation, command_from_output  # noqa: E402
 from uav.dynamics import QuadState  # noqa: E402
 from uav.so3 import rotation_from_euler  # noqa: E402
@@ -125,3 +127,67 @@ def test_datagram_decoder_leaves_everything_else_to_pymavlink():
     for bad in (bytes(broken), data[:-1], data + b"\x00", b"garbage", _telemetry(1)[0].pack(signed),
                 bytes(M.MAVLink_heartbeat_message(2, 12, 81, 0, 4, 3).pack(v1, force_mavlink1=True))):
         assert decode_datagram(bad) is None
+
+
+def _example_message(cls, rng):
+    """An instance of the MAVLink message class `cls` with random field values of the right types."""
+    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))  # array_lengths is in wire order
+    args = []
+    for name, kind in zip(cls.fieldnames, cls.fieldtypes):
+        n = lengths[name]
+        if kind == "char":
+            value = bytes(rng.integers(97, 123, size=int(rng.integers(0, max(n, 1) + 1))).tolist())
+            args.append(value[:n] if n else value[:1])
+            continue
+        if kind in ("float", "double"):
+            draw = lambda: float(rng.normal()) if rng.random() < 0.8 else 0.0  # noqa: E731
+        else:
+            bits = min(int("".join(c for c in kind if c.isdigit()) or 8), 62)  # numpy draws int64 at most
+            lo, hi = (-(1 << (bits - 1)), (1 << (bits - 1)) - 1) if kind.startswith("int") else (0, (1 << bits) - 1)
+            draw = lambda lo=lo, hi=hi: int(rng.integers(lo, hi, endpoint=True)) if rng.random() < 0.8 else 0  # noqa: E731
+        args.append([draw() for _ in range(n)] if n else draw())
+    return cls(*args)
+
+
+def test_frame_encoder_gives_pymavlink_s_bytes_for_every_message():
+    rng = np.random.default_rng(11)
+    ours, theirs = M.MAVLink(None, 7, 191), M.MAVLink(None, 7, 191)
+    for _ in range(3):
+        for cls in M.mavlink_map.values():
+            msg = _example_message(cls, rng)
+            want = msg.pack(theirs)
+            theirs.seq = (theirs.seq + 1) % 256
+            state = (bytes(msg.get_msgbuf()), msg._payload, msg._crc, vars(msg.get_header()).copy())
+            got = encode_message(ours, msg)
+            ours.seq = (ours.seq + 1) % 256
+            assert got == want, cls.msgname
+            assert (bytes(msg.get_msgbuf()), msg._payload, msg._crc, vars(msg.get_header())) == state
+    signed = M.MAVLink(None, 1, 1)
+    signed.signing.secret_key, signed.signing.sign_outgoing = bytes(range(32)), True
+    hb = M.MAVLink_heartbeat_message(2, 12, 81, 0, 4, 3)
+    assert encode_message(signed, hb)[2] & 0x01  # a signing link keeps pymavlink's signed pack
+
+
+def test_reference_table_equals_the_trajectory_s_samples():
+    from firmware_sim.controller.mission import AStarPlanner, WorldFrame, mission_trajectory
+    from firmware_sim.controller.reference_table import ReferenceTable
+    from uav.trajectory import TrajectoryGenerator
+
+    occupancy = np.zeros((10, 10, 10), dtype=bool)
+    occupancy[4:6, 2:8, 5:] = True
+    world = WorldFrame(occupancy, np.array([1, 1, 9]), np.array([8, 8, 9]))
+    gen = TrajectoryGenerator()
+    home = np.array([0.2, -0.1, -0.05])
+    traj = mission_trajectory(world.placed(home, 0.5), AStarPlanner(generator=gen).plan(world), home, 0.4, gen)
+    period = 1.0 / 125.0
+    table = ReferenceTable(traj, period)
+    assert table.size * period > traj.duration
+    for k in range(table.size):
+        # a frame time on a step boundary belongs to the later step (the sample just after it)
+        pos, vel, acc, ref = table.row(k * period + 1e-13)
+        want = traj.reference(k * period + 1e-12)
+        for name in ("pos", "vel", "acc", "jerk", "rotation", "body_rate", "body_acc", "thrust", "yaw"):
+            np.testing.assert_allclose(getattr(ref, name), getattr(want, name), rtol=0, atol=1e-9, err_msg=name)
+        np.testing.assert_allclose(np.concatenate([pos, vel, acc]), np.concatenate(traj.sample(k * period + 1e-12)[:3]),
+                                   rtol=0, atol=1e-9)
+    assert table.row(0.5 * period) is None and table.row(-period) is None and table.row(table.size * period) is None
