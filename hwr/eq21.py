@@ -236,8 +236,6 @@ class LatticeNetwork:
         self.ln_pred_node = np.zeros(trie.n_nodes)  # ln P(node | parent), by node
         self.ln_pred_node[trie.prediction.indices] = trie.prediction.data
         self._slot = np.zeros(trie.n_nodes, np.int32)  # scratch: node -> one of its rows in a scatter-add
-        self._mark = np.zeros(trie.n_nodes, np.int32)  # scratch: node -> stamp of the cut that kept it
-        self._stamp = 0
         self.width_mean = None if width_mean is None else np.asarray(width_mean, np.float64)
         self.width_var = None if width_var is None else np.asarray(width_var, np.float64) + 4.0
 
@@ -261,13 +259,13 @@ class LatticeNetwork:
         adds its input link ln u(letter) to each; computed once per cut for all spans leaving it.
         """
         p = self.params
-        first = self.child_start[idx]  # breadth-first numbering: a node's children are one range
-        counts = self.child_end[idx] - first
-        owner = np.repeat(np.arange(idx.size), counts)
-        kids = np.arange(owner.size) - np.repeat(np.cumsum(counts) - counts - first, counts)
-        base = val[owner] + self.ln_pred_node[kids] + 2.0 * p.bandgap
-        ok = np.flatnonzero(self.depth.take(kids) <= max_len)
-        tgt, base = kids.take(ok), base.take(ok)
+        ok = self.depth.take(idx) < max_len  # a prefix's extensions are one level deeper
+        par, pval = (idx, val) if ok.all() else (idx[ok], val[ok])
+        first = self.child_start.take(par)  # breadth-first numbering: a node's children are one range
+        counts = self.child_end.take(par) - first
+        owner = np.repeat(np.arange(par.size), counts)
+        tgt = np.arange(owner.size) + (first - (np.cumsum(counts) - counts)).take(owner)
+        base = pval.take(owner) + self.ln_pred_node.take(tgt) + 2.0 * p.bandgap
         n_pred = int(tgt.size)
         if p.alpha < 1:  # memory link: the prefix stays on its letter over the next span too
             nz = idx > 0
@@ -292,13 +290,13 @@ class LatticeNetwork:
         states: list[tuple[np.ndarray, np.ndarray] | None] = [None] * n_cuts
         states[0] = (np.array([0]), np.array([0.0]))
         links: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, int]] = {}
-        ln_beam = -p.beam
+        min_rel = np.exp(-p.beam)
         ends = spans[:, 1]
         starts = spans[:, 0].tolist()
         bounds = np.flatnonzero(np.diff(ends)) + 1
         for lo, hi in zip([0, *bounds.tolist()], [*bounds.tolist(), spans.shape[0]]):
             # every link into cut j, from the states at the start cuts of the spans ending at j
-            tgt, v, widest = [], [], (0, None)
+            tgt, v = [], []
             for s in range(lo, hi):
                 i = starts[s]
                 out = links.get(i)
@@ -307,29 +305,13 @@ class LatticeNetwork:
                         continue
                     out = links[i] = self._links(*states[i], max_len)
                 tgt.append(out[0])
-                v.append(out[1] + lu[s][out[2]])
-                if out[3] > widest[0]:
-                    widest = out[3], v[-1][: out[3]]
+                v.append(out[1] + lu[s].take(out[2]))
             if not tgt:
                 continue
-            tgt, v = np.concatenate(tgt), np.concatenate(v)
+            tgt, v = (tgt[0], v[0]) if len(tgt) == 1 else (np.concatenate(tgt), np.concatenate(v))
             top = float(v.max())
             if not np.isfinite(top):
                 continue
-            # Exact pruning before the sums: a target gets at most 2 links per span (prediction
-            # from its parent, memory from itself), so one whose links all lie below `floor` sums
-            # below e^(floor + ln(2 spans)): under the beam (top - beam), or under the max_active
-            # distinct targets of one span's prediction links that reach that level; it cannot
-            # stay active, and only targets with a link above floor are summed.
-            floor = top - p.beam
-            if widest[0] > p.max_active:
-                floor = max(floor, float(np.partition(widest[1], -p.max_active)[-p.max_active]))
-            strong = np.flatnonzero(v >= floor - np.log(2.0 * (hi - lo)))  # (index arrays: faster than masks)
-            if strong.size < v.size:
-                self._stamp += 1
-                self._mark[tgt.take(strong)] = self._stamp
-                sel = np.flatnonzero(self._mark.take(tgt) == self._stamp)
-                tgt, v = tgt.take(sel), v.take(sel)
             # the links into one neuron add in the linear domain: one compact scatter-add over
             # the distinct targets (slot maps a node to one of its rows; no sort, no dense scan)
             rows = np.arange(tgt.size, dtype=np.int32)
@@ -338,12 +320,10 @@ class LatticeNetwork:
             acc = np.bincount(rep, weights=np.exp(v - top), minlength=tgt.size)
             first = np.flatnonzero(rep == rows)
             idx, acc = tgt.take(first), acc.take(first)
-            keep = np.flatnonzero(acc >= np.exp(ln_beam) * acc.max())
-            idx, val = idx.take(keep), np.log(acc.take(keep)) + top
-            if idx.size > p.max_active:
-                sel = np.argpartition(-val, p.max_active - 1)[: p.max_active]
-                idx, val = idx[sel], val[sel]
-            states[int(ends[lo])] = (idx, val)
+            keep = np.flatnonzero(acc >= min_rel * acc.max())  # the beam
+            if keep.size > p.max_active:  # the max_active most excited
+                keep = keep.take(np.argpartition(-acc.take(keep), p.max_active - 1)[: p.max_active])
+            states[int(ends[lo])] = (idx.take(keep), np.log(acc.take(keep)) + top)
         last = states[n_cuts - 1]
         if last is None:
             return np.zeros(0, np.int64), np.zeros(0)
