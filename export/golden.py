@@ -99,6 +99,9 @@ class GoldenModel:
                               for it in bundle.inputs if "element_shift" in it}
         self.output_names = [it["name"] for it in bundle.outputs]
         self._steps = []
+        # value -> index of the last layer that reads it (len(layers) for outputs): stream_codes frees it then
+        self._last = {s: i for i, layer in enumerate(bundle.layers) for s in layer["inputs"]}
+        self._last.update({name: len(bundle.layers) for name in self.output_names})
         for layer in bundle.layers:
             step = _Step(layer)
             if layer["op"] == "lut":
@@ -131,6 +134,14 @@ class GoldenModel:
         Returns output name -> int16 array (B, *shape) (every value with return_all).
         stats, if given, receives layer name -> number of saturated elements.
         """
+        want = set(self.output_names)
+        env = {k: v for k, v in self.stream_codes(inputs, stats) if return_all or k in want}
+        return env if return_all else {name: env[name] for name in self.output_names}
+
+    def stream_codes(self, inputs, stats: dict | None = None):
+        """`run_codes` as a stream: yields (value name, int16 codes) for every input and then
+        every layer output in order; each value is dropped once the last layer that reads it
+        ran, so memory holds only the live values (inputs as for `run_codes`)."""
         inputs = self._feeds(inputs)
         env = {}
         batch = None
@@ -152,7 +163,9 @@ class GoldenModel:
                 raise InputError("inputs have different batch sizes")
             batch = x.shape[0]
             env[name] = x.astype(np.int16)
-        for step in self._steps:
+        for name in self.input_names:
+            yield name, env[name]
+        for i, step in enumerate(self._steps):
             layer = step.layer
             op = layer["op"]
             xs = [env[s] for s in layer["inputs"]]
@@ -187,10 +200,13 @@ class GoldenModel:
                 raise ValueError(f"unknown op {op!r}")
             if stats is not None:
                 stats[layer["name"]] = stats.get(layer["name"], 0) + int(n_sat)
-            env[layer["output"]] = y
-        if return_all:
-            return env
-        return {name: env[name] for name in self.output_names}
+            for src in layer["inputs"]:
+                if self._last[src] == i:
+                    env.pop(src, None)
+            if layer["output"] in self._last:
+                env[layer["output"]] = y
+            yield layer["output"], y
+            del y
 
     # --- float boundary --------------------------------------------------------------
     def quantize_inputs(self, inputs, stats: dict | None = None) -> dict:

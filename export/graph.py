@@ -104,7 +104,15 @@ class Graph:
     # --- float forward ---------------------------------------------------------------
     def forward(self, feeds: dict, keep_all: bool = False) -> dict:
         """Float64 forward. feeds: input name -> (B, *shape). Returns outputs (or all values)."""
-        shapes = self.shapes()
+        want = {o.name for o in self.outputs}
+        env = {k: v for k, v in self.stream(feeds) if keep_all or k in want}
+        return env if keep_all else {o.name: env[o.name] for o in self.outputs}
+
+    def stream(self, feeds: dict):
+        """The float64 forward as a stream: yields (value name, (B, *shape) array) for every input
+        and then every layer output in order; each value is dropped as soon as the last layer
+        that reads it (`last_reads`) ran, so memory holds only the live values."""
+        shapes, last = self.shapes(), self.last_reads()
         env = {}
         for name, shape in self.inputs.items():
             if name not in feeds:
@@ -113,42 +121,42 @@ class Graph:
             if x.shape[1:] != tuple(shape):
                 raise InputError(f"input {name!r} must have shape (B, {', '.join(map(str, shape))}), got {x.shape}")
             env[name] = x
-        for node in self.nodes:
-            env[node.output] = _node_forward(node, [env[s] for s in node.inputs])
-            assert env[node.output].shape[1:] == shapes[node.output]
-        if keep_all:
-            return env
-        return {o.name: env[o.name] for o in self.outputs}
+        for name in self.inputs:
+            yield name, env[name]
+        for i, node in enumerate(self.nodes):
+            y = _node_forward(node, [env[s] for s in node.inputs])
+            assert y.shape[1:] == shapes[node.output]
+            for s in node.inputs:
+                if last.get(s) == i:
+                    env.pop(s, None)
+            if node.output in last:
+                env[node.output] = y
+            yield node.output, y
+            del y
+
+    def last_reads(self) -> dict:
+        """value name -> index of the last layer that reads it (len(nodes) for graph outputs)."""
+        last = {s: i for i, node in enumerate(self.nodes) for s in node.inputs}
+        last.update({o.name: len(self.nodes) for o in self.outputs})
+        return last
 
     def consumers(self) -> dict:
         """value name -> number of layers (and graph outputs) that read it."""
         count: dict = {}
-        for node in self.nodes:
-            for s in node.inputs:
-                count[s] = count.get(s, 0) + 1
-        for o in self.outputs:
-            count[o.name] = count.get(o.name, 0) + 1
+        for s in [s for node in self.nodes for s in node.inputs] + [o.name for o in self.outputs]:
+            count[s] = count.get(s, 0) + 1
         return count
 
     def params(self) -> int:
         """Number of weights and biases (BatchNorm affine included, running stats not)."""
-        n = 0
-        for node in self.nodes:
-            for k in ("weight", "bias", "gamma", "beta"):
-                if k in node.arrays:
-                    n += int(node.arrays[k].size)
-        return n
+        return sum(int(n.arrays[k].size) for n in self.nodes for k in ("weight", "bias", "gamma", "beta")
+                   if k in n.arrays)
 
     def macs(self) -> int:
         """Multiply-accumulates per sample of the dense/conv3d layers."""
         shapes = self.shapes()
-        total = 0
-        for node in self.nodes:
-            if node.op in COMPUTE_OPS:
-                out = shapes[node.output]
-                fan_in = int(np.prod(node.arrays["weight"].shape[1:]))
-                total += int(np.prod(out)) * fan_in
-        return total
+        return sum(int(np.prod(shapes[n.output])) * int(np.prod(n.arrays["weight"].shape[1:]))
+                   for n in self.nodes if n.op in COMPUTE_OPS)
 
 
 def _triple(v, name: str) -> tuple[int, int, int]:

@@ -233,8 +233,9 @@ def save(model, path) -> Path:
     return path
 
 
-def run_onnx(model_or_path, feeds: dict) -> dict:
-    """Run with onnxruntime (CPU, one thread); feeds: input name -> array. Returns outputs."""
+def run_onnx(model_or_path, feeds: dict, batch: int | None = None) -> dict:
+    """Run with onnxruntime (CPU, one thread); feeds: input name -> array. Returns outputs.
+    batch: run that many samples at a time (one session; outputs concatenated)."""
     import onnxruntime as ort
 
     opts = ort.SessionOptions()
@@ -243,21 +244,31 @@ def run_onnx(model_or_path, feeds: dict) -> dict:
     src = model_or_path.SerializeToString() if hasattr(model_or_path, "SerializeToString") else str(model_or_path)
     sess = ort.InferenceSession(src, opts, providers=["CPUExecutionProvider"])
     names = [o.name for o in sess.get_outputs()]
-    res = sess.run(names, {k: np.asarray(v, dtype=np.float32) for k, v in feeds.items()})
-    return dict(zip(names, res))
+    n = int(np.asarray(next(iter(feeds.values()))).shape[0])
+    step = batch or max(n, 1)
+    parts = [sess.run(names, {k: np.asarray(v[i:i + step], dtype=np.float32) for k, v in feeds.items()})
+             for i in range(0, max(n, 1), step)]
+    return {name: np.concatenate([p[j] for p in parts]) for j, name in enumerate(names)}
 
 
-def torch_forward(graph: Graph, feeds: dict, dtype: str = "float32") -> dict:
+def torch_forward(graph: Graph, feeds: dict, dtype: str = "float32", batch: int | None = None) -> dict:
     """Evaluate the float graph with torch.nn.functional (an implementation independent of
-    the numpy reference: torch's conv3d, batch_norm, max_pool3d)."""
+    the numpy reference: torch's conv3d, batch_norm, max_pool3d); `batch` samples at a time,
+    each value dropped once its last reader ran."""
+    n = int(np.asarray(next(iter(feeds.values()))).shape[0])
+    if batch and n > batch:
+        parts = [torch_forward(graph, {k: np.asarray(v)[i:i + batch] for k, v in feeds.items()}, dtype)
+                 for i in range(0, n, batch)]
+        return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     import torch
     import torch.nn.functional as F
 
+    last = graph.last_reads()
     dt = getattr(torch, dtype)
     t = lambda a: torch.as_tensor(np.asarray(a), dtype=dt)  # noqa: E731
     env = {k: t(feeds[k]) for k in graph.inputs}
     with torch.no_grad():
-        for n in graph.nodes:
+        for i, n in enumerate(graph.nodes):
             a, p = n.attrs, n.arrays
             xs = [env[s] for s in n.inputs]
             x = xs[0]
@@ -295,5 +306,9 @@ def torch_forward(graph: Graph, feeds: dict, dtype: str = "float32") -> dict:
                 y = x * a["value"]
             else:  # pragma: no cover
                 raise InputError(f"op {n.op!r} has no torch mapping")
+            for src in n.inputs:
+                if last.get(src) == i:
+                    env.pop(src, None)
             env[n.output] = y
+            del x, xs, y
     return {o.name: env[o.name].double().numpy() for o in graph.outputs}

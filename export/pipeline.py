@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from export import calibration
+from export import calibration, stream
 from export.bundle import Bundle, read_bundle, write_bundle
 from export.golden import GoldenModel
 from export.graph import Graph
@@ -61,12 +61,18 @@ def extreme_codes(bundle: Bundle, n_random: int = 64, seed: int = 0) -> dict:
     return out
 
 
-def loss_report(graph: Graph, bundle: Bundle, feeds: dict) -> dict:
-    """Float (numpy float64 of the checkpoint's network) vs the golden int16 model on `feeds`."""
+def loss_report(graph: Graph, bundle: Bundle, feeds: dict, ref: dict | None = None, golden=None) -> dict:
+    """Float (numpy float64 of the checkpoint's network) vs the golden int16 model on `feeds`.
+    ref: the float outputs on `feeds` when already computed (else one streamed forward of the
+    whole set); golden: (output codes, saturation counts) of the golden model on `feeds` when
+    already computed (`export.stream.golden_pass`), else one batched run."""
     model = GoldenModel(bundle)
-    ref = graph.forward(feeds)
-    stats: dict = {}
-    codes = model.run_codes(model.quantize_inputs(feeds, stats), stats=stats)
+    ref = ref if ref is not None else stream.forward_outputs(graph, feeds, stream.samples(feeds))
+    if golden is None:
+        stats: dict = {}
+        codes = stream.golden_outputs(model, model.quantize_inputs(feeds, stats), stream.batch_size(graph), stats)
+    else:
+        codes, stats = golden
     rep = {"samples": int(next(iter(feeds.values())).shape[0]), "outputs": {}}
     for it in bundle.outputs:
         name = it["name"]
@@ -100,33 +106,10 @@ def loss_report(graph: Graph, bundle: Bundle, feeds: dict) -> dict:
     return rep
 
 
-def per_layer_error(graph: Graph, bundle: Bundle, feeds: dict) -> dict:
-    """Each layer's int16 output against the float network's value at the same place (the folded
-    float graph, so a conv reports its BatchNorm and activation too): max / mean |error| in real
-    units and the max in % of that value's range over `feeds`."""
-    from export.graph import prepare
-
-    model = GoldenModel(bundle)
-    ref = prepare(graph).forward(feeds, keep_all=True)
-    got = model.run_codes(model.quantize_inputs(feeds), return_all=True)
-    out = {}
-    for layer in bundle.layers:
-        v = layer["output"]
-        if v not in ref:
-            continue
-        f = ref[v].reshape(ref[v].shape[0], -1)
-        err = np.abs(model.dequantize(v, got[v]).reshape(f.shape) - f)
-        span = float(np.ptp(f)) if f.size else 0.0
-        out[layer["name"]] = {"op": layer["op"], "frac_bits": int(bundle.values[v]["frac_bits"]),
-                              "max_abs_error": float(err.max()), "mean_abs_error": float(err.mean()),
-                              "max_error_pct_of_range": float(100 * err.max() / span) if span > 0 else 0.0}
-    return out
-
-
-def saturation_on(bundle: Bundle, feeds: dict) -> dict:
+def saturation_on(bundle: Bundle, feeds: dict, batch: int = 16) -> dict:
     model = GoldenModel(bundle)
     stats: dict = {}
-    model.run_codes(model.quantize_inputs(feeds, stats), stats=stats)
+    stream.golden_outputs(model, model.quantize_inputs(feeds, stats), batch, stats)
     return {"per_layer": {k: int(v) for k, v in stats.items()}, "total": int(sum(stats.values()))}
 
 
@@ -155,7 +138,9 @@ def inspect_bundle(bundle: Bundle) -> dict:
             "layers": rows, "params": bundle.params(), "macs": bundle.macs(), "payload_bytes": bundle.payload_bytes()}
 
 
-def _check_c(bundle: Bundle, out_dir: Path, feeds_codes: dict) -> dict:
+def _check_c(bundle: Bundle, out_dir: Path, feeds_codes: dict, golden: dict) -> dict:
+    """Compile the C kernel and compare its codes on `feeds_codes` with `golden` (the golden
+    model's codes on the same inputs)."""
     from export.c_export import c_identifier, compile_c, run_c, write_c
 
     paths = write_c(bundle, out_dir)
@@ -176,7 +161,6 @@ def _check_c(bundle: Bundle, out_dir: Path, feeds_codes: dict) -> dict:
         cause = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         res.update(checked=False, note=f"C check failed: {cause}")
         return res
-    golden = GoldenModel(bundle).run_codes(feeds_codes)
     mism = int(sum(np.count_nonzero(got[k] != golden[k]) for k in golden))
     shutil.rmtree(build, ignore_errors=True)
     res.update(checked=True, compiler="gcc", vectors=int(next(iter(feeds_codes.values())).shape[0]),
@@ -184,22 +168,25 @@ def _check_c(bundle: Bundle, out_dir: Path, feeds_codes: dict) -> dict:
     return res
 
 
-def load_model(path) -> tuple[Graph, dict]:
+def load_model(path, scanned=None) -> tuple[Graph, dict]:
     """Any model file `edgeflight export` reads -> (float Graph, frontend info).
 
     `.onnx`: `export.onnx_import`; `.pt2`: a `torch.export` program (`export.torch_import`);
     anything else: an edgeflight checkpoint. info: {"frontend", "calibration" (recorded states
-    or None), "reference" (an ONNX model to check the import against, or None)}.
+    or None), "reference" (an ONNX model to check the import against, or None)}. scanned: the
+    `onnx_support.Scanned` stamp of an `.onnx` file the caller already checked (not scanned again
+    while the file is unchanged).
     """
     suffix = Path(path).suffix.lower()
     if suffix == ".onnx":
         from export.onnx_import import graph_from_onnx, load_onnx
         from export.onnx_support import refuse_unsupported_onnx
 
-        refuse_unsupported_onnx(path)  # before onnx itself loads (seconds): a refusal is immediate
+        if scanned is None or not scanned.matches(path):
+            scanned = refuse_unsupported_onnx(path)  # before onnx itself loads (seconds): a refusal is immediate
         model = load_onnx(path)
-        return graph_from_onnx(model, name=_model_name(path)), {"frontend": "onnx", "calibration": None,
-                                                                 "reference": model}
+        graph = graph_from_onnx(model, name=_model_name(path), scanned=scanned is not None)
+        return graph, {"frontend": "onnx", "calibration": None, "reference": model}
     if suffix == ".pt2":
         from export.torch_import import graph_from_pt2
 
@@ -232,16 +219,17 @@ def _model_name(path) -> str:
 
 
 def export_checkpoint(ckpt, out_dir, calib=None, formats=FORMATS, headroom: float = DEFAULT_HEADROOM,
-                      samples: int = 512, seed: int = 0, log=None, precision=None) -> dict:
+                      samples: int = 512, seed: int = 0, log=None, precision=None, scanned=None) -> dict:
     """Run the export job on a model file (checkpoint, .onnx or .pt2, see `load_model`); returns
     the summary (also written to <out>/export_report.json).
 
-    ckpt: model path; out_dir: output folder; calib: optional .npz of recorded inputs.
+    ckpt: model path; out_dir: output folder; calib: optional .npz of recorded inputs;
+    scanned: the stamp of an `.onnx` file the caller checked already (`load_model`).
     InputError (one line) for bad models, calibration files or formats; nothing is written then.
     """
     if Path(out_dir).exists() and not Path(out_dir).is_dir():
         raise InputError(f"--out {out_dir} exists and is not a folder")
-    graph, info = load_model(ckpt)
+    graph, info = load_model(ckpt, scanned)
     return export_graph(graph, out_dir, calib=calib, formats=formats, headroom=headroom, samples=samples, seed=seed,
                         log=log, recorded=info["calibration"], reference=info["reference"], source_file=ckpt,
                         frontend=info["frontend"], precision=precision)
@@ -273,11 +261,18 @@ def export_graph(graph: Graph, out_dir, calib=None, formats=FORMATS, headroom: f
     bundle = quantize_graph(graph, calib_feeds, headroom, precision=precision)
     bundle.meta["calibration_source"] = source
     bundle.meta["frontend"] = frontend
-    report = loss_report(graph, bundle, eval_feeds)
-    sat_calib = saturation_on(bundle, calib_feeds)
+    batch = stream.batch_size(graph)  # samples per batch within export.stream's memory budget
+    # the output error reaches the bundle (meta export_error): one float forward of the whole
+    # evaluation set, as always (export.stream.CALIB_BATCH says why), streamed
+    float_eval = stream.forward_outputs(graph, eval_feeds, stream.samples(eval_feeds))
+    # one golden run over the evaluation set: its output codes (loss report, QDQ and C checks),
+    # saturation counts and per-layer error
+    eval_codes, eval_stats, layer_error = stream.golden_pass(graph, bundle, eval_feeds, batch)
+    report = loss_report(graph, bundle, eval_feeds, ref=float_eval, golden=(eval_codes, eval_stats))
+    sat_calib = saturation_on(bundle, calib_feeds, batch)
     codes = extreme_codes(bundle, n_random=256 if bundle.macs() < 10**6 else 32, seed=seed)
     extreme_stats: dict = {}
-    GoldenModel(bundle).run_codes(codes, stats=extreme_stats)
+    extreme_out = stream.golden_outputs(GoldenModel(bundle), codes, batch, extreme_stats)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     summary = {
@@ -288,7 +283,7 @@ def export_graph(graph: Graph, out_dir, calib=None, formats=FORMATS, headroom: f
         "params": bundle.params(), "macs": bundle.macs(),
         "float32_bytes": int(graph.params() * 4), "int16_payload_bytes": bundle.payload_bytes(),
         "notes": list(bundle.meta.get("notes", [])),
-        "error": report["outputs"], "per_layer_error": per_layer_error(graph, bundle, eval_feeds),
+        "error": report["outputs"], "per_layer_error": layer_error,
         "saturation": {"calibration": sat_calib, "eval": {
             "per_layer": report["saturated"], "total": report["saturated_total"]},
             "extreme_codes": {"per_layer": extreme_stats, "total": int(sum(extreme_stats.values()))}},
@@ -306,16 +301,16 @@ def export_graph(graph: Graph, out_dir, calib=None, formats=FORMATS, headroom: f
         from export import onnx_export as ox
 
         p = ox.save(ox.float_model(graph), out / f"{bundle.name}.onnx")
-        ort = ox.run_onnx(p, eval_feeds)
-        ref = ox.torch_forward(graph, eval_feeds)
+        ort = ox.run_onnx(p, eval_feeds, batch)
+        ref = ox.torch_forward(graph, eval_feeds, batch=batch)
         summary["onnx"] = {"file": str(p), "vs_torch_max_abs": float(max(np.abs(ort[k] - ref[k]).max() for k in ref)),
-                           "vs_numpy_float64_max_abs": float(max(
-                               np.abs(ort[k] - v).max() for k, v in graph.forward(eval_feeds).items()))}
+                           "vs_numpy_float64_max_abs": float(max(np.abs(ort[k] - v).max()
+                                                                 for k, v in float_eval.items()))}
         if reference is not None:  # the user's own ONNX file vs the imported graph (float64 numpy)
             shapes = graph.meta.get("onnx_shapes", {})
             src = ox.run_onnx(reference, {k: v.reshape((v.shape[0], *shapes[k][1:])) if k in shapes else v
-                                          for k, v in eval_feeds.items()})
-            fl = graph.forward(eval_feeds)
+                                          for k, v in eval_feeds.items()}, batch)
+            fl = float_eval
             summary["onnx"]["source_vs_import_max_abs"] = float(max(
                 np.abs(src[k].reshape(fl[k].shape) - fl[k]).max() for k in fl))
         summary["files"].append(str(p))
@@ -325,18 +320,17 @@ def export_graph(graph: Graph, out_dir, calib=None, formats=FORMATS, headroom: f
 
         p = ox.save(ox.qdq_model(bundle), out / f"{bundle.name}_int16_qdq.onnx")
         model = GoldenModel(bundle)
-        ort = ox.run_onnx(p, {k: v for k, v in eval_feeds.items()})
-        gold = model.run_codes(model.quantize_inputs(eval_feeds))
-        diffs = [np.abs(ort[k] * 2.0 ** model.fracs[k] - gold[k].astype(np.float64)) for k in gold]
+        ort = ox.run_onnx(p, eval_feeds, batch)
+        diffs = [np.abs(ort[k] * 2.0 ** model.fracs[k] - eval_codes[k].astype(np.float64)) for k in eval_codes]
         summary["qdq"] = {"file": str(p), "vs_golden_max_lsb": float(max(d.max() for d in diffs)),
                           "vs_golden_mean_lsb": float(np.mean([d.mean() for d in diffs]))}
         summary["files"].append(str(p))
         say(f"wrote {p}")
     if "c" in formats:
-        model = GoldenModel(bundle)
-        eval_codes = model.quantize_inputs(eval_feeds)
-        vec = {k: np.concatenate([codes[k], eval_codes[k]]) for k in codes}
-        summary["c"] = _check_c(bundle, out / "c", vec)
+        eval_in = GoldenModel(bundle).quantize_inputs(eval_feeds)
+        vec = {k: np.concatenate([codes[k], eval_in[k]]) for k in codes}
+        want = {k: np.concatenate([extreme_out[k], eval_codes[k]]) for k in extreme_out}
+        summary["c"] = _check_c(bundle, out / "c", vec, want)
         summary["files"] += summary["c"]["files"]
         say(f"wrote C kernel under {out / 'c'}")
     if "mem" in formats:

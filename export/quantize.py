@@ -1,6 +1,7 @@
 """Calibration and quantization: a float `Graph` + recorded inputs -> an int16 `Bundle`.
 
-Owns: measuring value ranges on calibration inputs (float64 forward of the folded graph),
+Owns: measuring value ranges on calibration inputs (float64 forward of the folded graph,
+streamed: `export.stream.value_ranges`),
 choosing per-tensor power-of-two formats (docs/bundle-format.md section 6), quantizing
 weights to int16 and biases to int32 at accumulator scale, power-of-two LeakyReLU slopes, and
 refusing tensors that cannot be represented.
@@ -26,6 +27,7 @@ from export.fixedpoint import (
 )
 from export.graph import COMPUTE_OPS, Graph, prepare
 from export.precision import layer_precision, unknown_layers
+from export.stream import CALIB_BATCH, value_ranges
 from uav.errors import InputError
 
 INPUT_FRAC_MAX = 14  # an input whose calibration range is ~0 still gets a usable format
@@ -196,8 +198,9 @@ def leaky_shift_for(slope: float) -> int:
     return min(max(k, 1), 15)
 
 
-def calibration_ranges(graph: Graph, feeds: dict, batch: int = 256) -> dict:
-    """max |value| over the calibration set for every value of `graph` (float64 forward)."""
+def calibration_ranges(graph: Graph, feeds: dict, batch: int = CALIB_BATCH) -> dict:
+    """max |value| over the calibration set for every value of `graph` (float64 forward,
+    streamed in batches of `batch` samples: `export.stream.value_ranges`)."""
     n = None
     for name in graph.inputs:
         if name not in feeds:
@@ -211,12 +214,7 @@ def calibration_ranges(graph: Graph, feeds: dict, batch: int = 256) -> dict:
             raise InputError("calibration inputs have different numbers of samples")
     if not n:
         raise InputError("calibration set is empty")
-    ranges: dict = {}
-    for start in range(0, n, batch):
-        env = graph.forward({k: np.asarray(feeds[k])[start:start + batch] for k in graph.inputs}, keep_all=True)
-        for k, v in env.items():
-            ranges[k] = max(ranges.get(k, 0.0), float(np.max(np.abs(v))) if v.size else 0.0)
-    return ranges
+    return value_ranges(graph, feeds, batch)
 
 
 def quantize_graph(graph: Graph, calib: dict, headroom: float = DEFAULT_HEADROOM,
