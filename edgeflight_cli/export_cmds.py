@@ -44,10 +44,12 @@ def export(
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ) -> None:
     """Quantize a model to an int16 .ef16 bundle (+ ONNX, C kernel, $readmemh images) and report what was lost."""
+    scanned = None
     if checkpoint.suffix.lower() == ".onnx" and checkpoint.is_file():
         from export.onnx_support import refuse_unsupported_onnx
 
-        refuse_unsupported_onnx(checkpoint)  # before numpy, onnx and the pipeline load: refused at once
+        # before numpy, onnx and the pipeline load: refused at once; the stamp spares the pipeline a second scan
+        scanned = refuse_unsupported_onnx(checkpoint)
     from export.pipeline import export_checkpoint, parse_formats
 
     fmts = parse_formats(formats)
@@ -64,7 +66,7 @@ def export(
         prec = load_precision(input_file(precision, "precision config"))
     summary = export_checkpoint(checkpoint, out, calib=calib, formats=fmts, headroom=headroom, samples=samples,
                                 seed=seed, log=None if json_out else (lambda m: stderr.print(m, highlight=False)),
-                                precision=prec)
+                                precision=prec, scanned=scanned)
     if json_out:
         summary = dict(summary)
         summary.pop("inspect", None)

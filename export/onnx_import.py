@@ -148,17 +148,19 @@ def fold_constants(model):
     return out, folded
 
 
-def graph_from_onnx(model_or_path, name: str | None = None) -> Graph:
+def graph_from_onnx(model_or_path, name: str | None = None, scanned: bool = False) -> Graph:
     """An ONNX model (ModelProto or path) -> float Graph; InputError naming the first node that
     cannot be represented. graph.meta gets `onnx_shapes` (inputs and outputs, batch axis first),
-    `value_frac` (formats imported from QDQ/Quant) and `import_notes`."""
+    `value_frac` (formats imported from QDQ/Quant) and `import_notes`. scanned: the caller
+    already ran `onnx_support.refuse_unsupported_onnx` on this file (the node scan is skipped)."""
     from onnx import numpy_helper
 
     model = model_or_path if hasattr(model_or_path, "graph") else load_onnx(model_or_path)
     if name is None:
         name = Path(str(model_or_path)).stem if not hasattr(model_or_path, "graph") else (model.graph.name or "model")
     _opset(model)
-    first_unsupported(model)  # refuse fast, before any folding work
+    if not scanned:
+        first_unsupported(model)  # refuse fast, before any folding work
     model, n_folded = fold_constants(model)
     try:
         model = infer_shapes(model, strict=True)

@@ -10,6 +10,7 @@ start-up imports this module before anything heavy).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 from uav.errors import InputError
@@ -86,12 +87,33 @@ def _onnx_node_list_type():
     return _ONNX_NODES
 
 
-def refuse_unsupported_onnx(path) -> None:
+@dataclass(frozen=True)
+class Scanned:
+    """What `refuse_unsupported_onnx` found acceptable: the file (path, size, modification
+    time), so that a later step can skip the same scan while the file is unchanged."""
+
+    path: str
+    size: int
+    mtime_ns: int
+
+    def matches(self, path) -> bool:
+        try:
+            st = Path(path).stat()
+        except OSError:
+            return False
+        return (str(Path(path).resolve()), st.st_size, st.st_mtime_ns) == (self.path, self.size, self.mtime_ns)
+
+
+def refuse_unsupported_onnx(path) -> Scanned | None:
     """InputError naming the first ONNX node the bundle cannot run (`first_unsupported`,
     the same message as the full import), from the node list alone, without importing onnx.
-    A file this cannot read is left to the full import, which names the problem."""
+    Returns the `Scanned` stamp of the file that passed (pass it on: `export.pipeline.load_model`
+    then skips the scan), or None for a file this cannot read (left to the full import, which
+    names the problem)."""
     try:
+        st = Path(path).stat()
         model = _onnx_node_list_type().FromString(Path(path).read_bytes())
     except Exception:  # noqa: BLE001 - not a protobuf this reads: the full import reports it
-        return
+        return None
     first_unsupported(model)
+    return Scanned(str(Path(path).resolve()), st.st_size, st.st_mtime_ns)

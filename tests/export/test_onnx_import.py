@@ -3,6 +3,7 @@ onnxruntime on the source file, quantizes to a bundle within 0.5 % of each outpu
 runs bit for bit in C; the first unsupported node is refused by name (one line, exit 2, nothing
 written); QDQ / QONNX power-of-two formats are imported exactly, other scales re-quantized."""
 
+import os
 import shutil
 import subprocess
 import sys
@@ -174,3 +175,32 @@ def test_qonnx_quant_nodes_import_like_qdq():
     assert [n.op_type for n in model.graph.node].count("Quant") == 3
     g = graph_from_onnx(model)
     assert g.meta["value_frac"]["x"]["frac"] == 5 and g.meta["value_frac"]["a"]["frac"] == 4
+
+
+def test_supported_onnx_is_scanned_once_by_the_export_command(tmp_path, monkeypatch):
+    """`edgeflight export model.onnx` scans the node list before anything heavy loads and passes
+    the stamp on: neither the pipeline nor the import scans the same file again."""
+    from typer.testing import CliRunner
+
+    from edgeflight_cli.main import app
+    from export import onnx_import, onnx_support
+
+    path = tmp_path / "mlp.onnx"
+    onnx.save(nets.mlp(), str(path))
+    scans = []
+    real = onnx_support.first_unsupported
+
+    def counting(model):
+        scans.append(len(model.graph.node))
+        return real(model)
+
+    monkeypatch.setattr(onnx_support, "first_unsupported", counting)
+    monkeypatch.setattr(onnx_import, "first_unsupported", counting)
+    res = CliRunner().invoke(app, ["export", str(path), "--out", str(tmp_path / "o"), "--formats", "ef16", "--json"])
+    assert res.exit_code == 0, res.output
+    assert scans == [len(nets.mlp().graph.node)]
+    stamp = onnx_support.refuse_unsupported_onnx(path)
+    assert stamp is not None and stamp.matches(path)
+    onnx.save(nets.mlp(seed=1), str(path))  # another file under the same name: the stamp no longer matches
+    os.utime(path, ns=(stamp.mtime_ns + 10**9, stamp.mtime_ns + 10**9))
+    assert not stamp.matches(path)
