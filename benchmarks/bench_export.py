@@ -14,12 +14,22 @@ crashes). Writes benchmarks/results/export_summary.{json,md} (+ export_closed_lo
 --quick: 128 calibration samples, 2 flights per shape, 20 planner scenarios, written to
 benchmarks/results/quick/.
 
+Export memory (benchmarks/results/export_memory.{json,md}): `export_checkpoint` of the planner
+checkpoint with its default calibration (synthetic scenarios, 512 samples; --memory-samples
+512,1000 adds the 1000 of bench_hls4ml.py), every format, in a fresh process each: peak resident memory of that process
+(getrusage ru_maxrss; the gcc it starts for the C check is a separate process), the resident
+memory after its imports, wall and CPU time. `--only memory` runs just this part.
+
     .venv/bin/python benchmarks/bench_export.py [--thesis] [--tracker CKPT] [--planner CKPT] [--quick]
+                                                [--only memory] [--memory-samples 512]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -91,11 +101,14 @@ def row_for(label: str, source: str, ckpt: Path, work: Path, samples: int) -> di
     name, err = next(iter(s["error"].items()))
     one = {it["name"]: np.zeros((1, *it["shape"]), dtype=np.int16) for it in model.bundle.inputs}
     lat = best_rate(lambda: model.run_codes(one), 1, min_time=0.3)
-    big = {k: np.repeat(v, 256, axis=0) for k, v in one.items()}
-    thr = best_rate(lambda: model.run_codes(big), 256, min_time=0.3, repeats=3)
+    # throughput and C-rate samples sized by the model's work: up to 256 (2000) samples, about
+    # 2e8 (4e9) multiply-accumulates per call, so a deep planner costs seconds here, not minutes
+    batch = int(min(256, max(4, 2e8 // max(s["macs"], 1))))
+    big = {k: np.repeat(v, batch, axis=0) for k, v in one.items()}
+    thr = best_rate(lambda: model.run_codes(big), batch, min_time=0.3, repeats=3)
     rng = np.random.default_rng(0)
-    codes = {it["name"]: rng.integers(-32768, 32768, (2000 if s["macs"] < 1e6 else 200, *it["shape"]))
-             for it in model.bundle.inputs}
+    n_c = int(min(2000, max(16, 4e9 // max(s["macs"], 1))))
+    codes = {it["name"]: rng.integers(-32768, 32768, (n_c, *it["shape"])) for it in model.bundle.inputs}
     row = {
         "model": label, "weights": source, "calibration": s["calibration"], "params": s["params"], "macs": s["macs"],
         "float32_bytes": s["float32_bytes"], "int16_payload_bytes": s["int16_payload_bytes"],
@@ -109,11 +122,62 @@ def row_for(label: str, source: str, ckpt: Path, work: Path, samples: int) -> di
         "c_vectors": s["c"].get("vectors", 0), "c_mismatches": s["c"].get("mismatches", ""),
         "onnx_vs_torch": s["onnx"]["vs_torch_max_abs"], "qdq_vs_golden_max_lsb": s["qdq"]["vs_golden_max_lsb"],
         "qdq_vs_golden_mean_lsb": s["qdq"]["vs_golden_mean_lsb"],
-        "golden_latency_us_b1": 1e6 / lat["best_per_s"], "golden_per_s_b256": thr["best_per_s"],
+        "golden_latency_us_b1": 1e6 / lat["best_per_s"], "golden_batch": batch,
+        "golden_per_s_batched": thr["best_per_s"],
         "c_per_s": c_rate(model.bundle, codes, work / f"{label}_crate"), "export_wall_s": wall,
         "notes": "; ".join(s["notes"]),
     }
     return row, s
+
+
+# run in a fresh interpreter: the peak resident memory of the export alone (imports included)
+MEMORY_CHILD = """
+import json, resource, sys, time
+import torch
+torch.set_num_threads(1)
+from export.pipeline import export_checkpoint
+def rss_mib():
+    for line in open("/proc/self/status"):
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+base, t0, c0 = rss_mib(), time.perf_counter(), time.process_time()
+s = export_checkpoint(sys.argv[1], sys.argv[2], samples=int(sys.argv[3]))
+print(json.dumps({"peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                  "rss_after_imports_mib": base, "wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
+                  "calibration_samples": s["calibration_samples"], "eval_samples": s["eval_samples"],
+                  "layers": len(s["inspect"]["layers"]), "bundle_bytes": s["bundle_bytes"],
+                  "c_mismatches": s["c"].get("mismatches"), "qdq_vs_golden_max_lsb": s["qdq"]["vs_golden_max_lsb"]}))
+"""
+
+
+def export_memory(ckpt: Path, label: str, work: Path, samples: tuple = (512,)) -> list[dict]:
+    """Peak resident memory of `export_checkpoint(ckpt)` (every format) in a fresh process."""
+    root = Path(__file__).resolve().parent.parent
+    rows = []
+    for n in samples:
+        print(f"export memory: {label}, {n} samples", file=sys.stderr, flush=True)
+        proc = subprocess.run([sys.executable, "-c", MEMORY_CHILD, str(ckpt), str(work / f"mem_{label}_{n}"), str(n)],
+                              capture_output=True, text=True, cwd=root,
+                              env={**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"})
+        if proc.returncode != 0:
+            raise RuntimeError(f"export of {ckpt} failed: {proc.stderr.strip().splitlines()[-1:]}")
+        rows.append({"model": label, "samples": n, **json.loads(proc.stdout.strip().splitlines()[-1])})
+    return rows
+
+
+def write_memory(rows: list[dict]) -> None:
+    path = write("export_memory", "Export: peak memory of one export (fresh process)", rows,
+                 [("model", "model"), ("layers", "layers"), ("samples", "samples"),
+                  ("calibration_samples", "calibration"), ("eval_samples", "evaluation"),
+                  ("peak_rss_mib", "peak RSS MiB"), ("rss_after_imports_mib", "RSS after imports MiB"),
+                  ("wall_s", "wall s"), ("cpu_s", "CPU s"), ("c_mismatches", "C mismatches")],
+                 notes="One `export_checkpoint` (ef16, onnx, qdq, c, mem) with the default calibration (synthetic "
+                       "scenarios, 80 % calibrate, 20 % evaluate) per row, each in a new Python process; peak RSS "
+                       "is that process's getrusage ru_maxrss (imports of numpy, torch, onnx, onnxruntime "
+                       "included; the gcc of the C check is another process). The float and golden forwards "
+                       "stream: a value is dropped once its last reader ran, golden runs and the per-layer error "
+                       "go in batches within export.stream's memory budget.")
+    print(path.read_text())
 
 
 def trained_label(ckpt: Path) -> str:
@@ -200,6 +264,8 @@ def main() -> None:
     ap.add_argument("--scenarios", type=int, default=300)
     ap.add_argument("--quick", action="store_true",
                     help="reduced sizes (128 samples, 2 flights per shape, 20 scenarios) into results/quick/")
+    ap.add_argument("--only", choices=("memory",), default=None, help="run only this part")
+    ap.add_argument("--memory-samples", default="512", help="comma-separated sample counts of the memory rows")
     args = ap.parse_args()
     if args.quick:
         _results.use_quick()
@@ -210,6 +276,12 @@ def main() -> None:
         work = Path(tmp)
         trackers = args.tracker or ([ARTIFACTS / "tracker.pt"] if (ARTIFACTS / "tracker.pt").is_file() else [])
         planner = args.planner or (ARTIFACTS / "planner.pt" if (ARTIFACTS / "planner.pt").is_file() else None)
+        mem_ckpt = planner or random_planner(work / "pd_mem.pt", "default")
+        memory = export_memory(mem_ckpt, "planner" if planner else "planner-default (random init)", work,
+                               (128,) if args.quick else tuple(int(v) for v in args.memory_samples.split(",")))
+        write_memory(memory)
+        if args.only == "memory":
+            return
         jobs = []
         for i, tracker in enumerate(trackers):
             jobs.append((f"tracker{'' if len(trackers) == 1 else f'-{i + 1}'}", trained_label(tracker), tracker))
@@ -234,7 +306,8 @@ def main() -> None:
                ("greedy_agreement", "greedy agree"), ("command_error_of_range", "cmd err / range"),
                ("saturated_eval", "sat eval"), ("c_mismatches", "C mismatches"), ("c_vectors", "C vectors"),
                ("onnx_vs_torch", "ONNX-torch"), ("qdq_vs_golden_max_lsb", "QDQ-golden LSB"),
-               ("golden_latency_us_b1", "golden us (B=1)"), ("golden_per_s_b256", "golden /s (B=256)"),
+               ("golden_latency_us_b1", "golden us (B=1)"), ("golden_batch", "golden B"),
+               ("golden_per_s_batched", "golden /s (batch B)"),
                ("c_per_s", "C /s")]
     notes = ("Error = int16 golden model vs the float64 evaluation of the checkpoint's network on held-out "
              "calibration-source states (20 %), in LSB of the output format. 'random init' rows use the trainers' "

@@ -2,9 +2,10 @@
 
 Models (torch modules, seeded initialisation): `mlp` (tanh/sigmoid MLP), `cnn1d` (Conv1d, max
 pool), `cnn2d` (Conv2d, BatchNorm, ReLU6, max and average pooling), `planner3d` (the shipped
-planner checkpoint artifacts/planner.pt: Conv3d, pool, BN, concat, dense; edgeflight reads it
-through its checkpoint path, hls4ml gets the same network as a torch module), `residual`
-(an MLP with a residual Add).
+planner checkpoint artifacts/planner.pt: 3-D convolutions on a 10^3 grid with a residual add,
+a pool, concat with the state and dense layers, its bundle's layer count in the `layers`
+column; edgeflight reads it through its checkpoint path, hls4ml gets the same network as a
+torch module with its two inputs), `residual` (an MLP with a residual Add).
 
 Each is converted by
 - edgeflight: `export.from_torch` (or the checkpoint path) + `export_graph` at int16, run by
@@ -21,6 +22,7 @@ Error: on held-out inputs (seed 2; calibration seed 1), for every output element
 (float32) for hls4ml and edgeflight alike (the planner: the checkpoint's float64 graph).
 `convert_s`: model -> runnable integer model (edgeflight: ONNX export + import + calibration +
 quantization; hls4ml: config + conversion + g++ compile). A refusal is recorded with its message.
+`peak_rss_mib` in the JSON: the benchmark process's peak resident memory (getrusage) at the end.
 
     nice -n 10 .venv/bin/python benchmarks/bench_hls4ml.py [--quick] [--models mlp,cnn1d]
 """
@@ -31,6 +33,7 @@ import argparse
 import contextlib
 import io
 import math
+import resource
 import sys
 import tempfile
 import time
@@ -161,6 +164,7 @@ def edgeflight_run(name, module, shape, calib, test, work: Path) -> dict:
 
 
 def edgeflight_planner(data, calib_n: int, test_n: int, work: Path) -> dict:
+    from export import stream
     from export.calibration import synthetic_planner
     from export.checkpoint import graph_from_checkpoint
     from export.golden import GoldenModel
@@ -173,9 +177,11 @@ def edgeflight_planner(data, calib_n: int, test_n: int, work: Path) -> dict:
     convert_s = time.perf_counter() - t0
     test = synthetic_planner(g, test_n, 2)
     model = GoldenModel.load(summary["bundle"])
-    ref = g.forward(test)
+    batch = stream.batch_size(g)  # the 1000 held-out scenarios in batches: bounded memory
+    ref = stream.forward_outputs(g, test, batch)
+    got = model.to_physical(stream.golden_outputs(model, model.quantize_inputs(test), batch))
     out = model.output_names[0]
-    return {"convert_s": convert_s, **errors(ref[out], model.predict(test)[out]), "layers": len(model.bundle.layers),
+    return {"convert_s": convert_s, **errors(ref[out], got[out]), "layers": len(model.bundle.layers),
             "c_mismatches": summary["c"].get("mismatches"), "refused": None}, calib, test
 
 
@@ -289,11 +295,13 @@ def main() -> None:
                              ef["max_err_pct"] <= best["max_err_pct"])}
     write("byo_hls4ml", "edgeflight vs hls4ml at 16 bits on five user models", rows,
           [("model", "model"), ("tool", "tool"), ("max_err_pct", "max err % of range"),
-           ("mean_err_pct", "mean err % of range"), ("convert_s", "convert s"), ("refused", "refused")],
+           ("mean_err_pct", "mean err % of range"), ("convert_s", "convert s"), ("layers", "layers"),
+           ("refused", "refused")],
           notes="\n\n".join(__doc__.split("\n\n")[2:4])
           + f"\n\nhls4ml {hls4ml.__version__}; {n_cal} calibration and {n_test} held-out samples.",
-          extra={"summary": summary, "hls4ml_version": hls4ml.__version__, "samples": {"calibration": n_cal,
-                                                                                       "test": n_test}})
+          extra={"summary": summary, "hls4ml_version": hls4ml.__version__,
+                 "samples": {"calibration": n_cal, "test": n_test},
+                 "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024})
 
 
 def hls4ml_planner(module, work: Path, per_layer: bool) -> dict:
