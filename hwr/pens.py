@@ -1,6 +1,6 @@
 """Pens: how ink looks on a page, and the normalization that makes every pen look alike.
 
-Owns: a numpy Zhang-Suen thinning (ink -> one-pixel skeleton), re-stroking a skeleton with a
+Owns: a table-driven numpy Zhang-Suen thinning (ink -> one-pixel skeleton), re-stroking a skeleton with a
 pen of a chosen width (constant, or pressure-like: a smooth random width field), the random
 pen of training (width from hairline to about 20 % of the letter height, pressure, blur, ink
 bleed, binarization, elastic distortion, slant), the slant estimate (the shear that makes
@@ -44,22 +44,49 @@ def _zhang_suen_tables() -> tuple[np.ndarray, np.ndarray]:
 _ZS_TABLES = _zhang_suen_tables()
 
 
+def _zhang_suen_tables9() -> tuple[np.ndarray, np.ndarray]:
+    """The deletion tables indexed by the whole 3 x 3 window, centre included: bits 0-2 are the
+    left column top to bottom, 3-5 the middle one, 6-8 the right one; true where the centre is
+    ink and Zhang-Suen's sub-iteration deletes it."""
+    i = np.arange(512)
+    b = [(i >> k) & 1 for k in range(9)]
+    # p2..p9 clockwise from north: top-middle, top-right, right, bottom-right, bottom, bottom-left, left, top-left
+    code = b[3] | b[6] << 1 | b[7] << 2 | b[8] << 3 | b[5] << 4 | b[2] << 5 | b[1] << 6 | b[0] << 7
+    return tuple(t[code] & (b[4] == 1) for t in _ZS_TABLES)
+
+
+_ZS_TABLES9 = _zhang_suen_tables9()
+
+
 def thin(mask: np.ndarray) -> np.ndarray:
-    """Zhang-Suen thinning of a boolean mask (H, W) to a one-pixel-wide skeleton (bool)."""
+    """Zhang-Suen thinning of a boolean mask (H, W) to a one-pixel-wide skeleton (bool).
+
+    Each sub-iteration looks up every pixel's 3 x 3 window (built from 3-bit column codes) in a
+    512-entry table, over the rows and columns where a pixel's window can have changed since the
+    same sub-iteration last ran (around the deletions of the last two): elsewhere the decision
+    would repeat. The same skeleton as the textbook full-image sub-iterations (tested).
+    """
     img = np.pad(np.asarray(mask, dtype=np.uint8), 1)
-    changed = True
-    while changed:
-        changed = False
-        for table in _ZS_TABLES:
-            ring = (img[:-2, 1:-1], img[:-2, 2:], img[1:-1, 2:], img[2:, 2:],
-                    img[2:, 1:-1], img[2:, :-2], img[1:-1, :-2], img[:-2, :-2])
-            code = ring[0].copy()
-            for i in range(1, 8):
-                code |= ring[i] << i
-            kill = table[code] & (img[1:-1, 1:-1] == 1)
+    h, w = img.shape[0] - 2, img.shape[1] - 2
+    none = (h, 0, w, 0)
+    recent = [(0, h, 0, w), (0, h, 0, w)]  # boxes (rows, columns) around the last two sub-iterations' deletions
+    step, idle = 0, 0
+    while idle < 2:  # until a whole iteration (both sub-iterations) deletes nothing
+        r0, r1 = min(recent[0][0], recent[1][0]), max(recent[0][1], recent[1][1])
+        c0, c1 = min(recent[0][2], recent[1][2]), max(recent[0][3], recent[1][3])
+        changed = none
+        if r1 > r0 and c1 > c0:
+            sub = img[r0: r1 + 2, c0: c1 + 2]
+            col = (sub[:-2] | (sub[1:-1] << 1) | (sub[2:] << 2)).astype(np.uint16)
+            kill = _ZS_TABLES9[step][col[:, :-2] | (col[:, 1:-1] << 3) | (col[:, 2:] << 6)]
             if kill.any():
-                img[1:-1, 1:-1][kill] = 0
-                changed = True
+                sub[1:-1, 1:-1][kill] = 0
+                rr, cc = np.flatnonzero(kill.any(axis=1)), np.flatnonzero(kill.any(axis=0))
+                changed = (max(r0 + rr[0] - 1, 0), min(r0 + rr[-1] + 2, h),
+                           max(c0 + cc[0] - 1, 0), min(c0 + cc[-1] + 2, w))
+        recent = [recent[1], changed]
+        idle = 0 if changed is not none else idle + 1
+        step ^= 1
     return img[1:-1, 1:-1].astype(bool)
 
 

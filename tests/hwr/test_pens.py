@@ -59,3 +59,42 @@ def test_writer_splits_are_disjoint():
         assert not set(tr.get(c, [])) & set(te[c])
     om = letters.split_files("omniglot_latin", "test")
     assert all(int(p.stem) in range(17, 21) for ps in om.values() for p in ps)
+
+
+def _textbook_thin(mask: np.ndarray) -> np.ndarray:
+    """Zhang-Suen as usually written: both sub-iterations over the whole image until an iteration deletes nothing."""
+    img = np.pad(np.asarray(mask, dtype=np.uint8), 1)
+    changed = True
+    while changed:
+        changed = False
+        for step in (0, 1):
+            p = [img[:-2, 1:-1], img[:-2, 2:], img[1:-1, 2:], img[2:, 2:],
+                 img[2:, 1:-1], img[2:, :-2], img[1:-1, :-2], img[:-2, :-2]]  # p2..p9
+            b = sum(q.astype(int) for q in p)
+            a = sum(((p[i] == 0) & (p[(i + 1) % 8] == 1)).astype(int) for i in range(8))
+            p2, p4, p6, p8 = p[0], p[2], p[4], p[6]
+            cond = ((p2 * p4 * p6 == 0) & (p4 * p6 * p8 == 0)) if step == 0 else \
+                ((p2 * p4 * p8 == 0) & (p2 * p6 * p8 == 0))
+            kill = (img[1:-1, 1:-1] == 1) & (b >= 2) & (b <= 6) & (a == 1) & cond
+            if kill.any():
+                img[1:-1, 1:-1][kill] = 0
+                changed = True
+    return img[1:-1, 1:-1].astype(bool)
+
+
+def test_thin_is_textbook_zhang_suen():
+    """The table-driven thinning (only where windows changed) gives the textbook skeleton exactly, on
+    composed validation-writer words at the 2x resolution normalize_ink thins them, thick pens and noise."""
+    rng = np.random.default_rng(7)
+    masks = [rng.random((40, 70)) > q for q in (0.2, 0.5, 0.8)]
+    masks += [np.ones((12, 9), bool), np.zeros((6, 5), bool), np.ones((1, 9), bool), np.ones((9, 1), bool)]
+    for src in ("omniglot_latin", "emnist_sample"):
+        pool = letters.split_files(src, "val")
+        for word in ("minimum", "together", "wax"):
+            img, _, _ = letters.compose_word(word, pool, rng)
+            thick = pens.random_pen(img, rng, width=5.0, geometric=False)
+            for ink in (img, thick):
+                big = pens._resize(ink, 2 * ink.shape[0], 2 * ink.shape[1])
+                masks.append(big > 0.35 * big.max())
+    for m in masks:
+        assert np.array_equal(pens.thin(m), _textbook_thin(m))
