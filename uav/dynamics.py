@@ -247,21 +247,23 @@ _SINC_TAYLOR = np.array(
 
 
 def _rodrigues_coeffs(t2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """a = sin(t)/t and b = (1 - cos t)/t^2 for t^2 = |theta|^2 (B,) -> two (B,) arrays."""
-    if t2.max(initial=0.0) < 1e-2:
-        # Common case |theta| < 0.1 (dt * rate small): Taylor series through t^10, whose
-        # remainder (< t^12 / 6e9 < 2e-22) is far below double precision; no trig needed.
-        ab = _SINC_TAYLOR[0] * t2
-        for coeff in _SINC_TAYLOR[1:-1]:
-            ab += coeff
-            ab *= t2
-        ab += _SINC_TAYLOR[-1]
-        return ab[0], ab[1]
-    t = np.sqrt(t2)
-    small = t < 1e-4
-    safe = np.where(small, 1.0, t)
-    a = np.where(small, 1.0 - t2 / 6.0, np.sin(safe) / safe)
-    b = np.where(small, 0.5 - t2 / 24.0, (1.0 - np.cos(safe)) / (safe * safe))
+    """a = sin(t)/t and b = (1 - cos t)/t^2 for t^2 = |theta|^2 (B,) -> two (B,) arrays.
+
+    Each element's formula depends on its own t only (never on the rest of the batch), so a
+    vehicle's step is bit for bit the same in any batch (sharded evaluation relies on it)."""
+    # |theta| < 0.1 (dt * rate small, the common case): Taylor series through t^10, whose
+    # remainder (< t^12 / 6e9 < 2e-22) is far below double precision; no trig needed.
+    ab = _SINC_TAYLOR[0] * t2
+    for coeff in _SINC_TAYLOR[1:-1]:
+        ab += coeff
+        ab *= t2
+    ab += _SINC_TAYLOR[-1]
+    a, b = ab[0], ab[1]
+    big = t2 >= 1e-2
+    if big.any():
+        t = np.sqrt(t2[big])
+        a[big] = np.sin(t) / t
+        b[big] = (1.0 - np.cos(t)) / (t * t)
     return a, b
 
 
