@@ -26,6 +26,7 @@ from uav.errors import InputError
 from uav.files import atomic_write
 
 FORMATS = ("ef16", "onnx", "qdq", "c", "mem")
+C_EVAL_BIG = 32  # evaluation inputs in the C check of a model with >= 1e6 MACs (all of them below)
 
 
 def parse_formats(text: str | None) -> tuple:
@@ -327,9 +328,12 @@ def export_graph(graph: Graph, out_dir, calib=None, formats=FORMATS, headroom: f
         summary["files"].append(str(p))
         say(f"wrote {p}")
     if "c" in formats:
-        eval_in = GoldenModel(bundle).quantize_inputs(eval_feeds)
+        # a model of a million MACs or more: the first C_EVAL_BIG evaluation inputs (besides the
+        # extreme and random codes), so its C run takes seconds rather than minutes
+        n_eval = stream.samples(eval_feeds) if bundle.macs() < 10**6 else C_EVAL_BIG
+        eval_in = GoldenModel(bundle).quantize_inputs({k: v[:n_eval] for k, v in eval_feeds.items()})
         vec = {k: np.concatenate([codes[k], eval_in[k]]) for k in codes}
-        want = {k: np.concatenate([extreme_out[k], eval_codes[k]]) for k in extreme_out}
+        want = {k: np.concatenate([extreme_out[k], eval_codes[k][:n_eval]]) for k in extreme_out}
         summary["c"] = _check_c(bundle, out / "c", vec, want)
         summary["files"] += summary["c"]["files"]
         say(f"wrote C kernel under {out / 'c'}")

@@ -63,6 +63,14 @@ static int32_t conv_out(int32_t n, int32_t k, int32_t s, int32_t p, int32_t q)
     return (n + p + q - k) / s + 1; /* n + p + q - k >= 0 for valid bundles: truncation = floor */
 }
 
+/* Taps [*lo, *hi) of a kernel of k taps whose first tap reads input index `first` of n: the
+ * ones inside the input (zero padding outside contributes nothing). */
+static void tap_range(int32_t first, int32_t k, int32_t n, int32_t *lo, int32_t *hi)
+{
+    *lo = first < 0 ? -first : 0;
+    *hi = first + k > n ? n - first : k;
+}
+
 static void conv3d(const ef16_layer *l, const ef16_value *vi, const int16_t *x, int16_t *y)
 {
     const int32_t M = l->wshape[0], C = l->wshape[1], KD = l->wshape[2], KH = l->wshape[3], KW = l->wshape[4];
@@ -70,32 +78,57 @@ static void conv3d(const ef16_layer *l, const ef16_value *vi, const int16_t *x, 
     const int32_t OD = conv_out(D, KD, l->stride[0], l->padding[0], l->pad_end[0]);
     const int32_t OH = conv_out(H, KH, l->stride[1], l->padding[1], l->pad_end[1]);
     const int32_t OW = conv_out(W, KW, l->stride[2], l->padding[2], l->pad_end[2]);
+    const int64_t plane = (int64_t)D * H * W, taps = (int64_t)KD * KH * KW;
     int32_t m, od, oh, ow, c, i, j, q;
+    /* Same sums as the definition (bias + every in-range tap, exact in int64, so the order of
+     * the additions does not matter), with the padding bounds of each output position computed
+     * once instead of tested per tap, and the innermost loop running along contiguous rows. */
+    if (taps == 1 && l->padding[0] == 0 && l->padding[1] == 0 && l->padding[2] == 0 && l->pad_end[0] == 0
+        && l->pad_end[1] == 0 && l->pad_end[2] == 0) {
+        /* 1x1x1 kernel without padding: every tap is in range, one sum over the channels */
+        for (m = 0; m < M; ++m) {
+            const int16_t *wm = l->weight + (int64_t)m * C;
+            int16_t *ym = y + (int64_t)m * OD * OH * OW;
+            for (od = 0; od < OD; ++od) {
+                for (oh = 0; oh < OH; ++oh) {
+                    for (ow = 0; ow < OW; ++ow) {
+                        const int16_t *xs = x + ((int64_t)od * l->stride[0] * H + (int64_t)oh * l->stride[1]) * W
+                                            + (int64_t)ow * l->stride[2];
+                        int64_t acc = l->bias[m];
+                        for (c = 0; c < C; ++c) {
+                            acc += (int64_t)wm[c] * (int64_t)xs[c * plane];
+                        }
+                        ym[((int64_t)od * OH + oh) * OW + ow] = post(acc, l);
+                    }
+                }
+            }
+        }
+        return;
+    }
     for (m = 0; m < M; ++m) {
+        const int16_t *wm = l->weight + (int64_t)m * C * taps;
         for (od = 0; od < OD; ++od) {
+            int32_t i_lo, i_hi;
+            const int32_t d0 = od * l->stride[0] - l->padding[0];
+            tap_range(d0, KD, D, &i_lo, &i_hi);
             for (oh = 0; oh < OH; ++oh) {
+                int32_t j_lo, j_hi;
+                const int32_t h0 = oh * l->stride[1] - l->padding[1];
+                tap_range(h0, KH, H, &j_lo, &j_hi);
                 for (ow = 0; ow < OW; ++ow) {
+                    int32_t q_lo, q_hi;
+                    const int32_t w0 = ow * l->stride[2] - l->padding[2];
                     int64_t acc = l->bias[m];
+                    tap_range(w0, KW, W, &q_lo, &q_hi);
                     for (c = 0; c < C; ++c) {
-                        for (i = 0; i < KD; ++i) {
-                            const int32_t d = od * l->stride[0] - l->padding[0] + i;
-                            if (d < 0 || d >= D) {
-                                continue; /* zero padding contributes nothing */
-                            }
-                            for (j = 0; j < KH; ++j) {
-                                const int32_t h = oh * l->stride[1] - l->padding[1] + j;
-                                if (h < 0 || h >= H) {
-                                    continue;
-                                }
-                                for (q = 0; q < KW; ++q) {
-                                    const int32_t w = ow * l->stride[2] - l->padding[2] + q;
-                                    int64_t wi, xi;
-                                    if (w < 0 || w >= W) {
-                                        continue;
-                                    }
-                                    wi = ((((int64_t)m * C + c) * KD + i) * KH + j) * KW + q;
-                                    xi = (((int64_t)c * D + d) * H + h) * W + w;
-                                    acc += (int64_t)l->weight[wi] * (int64_t)x[xi];
+                        const int16_t *wc = wm + (int64_t)c * taps;
+                        const int16_t *xc = x + (int64_t)c * plane;
+                        for (i = i_lo; i < i_hi; ++i) {
+                            for (j = j_lo; j < j_hi; ++j) {
+                                const int16_t *wr = wc + ((int64_t)i * KH + j) * KW;
+                                const int16_t *xr = xc + ((int64_t)(d0 + i) * H + (h0 + j)) * W + w0;
+                                for (q = q_lo; q < q_hi; ++q) {
+                                    acc += (int64_t)wr[q] * (int64_t)xr[q];
                                 }
                             }
                         }
