@@ -235,6 +235,8 @@ def synth_cmd(bundle: Path = typer.Argument(..., help="The .ef16 bundle."), lane
               jobs: int = typer.Option(2, "--jobs", help="nextpnr processes at a time."),
               bitstream: Path | None = typer.Option(None, "--bitstream", help="Write an ECP5 bitstream (ecppack)."),
               lpf: Path | None = typer.Option(None, "--lpf", help="Pin/clock constraints (.lpf) for a board."),
+              board: str | None = typer.Option(None, "--board", help="Constrain pins and clock for this board "
+                                               "(ulx3s-25f | ulx3s-45f | ulx3s-85f; instead of --lpf)."),
               work_dir: Path | None = typer.Option(None, "--work-dir", help="Keep the tool files here."),
               weight_depth: int | None = WDEPTH, act_depth: int | None = ADEPTH,
               bias_depth: int | None = BDEPTH, max_fan_in: int = FANIN, json_out: bool = JSON) -> None:
@@ -249,6 +251,8 @@ def synth_cmd(bundle: Path = typer.Argument(..., help="The .ef16 bundle."), lane
         raise InputError(f"--jobs must be >= 1, got {jobs}")
     if lpf is not None:
         input_file(lpf, "constraint file")
+    if board is not None:
+        lpf = _board_lpf(board, device, freq, work_dir)
     _, prog = _compile(bundle, lanes, weight_depth, act_depth, bias_depth, max_fan_in)
     stderr.print(f"synthesizing {prog.lanes} lanes for {device}, {seeds} placement(s) (minutes)...")
     try:
@@ -358,6 +362,38 @@ def _compile_for_build_hw(bundle_path: Path, hw):
     return bundle, prog
 
 
+def _board_lpf(board: str, device: str, freq: float, work_dir: Path | None) -> Path:
+    """The board's constraint file, written next to the tool files (or to a temporary folder)."""
+    import tempfile
+
+    from hdl.board import board_device, lpf_text
+
+    if board_device(board) != device:
+        raise InputError(f"board {board!r} carries an {board_device(board)}, not the --device {device}")
+    folder = Path(work_dir) if work_dir is not None else Path(tempfile.mkdtemp(prefix="edgeflight_lpf_"))
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{board}.lpf"
+    path.write_text(lpf_text(board, freq))
+    return path
+
+
+def lpf_cmd(board: str = typer.Option(..., "--board", help="ulx3s-25f | ulx3s-45f | ulx3s-85f."),
+            out: Path = typer.Option(..., "--out", help="The .lpf file to write."),
+            freq: float | None = typer.Option(None, "--freq", help="Clock constraint (MHz); default: the "
+                                              "board oscillator's."),
+            json_out: bool = JSON) -> None:
+    """Write the pin and clock constraints of the array's top for one ECP5 board (amaranth-boards)."""
+    from hdl.board import board_device, lpf_text
+
+    text = lpf_text(board, freq)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+    if json_out:
+        emit_json({"board": board, "device": board_device(board), "lpf": str(out)})
+    else:
+        stderr.print(f"wrote {out} ({board}, rtl synth --device {board_device(board)})")
+
+
 def register(app: typer.Typer, groups) -> None:
     rtl = groups["rtl"]
     rtl.command("compile")(user_errors(compile_cmd))
@@ -365,3 +401,4 @@ def register(app: typer.Typer, groups) -> None:
     rtl.command("verify")(user_errors(verify_cmd))
     rtl.command("verilog")(user_errors(verilog_cmd))
     rtl.command("synth")(user_errors(synth_cmd))
+    rtl.command("lpf")(user_errors(lpf_cmd))
