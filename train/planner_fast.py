@@ -12,6 +12,8 @@ on its layers); tests/train compare the two.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import torch
 
@@ -195,15 +197,72 @@ _ON_ENCODING = np.zeros(21, dtype=bool)  # code + 10 for the §3.2.1 codes -10, 
 _ON_ENCODING[[0, 10, 11, 20]] = True
 
 
-def _shifts(p: int) -> tuple[np.ndarray, np.ndarray]:
-    """In a flattened padded grid of side p: the shift of each move (ACTIONS order, then 0 for
-    the cell itself) (27,), and of each move's box cells (26, 7; a smaller box repeats a cell)."""
+@functools.lru_cache(maxsize=8)
+def _safe_tables(n: int) -> tuple:
+    """For the flattened n^3 grid (C order): per move (ACTIONS order) its shift, the bit set of
+    the cells from which it stays in the grid (then so does every cell of its box) and the
+    indices (into the moves) of its box cells (`uav.moves.MOVE_BOXES`, the destination
+    included); and per cell its 3^3 neighbourhood in kernel order (-1 outside the grid)."""
     from uav.moves import MOVE_BOXES
 
-    flat = lambda o: int(o[0]) * p * p + int(o[1]) * p + int(o[2])  # noqa: E731
-    moves = np.array([flat(a) for a in ACTIONS] + [0])
-    boxes = np.array([[flat(o) for o in box] + [flat(box[0])] * (7 - len(box)) for box in MOVE_BOXES])
-    return moves, boxes
+    flat = lambda o: int(o[0]) * n * n + int(o[1]) * n + int(o[2])  # noqa: E731
+    moves = tuple(flat(a) for a in ACTIONS)
+    cells = np.indices((n, n, n)).reshape(3, -1).T
+    inside = tuple(_to_bits(((cells + a >= 0) & (cells + a < n)).all(axis=1)) for a in ACTIONS)
+    boxes = tuple(tuple(moves.index(flat(o)) for o in box) for box in MOVE_BOXES)
+    kernel = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)])
+    nb = cells[:, None, :] + kernel[None]
+    hood = np.where(((nb >= 0) & (nb < n)).all(axis=2), (nb * [n * n, n, 1]).sum(axis=2), -1)
+    return moves, inside, boxes, hood
+
+
+def _to_bits(mask: np.ndarray) -> int:
+    return int.from_bytes(np.packbits(mask, bitorder="little").tobytes(), "little")
+
+
+def _from_bits(bits: int, length: int) -> np.ndarray:
+    raw = np.frombuffer(bits.to_bytes((length + 7) // 8, "little"), dtype=np.uint8)
+    return np.unpackbits(raw, bitorder="little")[:length].astype(bool)
+
+
+def _safe_wave_row(free_bits: int, target_bits: int, n: int, steps: int, want: list | None):
+    """The 'wave_safe' wave of one world as a breadth-first search from the target cells over
+    the legal moves, on bit sets (Python ints, bit c = cell c of the flattened n^3 grid): a free
+    cell joins at step t when a legal move (in the grid, its box free: `uav.moves`) leads from
+    it to a cell that joined at step t - 1, which is when the wave step's max first gives it a
+    positive value, K + 1 - t; it keeps that value (a longer walk gives less). want None:
+    every free cell, up to K steps -> {t: bit set of the cells joining at step t}; want (the
+    cells the readout reads): stop once each of them has joined or is not free, or after K
+    steps -> {cell: t} for those that joined (targets: 0)."""
+    moves, inside, boxes, _ = _safe_tables(n)
+    near = [free_bits >> o if o >= 0 else free_bits << -o for o in moves]  # bit c: cell c + o free (c + o inside)
+    up, down = [], []  # (shift, cells from which the move is legal)
+    for o, ins, box in zip(moves, inside, boxes):
+        m = free_bits & ins
+        for i in box:
+            m &= near[i]
+        (up if o >= 0 else down).append((o if o >= 0 else -o, m))
+    reached = target_bits
+    joined = {0: reached} if want is None else {c: 0 for c in want if (reached >> c) & 1}
+    pending = -1 if want is None else sum(1 << c for c in want if (free_bits >> c) & 1 and c not in joined)
+    front, t = reached, 0
+    while t < steps and front and pending:
+        t += 1
+        new = 0
+        for o, m in up:
+            new |= (front >> o) & m
+        for o, m in down:
+            new |= (front << o) & m
+        new &= ~reached
+        reached |= new
+        front = new
+        hit = new & pending
+        if hit and want is None:
+            joined[t] = hit
+        elif hit:
+            pending &= ~hit
+            joined.update((c, t) for c in want if (hit >> c) & 1)
+    return joined
 
 
 def wave_features_numpy(x: np.ndarray, steps: int, block: float, scale: float, perm: np.ndarray,
@@ -221,6 +280,8 @@ def wave_features_numpy(x: np.ndarray, steps: int, block: float, scale: float, p
     reached or an obstacle (or after K steps); cells further away may then differ from all K
     steps. The readout's gate is 0 at the UAV cell, so the features are the scaled D and free of
     its 27 cells. At batch 1 a numpy call costs a few microseconds where a torch op costs tens."""
+    if safe:
+        return safe_features_numpy(x, steps, scale, perm, field_only)
     b, n = x.shape[0], x.shape[1]
     p = n + 2
     m = p * p + p + 1
@@ -247,27 +308,14 @@ def wave_features_numpy(x: np.ndarray, steps: int, block: float, scale: float, p
     rows = np.arange(b)
     cells = uav[:, None] + offsets[None, :] - m  # (B, 27) padded-grid cells around the UAV (kernel order)
     obstacle27 = cost[rows[:, None], cells] == blk
-    if safe:
-        moves, boxes = _shifts(p)
-        idx = m + np.arange(length)
-        blocked = np.ones((b, length + 2 * m), dtype=bool)
-        blocked[:, m:] = False
-        blocked[:, m:m + length] = cost == blk
-        pen = np.zeros((b, 27, length), dtype=np.int16)
-        pen[:, :26] = np.where(blocked[:, idx[None, None, :] + boxes[:, :, None]].any(axis=2), np.int16(blk), 0)
-        pen += cost[:, None, :]  # the cell's cost rides along (max(x + c) = max(x) + c)
-        gather = idx[None, :] + moves[:, None]  # (27, L)
     k = 0
     while k < steps:
-        if safe:
-            np.max(v[:, gather] + pen, axis=1, out=v[:, m:m + length])
-        else:
-            a = v
-            for d in (1, p, p * p):  # the 3^3 max-pool as three 1-D max-pools (dilation 1, p, p^2)
-                w = a.shape[1] - 2 * d
-                o = np.maximum(a[:, :w], a[:, d:d + w])
-                a = np.maximum(o, a[:, 2 * d:2 * d + w], out=o)
-            np.add(a, cost, out=v[:, m:m + length])
+        a = v
+        for d in (1, p, p * p):  # the 3^3 max-pool as three 1-D max-pools (dilation 1, p, p^2)
+            w = a.shape[1] - 2 * d
+            o = np.maximum(a[:, :w], a[:, d:d + w])
+            a = np.maximum(o, a[:, 2 * d:2 * d + w], out=o)
+        np.add(a, cost, out=v[:, m:m + length])
         k += 1
         if not field_only and k < steps and ((v[rows[:, None], cells + m] > 0) | obstacle27).all():
             break
@@ -277,3 +325,33 @@ def wave_features_numpy(x: np.ndarray, steps: int, block: float, scale: float, p
         return out.astype(np.float32)
     d27 = np.maximum(v[rows[:, None], cells + m], 0).astype(np.float32)
     return np.float32(scale) * np.concatenate([d27, (~obstacle27).astype(np.float32)], axis=1)[:, perm]
+
+
+
+
+def safe_features_numpy(x: np.ndarray, steps: int, scale: float, perm: np.ndarray, field_only: bool = False
+                        ) -> np.ndarray | None:
+    """`wave_features_numpy` of the 'wave_safe' / 'wave_far' waves: the breadth-first search of
+    `_safe_wave_row` per world (the features' search stops once the 27 cells the readout reads
+    are final, or after K steps); None off the encoding (codes other than -10, 0, 1, 10, or not
+    one UAV cell per row): the caller then runs the layers."""
+    b, n = x.shape[0], x.shape[1]
+    flat = x.reshape(b, n * n * n)
+    uav_cell = flat == 1.0
+    if not ((flat == 0.0) | uav_cell | (flat == -10.0) | (flat == 10.0)).all() or not (uav_cell.sum(1) == 1).all():
+        return None
+    free, target = flat != -10.0, flat == 10.0
+    if field_only:
+        d = np.zeros((b, n ** 3), dtype=np.float32)
+        for r in range(b):
+            for t, bits in _safe_wave_row(_to_bits(free[r]), _to_bits(target[r]), n, steps, None).items():
+                d[r, _from_bits(bits, n ** 3)] = steps + 1 - t
+        return np.stack([free, uav_cell, d], axis=1).reshape(b, 3, n, n, n).astype(np.float32)
+    hood = _safe_tables(n)[3][uav_cell.argmax(axis=1)].tolist()  # (B, 27) cells around the UAV, -1 outside
+    out = np.empty((b, 54), dtype=np.float32)
+    for r in range(b):
+        free_bits, cells = _to_bits(free[r]), hood[r]
+        joined = _safe_wave_row(free_bits, _to_bits(target[r]), n, steps, [c for c in cells if c >= 0])
+        out[r, :27] = [steps + 1 - joined[c] if c in joined else 0 for c in cells]
+        out[r, 27:] = [c >= 0 and (free_bits >> c) & 1 for c in cells]
+    return np.float32(scale) * out[:, perm]

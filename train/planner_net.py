@@ -5,7 +5,8 @@ Owns the architectures: 'default' / 'thesis' (Conv3d + batch norm + pooling on t
 resolution, see `plan_layers` and docs/planner-training.md), all with 26 Q outputs in
 `uav.world.ACTIONS` order; their plain-data description (the checkpoint `config`,
 `network_config`), the module rebuilt from that data (`QNetwork`, `build_network`: torch alone,
-no other train code, so export/ can do the same), and their size (`count_params`, `count_flops`).
+no other train code, so export/ can do the same; the tied Q head is `train.planner_head`), and their
+size (`count_params`, `count_flops`).
 Must not: train, act or know the environment beyond its state and action sizes.
 """
 
@@ -13,12 +14,17 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import torch
 import torch.nn as nn
 
 from train.planner_env import N_ACTIONS, STATE_DIM
 from train.planner_fast import READOUT_PERM, offsets_27, safe_level_init, safe_steps, wave_fast, wave_features_numpy
+from train.planner_head import (  # noqa: F401 (TiedPlanHead: the head's home, imported from here too)
+    PLAN_FEATURE_SCALE,
+    PLAN_FEATURES,
+    PLAN_HIDDEN,
+    TiedPlanHead,
+)
 from uav.errors import InputError
 from uav.world import ACTIONS
 
@@ -42,12 +48,15 @@ def network_config(preset: str, size: int) -> dict:
         return wave_config(size)
     if preset == "wave_safe":
         return wave_config(size, safe=True)
+    if preset == "wave_far":
+        return wave_config(size, steps=FAR_STEPS, safe=True)
     if preset == "default":
         c1, c2, c3, fc = 16, 32, 64, (128, 128)
     elif preset == "thesis":
         c1, c2, c3, fc = 128, 256, 256, (512,)
     else:
-        raise InputError(f"unknown preset {preset!r}; choose 'default', 'thesis', 'plan' or 'wave'")
+        raise InputError(f"unknown preset {preset!r}; choose 'default', 'thesis', 'plan', 'wave', 'wave_safe' or "
+                         "'wave_far'")
     if size < 3:
         raise InputError(f"the Q-network needs grids of at least 3 cells per axis, got {size}")
     layers = []
@@ -86,12 +95,6 @@ def network_config(preset: str, size: int) -> dict:
 PLAN_STEPS = 16  # wave steps K: arrival times are exact up to K moves from the target
 PLAN_BLOCK = 27  # obstacle weight of the wave step: more than the 27 cells a wave can count
 PLAN_GATE = 32.0  # gate offset: larger than every readout feature (arrival times <= K + 1)
-PLAN_FEATURE_SCALE = 0.125  # the gated features are scaled into [0, ~2] for the Q head
-PLAN_HIDDEN = 64  # hidden units of the per-move Q head (one copy per move, weights shared)
-PLAN_MOVE_INPUTS = 9  # per-move inputs of the head, see `TiedPlanHead`
-# readout feature order: arrival time at the 26 neighbours (ACTIONS order) and at the cell itself,
-# then 'free' (in the grid and not an obstacle) of the 26 neighbours
-PLAN_FEATURES = 2 * N_ACTIONS + 1
 
 
 def plan_config(size: int, steps: int = PLAN_STEPS) -> dict:
@@ -171,7 +174,16 @@ def _with_tied_head(preset: str, size: int, steps: int, layers: list) -> dict:
 # ---------------------------------------------------------------------------------------
 WAVE_STEPS = 20  # wave steps K of the 'wave' preset: arrival times exact up to K moves
 WAVE_BLOCK = 32.0  # cost of entering an obstacle cell: more than any arrival time (K + 1 < 32)
-PLAN_PRESETS = ("plan", "wave", "wave_safe")  # presets with frozen value-propagation features and the tied Q head
+FAR_STEPS = 48  # wave steps of 'wave_far': more than the longest legal path to the target in the families' worlds
+PLAN_PRESETS = ("plan", "wave", "wave_safe", "wave_far")  # frozen value-propagation features and the tied Q head
+WAVE_PRESETS = ("wave", "wave_safe", "wave_far")  # the presets of `wave_config`
+SAFE_PRESETS = ("wave_safe", "wave_far")  # waves over the legal moves only
+
+
+def wave_limits(steps: int) -> tuple[float, float]:
+    """(obstacle cost B, gate offset G) of a wave of K steps: WAVE_BLOCK and PLAN_GATE up to
+    K = PLAN_GATE - 2, else twice both (each must exceed every arrival time K + 1)."""
+    return (WAVE_BLOCK, PLAN_GATE) if int(steps) <= int(PLAN_GATE) - 2 else (2 * WAVE_BLOCK, 2 * PLAN_GATE)
 
 
 def wave_config(size: int, steps: int = WAVE_STEPS, safe: bool = False) -> dict:
@@ -195,12 +207,16 @@ def wave_config(size: int, steps: int = WAVE_STEPS, safe: bool = False) -> dict:
     first level's (z - y, y, -y) triples from the state, four 1x1x1 convs + ReLU the next
     levels (each reads the triples' sums and pairs them again; free and target ride along), and
     a last 1x1x1 conv + ReLU gives relu(max + cost) (cost = -1 free, 0 target, -B obstacle) with
-    free and target, or, after the last step, D alone. Only conv3d and ReLU (`safe_steps`)."""
+    free and target, or, after the last step, D alone. Only conv3d and ReLU (`safe_steps`).
+    With more than PLAN_GATE - 2 steps (safe waves only; 'wave_far') the obstacle cost B and
+    the gate offset G double (`wave_limits`; the layers then name them, 'block' / 'gate')."""
     if size < 3:
         raise InputError(f"the Q-network needs grids of at least 3 cells per axis, got {size}")
-    if not 1 <= int(steps) <= int(PLAN_GATE) - 2:
-        raise InputError(f"the wave network needs 1 to {int(PLAN_GATE) - 2} wave steps, got {steps}")
+    most = 2 * int(PLAN_GATE) - 2 if safe else int(PLAN_GATE) - 2
+    if not 1 <= int(steps) <= most:
+        raise InputError(f"the wave network needs 1 to {most} wave steps, got {steps}")
     steps = int(steps)
+    block, gate = wave_limits(steps)
     conv = lambda cin, cout, init, pad=0, **kw: dict(type="conv3d", in_channels=cin, out_channels=cout,  # noqa: E731
                                                      kernel=1, stride=1, padding=pad, init=init, frozen=True, **kw)
     layers = [conv(1, 5, "plan_encode"), dict(type="relu", name="enc"),
@@ -208,6 +224,10 @@ def wave_config(size: int, steps: int = WAVE_STEPS, safe: bool = False) -> dict:
     if safe:  # the state (V, free, target) of the wave, then its steps
         layers += [conv(5, 3, "safe_state", input="enc", steps=steps), dict(type="relu")]
         safe_steps(layers, steps)
+        if block != WAVE_BLOCK:
+            for spec in layers:
+                if spec.get("init", "").startswith("safe_"):
+                    spec["block"] = block
     else:
         layers += [conv(5, 1, "wave_cost", input="enc", name="cost"),
                    conv(5, 1, "wave_start", pad=1, input="enc", steps=steps), dict(type="relu")]
@@ -227,20 +247,23 @@ def wave_config(size: int, steps: int = WAVE_STEPS, safe: bool = False) -> dict:
     layers += [readout(1, "wave_readout_d", name="read_d"), readout(2, "wave_readout_fu", input="fu", name="read_fu"),
                dict(type="add", inputs=["read_d", "read_fu"]), dict(type="relu"),
                dict(type="conv3d", in_channels=PLAN_FEATURES + 1, out_channels=PLAN_FEATURES, kernel=1, stride=1,
-                    padding=0, init="plan_gate", frozen=True), dict(type="relu"),
+                    padding=0, init="plan_gate", frozen=True, **({"gate": gate} if gate != PLAN_GATE else {})),
+               dict(type="relu"),
                dict(type="maxpool3d", kernel=size, stride=size, ceil_mode=False, frozen=True),
                dict(type="flatten"), dict(type="concat_state", features=STATE_DIM)]
     for i, spec in enumerate(layers):  # a wave step's 'add' reads the previous layer's output and 'cost'
         if spec["type"] == "add" and spec["inputs"][0] is None:
             spec["inputs"] = [f"v{i - 1}", "cost"]
             layers[i - 1]["name"] = f"v{i - 1}"
-    return _with_tied_head("wave_safe" if safe else "wave", size, steps, layers)
+    name = ("wave_safe" if steps <= WAVE_STEPS else "wave_far") if safe else "wave"
+    return _with_tied_head(name, size, steps, layers)
 
 
 @torch.no_grad()
-def plan_init(conv: nn.Conv3d, init: str, steps: int | None = None) -> None:
+def plan_init(conv: nn.Conv3d, init: str, steps: int | None = None, block: float = WAVE_BLOCK,
+              gate: float = PLAN_GATE) -> None:
     """Set a 'plan' or 'wave' conv's weights by construction (see `plan_config`, `wave_config`;
-    'wave_start' needs the wave steps K)."""
+    'wave_start' needs the wave steps K; block and gate: `wave_limits`)."""
     w, b = conv.weight, conv.bias
     w.zero_()
     b.zero_()
@@ -290,7 +313,7 @@ def plan_init(conv: nn.Conv3d, init: str, steps: int | None = None) -> None:
         w[1, 0, 0, 0, 0], w[1, 1, 0, 0, 0] = 1.0, -1.0
         w[2, 4, 0, 0, 0] = 1.0
     elif init in ("safe_first", "safe_level", "safe_final", "safe_final_last"):
-        safe_level_init(w, b, init, WAVE_BLOCK)
+        safe_level_init(w, b, init, block)
     elif init == "wave_pad":  # identity (the conv's padding adds the zero border)
         w[0, 0, 0, 0, 0] = 1.0
     elif init in ("wave_readout_d", "wave_readout_fu"):  # the 'plan' readout's weights on D, or on (free, u)
@@ -300,80 +323,15 @@ def plan_init(conv: nn.Conv3d, init: str, steps: int | None = None) -> None:
     elif init == "plan_gate":
         s = PLAN_FEATURE_SCALE
         for j in range(PLAN_FEATURES):
-            w[j, j][c], w[j, PLAN_FEATURES][c] = s, s * PLAN_GATE
-        b.fill_(-s * PLAN_GATE)
+            w[j, j][c], w[j, PLAN_FEATURES][c] = s, s * gate
+        b.fill_(-s * gate)
     else:
         raise InputError(f"unknown layer init {init!r} in the network config")
 
 
-def _move_inputs() -> tuple[torch.Tensor, torch.Tensor]:
-    """Per move a: P (26, M, F + 9) and C (26, M) with g_a = P_a [features, state] + C_a (see
-    `TiedPlanHead`; M = PLAN_MOVE_INPUTS)."""
-    from uav.moves import MOVE_BOXES
-
-    width = PLAN_FEATURES + STATE_DIM
-    P = torch.zeros(N_ACTIONS, PLAN_MOVE_INPUTS, width, dtype=torch.float64)
-    C = torch.zeros(N_ACTIONS, PLAN_MOVE_INPUTS, dtype=torch.float64)
-    index = {tuple(int(v) for v in a): j for j, a in enumerate(ACTIONS)}
-    s = PLAN_FEATURES
-    for j, a in enumerate(ACTIONS):
-        unit = torch.tensor(a, dtype=torch.float64) / float(np.linalg.norm(a))
-        P[j, 0, j], P[j, 0, N_ACTIONS] = 1.0, -1.0  # D(destination) - D(here)
-        P[j, 1, j] = 1.0  # D(destination)
-        for box in MOVE_BOXES[j]:  # blocked cells of the move's box: box size - free cells
-            P[j, 2, N_ACTIONS + 1 + index[box]] = -1.0
-        C[j, 2] = len(MOVE_BOXES[j]) * PLAN_FEATURE_SCALE
-        P[j, 3, s:s + 3] = unit  # position relative to the target, along the move
-        P[j, 4, s + 3:s + 6] = unit  # velocity along the move
-        P[j, 5, s + 6:s + 9] = unit  # acceleration along the move
-        C[j, 6] = 1.0
-        kind = int(np.abs(a).sum())  # 1 face, 2 edge diagonal, 3 corner diagonal
-        if kind > 1:
-            C[j, 5 + kind] = 1.0
-    return P.float(), C.float()
-
-
-class TiedPlanHead(nn.Module):
-    """The 'plan' Q head in training form: Q_a = w2 . relu(W g_a + b) + c_a for every move a,
-    with the same W, b, w2 for all 26 moves. g_a (PLAN_MOVE_INPUTS): the arrival-time gain of
-    the move D(a) - D(here), D(a), the blocked cells of its box (a move must not cut corners),
-    the position relative to the target, velocity and acceleration along the move, a constant
-    and the kind of move (edge or corner diagonal). Every g_a is affine in [features, state], so
-    the head is two dense layers (`dense_weights`), which the network config holds as plain
-    'linear' layers; the shared form lets what one move learns serve all 26."""
-
-    def __init__(self):
-        super().__init__()
-        P, C = _move_inputs()
-        self.register_buffer("P", P)
-        self.register_buffer("C", C)
-        self.W = nn.Parameter(torch.randn(PLAN_HIDDEN, PLAN_MOVE_INPUTS) * math.sqrt(2.0 / PLAN_MOVE_INPUTS))
-        self.b = nn.Parameter(torch.zeros(PLAN_HIDDEN))
-        self.w2 = nn.Parameter(torch.randn(PLAN_HIDDEN) * math.sqrt(1.0 / PLAN_HIDDEN))
-        self.c = nn.Parameter(torch.zeros(N_ACTIONS))
-
-    def dense_weights(self) -> dict:
-        """The two dense layers: w1 (26 H, F + 9), b1 (26 H), w2 (26, 26 H), b2 (26)."""
-        w1 = torch.einsum("hm,amk->ahk", self.W, self.P).reshape(N_ACTIONS * PLAN_HIDDEN, -1)
-        b1 = (torch.einsum("hm,am->ah", self.W, self.C) + self.b[None, :]).reshape(-1)
-        w2 = torch.block_diag(*([self.w2[None, :]] * N_ACTIONS))
-        return {"w1": w1, "b1": b1, "w2": w2, "b2": self.c}
-
-    def forward(self, features: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
-        """(features (B, F), state (B, 9)) -> Q (B, 26), without building the dense form."""
-        x = torch.cat([features, state], dim=1)
-        g = torch.einsum("amk,bk->bam", self.P, x) + self.C[None]  # (B, 26, M)
-        return torch.relu(g @ self.W.T + self.b) @ self.w2 + self.c
-
-    def load_into(self, net: QNetwork) -> None:
-        """Copy the dense form into a 'plan' QNetwork's last two linear layers."""
-        d = self.dense_weights()
-        lin = [m for m in net.layers if isinstance(m, nn.Linear)]
-        with torch.no_grad():
-            lin[-2].weight.copy_(d["w1"])
-            lin[-2].bias.copy_(d["b1"])
-            lin[-1].weight.copy_(d["w2"])
-            lin[-1].bias.copy_(d["b2"])
+def _init_from_spec(conv: nn.Conv3d, spec: dict) -> None:
+    """`plan_init` with a layer spec's init, steps, block and gate."""
+    plan_init(conv, spec["init"], spec.get("steps"), spec.get("block", WAVE_BLOCK), spec.get("gate", PLAN_GATE))
 
 
 class QNetwork(nn.Module):
@@ -425,7 +383,7 @@ class QNetwork(nn.Module):
                 nn.init.constant_(m.weight, BN_GAMMA_INIT)
         for spec, mod in zip(config["layers"], mods):
             if "init" in spec:
-                plan_init(mod, spec["init"], spec.get("steps"))
+                _init_from_spec(mod, spec)
             if spec.get("frozen"):
                 mod.requires_grad_(False)
         self.split = self.kinds.index("concat_state") if "concat_state" in self.kinds else len(self.kinds)
@@ -441,14 +399,14 @@ class QNetwork(nn.Module):
     def fast_path(self) -> bool:
         """True for a 'wave' network whose frozen layers hold exactly their constructed weights
         (then `wave_fast` computes them); checked once per set of weights."""
-        if self.reference or self.config.get("preset") not in ("wave", "wave_safe"):
+        if self.reference or self.config.get("preset") not in WAVE_PRESETS:
             return False
         if self._fast is None:
             ok = True
             for spec, mod in zip(self.config["layers"], self.layers):
                 if "init" in spec:
                     ref = nn.Conv3d(mod.in_channels, mod.out_channels, mod.kernel_size, mod.stride, mod.padding)
-                    plan_init(ref, spec["init"], spec.get("steps"))
+                    _init_from_spec(ref, spec)
                     ok = ok and torch.equal(ref.weight, mod.weight) and torch.equal(ref.bias, mod.bias)
             self._fast = ok
         return self._fast
@@ -486,7 +444,7 @@ class QNetwork(nn.Module):
     def plan_field(self, grid: torch.Tensor) -> torch.Tensor:
         """'plan' / 'wave' networks: grid (B, N, N, N) -> the channels (free, u, D) (B, 3, N, N, N)
         that the readout reads. free and D do not depend on where the UAV is (u only rides along)."""
-        if self.fast_path() and self.config["preset"] == "wave_safe":
+        if self.fast_path() and self.config["preset"] in SAFE_PRESETS:
             out = self._numpy_path(grid, True)
             if out is not None:
                 return out
@@ -494,7 +452,7 @@ class QNetwork(nn.Module):
             out = wave_fast(grid * self.grid_scale, *self._fast_args(), True)
             if out.numel():
                 return out
-        if self.config.get("preset") in ("wave", "wave_safe"):  # the readout reads fu and the last wave step
+        if self.config.get("preset") in WAVE_PRESETS:  # the readout reads fu and the last wave step
             layers = self.config["layers"]
             stop = next(i for i, spec in enumerate(layers) if spec.get("init") == "wave_readout_d")
             d, fu = self.run(grid.unsqueeze(1) * self.grid_scale, stop, keep=("fu",))
@@ -516,19 +474,25 @@ class QNetwork(nn.Module):
 
     def _numpy_path(self, grid: torch.Tensor, field_only: bool):
         """`wave_features_numpy` on this network's input when it applies, else None."""
-        x = grid * self.grid_scale
+        x = grid
         if self.grid_scale != 1.0 or x.dtype != torch.float32 or x.requires_grad or x.device.type != "cpu":
             return None
         a = self._fast_args()
         out = wave_features_numpy(x.numpy(), a[4], a[5], a[7], self._perm_np, self._offsets_np,
-                                  safe=self.config["preset"] == "wave_safe", field_only=field_only)
+                                  safe=self.config["preset"] in SAFE_PRESETS, field_only=field_only)
         return None if out is None else torch.from_numpy(out)
 
     def head(self, features: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
         """(features, state (B, 9)) -> Q (B, 26): the layers from the state join on."""
-        x = torch.cat([features, state * self.state_scale], dim=1)
+        x = torch.cat([features, state if self.state_scale == 1.0 else state * self.state_scale], dim=1)
         for k in range(self.split + 1, len(self.layers)):  # (slicing the ModuleList would build a new module per call)
-            x = self.layers[k](x)
+            layer = self.layers[k]
+            if type(layer) is nn.Linear:  # its forward without the module call's overhead (the same kernel)
+                x = torch.nn.functional.linear(x, layer.weight, layer.bias)
+            elif type(layer) is nn.ReLU:
+                x = torch.relu(x)
+            else:
+                x = layer(x)
         return x
 
     def forward(self, grid: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
