@@ -72,7 +72,7 @@ class Recognizer:
     char_width_px: float  # px
     meta: dict
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def probabilities(self, glyphs: np.ndarray) -> np.ndarray:
         """Softmax letter probabilities (N, 26) for glyphs (N, 28, 28) in [0, 1]."""
         glyphs = np.asarray(glyphs, dtype=np.float32)
@@ -85,8 +85,21 @@ class Recognizer:
             self.model.to(memory_format=torch.channels_last)
             self._channels_last = True
         x = torch.from_numpy(glyphs)[:, None].contiguous(memory_format=torch.channels_last)
-        logits = self.model(x)
+        conv1, _, conv2, _ = self.model.features
+        h = _max_pool2_nhwc(conv1(x))
+        h = _max_pool2_nhwc(conv2(h))
+        logits = self.model.classifier(h)
         return torch.softmax(logits.double(), dim=1).numpy()
+
+
+def _max_pool2_nhwc(h: torch.Tensor) -> torch.Tensor:
+    """nn.MaxPool2d(2) of a channels-last (N, C, H, W) tensor (even H, W) as maxima of its four
+    strided views: the same values, without max_pool2d's slow channels-last path on one thread."""
+    n, c, hh, ww = h.shape
+    v = h.permute(0, 2, 3, 1).reshape(n, hh // 2, 2, ww // 2, 2, c)
+    v = torch.maximum(torch.maximum(v[:, :, 0, :, 0], v[:, :, 0, :, 1]),
+                      torch.maximum(v[:, :, 1, :, 0], v[:, :, 1, :, 1]))
+    return v.permute(0, 3, 1, 2)  # channels-last again
 
 
 def tensor_digest(config: dict, state_dict: dict, confusion: torch.Tensor, char_width_px: float) -> str:

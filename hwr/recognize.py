@@ -29,7 +29,7 @@ NETWORKS = ("eq21", "recursion")
 DEFAULT_NETWORK = "eq21"
 MERGE_GAP = 0.25  # x T_w: segments at most this far apart may be one split letter
 MERGE_WIDTH = 1.6  # x T_w: ... if together they are at most this wide
-LENET_BATCH = 2048  # glyphs per LeNet call when several images are observed together
+LENET_BATCH = 512  # glyphs per LeNet call when several images are observed together (512: fastest on one thread)
 
 
 @dataclass(frozen=True)
