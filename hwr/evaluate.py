@@ -68,17 +68,24 @@ SYSTEMS = ("rbp", "rbp_recursion", "grammar_graph", "lexicon_search")
 def composed_words(source: str, split: str, n_words: int, seed: int, words: list[str]) -> list[tuple]:
     """n_words (image (28, W), word) of a letter source's writers of a split: 'chars74k' (hwr synth)
     or a letter set of hwr.letters (composed as `hwr compose` does)."""
-    from hwr import letters
-
     rng = np.random.default_rng(seed)
     if source == "chars74k":
         return [(synth.synth_word(w, rng, split).image, w) for w in synth.pick_words(words, n_words, rng)]
+    return [(img, w) for img, w, _, _ in composed_with_letters(source, split, n_words, seed, words)]
+
+
+def composed_with_letters(source: str, split: str, n_words: int, seed: int, words: list[str]) -> list[tuple]:
+    """composed_words of a letter set with what each was made of: (image, word, boxes, files)."""
+    from hwr import letters
+
+    rng = np.random.default_rng(seed)
     pool = letters.split_files(source, split)
     usable = [w for w in words if set(w) <= set(pool)]
     out = []
     for _ in range(n_words):
         w = usable[int(rng.integers(len(usable)))]
-        out.append((letters.compose_word(w, pool, rng)[0], w))
+        img, boxes, files = letters.compose_word(w, pool, rng)
+        out.append((img, w, boxes, files))
     return out
 
 
@@ -198,6 +205,181 @@ def validation_words(model_paths: list[str], n_words: int = 150, seed: int = 11)
     return out
 
 
+def _letter_columns(img: np.ndarray, boxes, files, deslant: bool) -> list[np.ndarray]:
+    """Each letter's own ink (H, W') of a composed word, in the columns of the image recognition
+    segments: sheared as hwr.pens.normalize_ink deslants the word (shear is linear, so a letter's
+    part is (shear(word + e letter) - shear(word)) / e when both keep the same columns; [] when
+    they do not)."""
+    from hwr import letters, pens
+
+    own = []
+    for (a, b), p in zip(boxes, files):
+        layer = np.zeros_like(img)
+        layer[:, a:b] = letters.fit_height(letters.letter_ink(p), img.shape[0])
+        own.append(layer)
+    s = pens.estimate_slant(img) if deslant else 0.0
+    if abs(s) < pens.MIN_SLANT:
+        return own
+    ref = pens.shear(img, -s)
+    out = [pens.shear(img + 1e-3 * layer, -s) for layer in own]
+    return [(o - ref) * 1e3 for o in out] if all(o.shape == ref.shape for o in out) else []
+
+
+def _ranks_on_cuts(wr: WordRecognizer, img: np.ndarray, cuts: np.ndarray, word: str,
+                   true_spans: list[tuple[int, int]] | None = None) -> tuple:
+    """Rank of word by eq. 2.1 over the lattice of the given cuts of a normalized image; with
+    true_spans ((x0, x1) column pairs, one per letter), also the true letter's rank on each true
+    span and the word's rank when those spans are read right (0.9 on the true letter)."""
+    from hwr import ALPHABET
+    from hwr.recognize import Observed
+    from hwr.segment import column_profile, crop_glyphs, lattice_from_cuts
+
+    lp = wr.lattice_params
+    lat = lattice_from_cuts(img, cuts, wr.char_width, lp.span_min, lp.span_max, lp.max_pieces)
+    glyphs, kept = crop_glyphs(img, lat.observations())
+    lat = type(lat)(lat.cuts, lat.spans[kept])
+    probs = wr.recognizer.probabilities(glyphs)
+    observed = Observed(lat.observations(), probs, column_profile(img), lattice=lat)
+    rank = wr.recognize(observed=observed).rank_of(word)
+    if true_spans is None:
+        return rank, None, None
+    index = {(int(lat.cuts[i]), int(lat.cuts[j])): t for t, (i, j) in enumerate(lat.spans)}
+    letter_ranks, read = [], probs.copy()
+    for c, key in zip(word, true_spans):
+        t = index.get(key)
+        k = ALPHABET.index(c)
+        letter_ranks.append(None if t is None else int((probs[t] > probs[t, k]).sum()) + 1)
+        if t is not None:
+            read[t] = 0.1 / 26
+            read[t, k] += 0.9
+    rank_read = wr.recognize(observed=Observed(lat.observations(), read, observed.profile, lattice=lat)).rank_of(word)
+    return rank, letter_ranks, rank_read
+
+
+def lattice_diagnosis(model_path: str | None = None, n_words: int = 150, seed: int = 11, tol: int = 2) -> dict:
+    """Where eq. 2.1 over the lattice loses VALIDATION-writer words (the words of validation_words).
+
+    For each composed word the letters' own columns are known. A letter boundary is the column
+    range between two neighbours' ink ends (their overlap when they overlap in x); it is found
+    when a candidate cut lies within tol px of it. Besides the shipped lattice, the word is
+    recognized over the lattice without the component cuts (hwr.segment.candidate_cuts with
+    components=False), over the lattice with the true boundaries (the middle of each range) added
+    as cuts (oracle cuts), and over the oracle lattice with the true spans read right (oracle
+    reading). A top-20 miss is put down to the segmentation when the oracle cuts find the word,
+    else to the letter reading when the oracle reading does, else to the scoring.
+    """
+    from hwr import data as hd
+    from hwr.pens import normalize_ink
+    from hwr.segment import candidate_cuts
+
+    torch.set_num_threads(1)
+    wr = WordRecognizer.load(model_path)
+    lp = wr.lattice_params
+    words = hd.load_words()
+    out = {}
+    for src in ("omniglot_latin", "emnist_sample"):
+        rows, skipped = [], 0
+        for img, w, boxes, files in composed_with_letters(src, "val", n_words, seed, words):
+            own = _letter_columns(img, boxes, files, wr.normalize)
+            norm = normalize_ink(img, deslant=True) if wr.normalize else img
+            if not own:
+                skipped += 1
+                continue
+            ends = []
+            for layer in own:
+                c = np.flatnonzero(layer.max(axis=0) > 0.05)
+                ends.append((int(c[0]), int(c[-1]) + 1))
+            bounds = [tuple(sorted((ends[i][1], ends[i + 1][0]))) for i in range(len(w) - 1)]
+            ideal = [(lo + hi) // 2 for lo, hi in bounds]
+            kw = dict(delta_ratio=lp.delta_ratio, max_piece=lp.max_piece)
+            new = candidate_cuts(norm, wr.char_width, **kw)
+            old = candidate_cuts(norm, wr.char_width, components=False, **kw)
+            found = {k: sum(bool(np.any((c >= lo - tol) & (c <= hi + tol))) for lo, hi in bounds)
+                     for k, c in (("new", new), ("old", old))}
+            oracle = np.unique(np.concatenate([new, np.clip(ideal, new[0], new[-1])]))
+            edges = [int(new[0])] + ideal + [int(new[-1])]
+            rank_o, letter_ranks, rank_r = _ranks_on_cuts(wr, norm, oracle, w, list(zip(edges[:-1], edges[1:])))
+            rows.append({"word": w, "rank": wr.recognize(img).rank_of(w),
+                         "rank_without_components": _ranks_on_cuts(wr, norm, old, w)[0],
+                         "rank_oracle_cuts": rank_o, "rank_oracle_reading": rank_r, "letter_ranks": letter_ranks,
+                         "boundaries": len(bounds), "found": found["new"], "found_without_components": found["old"],
+                         "overlapping": sum(ends[i + 1][0] < ends[i][1] for i in range(len(bounds))),
+                         "cuts": int(new.size), "cuts_without_components": int(old.size)})
+        out[src] = _diagnosis_summary(rows, skipped)
+        out[src]["words_detail"] = rows
+    return out
+
+
+def _diagnosis_summary(rows: list[dict], skipped: int) -> dict:
+    def top(key, k):
+        return float(np.mean([r[key] is not None and r[key] <= k for r in rows]))
+    nb = max(sum(r["boundaries"] for r in rows), 1)
+    lr = [x for r in rows for x in r["letter_ranks"]]
+    causes = {"segmentation": 0, "letter reading": 0, "scoring": 0}
+    for r in rows:
+        if r["rank"] is not None and r["rank"] <= 20:
+            continue
+        if r["rank_oracle_cuts"] is not None and r["rank_oracle_cuts"] <= 20:
+            causes["segmentation"] += 1
+        elif r["rank_oracle_reading"] is not None and r["rank_oracle_reading"] <= 20:
+            causes["letter reading"] += 1
+        else:
+            causes["scoring"] += 1
+    return {
+        "words": len(rows), "skipped": skipped,
+        "top1": top("rank", 1), "top20": top("rank", 20),
+        "top1_without_components": top("rank_without_components", 1),
+        "top20_without_components": top("rank_without_components", 20),
+        "top1_oracle_cuts": top("rank_oracle_cuts", 1), "top20_oracle_cuts": top("rank_oracle_cuts", 20),
+        "top1_oracle_reading": top("rank_oracle_reading", 1), "top20_oracle_reading": top("rank_oracle_reading", 20),
+        "boundaries": nb, "overlapping_boundaries": sum(r["overlapping"] for r in rows) / nb,
+        "boundaries_found": sum(r["found"] for r in rows) / nb,
+        "boundaries_found_without_components": sum(r["found_without_components"] for r in rows) / nb,
+        "true_span_in_lattice": float(np.mean([x is not None for x in lr])),
+        "true_span_letter_top1": float(np.mean([x == 1 for x in lr if x is not None])),
+        "true_span_letter_top6": float(np.mean([x <= 6 for x in lr if x is not None])),
+        "mean_cuts": float(np.mean([r["cuts"] for r in rows])),
+        "mean_cuts_without_components": float(np.mean([r["cuts_without_components"] for r in rows])),
+        "top20_misses_by_cause": causes,
+    }
+
+
+def component_sweep(model_path: str | None, grid: list[tuple[float, int] | None], n_words: int = 150,
+                    seed: int = 11) -> list[dict]:
+    """Eq. 2.1's top-1 / top-20 and lattice size on the validation words of validation_words for
+    settings of the component cuts (hwr.segment.candidate_cuts): (COMPONENT_MIN_HEIGHT,
+    COMPONENT_MERGE_PX) pairs, None = without component cuts. The module settings are restored."""
+    from hwr import data as hd
+    from hwr import segment as hs
+
+    torch.set_num_threads(1)
+    wr = WordRecognizer.load(model_path)
+    words = hd.load_words()
+    items = {src: composed_words(src, "val", n_words, seed, words) for src in ("omniglot_latin", "emnist_sample")}
+    saved = (hs.COMPONENT_MIN_HEIGHT, hs.COMPONENT_MERGE_PX)
+    out = []
+    try:
+        for setting in grid:
+            hs.COMPONENT_MIN_HEIGHT, hs.COMPONENT_MERGE_PX = setting if setting else (np.inf, 0)
+            row = {"min_height": setting and setting[0], "merge_px": setting and setting[1]}
+            for src, its in items.items():
+                ranks, spans = [], []
+                for img, w in its:
+                    observed = wr.observe_lattice(img)
+                    spans.append(len(observed.lattice.spans))
+                    ranks.append(wr.recognize(observed=observed).rank_of(w))
+                r = np.array([x if x is not None else np.inf for x in ranks])
+                row[src] = {"top1": float(np.mean(r <= 1)), "top20": float(np.mean(r <= 20)),
+                            "mean_spans": float(np.mean(spans)), "words": len(r)}
+            out.append(row)
+    finally:
+        hs.COMPONENT_MIN_HEIGHT, hs.COMPONENT_MERGE_PX = saved
+    return out
+
+
+SWEEP = [None, (0.25, 1), (0.4, 1), (0.25, 2), (0.4, 2), (0.4, 3)]
+
+
 if __name__ == "__main__":  # pragma: no cover - the model-selection check of docs/hwr-training.md
     import argparse
     import json
@@ -208,10 +390,17 @@ if __name__ == "__main__":  # pragma: no cover - the model-selection check of do
     ap.add_argument("--words", type=int, default=150)
     ap.add_argument("--seed", type=int, default=11)
     ap.add_argument("--out", default="")
+    ap.add_argument("--diagnose", action="store_true", help="lattice_diagnosis of the first model")
+    ap.add_argument("--sweep", action="store_true", help="component_sweep of the first model over SWEEP")
     a = ap.parse_args()
+    if a.diagnose:
+        results = lattice_diagnosis(a.models[0], a.words, a.seed)
+    elif a.sweep:
+        results = component_sweep(a.models[0], SWEEP, a.words, a.seed)
+    else:
+        results = validation_words(a.models, a.words, a.seed)
     res = {"measured": time.strftime("%Y-%m-%dT%H:%MZ", time.gmtime()), "python": platform.python_version(),
-           "words_per_letter_set": a.words, "seed": a.seed, "split": "val",
-           "results": validation_words(a.models, a.words, a.seed)}
+           "words_per_letter_set": a.words, "seed": a.seed, "split": "val", "results": results}
     text = json.dumps(res, indent=1)
     if a.out:
         with open(a.out, "w") as fh:

@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import ndimage
 
 from hwr.data import normalize_spans
 from hwr.errors import InputError
@@ -170,6 +171,9 @@ MAX_PIECE = 0.45  # x T_w: longer runs between candidate cuts get evenly spaced 
 SPAN_MIN = 0.3  # x T_w: narrowest letter hypothesis
 SPAN_MAX = 1.6  # x T_w: widest letter hypothesis
 MAX_PIECES = 6  # a letter hypothesis spans at most this many pieces
+COMPONENT_LEVEL = 0.3  # ink above this level forms the connected components of component_cuts
+COMPONENT_MIN_HEIGHT = 0.4  # x ink height: shorter components (dots, specks) give no cuts
+COMPONENT_MERGE_PX = 2  # a component cut this close to another candidate cut is not added
 
 
 @dataclass(frozen=True)
@@ -189,15 +193,45 @@ class Lattice:
         return [Observation(int(self.cuts[i]), int(self.cuts[j]), "span", int(i)) for i, j in self.spans]
 
 
+def component_cuts(img: np.ndarray, level: float | None = None, min_height: float | None = None) -> np.ndarray:
+    """Cuts from the connected ink components (8-connected, ink > level): the left end and one
+    past the right end of every component at least min_height x the word's ink height tall,
+    and the middle of every column overlap of two consecutive such components (by left end).
+
+    Letters drawn apart but overlapping in x (a negative gap, a long crossbar over the
+    neighbour) leave no valley in the column profile; their own components still end where
+    the letters do. Returns sorted unique columns, (K,) int64 (empty without ink). level and
+    min_height default to COMPONENT_LEVEL and COMPONENT_MIN_HEIGHT (read at call time).
+    """
+    level = COMPONENT_LEVEL if level is None else level
+    min_height = COMPONENT_MIN_HEIGHT if min_height is None else min_height
+    ink = np.asarray(img) > level
+    lab, n = ndimage.label(ink, structure=np.ones((3, 3), bool))
+    if n == 0:
+        return np.zeros(0, np.int64)
+    rows = np.flatnonzero(ink.any(axis=1))
+    height = rows[-1] - rows[0] + 1
+    ext = sorted((s[1].start, s[1].stop) for s in ndimage.find_objects(lab)
+                 if s[0].stop - s[0].start >= min_height * height)
+    out = {c for ab in ext for c in ab}
+    for (_, b0), (a1, b1) in zip(ext[:-1], ext[1:]):
+        if a1 < b0:
+            out.add((a1 + min(b0, b1)) // 2)
+    return np.array(sorted(out), np.int64)
+
+
 def candidate_cuts(img: np.ndarray, char_width_px: float, delta_ratio: float = OVERSEG_DELTA,
-                   max_piece: float = MAX_PIECE, blank_threshold: float | None = None) -> np.ndarray:
+                   max_piece: float = MAX_PIECE, blank_threshold: float | None = None,
+                   components: bool = True) -> np.ndarray:
     """Algorithm 1 tuned to over-segment: every cut a letter boundary may lie at, (C,) columns.
 
     Candidate cuts: the ends of the ink; the middle of every run of gap columns (profile <= T,
     as in local_peak_cuts: a single stroke crossing a column counts as a gap) and both ends of
     a blank run wider than 4 px; every valley of the smoothed profile at least delta_ratio * Delta
     below both neighbouring peaks; then, between consecutive cuts farther apart than
-    max_piece * T_w, evenly spaced extra cuts (touching letters without a valley).
+    max_piece * T_w, evenly spaced extra cuts (touching letters without a valley); with
+    components, the cuts of component_cuts (letters overlapping in x) that lie more than
+    COMPONENT_MERGE_PX from every other candidate cut.
     """
     img = np.asarray(img, dtype=np.float64)
     s = column_profile(img)
@@ -223,7 +257,13 @@ def candidate_cuts(img: np.ndarray, char_width_px: float, delta_ratio: float = O
     for a, b in zip(cuts[:-1], cuts[1:]):
         n = int(np.ceil((b - a) / step))
         out += [int(round(a + (b - a) * k / n)) for k in range(1, n)] + [int(b)]
-    return np.unique(np.asarray(out, dtype=np.int64))
+    out = np.unique(np.asarray(out, dtype=np.int64))
+    if components:
+        comp = component_cuts(img)
+        comp = comp[(comp > x0) & (comp < x1)]
+        near = np.abs(comp[:, None] - out[None, :]).min(axis=1) <= COMPONENT_MERGE_PX if comp.size else comp
+        out = np.unique(np.concatenate([out, comp[~near]]))
+    return out
 
 
 def build_lattice(img: np.ndarray, char_width_px: float, span_min: float = SPAN_MIN, span_max: float = SPAN_MAX,
@@ -231,7 +271,14 @@ def build_lattice(img: np.ndarray, char_width_px: float, span_min: float = SPAN_
     """The over-segmentation lattice of a word image: candidate_cuts and every span of 1 ..
     max_pieces consecutive pieces whose width is span_min .. span_max x T_w and that holds ink
     (a span of one piece is always kept, so every column is covered)."""
-    cuts = candidate_cuts(img, char_width_px, **cut_kw)
+    return lattice_from_cuts(img, candidate_cuts(img, char_width_px, **cut_kw), char_width_px,
+                             span_min, span_max, max_pieces)
+
+
+def lattice_from_cuts(img: np.ndarray, cuts: np.ndarray, char_width_px: float, span_min: float = SPAN_MIN,
+                      span_max: float = SPAN_MAX, max_pieces: int = MAX_PIECES) -> Lattice:
+    """The lattice over given cut columns (increasing): build_lattice's span rules."""
+    cuts = np.asarray(cuts, dtype=np.int64)
     ink = np.concatenate([[0.0], np.cumsum(column_profile(img))])
     spans = []
     for j in range(1, cuts.size):

@@ -60,6 +60,9 @@ class TrainConfig:
     (hwr.trainset.lattice_views); 0: none (docs/hwr-training.md)"""
     spans_per_word: int = 40
     """at most this many lattice spans per composed word"""
+    lattice_components: bool = False
+    """lattice views over the lattice with the component cuts (hwr.segment.component_cuts, which
+    recognition uses); False: without them, as the shipped model was trained"""
     seed: int = 0
     """seed of augmentation, initialisation and shuffling"""
     threads: int = 1
@@ -147,7 +150,7 @@ def train_recognizer(cfg: TrainConfig | None = None, model_config: LeNetConfig |
                 wt = np.concatenate([wt, np.ones(len(yw), np.float32)])
             if cfg.lattice_words:
                 xl, yl, wl = ts.lattice_views(source_pools, cfg.lattice_words, char_width, rng, words,
-                                              cfg.spans_per_word)
+                                              cfg.spans_per_word, components=cfg.lattice_components)
                 x, y, wt = np.concatenate([x, xl]), np.concatenate([y, yl]), np.concatenate([wt, wl])
             order = rng.permutation(len(y))
             xt, yt = torch.from_numpy(x[order])[:, None], torch.from_numpy(y[order])

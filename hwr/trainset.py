@@ -159,7 +159,7 @@ def span_labels(spans: np.ndarray, cuts: np.ndarray, letter_ink: list[np.ndarray
 
 def lattice_views(pools: dict | list[dict], n_words: int, char_width: float, rng: np.random.Generator,
                   words: list[str], spans_per_word: int = 40, plain_p: float = 0.5,
-                  min_weight: float = 0.15) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                  min_weight: float = 0.15, components: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The recognizer's inputs at recognition time, labelled: the over-segmentation lattice's spans
     (hwr.segment.build_lattice with the default lattice parameters of hwr.eq21) of dictionary
     words composed from training letters, each span cropped as recognition crops it.
@@ -169,7 +169,8 @@ def lattice_views(pools: dict | list[dict], n_words: int, char_width: float, rng
     letters are drawn as they are (scaled to 28 px, as `hwr compose` does) with
     probability plain_p, otherwise all by one random pen; neighbours touch (gaps -3..+3 px).
     Labels and weights: span_labels; spans weighing less than min_weight are left out, and at
-    most spans_per_word are kept per word (drawn at random). Returns (glyphs (N, 28, 28),
+    most spans_per_word are kept per word (drawn at random). components: the lattice with the
+    component cuts (hwr.segment.candidate_cuts), as recognition builds it. Returns (glyphs (N, 28, 28),
     labels (N,), weights (N,)).
     """
     from hwr.eq21 import LatticeParams
@@ -194,7 +195,8 @@ def lattice_views(pools: dict | list[dict], n_words: int, char_width: float, rng
         img, boxes = hl.place(glyphs, rng, 28)
         img = pens.normalize_ink(img, deslant=False)
         lat = build_lattice(img, char_width, span_min=lp.span_min, span_max=lp.span_max,
-                            max_pieces=lp.max_pieces, delta_ratio=lp.delta_ratio, max_piece=lp.max_piece)
+                            max_pieces=lp.max_pieces, delta_ratio=lp.delta_ratio, max_piece=lp.max_piece,
+                            components=components)
         lab, wt = span_labels(lat.spans, lat.cuts, [g.sum(axis=0) for g in glyphs], boxes)
         keep = np.flatnonzero(wt >= min_weight)
         if keep.size > spans_per_word:

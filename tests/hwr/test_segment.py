@@ -74,3 +74,29 @@ def test_crops_are_recognizer_inputs():
 def test_bad_image_shape():
     with pytest.raises(ValueError):
         local_peak_cuts(np.zeros((2, 3, 4)))
+
+
+def test_component_cuts_separate_letters_overlapping_in_x():
+    from hwr.segment import candidate_cuts, component_cuts
+
+    # two tall strokes apart in 2-D but overlapping in x (columns 10-13): no blank column and,
+    # as the profile is flat, no valley; the components still end where the letters do
+    img = np.zeros((28, 30), np.float32)
+    img[2:14, 2:14] = 1.0  # upper-left letter
+    img[14:26, 10:24] = 1.0  # lower-right letter
+    img[13, :] = 0.0
+    img[14, :] = 0.0
+    cuts = component_cuts(img)
+    assert {2, 14, 10, 24} <= set(cuts.tolist()) and 12 in cuts  # ends + middle of the overlap
+    assert 12 in candidate_cuts(img, char_width_px=60.0, blank_threshold=0.5)
+    assert 12 not in candidate_cuts(img, char_width_px=60.0, blank_threshold=0.5, components=False)
+
+
+def test_component_cuts_ignore_short_specks():
+    from hwr.segment import component_cuts
+
+    img = np.zeros((28, 30), np.float32)
+    img[2:26, 4:8] = 1.0
+    img[2:4, 20:22] = 1.0  # a dot: under a quarter of the ink height
+    assert component_cuts(img).tolist() == [4, 8]
+    assert component_cuts(np.zeros((28, 5), np.float32)).size == 0
