@@ -109,6 +109,11 @@ def fly(
     rtl_lanes: int = typer.Option(16, help="rtl backend: MAC lanes."),
     rtl_sim: str = typer.Option("verilator", help="rtl backend: verilator or amaranth."),
     seed: int = typer.Option(0, help="Seed of the planner's choices after rejected moves."),
+    instances: int = typer.Option(1, help="Vehicles to fly in one world, one loop each (edgeflight sitl --instances "
+                                          "N): vehicle i on the connection's port + i, its start and target "
+                                          "i x --instance-spacing east of vehicle 0's."),
+    instance_spacing: float = typer.Option(3.0, help="Distance between consecutive vehicles' homes, east [m] (as "
+                                                     "edgeflight sitl's; a whole number of cells)."),
     out: Path = typer.Option(Path("fly_out"), help="Folder for flight.tlog, flight.csv, plots and metrics.json."),
     no_plots: bool = typer.Option(False, "--no-plots", help="Skip the PNG plots."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object with the metrics."),
@@ -160,10 +165,14 @@ def fly(
                            setpoints=setpoints, offboard=offboard, floor_clearance=floor_clearance, settle_s=settle,
                            estimate_timeout_s=estimate_timeout, hold_time_s=hold_time, link_timeout_s=link_timeout,
                            connect_timeout_s=connect_timeout, max_restarts=max_restarts, max_duration_s=max_duration,
-                           rtl_lanes=rtl_lanes, rtl_sim=rtl_sim, seed=seed, out_dir=str(out), plots=not no_plots)
+                           rtl_lanes=rtl_lanes, rtl_sim=rtl_sim, seed=seed, out_dir=str(out), plots=not no_plots,
+                           instances=instances, instance_spacing=instance_spacing)
         return cfg, origin
 
     cfg, origin = build()
+    if cfg.instances > 1:
+        _fly_several(cfg, origin, json_out)
+        return
     flight = prepare(cfg)
     if cfg.planner is None:
         stderr.print("[yellow]planner:[/] no planner bundle, flying the A* fallback (named in the metrics)",
@@ -185,6 +194,36 @@ def fly(
                      f"{_num(metrics['loop_latency_ms_p99'])} ms, {metrics['commands_sent']} commands, "
                      f"{_num(metrics['duration_s'])} s; files in {cfg.out_dir}", highlight=False, soft_wrap=True)
     if metrics.get("final_phase") == "aborted":
+        raise typer.Exit(code=1)
+
+
+def _fly_several(cfg, origin: dict, json_out: bool) -> None:
+    """`edgeflight fly --instances N`: every vehicle's loop in this process (firmware_sim.controller.several)."""
+    from firmware_sim.controller.several import fly_several
+
+    stderr.print(f"edgeflight fly: {cfg.instances} vehicles from {cfg.connect} (port + i), "
+                 f"{'lockstep' if cfg.lockstep else 'real time'}, backend {cfg.backend}; world {origin}",
+                 highlight=False, soft_wrap=True)
+
+    def on_phase(i, previous, new):
+        stderr.print(f"vehicle {i}: {previous.value} -> {new.value}", highlight=False)
+
+    try:
+        summary = fly_several(cfg, on_phase=on_phase)
+    except KeyboardInterrupt:
+        raise typer.Exit(code=130) from None
+    summary["world"] = origin
+    if json_out:
+        summary["vehicles"] = [{k: v for k, v in m.items() if k not in ("events", "plan_cells")}
+                               for m in summary["vehicles"]]
+        emit_json(summary)
+    else:
+        for m in summary["vehicles"]:
+            stderr.print(f"vehicle {m['instance']}: {m['outcome']}, |p - p_d|_1 mean {_num(m['pos_err_l1_mean'])} m",
+                         highlight=False)
+        stderr.print(f"least separation between vehicles {_num(summary['min_separation_m'])} m; files in "
+                     f"{cfg.out_dir}/vehicle_*", highlight=False, soft_wrap=True)
+    if summary["final_phase"] == "aborted":
         raise typer.Exit(code=1)
 
 

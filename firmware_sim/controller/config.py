@@ -75,6 +75,11 @@ class FlightConfig:
     """Seed of the planner's tie-breaking after rejected moves."""
     rtl_lanes: int = 16
     rtl_sim: str = "verilator"
+    instances: int = 1
+    """Vehicles flown at once, one loop each (`firmware_sim.controller.several`): vehicle i on
+    the connection's port + i (PX4 multi-instance, `edgeflight sitl --instances`)."""
+    instance_spacing: float = 3.0
+    """Distance between consecutive vehicles' homes, east [m] (as the vehicles'; whole cells)."""
     params: QuadrotorParams = field(default_factory=QuadrotorParams)
     out_dir: str | None = None
     """Where flight.tlog, flight.csv, path_3d.png, tracking.png and metrics.json go (None: nowhere)."""
@@ -99,5 +104,10 @@ class FlightConfig:
             raise InputError(f"offboard must be actuator or rates, got {self.offboard!r}")
         if self.signing_key is not None and (not isinstance(self.signing_key, bytes) or len(self.signing_key) != 32):
             raise InputError("signing-key must be 32 bytes")
+        if not (isinstance(self.instances, int) and 1 <= self.instances <= 100):
+            raise InputError(f"instances must be in 1..100, got {self.instances!r}")
+        if not (isinstance(self.instance_spacing, (int, float)) and math.isfinite(self.instance_spacing)
+                and self.instance_spacing >= 1.5):
+            raise InputError(f"instance-spacing must be >= 1.5 m, got {self.instance_spacing!r}")
         if int(self.max_restarts) < 0:
             raise InputError("max-restarts must be >= 0")

@@ -306,14 +306,34 @@ class Flight(PhaseMachine):
         return self._send_setpoint("actuator", stamp_us, controls=[0.0] * 8)
 
     # ------------------------------------------------------------------ the loop
-    def run(self) -> dict:
+    def _land_if_flying(self, why: str) -> None:
+        """Leave a vehicle that is still in the air landing (NAV_LAND), once."""
+        v = self.vehicle
+        if (v.armed and self.phase not in (Phase.LANDING, Phase.LANDED) and self.link.target_system is not None
+                and not self._told_to_land):
+            self._told_to_land = True
+            try:
+                self.link.command_long(M.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
+                self._event(why)
+            except OSError:
+                pass
+
+    def run(self, linger: Callable[[], bool] | None = None) -> dict:
+        """The loop, until landed/aborted or stop(). linger (lockstep, several vehicles of one
+        lockstep world): after the flight has ended, keep answering the vehicle's frames with
+        idle controls while linger() is true, so that the shared clock keeps going for the
+        others (a vehicle still in the air is first told to land)."""
         cfg, v = self.cfg, self.vehicle
         period = 1.0 / cfg.rate_hz
         cpu0 = time.thread_time()
         last_step = time.monotonic()
         next_heartbeat = 0.0
+        self._told_to_land = False
+        lingering = linger is not None and cfg.lockstep
         try:
-            while not self._stop and self.phase not in TERMINAL:
+            while not self._stop and (self.phase not in TERMINAL or (lingering and linger())):
+                if self.phase in TERMINAL:
+                    self._land_if_flying("flight over, the others fly on: told the vehicle to land")
                 if time.monotonic() >= next_heartbeat:  # our own 1 Hz HEARTBEAT: a udpout peer learns of us
                     next_heartbeat = time.monotonic() + 1.0
                     self.link.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_ONBOARD_CONTROLLER,
@@ -328,7 +348,13 @@ class Flight(PhaseMachine):
                     t_in, cpu_in = time.perf_counter(), time.thread_time()
                     frame = self._handle(msg)
                     if self.phase in TERMINAL:
-                        break
+                        if not lingering:
+                            break
+                        if frame and v.frame_us != self.last_answer_us:  # idle answer, not recorded
+                            self.last_answer_us, self.last_answer_msg = v.frame_us, self._idle(v.frame_us)
+                        elif frame and self.last_answer_msg is not None:
+                            self.link.send(self.last_answer_msg)
+                        continue
                     if not frame or self.phase in OFFLINE:
                         continue
                     if cfg.lockstep:
@@ -349,12 +375,8 @@ class Flight(PhaseMachine):
                 if not cfg.lockstep:
                     self.advance()
         finally:
-            if v.armed and self.phase not in (Phase.LANDING, Phase.LANDED) and self.link.target_system is not None:
-                try:  # stopped in the air (Ctrl-C, wall-clock limit): leave the vehicle landing, not drifting
-                    self.link.command_long(M.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
-                    self._event("stopped in the air: told the vehicle to land")
-                except OSError:
-                    pass
+            # stopped in the air (Ctrl-C, wall-clock limit): leave the vehicle landing, not drifting
+            self._land_if_flying("stopped in the air: told the vehicle to land")
             self.link.close()
             self.loop_cpu_s += time.thread_time() - cpu0
         return self.metrics()

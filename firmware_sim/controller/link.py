@@ -171,16 +171,20 @@ class VehicleLink:
                 if msg is None:
                     break
                 parsed.append(msg)
+        if not parsed:
+            return out
+        now = time.time()  # what came in together is stamped together (one read of the socket)
+        tlog = self.tlog
         for msg in parsed:
             if msg.get_type() == "BAD_DATA":
                 self.rx_bad += 1
                 continue
-            now = time.time()
-            self.rx_messages += 1
-            self.last_rx_wall = time.monotonic()
-            if self.tlog is not None:
-                self.tlog.write(msg, now)
+            if tlog is not None:
+                tlog.write(msg, now)
             out.append(msg)
+        if out:
+            self.rx_messages += len(out)
+            self.last_rx_wall = time.monotonic()
         return out
 
     def _receive_udp(self, limit: int) -> list:

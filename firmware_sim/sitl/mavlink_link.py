@@ -89,11 +89,6 @@ class _Link:
 
     def _parse(self, data: bytes) -> list:
         """Parse one chunk on a fresh parser state; count and drop everything bad."""
-        mav = self.mav
-        mav.buf = bytearray()
-        mav.buf_index = 0
-        mav.expected_length = mavlink.HEADER_LEN_V1 + 2
-        mav.have_prefix_error = False
         c = self.counters
         c.rx_bytes += len(data)
         if not self.signing:  # well-formed unsigned MAVLink 2 datagrams: decoded whole, same messages
@@ -101,6 +96,11 @@ class _Link:
             if fast is not None:
                 c.rx_messages += len(fast)
                 return fast
+        mav = self.mav
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+        mav.have_prefix_error = False
         try:
             parsed = mav.parse_buffer(data) or []
         except Exception:  # pymavlink raises on a few malformed inputs even when robust
