@@ -103,3 +103,32 @@ def test_header_holds_the_bundle_weights(tracker_bundle, tmp_path):
     block = header.split("tracker_fc1_weight[")[1].split("};")[0].split("{", 1)[1]
     nums = np.array([int(s) for s in block.replace("\n", " ").split(",") if s.strip()])
     assert np.array_equal(nums, w.reshape(-1))
+
+
+def pointwise_bundle(seed=3) -> Bundle:
+    """1x1x1 convolutions, full-range weights: unpadded with stride 1 and (2, 1, 3) (the C
+    kernel's one-sum-over-channels path), symmetric and asymmetric padding (the general path)."""
+    rng = np.random.default_rng(seed)
+    t, fr, layers = {}, {}, []
+    v = {"g": ([5, 4, 5, 7], 2), "a": ([6, 4, 5, 7], 1), "b": ([3, 2, 5, 3], 1), "c": ([4, 4, 7, 5], 0),
+         "out": ([2, 5, 8, 8], 0)}
+    specs = [("a", "g", [1, 1, 1], [0, 0, 0], "relu"), ("b", "a", [2, 1, 3], [0, 0, 0], "none"),
+             ("c", "b", [1, 1, 1], [1, 1, 1], "leaky_relu"), ("out", "c", [1, 1, 1], [0, 1, 2, 1, 0, 1], "none")]
+    for name, src, stride, padding, act in specs:
+        m, c = v[name][0][0], v[src][0][0]
+        t[f"{name}.w"] = rng.integers(-32768, 32768, (m, c, 1, 1, 1)).astype(np.int16)
+        t[f"{name}.b"] = rng.integers(-(2**31), 2**31, m).astype(np.int32)
+        fr[f"{name}.w"], fr[f"{name}.b"] = 12, 12 + v[src][1]
+        layers.append({"name": name, "op": "conv3d", "inputs": [src], "output": name, "weight": f"{name}.w",
+                       "bias": f"{name}.b", "shift": 12 + v[src][1] - v[name][1], "activation": act,
+                       "stride": stride, "padding": padding, **({"leaky_shift": 3} if act == "leaky_relu" else {})})
+    values = {k: {"shape": s, "frac_bits": f} for k, (s, f) in v.items()}
+    io = lambda n: {"name": n, "shape": values[n]["shape"], "frac_bits": values[n]["frac_bits"]}  # noqa: E731
+    n_out = int(np.prod(values["out"]["shape"]))
+    out = {**io("out"), "scale": [1.0] * n_out, "offset": [0.0] * n_out}
+    return Bundle("pointwise", "test", [io("g")], [out], values, layers, t, fr)
+
+
+def test_pointwise_convolutions_bit_exact(tmp_path):
+    b = pointwise_bundle()
+    _check(b, extreme_codes(b, n_random=40, seed=4), tmp_path)
