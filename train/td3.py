@@ -48,7 +48,8 @@ import torch.nn.functional as F
 
 from train.checkpoint import load_checkpoint, save_checkpoint
 from train.tracker_env import EnvConfig, Randomization, TrackerEnv
-from train.tracker_validation import _score, baseline_scores, split_references, validate_controller
+from train.tracker_validation import _score, baseline_scores, plot_curves, split_references, validate_controller
+from uav.constants import GRAVITY
 from uav.controllers import (
     OBSERVATION_LAYOUT,
     OUTPUT_NEGATIVE_SLOPE,
@@ -63,6 +64,8 @@ from uav.rate_control import RATE_DEFAULTS, rate_limits, rates_output_scaling
 from uav.references import References
 
 KIND = "tracker_actor"
+__all__ = ["KIND", "TrackerConfig", "Actor", "Critic", "actor_config", "build_actor", "macs_per_decision",
+           "policy_function", "load_actor_controller", "validate", "train_tracker", "strip_checkpoint", "plot_curves"]
 
 
 @dataclass
@@ -143,6 +146,14 @@ class TrackerConfig(Randomization):
     'relative': each condition's score divided by the better of PID's and the geometric
     controller's on the same validation flights, then averaged (both conditions weigh alike,
     as in the targets)."""
+    init_imitation: bool = False
+    """With `init_from`: first run the DAgger rounds from that actor (it flies from round 0, its
+    normalisation is kept), then TD3 (none with td3_steps 0): imitation polishing."""
+    settled_weight: float = 0.0
+    """Extra weight of pairs near the reference in the imitation loss: each pair counts
+    1 + settled_weight exp(-d / 5 cm), d its distance to the reference (weights of mean 1)."""
+    expert_gains: tuple = ()
+    """The geometric teacher's gains (k_x/m, k_v/m, k_R, k_W, feedback limit in g); () Lee's."""
     init_from: str | None = None
     """Start fine-tuning from this tracker checkpoint's actor instead of pre-training (same
     observation, widths and action); its normalisation and the label scales are measured on
@@ -330,7 +341,7 @@ def train_tracker(cfg: TrackerConfig, out_path=None, resume: str | None = None,
                                            gamma=cfg.gamma, action=cfg.action, **Randomization.pick(cfg)), params,
                      seed=cfg.seed)
     obs_dim = env.observation.size
-    expert = GeometricController(params)
+    expert = expert_controller(cfg, params)
     actor = Actor(obs_dim, cfg.hidden)
     critics = [Critic(obs_dim, cfg.critic_hidden) for _ in range(2)]
     curves = {"pretrain": [], "td3": [], "validation": []}
@@ -387,7 +398,7 @@ def train_tracker(cfg: TrackerConfig, out_path=None, resume: str | None = None,
 
     if cfg.init_from and ts is None:  # fine-tune a trained actor: no pre-training
         label_scale = _init_from_checkpoint(actor, cfg, env, expert, rng)
-        state["phase"] = "td3"
+        state["phase"] = "pretrain" if cfg.init_imitation else "td3"
         consider("init")
         state["pretrained_val"] = state.get("best_val")
         for c in critics:
@@ -397,9 +408,10 @@ def train_tracker(cfg: TrackerConfig, out_path=None, resume: str | None = None,
     # ---------------------------------------------------------------- phase 1: DAgger
     obs_buf, lab_buf = [], []
     if state["phase"] == "pretrain":
-        fresh = state["round"] == 0  # else normalisation and label scales come from the checkpoint
+        # else normalisation and label scales come from the checkpoint (resumed or init_from)
+        fresh = state["round"] == 0 and not cfg.init_from
         opt = torch.optim.Adam(actor.parameters(), lr=cfg.pretrain_lr)
-        if state["round"] == 0:
+        if fresh:
             consider("untrained")
         policy = policy_function(actor)
         while state["round"] < cfg.pretrain_rounds:
@@ -409,7 +421,7 @@ def train_tracker(cfg: TrackerConfig, out_path=None, resume: str | None = None,
                 label = env.expert_output(expert)
                 obs_buf.append(obs.astype(np.float32))
                 lab_buf.append(label.astype(np.float32))
-                drive = label if r == 0 else policy(obs)
+                drive = label if r == 0 and not cfg.init_from else policy(obs)
                 obs, *_ = env.step(drive + rng.normal(0.0, cfg.collect_noise, drive.shape))
             x = torch.as_tensor(np.concatenate(obs_buf))
             y = torch.as_tensor(np.concatenate(lab_buf))
@@ -421,11 +433,12 @@ def train_tracker(cfg: TrackerConfig, out_path=None, resume: str | None = None,
                 cosine = 0.5 * (1 + np.cos(np.pi * r / max(1, cfg.pretrain_rounds - 1)))
                 g["lr"] = cfg.pretrain_lr * (0.1 + 0.9 * cosine)
             losses = []
+            weight = settled_weights(x, cfg.settled_weight)
             for _ in range(cfg.pretrain_epochs):
                 perm = torch.randperm(x.shape[0])
                 for i in range(0, x.shape[0], cfg.pretrain_batch):
                     idx = perm[i:i + cfg.pretrain_batch]
-                    loss = (((actor(x[idx]) - y[idx]) / label_scale) ** 2).mean()
+                    loss = ((((actor(x[idx]) - y[idx]) / label_scale) ** 2).mean(1) * weight[idx]).mean()
                     opt.zero_grad()
                     loss.backward()
                     opt.step()
@@ -532,6 +545,22 @@ def train_tracker(cfg: TrackerConfig, out_path=None, resume: str | None = None,
     return {"actor": final, "curves": curves, "state": state, "config": cfg}
 
 
+def settled_weights(obs: torch.Tensor, extra: float) -> torch.Tensor:
+    """Per-pair imitation weights 1 + extra exp(-d / 5 cm), d = |obs desired_position| (the
+    distance to the reference), scaled to mean 1 (TrackerConfig.settled_weight)."""
+    w = 1.0 + extra * torch.exp(-obs[:, 0:3].norm(dim=1) / 0.05)
+    return w / w.mean()
+
+
+def expert_controller(cfg: TrackerConfig, params: QuadrotorParams) -> GeometricController:
+    """The labelling geometric controller: Lee's gains, or `cfg.expert_gains`."""
+    if not cfg.expert_gains:
+        return GeometricController(params)
+    kx, kv, kr, kw, fb = (float(v) for v in cfg.expert_gains)
+    m = params.mass
+    return GeometricController(params, kx=kx * m, kv=kv * m, kr=kr, kw=kw, max_feedback_acc=fb * GRAVITY)
+
+
 def _init_from_checkpoint(actor: Actor, cfg: TrackerConfig, env: TrackerEnv, expert, rng) -> torch.Tensor:
     """Load `cfg.init_from`'s folded actor into `actor` (unfolded with the normalisation of the
     states it visits over `pretrain_steps` steps); returns the label scales measured there."""
@@ -568,30 +597,3 @@ def strip_checkpoint(src, dst) -> None:
     meta = {k: v for k, v in data["meta"].items() if k != "curves"}
     meta["curves"] = {"validation": data["meta"].get("curves", {}).get("validation", [])}
     save_checkpoint(dst, KIND, data["config"], data["state_dict"], meta)
-
-
-def plot_curves(curves: dict, path) -> None:
-    """Training curves: pre-training loss, TD3 reward, validation position error (PNG)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(1, 3, figsize=(13, 3.6))
-    pre = curves.get("pretrain", [])
-    if pre:
-        ax[0].semilogy([r["pairs"] for r in pre], [r["loss"] for r in pre], "o-")
-    ax[0].set(title="pre-training (DAgger)", xlabel="labelled pairs", ylabel="normalised MSE")
-    td3 = curves.get("td3", [])
-    if td3:
-        ax[1].plot([r["td3_step"] for r in td3], [r["reward"] for r in td3], "-")
-    ax[1].axhline(1 / np.sqrt(2 * np.pi), color="grey", ls=":", label="max (eq. 4.1)")
-    ax[1].set(title="TD3 fine-tuning", xlabel="environment steps", ylabel="mean reward per step")
-    ax[1].legend()
-    val = [v for v in curves.get("validation", []) if v.get("pos_err_l1") == v.get("pos_err_l1")]
-    if val:
-        ax[2].semilogy([v["wall_s"] / 60 for v in val], [v["pos_err_l1"] for v in val], "o-")
-    ax[2].set(title="validation flights", xlabel="wall time [min]", ylabel="pos_err_l1 [m]")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)

@@ -24,7 +24,8 @@ while reward, crashes and the expert's labels use the true state (a privileged t
 true state even so. `set_difficulty(level)` scales F, the noise levels and the gust force by level in [0, 1]
 (the curriculum of train/td3.py). `protocol_starts` is the fraction of episodes that start
 like an evaluation flight (at rest, 0.5 m from p_d(0), R_d(0)), so the joining transient
-is trained on. Reward: eq. 4.1 plus, with `shaping` w > 0, the potential-based term
+is trained on; `settled_starts` the fraction that start almost on the reference.
+Reward: eq. 4.1 plus, with `shaping` w > 0, the potential-based term
 w (gamma Phi(s') - Phi(s)), Phi = -|p - p_d|_2 (Ng et al. 1999: it leaves the optimal
 policy unchanged and gives the far-from-reference transient, where eq. 4.1 is flat, a
 gradient). Autoreset is SAME_STEP: the returned observation of a finished vehicle
@@ -72,6 +73,9 @@ def tracking_reward(delta: np.ndarray) -> np.ndarray:
     return np.exp(-0.5 * delta * delta) * REWARD_PEAK
 
 
+SETTLED_SCALE = 0.05
+"""Start errors of `settled_starts` episodes relative to the usual ones (0.5 m -> 2.5 cm etc.)."""
+
 TEACHERS = ("estimate", "truth")
 """What the labelling controller sees: the state estimate the policy observes, or the true state."""
 
@@ -93,6 +97,10 @@ class Randomization:
     """Fraction of episodes that start like an evaluation flight (rest, 0.5 m off, t = 0)."""
     shaping: float = 0.0
     """Weight w of the potential-based shaping term (module docstring)."""
+    settled_starts: float = 0.0
+    """Fraction of episodes that start almost on the reference (the start errors of `EnvConfig`
+    times `SETTLED_SCALE`), so that imitation sees many settled states: their small commands
+    are where a copy of the teacher loses precision (steady-state error)."""
     nominal_episodes: float = 0.0
     """Fraction of episodes that fly the nominal vehicle and observe the true state (no mismatch,
     lag, delay or noise; gusts as configured), so that a randomized recipe still sees the nominal
@@ -240,6 +248,17 @@ class TrackerEnv(VectorEnv):
         self.state.velocity[idx] = ref.vel + _random_vectors(rng, m, c.start_velocity)
         self.state.rotation[idx] = ref.rotation @ expm_so3(_random_vectors(rng, m, c.start_tilt))
         self.state.body_rate[idx] = ref.body_rate + _random_vectors(rng, m, c.start_rate)
+        if c.settled_starts > 0:  # some episodes start almost on the reference
+            near = rng.uniform(0.0, 1.0, m) < c.settled_starts
+            if near.any():
+                sub, n_near = idx[near], int(near.sum())
+                self.state.position[sub] = ref.pos[near] + _random_vectors(rng, n_near, SETTLED_SCALE * c.start_offset)
+                self.state.velocity[sub] = ref.vel[near] + _random_vectors(rng, n_near,
+                                                                           SETTLED_SCALE * c.start_velocity)
+                self.state.rotation[sub] = ref.rotation[near] @ expm_so3(
+                    _random_vectors(rng, n_near, SETTLED_SCALE * c.start_tilt))
+                self.state.body_rate[sub] = ref.body_rate[near] + _random_vectors(rng, n_near,
+                                                                                  SETTLED_SCALE * c.start_rate)
         if c.protocol_starts > 0:  # some episodes start like an evaluation flight
             proto = idx[rng.uniform(0.0, 1.0, m) < c.protocol_starts]
             if proto.size:

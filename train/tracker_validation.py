@@ -4,8 +4,8 @@ controller, and the scores that select the shipped actor.
 Owns: `split_references` (the validation references held out of the training set),
 `ROBUST` (the robust evaluation conditions), `validate_controller` (evaluation-protocol
 flights on the validation references), `baseline_scores` (the better of PID and geometric
-per condition) and the selection score (`_score`). Must not: import torch (train.td3 flies
-the actor through these).
+per condition), the selection score (`_score`) and the training-curve plot (`plot_curves`,
+re-exported by train.td3). Must not: import torch (train.td3 flies the actor through these).
 """
 
 from __future__ import annotations
@@ -61,3 +61,30 @@ def _score(v: dict, reference: dict | None = None) -> float:
     `reference[prefix]` when given (TrackerConfig.select 'relative')."""
     prefixes = ("", "robust_") if "robust_pos_err_l1" in v else ("",)
     return float(np.mean([_one(v, p) / (reference[p] if reference else 1.0) for p in prefixes]))
+
+
+def plot_curves(curves: dict, path) -> None:
+    """Training curves: pre-training loss, TD3 reward, validation position error (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 3, figsize=(13, 3.6))
+    pre = curves.get("pretrain", [])
+    if pre:
+        ax[0].semilogy([r["pairs"] for r in pre], [r["loss"] for r in pre], "o-")
+    ax[0].set(title="pre-training (DAgger)", xlabel="labelled pairs", ylabel="normalised MSE")
+    td3 = curves.get("td3", [])
+    if td3:
+        ax[1].plot([r["td3_step"] for r in td3], [r["reward"] for r in td3], "-")
+    ax[1].axhline(1 / np.sqrt(2 * np.pi), color="grey", ls=":", label="max (eq. 4.1)")
+    ax[1].set(title="TD3 fine-tuning", xlabel="environment steps", ylabel="mean reward per step")
+    ax[1].legend()
+    val = [v for v in curves.get("validation", []) if v.get("pos_err_l1") == v.get("pos_err_l1")]
+    if val:
+        ax[2].semilogy([v["wall_s"] / 60 for v in val], [v["pos_err_l1"] for v in val], "o-")
+    ax[2].set(title="validation flights", xlabel="wall time [min]", ylabel="pos_err_l1 [m]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

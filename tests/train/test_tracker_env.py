@@ -163,3 +163,20 @@ def test_nominal_episodes_observe_the_truth_on_the_nominal_vehicle(refs):
         env.step(env.expert_output(expert))
     assert 0.25 < np.mean(fractions) < 0.55
     assert not TrackerEnv(refs, EnvConfig(n_envs=8, noise=True, mismatch=0.2), seed=3).clean.any()
+
+
+def test_settled_starts_begin_almost_on_the_reference(refs):
+    """`settled_starts` 1: every episode starts within SETTLED_SCALE of the usual start errors
+    (2.5 cm, 2.5 cm/s); without it the errors reach the usual 0.5 m."""
+    from train.tracker_env import SETTLED_SCALE
+
+    near = TrackerEnv(refs, EnvConfig(n_envs=64, extended=True, settled_starts=1.0), seed=2)
+    near.reset(seed=3)
+    ref = near.reference()
+    d = np.linalg.norm(near.state.position - ref.pos, axis=1)
+    dv = np.linalg.norm(near.state.velocity - ref.vel, axis=1)
+    assert d.max() <= SETTLED_SCALE * 0.5 + 1e-12 and dv.max() <= SETTLED_SCALE * 0.5 + 1e-12 and d.min() >= 0
+    assert d.max() > 0.5 * SETTLED_SCALE * 0.5  # drawn, not all zero
+    usual = TrackerEnv(refs, EnvConfig(n_envs=64, extended=True), seed=2)
+    usual.reset(seed=3)
+    assert np.linalg.norm(usual.state.position - usual.reference().pos, axis=1).max() > 0.2

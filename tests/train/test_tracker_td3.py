@@ -20,6 +20,7 @@ from train.td3 import (
 )
 from train.tracker_presets import ci_config
 from train.tracker_validation import _score
+from uav.constants import GRAVITY
 from uav.controllers import OUTPUT_NEGATIVE_SLOPE, command_from_output
 from uav.dynamics import QuadrotorParams
 
@@ -172,3 +173,38 @@ def test_init_from_unfolds_the_checkpoint_and_relative_score(short_run, tmp_path
     v = {"pos_err_l1": 0.04, "crashed": 0.0, "robust_pos_err_l1": 0.3, "robust_crashed": 0.5}
     assert _score(v) == pytest.approx(0.5 * (0.04 + 0.65))
     assert _score(v, {"": 0.02, "robust_": 0.65}) == pytest.approx(0.5 * (2.0 + 1.0))
+
+
+def test_settled_weights_and_teacher_gains():
+    """Imitation weights grow near the reference and have mean 1; expert_gains set the teacher."""
+    from dataclasses import replace
+
+    from train.td3 import TrackerConfig, expert_controller, settled_weights
+
+    obs = torch.zeros(3, 42)
+    obs[:, 0] = torch.tensor([0.0, 0.05, 1.0])  # distance to the reference [m]
+    w = settled_weights(obs, 4.0)
+    assert float(w.mean()) == pytest.approx(1.0) and w[0] > w[1] > w[2]
+    assert torch.allclose(settled_weights(obs, 0.0), torch.ones(3))
+    lee = expert_controller(TrackerConfig(), PARAMS)
+    assert lee.kx == pytest.approx(16.0 * PARAMS.mass)
+    stiff = expert_controller(replace(TrackerConfig(), expert_gains=(25.0, 7.0, 8.81, 2.54, 1.2)), PARAMS)
+    assert stiff.kx == pytest.approx(25.0 * PARAMS.mass) and stiff.max_feedback_acc == pytest.approx(1.2 * GRAVITY)
+
+
+def test_polish_preset_imitates_from_the_checkpoint(short_run, tmp_path):
+    """`init_imitation`: DAgger rounds start from the checkpoint's actor (no untrained phase, no
+    TD3 with td3_steps 0); the saved actor is never worse on validation than the start."""
+    from dataclasses import replace
+
+    from train.tracker_presets import polish_config
+
+    path, _ = short_run
+    cfg = replace(polish_config(str(path)), n_envs=16, pretrain_rounds=2, pretrain_steps=30, pretrain_epochs=1,
+                  validate_robust=False, select="absolute", val_per_shape=1)
+    assert polish_config(str(path)).init_imitation and polish_config(str(path)).td3_steps == 0
+    result = train_tracker(cfg, out_path=tmp_path / "polish.pt")
+    val = result["curves"]["validation"]
+    assert [v["phase"] for v in val] == ["init", "pretrain", "pretrain"]
+    assert len(result["curves"]["pretrain"]) == 2 and not result["curves"]["td3"]
+    assert result["state"]["best_score"] == pytest.approx(min(_score(v) for v in val))
