@@ -27,6 +27,12 @@ def _world() -> WorldFrame:
     return WorldFrame(occ, np.array([2, 1, 9]), np.array([7, 1, 9]))
 
 
+def _short_world() -> WorldFrame:
+    occ = np.zeros((10, 10, 10), dtype=bool)
+    occ[3, 0:6, 8:10] = True  # a low wall between start and target of both vehicles
+    return WorldFrame(occ, np.array([2, 1, 9]), np.array([4, 1, 9]))
+
+
 def test_each_vehicle_flies_the_same_grid_from_its_own_home():
     world = _world()
     w1 = vehicle_world(world, 1, 3.0)
@@ -80,7 +86,7 @@ def test_fly_instances_flies_two_vehicles_of_a_fleet_in_one_world(tmp_path):
         proc = subprocess.run([sys.executable, "-m", "edgeflight_cli.main", "fly", "--connect",
                                f"udpin://127.0.0.1:{base}", "--lockstep", "--json", "--instances", "2",
                                "--backend", "geometric", "--planner", "astar", "--scenario-file",
-                               write_world(_world(), tmp_path / "world.npz"), "--settle", "0.5", "--no-plots",
+                               write_world(_short_world(), tmp_path / "world.npz"), "--settle", "0.5", "--no-plots",
                                "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=400)
     finally:
         fleet.stop()
