@@ -297,7 +297,8 @@ def bench_fastpaths(n: int) -> list[dict]:
     from export.golden import GoldenModel
     from export.golden_fast import DenseFastPath
     from firmware_sim.controller.estimation import kf_update
-    from firmware_sim.mavlink_datagram import decode_datagram
+    from firmware_sim.controller.reference_table import ReferenceTable
+    from firmware_sim.mavlink_datagram import decode_datagram, encode_message
     from uav.controllers import ReferenceSample, TrackerObservation
     from uav.dynamics import QuadState
     from uav.observation_scalar import ScalarTrackerObservation
@@ -349,7 +350,37 @@ def bench_fastpaths(n: int) -> list[dict]:
 
     same = [m.to_dict() for m in pymavlink_parse()] == [m.to_dict() for m in decode_datagram(frame)]
     row("lockstep frame datagram decoded (4 messages)", pymavlink_parse, lambda: decode_datagram(frame), same)
+    frame_msgs = decode_datagram(frame)
+    packer, encoder = M.MAVLink(None, 1, 1), M.MAVLink(None, 1, 1)
+    same = all(m.pack(packer) == encode_message(encoder, m) for m in frame_msgs)
+    row("lockstep frame's 4 messages packed", lambda: [m.pack(packer) for m in frame_msgs],
+        lambda: [encode_message(encoder, m) for m in frame_msgs], same)
+    traj = _mission_trajectory()
+    table = ReferenceTable(traj, 1.0 / 125.0)
+    ks = iter(range(10**9))
+
+    def ref_time():
+        return (next(ks) % (table.size - 1)) / 125.0 + 1e-12
+
+    worst = max(float(np.max(np.abs(table.row(k / 125.0)[3].body_rate - traj.reference(k / 125.0 + 1e-12).body_rate)))
+                for k in range(table.size))
+    row("reference at a lockstep frame (position ... flat attitude, ReferenceSample)",
+        lambda: traj.reference(ref_time()), lambda: table.row(ref_time()), worst <= 1e-9)
     return rows
+
+
+def _mission_trajectory():
+    """The desired trajectory of the fly benchmark's default world (A* plan), for the reference rows."""
+    import numpy as np
+
+    from edgeflight_cli.fly_cmds import build_world
+    from firmware_sim.controller.mission import AStarPlanner, mission_trajectory
+    from uav.trajectory import TrajectoryGenerator
+
+    world, _ = build_world(None, 0, 0, 10, "10,25", False, 4.0, 1.0)
+    gen = TrajectoryGenerator()
+    home = np.array([0.0, 0.0, -0.05])
+    return mission_trajectory(world.placed(home, 0.5), AStarPlanner(generator=gen).plan(world), home, 0.0, gen)
 
 
 def _write_fastpaths(rows: list, start_load) -> None:
@@ -359,10 +390,13 @@ def _write_fastpaths(rows: list, start_load) -> None:
            ("speedup", "speed-up"), ("same_result", "same result")],
           notes="CPU time of this thread per call, best of 3 runs. Reference: export.golden.GoldenModel.predict_raw, "
                 "uav.controllers.TrackerObservation.build, filterpy.kalman.update, a pymavlink parser "
-                "(parse_buffer on a fresh MAVLink object, as one datagram of a lockstep frame). Fast: "
+                "(parse_buffer on a fresh MAVLink object, as one datagram of a lockstep frame), pymavlink's pack, "
+                "the trajectory's reference at the frame time (DesiredTrajectory.reference). Fast: "
                 "export.golden_fast.DenseFastPath (identical codes), uav.observation_scalar (equal to 1e-12), "
                 "firmware_sim.controller.estimation.kf_update (filterpy's operations), "
-                "firmware_sim.mavlink_datagram.decode_datagram (the same message objects). Shipped tracker bundle. "
+                "firmware_sim.mavlink_datagram.decode_datagram (the same message objects), encode_message (the same "
+                "bytes), firmware_sim.controller.reference_table (the row computed once per flight, equal to 1e-9). "
+                "Shipped tracker bundle. "
                 f"Load average at the start {start_load[0]:.1f}, when done {load[0]:.1f} on {os.cpu_count()} cores.",
           extra={"load_average": load, "load_average_at_start": start_load})
 

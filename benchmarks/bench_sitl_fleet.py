@@ -39,6 +39,7 @@ from firmware_sim.sitl.fleet import Fleet  # noqa: E402
 _CONTROLLER = textwrap.dedent("""
     import select, socket, sys, time
     from pymavlink.dialects.v20 import common as M
+    from firmware_sim.mavlink_datagram import decode_datagram, encode_message
     base, n, frames = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
     socks = []
     for i in range(n):
@@ -61,14 +62,16 @@ _CONTROLLER = textwrap.dedent("""
                     data, peer = s.recvfrom(65535)
                 except BlockingIOError:
                     break
-                for msg in mav.parse_buffer(data) or []:
+                msgs = decode_datagram(data)  # a frame datagram decoded whole (pymavlink parses anything else)
+                for msg in (msgs if msgs is not None else mav.parse_buffer(data) or []):
                     if msg.get_type() != 'HIGHRES_IMU':
                         continue
                     if t0 is None:
                         t0, c0 = time.perf_counter(), time.process_time()
                     u = [0.0, 0.0, 0.0, 0.05, 0, 0, 0, 0]
                     sp = M.MAVLink_set_actuator_control_target_message(msg.time_usec, 0, msg.get_srcSystem(), 1, u)
-                    s.sendto(sp.pack(mav), peer)
+                    s.sendto(encode_message(mav, sp), peer)
+                    mav.seq = (mav.seq + 1) % 256
                     answered[k] += 1
     print(time.perf_counter() - t0, time.process_time() - c0)
 """)
@@ -236,7 +239,9 @@ def main() -> None:
                 "(MAVSDK's servers run in their own processes); msgs per sim s counts what each vehicle sent (a pass "
                 "that falls behind sends each stream once, so below 1x real time fewer than the nominal ~305 per "
                 "sim s). Lockstep: frames at 125 Hz, the world advances "
-                "when every vehicle's frame is answered; CPU s = vehicles' thread + controller process. Targets: "
+                "when every vehicle's frame is answered (the controller process decodes each frame datagram with "
+                "firmware_sim.mavlink_datagram.decode_datagram and packs its answer with encode_message); CPU s = "
+                "vehicles' thread + controller process. Targets: "
                 "10 vehicles at 1x real time, 100 vehicles in lockstep at >= 1x. "
                 f"Load average when done: {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (1/5/15 min) on "
                 f"{os.cpu_count()} cores: the machine was shared with other work, which slows every wall-clock "
