@@ -236,8 +236,15 @@ class LatticeNetwork:
         self.ln_pred_node = np.zeros(trie.n_nodes)  # ln P(node | parent), by node
         self.ln_pred_node[trie.prediction.indices] = trie.prediction.data
         self._slot = np.zeros(trie.n_nodes, np.int32)  # scratch: node -> one of its rows in a scatter-add
+        self._row_ids = np.arange(0, dtype=np.int32)
         self.width_mean = None if width_mean is None else np.asarray(width_mean, np.float64)
         self.width_var = None if width_var is None else np.asarray(width_var, np.float64) + 4.0
+
+    def _rows(self, n: int) -> np.ndarray:
+        """0 .. n-1 (int32), a view of one growing array."""
+        if self._row_ids.size < n:
+            self._row_ids = np.arange(max(n, 2 * self._row_ids.size), dtype=np.int32)
+        return self._row_ids[:n]
 
     def evidence(self, probs: np.ndarray, widths: np.ndarray) -> np.ndarray:
         """ln input-link weights per span and letter, (S, 26)."""
@@ -287,44 +294,48 @@ class LatticeNetwork:
         lu = self.evidence(probs, widths)
         max_len = int(max_len) if max_len is not None else int(self.depth.max())
         n_cuts = int(cuts.size)
-        states: list[tuple[np.ndarray, np.ndarray] | None] = [None] * n_cuts
-        states[0] = (np.array([0]), np.array([0.0]))
-        links: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, int]] = {}
+        if np.any(spans[:, 1] <= spans[:, 0]) or spans.min() < 0 or spans.max() >= n_cuts:
+            raise InputError("spans must run forward between cuts")
+        # cut by cut, left to right: the links into cut j are complete once every cut before it is
+        # done, so each cut's state is computed once and pushed along every span leaving it
+        order = np.argsort(spans[:, 0], kind="stable")
+        leave = np.searchsorted(spans[order, 0], np.arange(n_cuts + 1))
+        into_t: list[list[np.ndarray]] = [[] for _ in range(n_cuts)]  # links into each cut: targets
+        into_v: list[list[np.ndarray]] = [[] for _ in range(n_cuts)]  # ... and their ln levels
         min_rel = np.exp(-p.beam)
-        ends = spans[:, 1]
-        starts = spans[:, 0].tolist()
-        bounds = np.flatnonzero(np.diff(ends)) + 1
-        for lo, hi in zip([0, *bounds.tolist()], [*bounds.tolist(), spans.shape[0]]):
-            # every link into cut j, from the states at the start cuts of the spans ending at j
-            tgt, v = [], []
-            for s in range(lo, hi):
-                i = starts[s]
-                out = links.get(i)
-                if out is None:
-                    if states[i] is None:
-                        continue
-                    out = links[i] = self._links(*states[i], max_len)
-                tgt.append(out[0])
-                v.append(out[1] + lu[s].take(out[2]))
-            if not tgt:
+        last = None
+        for j in range(n_cuts):
+            if j == 0:
+                idx, val = np.array([0]), np.array([0.0])
+            else:
+                if not into_t[j]:
+                    continue
+                tgt, v = into_t[j], into_v[j]
+                into_t[j] = into_v[j] = []
+                tgt, v = (tgt[0], v[0]) if len(tgt) == 1 else (np.concatenate(tgt), np.concatenate(v))
+                top = float(v.max())
+                if not np.isfinite(top):
+                    continue
+                # the links into one neuron add in the linear domain: one compact scatter-add over the
+                # distinct targets (slot maps a node to one of its rows; the other rows of a node sum to 0)
+                rows = self._rows(tgt.size)
+                self._slot[tgt] = rows
+                acc = np.bincount(self._slot.take(tgt), weights=np.exp(v - top), minlength=tgt.size)
+                keep = np.flatnonzero(acc >= min_rel * acc.max())  # the beam
+                if keep.size > p.max_active:  # the max_active most excited
+                    keep = keep.take(np.argpartition(-acc.take(keep), p.max_active - 1)[: p.max_active])
+                idx, val = tgt.take(keep), np.log(acc.take(keep)) + top
+            if j == n_cuts - 1:
+                last = idx, val
+                break
+            out = order[leave[j]: leave[j + 1]]  # the spans leaving cut j
+            if out.size == 0:
                 continue
-            tgt, v = (tgt[0], v[0]) if len(tgt) == 1 else (np.concatenate(tgt), np.concatenate(v))
-            top = float(v.max())
-            if not np.isfinite(top):
-                continue
-            # the links into one neuron add in the linear domain: one compact scatter-add over
-            # the distinct targets (slot maps a node to one of its rows; no sort, no dense scan)
-            rows = np.arange(tgt.size, dtype=np.int32)
-            self._slot[tgt] = rows
-            rep = self._slot.take(tgt)
-            acc = np.bincount(rep, weights=np.exp(v - top), minlength=tgt.size)
-            first = np.flatnonzero(rep == rows)
-            idx, acc = tgt.take(first), acc.take(first)
-            keep = np.flatnonzero(acc >= min_rel * acc.max())  # the beam
-            if keep.size > p.max_active:  # the max_active most excited
-                keep = keep.take(np.argpartition(-acc.take(keep), p.max_active - 1)[: p.max_active])
-            states[int(ends[lo])] = (idx.take(keep), np.log(acc.take(keep)) + top)
-        last = states[n_cuts - 1]
+            tgt, base, letters, _ = self._links(idx, val, max_len)
+            v = base + lu.take(out, axis=0).take(letters, axis=1)  # + the input link of each span's evidence
+            for k, s in enumerate(spans[out, 1].tolist()):
+                into_t[s].append(tgt)
+                into_v[s].append(v[k])
         if last is None:
             return np.zeros(0, np.int64), np.zeros(0)
         idx, val = last
