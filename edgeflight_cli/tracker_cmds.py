@@ -54,6 +54,9 @@ def eval_tracker(
                                                       "(position, velocity, attitude, gyro)."),
     reference_file: Path | None = typer.Option(None, "--reference-file",
                                                   help=".npz with t (T,) s and pd (K, T, 3) m (yaw optional)."),
+    workers: int = typer.Option(1, min=1, max=1024, help="Split the trajectories over this many Ray workers "
+                                                         "(same results as one process)."),
+    address: str | None = typer.Option(None, help="With --workers: a Ray cluster to join (auto or ray://HOST:PORT)."),
     json_out: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ) -> None:
     """Fly trackers on the 800 test trajectories (or your own) and report per-shape metrics.
@@ -94,19 +97,25 @@ def eval_tracker(
         full = test_set(seed)
         per = trajectories // 4
         refs = full[np.concatenate([np.flatnonzero(full.shape == s)[:per] for s in SHAPE_ORDER])]
-    controllers = []
-    if model is not None:
-        controllers.append(ev.make_controller(model=str(model), dt=refs.dt))
-    for name in names:
-        controllers.append(ev.make_controller(name=name, dt=refs.dt))
-    results = {}
-    with progress() as bar:
-        task = bar.add_task("flying", total=len(controllers))
-        for ctrl in controllers:
-            label = ctrl.name if ctrl.name not in results else f"{ctrl.name}#{len(results)}"
-            results[label], _ = rollout.evaluate(ctrl, refs, seed=seed, conditions=conditions)
-            bar.advance(task)
+    specs = ([(None, str(model))] if model is not None else []) + [(name, None) for name in names]
+    controllers = [ev.make_controller(name=name, model=path, dt=refs.dt) for name, path in specs]
+    labels = []
+    for ctrl in controllers:
+        labels.append(ctrl.name if ctrl.name not in labels else f"{ctrl.name}#{len(labels)}")
+    if workers > 1 or address:
+        from edgeflight_cli.sweep.shard import evaluate_trackers
+
+        stderr.print(f"flying {len(controllers)} controller(s) on {min(workers, len(refs))} Ray workers")
+        results = dict(zip(labels, evaluate_trackers(specs, refs, seed, conditions, workers, address=address)))
+    else:
+        results = {}
+        with progress() as bar:
+            task = bar.add_task("flying", total=len(controllers))
+            for label, ctrl in zip(labels, controllers):
+                results[label], _ = rollout.evaluate(ctrl, refs, seed=seed, conditions=conditions)
+                bar.advance(task)
     info = {"trajectories": len(refs), "seed": seed, "gust": gust, "conditions": conditions.as_dict(),
+            "workers": min(workers, len(refs)),
             "samples": int(refs.t.size), "dt": refs.dt,
             "reference_file": str(reference_file) if reference_file else None,
             "track_threshold_m": metrics.TRACK_THRESHOLD, "initial_offset_m": rollout.INITIAL_OFFSET}

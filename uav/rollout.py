@@ -3,7 +3,8 @@
 Owns the protocol (start offset, crash rules, gust timing), `initial_state` (the protocol's
 start states), `control_step` (one control period: command, saturation, one dynamics step),
 `fly` (batched flights of any `uav.controllers.Controller` over K references, optional
-gusts, optionally one shard of a bigger batch) and `evaluate` (fly + `uav.metrics`). Input checks raise `uav.errors.InputError`.
+gusts, optionally one shard of a bigger batch) and `evaluate` (fly + `uav.metrics`).
+Input checks raise `uav.errors.InputError`.
 Must not: define metrics (`uav.metrics`), load networks, import torch or anything beyond
 numpy, scipy and `uav`.
 

@@ -2,8 +2,9 @@
 results so that the metrics are identical to one process evaluating the whole batch.
 
 Owns: the split (contiguous, near-equal, in order), running one function per shard as Ray
-tasks (in this process when N is 1), concatenating per-scenario arrays in scenario order, and
-the sharded classical-planner evaluation (`evaluate_planner`).
+tasks (in this process when N is 1), concatenating per-scenario arrays in scenario order, the
+sharded classical-planner evaluation (`evaluate_planner`) and the sharded tracker evaluation
+(`evaluate_trackers`).
 Must not: change the evaluation protocol: the scenarios, the planners, the lower level and the
 metrics (`summarize`) are train.eval_planner's; this module only decides where each scenario
 is computed.
@@ -13,6 +14,10 @@ Why the merge is exact: the scenarios are drawn once, in the driver, from the ev
 of its slice (a classical planner's plan and flight depend on its own scenario only), and the
 metrics are computed once, from the concatenated arrays, by the same function. Timings
 (latency_ms_*, plan_ms_p50) are measured, never identical between runs.
+Trackers: a shard flies its rows of the trajectory batch with `uav.rollout.fly(part=...)`,
+which draws every random stream (start offsets, vehicles, noise, gusts) for the whole batch
+and keeps the shard's rows; a vehicle's flight does not depend on the other vehicles of its
+batch, so the per-flight metrics are those of one process, bit for bit.
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ import numpy as np
 
 from uav.errors import InputError
 
-__all__ = ["TIMING_KEYS", "concat", "evaluate_planner", "map_shards", "shard_bounds"]
+__all__ = ["TIMING_KEYS", "concat", "evaluate_planner", "evaluate_trackers", "map_shards", "shard_bounds"]
 
 TIMING_KEYS = ("latency_ms_p50", "latency_ms_p99", "plan_ms_p50", "eval_wall_s")
 
@@ -90,3 +95,31 @@ def evaluate_planner(planner: str, scenarios: int = 1000, seed: int = 0, tier: s
     out = baseline_metrics(planner, concat(parts), sc.distance)
     out.update({"tier": tier, "seed": seed, "scenario_file": None, "grid_size": sc.size, "workers": len(parts)})
     return out
+
+
+def tracker_metrics(job: tuple) -> dict:
+    """Per-flight metrics of one controller on one shard: job = ((controller name, checkpoint
+    path), References of the shard's rows, seed, Conditions, (first row, batch size))."""
+    from train.eval_tracker import make_controller
+    from uav.metrics import flight_metrics
+    from uav.rollout import fly
+
+    (name, model), refs, seed, conditions, part = job
+    controller = make_controller(name=name, model=model, dt=refs.dt)
+    return flight_metrics(fly(controller, refs, seed=seed, conditions=conditions, part=part))
+
+
+def evaluate_trackers(controllers: Sequence[tuple[str | None, str | None]], refs, seed: int, conditions,
+                      workers: int = 1, address: str | None = None) -> list[dict]:
+    """`uav.rollout.evaluate`'s summaries (per shape + mean) of each (name, checkpoint path)
+    controller, the trajectories split over `workers` Ray tasks per controller, all tasks in one
+    Ray session; the same numbers as one process. A checkpoint path must be readable by every
+    worker (on a cluster: a shared file system)."""
+    from uav.metrics import summarize
+
+    bounds = shard_bounds(len(refs), workers)
+    jobs = [(spec, refs[np.arange(a, b)], seed, conditions, (a, len(refs))) for spec in controllers for a, b in bounds]
+    parts = map_shards(tracker_metrics, jobs, address=address, num_cpus=workers)
+    n = len(bounds)
+    shapes = np.asarray(refs.shape)
+    return [summarize(concat(parts[i * n:(i + 1) * n]), shapes) for i in range(len(controllers))]

@@ -1,6 +1,6 @@
 """Sweeps on a real local Ray (2 CPUs): six short trials complete (and are skipped on a rerun),
-a failing trial is reported while the others finish, and a sharded evaluation gives the same
-metrics as one process."""
+a failing trial is reported while the others finish, and a sharded evaluation (planner and
+tracker) gives the same metrics as one process."""
 
 import json
 
@@ -86,3 +86,17 @@ def test_eval_planner_workers_gives_the_one_process_metrics(local_ray, capsys):
     assert run(["eval", "planner", "--scenarios", "4", "--workers", "2"]) == 2  # the DQN: refused in one line
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error:") and "--workers" in err[0]
+
+
+def test_eval_tracker_workers_gives_the_one_process_metrics(local_ray, capsys):
+    from edgeflight_cli.main import run
+
+    args = ["eval", "tracker", "--controller", "pid", "--controller", "geometric", "--trajectories", "8",
+            "--mismatch", "0.2", "--noise", "--gust", "large", "--seed", "3", "--json"]
+    assert run(args) == 0
+    one = json.loads(capsys.readouterr().out)
+    assert run(args + ["--workers", "2"]) == 0
+    two = json.loads(capsys.readouterr().out)
+    assert (one["workers"], two["workers"]) == (1, 2)
+    one.pop("workers"), two.pop("workers")
+    assert two == one
