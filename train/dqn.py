@@ -530,7 +530,7 @@ PRESETS = {
 PRESETS["wave"] = {**PRESETS["plan"], "preset": "wave"}
 # 'wave_safe': the same recipe on the wave over the legal moves only (arrival times without corner cutting)
 PRESETS["wave_safe"] = {**PRESETS["plan"], "preset": "wave_safe"}
-# 'wave_far': 'wave_safe' with 48 wave steps (every legal path of the families' worlds in reach)
+# 'wave_far': 'wave_safe' with 40 wave steps (the families' legal paths to the target in reach)
 PRESETS["wave_far"] = {**PRESETS["plan"], "preset": "wave_far"}
 DEMO_STAGE = {"demo_episodes": 500, "demo_updates": 2_000}  # the demonstration stage of --demos
 

@@ -68,7 +68,7 @@ import numpy as np
 
 from uav.constants import GRAVITY
 from uav.errors import InputError
-from uav.moves import N_ACTIONS, action_mask, safe_action_mask
+from uav.moves import N_ACTIONS, action_mask, legal_moves, safe_action_mask
 from uav.trajectory import TrajectoryGenerator, dense_positions, generator_from_gains, rest_state, thrust_cost
 from uav.world import (
     ACTIONS,
@@ -292,6 +292,10 @@ class BatchedPlannerEnv:
     def action_mask(self) -> np.ndarray:
         """(B, 26) bool legal moves: `uav.moves.safe_action_mask` (config.mask = 'safe', no
         corner cutting) or `uav.moves.action_mask` ('cells': destination in the grid and free)."""
+        if self.config.mask == "safe" and len(self.cell) == 1:  # one cell: the rule's plain-Python form is faster
+            mask = np.zeros((1, N_ACTIONS), dtype=bool)
+            mask[0, [a for a, _ in legal_moves(self.occupancy[0], self.cell[0])]] = True
+            return mask
         if self.config.mask == "safe":
             return safe_action_mask(self.occupancy, self.cell)
         return action_mask(self.occupancy, self.cell)

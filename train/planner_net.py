@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 import torch.nn as nn
 
@@ -31,6 +32,7 @@ from uav.world import ACTIONS
 BN_EPS = 1e-3  # batch-norm epsilon: bounds the gain on features that are nearly constant
 BN_MOMENTUM = 0.01  # running-statistics momentum: smooth statistics, slowly moving Q targets
 BN_GAMMA_INIT = 0.1  # initial BN scale (see QNetwork)
+SMALL_BATCH = 4  # up to this many rows (no autograd) the head runs in numpy (`QNetwork._numpy_head`)
 
 
 def network_config(preset: str, size: int) -> dict:
@@ -174,7 +176,7 @@ def _with_tied_head(preset: str, size: int, steps: int, layers: list) -> dict:
 # ---------------------------------------------------------------------------------------
 WAVE_STEPS = 20  # wave steps K of the 'wave' preset: arrival times exact up to K moves
 WAVE_BLOCK = 32.0  # cost of entering an obstacle cell: more than any arrival time (K + 1 < 32)
-FAR_STEPS = 48  # wave steps of 'wave_far': more than the longest legal path to the target in the families' worlds
+FAR_STEPS = 40  # wave steps of 'wave_far': 6 K + 12 RTL passes (at most 256); the families' legal paths to the target
 PLAN_PRESETS = ("plan", "wave", "wave_safe", "wave_far")  # frozen value-propagation features and the tied Q head
 WAVE_PRESETS = ("wave", "wave_safe", "wave_far")  # the presets of `wave_config`
 SAFE_PRESETS = ("wave_safe", "wave_far")  # waves over the legal moves only
@@ -484,6 +486,11 @@ class QNetwork(nn.Module):
 
     def head(self, features: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
         """(features, state (B, 9)) -> Q (B, 26): the layers from the state join on."""
+        if (not self.reference and features.shape[0] <= SMALL_BATCH and not torch.is_grad_enabled()
+                and features.dtype == state.dtype == torch.float32 and features.device.type == "cpu"):
+            q = self._numpy_head(features.numpy(), state.numpy())
+            if q is not None:
+                return torch.from_numpy(q)
         x = torch.cat([features, state if self.state_scale == 1.0 else state * self.state_scale], dim=1)
         for k in range(self.split + 1, len(self.layers)):  # (slicing the ModuleList would build a new module per call)
             layer = self.layers[k]
@@ -493,6 +500,22 @@ class QNetwork(nn.Module):
                 x = torch.relu(x)
             else:
                 x = layer(x)
+        return x
+
+    def _numpy_head(self, features: np.ndarray, state: np.ndarray) -> np.ndarray | None:
+        """The head's layers in numpy float32 (the same weights; only the summation order of the
+        dense products may differ from torch's, tests/train bound it) for a few rows, where
+        torch's per-op overhead costs more than the arithmetic; None when a layer after the
+        state join is neither linear nor ReLU."""
+        x = np.concatenate([features, state * np.float32(self.state_scale)], axis=1)
+        for k in range(self.split + 1, len(self.layers)):
+            layer = self.layers[k]
+            if type(layer) is nn.Linear:
+                x = x @ layer.weight.detach().numpy().T + layer.bias.detach().numpy()
+            elif type(layer) is nn.ReLU:
+                x = np.maximum(x, np.float32(0.0))
+            else:
+                return None
         return x
 
     def forward(self, grid: torch.Tensor, state: torch.Tensor) -> torch.Tensor:

@@ -203,3 +203,19 @@ def test_bad_input_raises_input_error():
         PlannerEnvConfig(reward="bogus")
     with pytest.raises(InputError):
         env.reset(scenarios=generate_scenarios(1, seed=0, size=4))
+
+
+def test_one_world_mask_equals_the_batched_mask():
+    """The one-world action mask (the rule's plain-Python form) equals `safe_action_mask` at
+    free cells of dense worlds (next to obstacles and the grid's faces)."""
+    from uav.moves import safe_action_mask
+    from uav.world_families import family_scenarios
+
+    sc = family_scenarios("dense", 3, 4, size=7)
+    rng = np.random.default_rng(0)
+    env = BatchedPlannerEnv(1, PlannerEnvConfig(size=7))
+    for b in range(len(sc)):
+        free = np.argwhere(~sc.occupancy[b])
+        for cell in free[rng.choice(len(free), 25, replace=False)]:
+            env.reset_envs(np.arange(1), Scenarios(sc.occupancy[b:b + 1], cell[None], sc.target[b:b + 1]))
+            assert np.array_equal(env.action_mask(), safe_action_mask(sc.occupancy[b:b + 1], cell[None]))

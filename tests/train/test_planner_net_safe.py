@@ -78,8 +78,9 @@ def test_breadth_first_path_equals_the_layers(worlds, steps):
 
 
 def test_wave_far_reaches_every_cell_of_the_families():
-    """'wave_far' (48 steps): its arrival times are the fewest legal moves to the target at every
-    free cell of every family's worlds (none beyond reach), with the doubled obstacle cost and gate."""
+    """'wave_far' (40 steps, the doubled obstacle cost and gate): its arrival times are the fewest
+    legal moves to the target, capped at K, at every free cell; every start of the long-path
+    families' worlds is within reach."""
     net = _net(network_config("wave_far", 10))
     assert net.fast_path() and net.config["steps"] == FAR_STEPS
     assert wave_limits(FAR_STEPS) == (2 * WAVE_BLOCK, 2 * PLAN_GATE)
@@ -91,8 +92,9 @@ def test_wave_far_reaches_every_cell_of_the_families():
             field = net.plan_field(grid).numpy()
         for i in range(len(sc)):
             exact = distance_field(sc.occupancy[i], sc.target[i])
-            assert exact.max() <= FAR_STEPS
-            assert np.array_equal(np.where(field[i, 2] > 0, FAR_STEPS + 1 - field[i, 2], -1), exact)
+            assert exact[tuple(sc.start[i])] <= FAR_STEPS
+            capped = np.where(exact <= FAR_STEPS, exact, -1)
+            assert np.array_equal(np.where(field[i, 2] > 0, FAR_STEPS + 1 - field[i, 2], -1), capped)
 
 
 def test_wave_far_config_and_errors():
@@ -108,7 +110,7 @@ def test_wave_far_config_and_errors():
 
 @pytest.mark.slow
 def test_wave_far_fast_path_equals_the_layers(worlds):
-    """The 48-step network's 594 layers on a few worlds (slow) give the fast path's values."""
+    """The 40-step network's 498 layers on a few worlds (slow) give the fast path's values."""
     sc, cells = worlds
     net = _net(network_config("wave_far", 10))
     idx = np.array([13, 26])  # a maze and a gaps world
