@@ -70,3 +70,26 @@ def test_shipped_model_meets_its_recorded_accuracy():
     assert len(rec.meta["test_topi_per_class"]) == 26
     assert 15 < rec.char_width_px < 30 and rec.confusion.shape == (26, 26)
     assert default_model_path().stat().st_size < 3_000_000
+
+
+def test_probabilities_equal_the_plain_module():
+    """The inference path (channels-last, max-pools as maxima of strided views, inference mode) gives
+    what the LeNet module's own forward gives, on glyphs of validation-writer words' spans."""
+    from hwr import letters
+    from hwr.data import normalize_spans
+
+    rec = load_checkpoint(default_model_path())
+    rng = np.random.default_rng(3)
+    img, boxes, _ = letters.compose_word("together", letters.split_files("omniglot_latin", "val"), rng)
+    x0 = np.array([a for a, _ in boxes] + [boxes[0][0]])
+    x1 = np.array([b + 1 for _, b in boxes] + [boxes[2][1] + 1])  # the letters and a three-letter span
+    glyphs, _ = normalize_spans(img, x0, x1)
+    glyphs = np.concatenate([glyphs, rng.random((5, 28, 28), dtype=np.float32)])
+    got = rec.probabilities(glyphs)
+    plain = LeNet(rec.model.config)
+    plain.load_state_dict(rec.model.state_dict())
+    with torch.no_grad():
+        want = torch.softmax(plain.eval()(torch.from_numpy(glyphs)[:, None]).double(), dim=1).numpy()
+    assert got.shape == (len(glyphs), 26)
+    assert np.allclose(got, want, rtol=0, atol=1e-6)
+    assert (got.argmax(axis=1) == want.argmax(axis=1)).all()
