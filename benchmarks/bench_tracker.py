@@ -110,10 +110,10 @@ def source_hash() -> str:
 
 
 def cached_evaluate(name: str, ctrl, refs, seed: int, cond_name: str, use_cache: bool, record: bool = False,
-                    model: str | None = None):
+                    model: str | None = None, tag: str = ""):
     """evaluate() through the cache (summaries only; flights recomputed when `record` asks for
-    traces); an actor's key includes its checkpoint file's hash."""
-    tag = hashlib.sha256(Path(model).read_bytes()).hexdigest()[:12] if model else ""
+    traces); an actor's key includes its checkpoint file's hash, a tuned controller's its `tag`."""
+    tag = hashlib.sha256(Path(model).read_bytes()).hexdigest()[:12] if model else tag
     key = f"{name}{tag}_{cond_name}_{seed}_{len(refs)}_{source_hash()}"
     path = ROOT / "runs" / "bench_cache" / f"tracker_{key}.json"
     if use_cache and not record and path.is_file():
@@ -122,6 +122,20 @@ def cached_evaluate(name: str, ctrl, refs, seed: int, cond_name: str, use_cache:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(summary, default=float))
     return summary, flight
+
+
+def teacher_controller(model: str):
+    """The geometric law with the gains the actor's training labelled with (`expert_gains` of its
+    training config; None when it used Lee's) and a cache tag for those gains."""
+    from train.checkpoint import load_checkpoint
+    from train.td3 import TrackerConfig, expert_controller
+
+    gains = tuple(load_checkpoint(model).get("meta", {}).get("config", {}).get("expert_gains") or ())
+    if not gains:
+        return None, ""
+    ctrl = expert_controller(TrackerConfig(expert_gains=gains), ev.make_controller(name="geometric").params)
+    ctrl.name = "geometric-teacher"
+    return ctrl, hashlib.sha256(json.dumps(gains).encode()).hexdigest()[:12]
 
 
 def int16_closed_loop(ckpt: str, bundle: str, refs, seed: int) -> dict:
@@ -209,8 +223,33 @@ GAIN_VARIANTS = (("geometric, Lee's gains", {}),
                  ("geometric, stiffer position (k_x 36 m, k_v 9 m, feedback <= 1.5 g)",
                   {"kx": 36.0, "kv": 9.0, "max_feedback_acc": 1.5 * 9.81}),
                  ("geometric, softer attitude (k_R 4.4)", {"kr": 4.4}),
-                 ("geometric, more attitude damping (k_W 5.0)", {"kw": 5.0}))
+                 ("geometric, more attitude damping (k_W 5.0)", {"kw": 5.0}),
+                 ("geometric, the polish teacher (k_x 25 m, k_v 7 m, k_R 6)", {"kx": 25.0, "kv": 7.0, "kr": 6.0}))
 """Gain variants of the geometric law flown in the diagnosis (k_x, k_v per unit mass)."""
+
+
+class _TeacherGap:
+    """Wraps a controller; from 3 s on, accumulates |command - Lee's geometric command| on the
+    states it is flown on (thrust [N], roll/pitch torque [N m]): the copy's output precision."""
+
+    def __init__(self, ctrl):
+        from uav.controllers import GeometricController
+
+        self.ctrl, self.lee = ctrl, GeometricController(ctrl.params)
+        self.params, self.dt, self.name = ctrl.params, ctrl.dt, ctrl.name
+        self.sums, self.n = np.zeros(2), 0
+
+    def reset(self, batch: int) -> None:
+        self.ctrl.reset(batch)
+        self.lee.reset(batch)
+
+    def update(self, t, state, ref):
+        f, tau = self.ctrl.update(t, state, ref)
+        fl, taul = self.lee.update(t, state, ref)
+        if t >= 3.0 - 1e-9:
+            self.sums += [np.abs(f - fl).mean(), np.abs(tau[:, :2] - taul[:, :2]).mean()]
+            self.n += 1
+        return f, tau
 
 
 def diagnose(models: dict, seed: int) -> None:
@@ -232,24 +271,31 @@ def diagnose(models: dict, seed: int) -> None:
     rows = []
     for cond_name, cond in (("nominal", None), ("robust", ROBUST)):
         for name, c in ctrls.items():
-            f = fly(c, val, seed=seed_val, conditions=cond, record=True)
+            gap = _TeacherGap(c) if cond is None else None
+            f = fly(gap or c, val, seed=seed_val, conditions=cond, record=True)
             ok = ~f.crashed
             e = np.abs(f.positions[ok, 300:] - val.pos[ok, 300:]).mean(axis=(0, 1))
             row = {"conditions": cond_name, "controller": name, "flights": len(val), "crashed": float(f.crashed.mean()),
                    "pos_err_l1": float(f.pos_err_l1[ok].mean())}
             row |= {f"pos_err_l1 {label}": float(f.pos_err_l1[ok, a:b].mean()) for label, a, b in PHASES}
             row |= {f"steady |e_{ax}|": float(v) for ax, v in zip("xyz", e)}
+            if gap is not None:
+                row |= dict(zip(("steady thrust gap", "steady torque gap"), map(float, gap.sums / gap.n)))
             rows.append(row)
             print(f"diagnosis {cond_name} {name}: {row}", file=sys.stderr, flush=True)
     cols = [("conditions", "conditions"), ("controller", "controller"), ("pos_err_l1", "pos_err_l1 [m]")]
     cols += [(f"pos_err_l1 {label}", f"{label} [m]") for label, _, _ in PHASES]
     cols += [(f"steady |e_{ax}|", f"3-10 s |e_{ax}| [m]") for ax in "xyz"] + [("crashed", "crashed")]
+    cols += [("steady thrust gap", "3-10 s thrust gap to Lee [N]"), ("steady torque gap", "torque_xy gap [N m]")]
     notes = f"""
 Validation references: the last 8 per shape of `uav.references.training_set({seed})` (the ones the
 training run holds out; never the test set), flown with the evaluation protocol (seed {seed_val}).
 pos_err_l1 per phase: time mean of |p - p_d|_1 over 0-1 s (joining the trajectory from rest, 0.5 m
 away), 1-3 s (settling) and 3-10 s (steady state); |e_x| etc.: per-axis mean |p - p_d| (world frame)
-over 3-10 s. robust = {ROBUST.label()}. Gains per unit mass (k_x = 16 m etc.); the geometric rows with
+over 3-10 s; thrust / torque_xy gap (nominal only): mean |difference| over 3-10 s between the command
+flown and what Lee's geometric controller commands on the same states (thrust; roll and pitch torque),
+i.e. how precisely a copy of that teacher reproduces it where the errors are small.
+robust = {ROBUST.label()}. Gains per unit mass (k_x = 16 m etc.); the geometric rows with
 other gains are diagnosis only: the comparison tables use Lee's gains.
 Models: {", ".join(f"{k} = `{v}`" for k, v in models.items())}.
 """
@@ -301,6 +347,9 @@ def main() -> None:
         models["actor-rates"] = args.rates_model
     models = {k: v for k, v in models.items() if args.fill in (None, k)}
     ctrls = {**{k: ev.make_controller(model=v) for k, v in models.items()}, **ctrls}
+    teacher, teacher_tag = teacher_controller(args.model)
+    if teacher is not None and args.fill in (None, "geometric-teacher"):
+        ctrls["geometric-teacher"] = teacher
     res, wall = {}, {}
     for cond_name in CONDITIONS:
         if args.fill and cond_name not in args.fill_conditions.split(","):
@@ -310,7 +359,8 @@ def main() -> None:
         for name, c in ctrls.items():
             t0 = time.time()
             res[cond_name][name], _ = cached_evaluate(name, c, cond_refs, args.seed, cond_name, use_cache,
-                                                      model=models.get(name))
+                                                      model=models.get(name),
+                                                      tag=teacher_tag if name == "geometric-teacher" else "")
             wall[f"{cond_name}/{name}"] = time.time() - t0
             print(f"{cond_name} {name}: {res[cond_name][name]['mean']}", file=sys.stderr, flush=True)
     if args.fill:
@@ -383,6 +433,14 @@ def main() -> None:
                 "|---|---|---|---|---|---|"] + [
         f"| {k} | {v['flights']} | {v['float']['pos_err_l1']:.5f} | {v['int16']['pos_err_l1']:.5f} | "
         f"{v['pos_err_rel_diff']:.2%} | {'yes' if v['within_1pct'] else 'no'} |" for k, v in closed.items()]
+    teacher_note = ""
+    if "geometric-teacher" in ctrls:
+        t = ctrls["geometric-teacher"]
+        m = t.params.mass
+        teacher_note = (f" geometric-teacher: the geometric law with the gains the actor was last trained to"
+                        f" imitate (k_x {t.kx / m:g} m, k_v {t.kv / m:g} m, k_R {t.kr:g}, k_W {t.kw:g}, feedback <="
+                        f" {t.max_feedback_acc / 9.81:g} g), chosen on validation flights; not a baseline of the"
+                        f" targets, which use Lee's gains.")
     notes = f"""
 Protocol: {len(refs)} test trajectories (`uav.references.test_set({args.seed})`, {per} per shape, 10 s at
 100 Hz), each flight starting at rest {INITIAL_OFFSET} m from p_d(0) (seeded direction), RKMK4
@@ -394,7 +452,7 @@ flights that crashed (left out of the other means). Conditions: nominal = the §
 ({cfg['input_dim']}-dim input, thrust + torques, {cfg['macs_per_decision']:,} MACs per decision,
 {per_decision_us:.0f} us per decision in torch on one core); actor-rates: `{args.rates_model}` (thrust +
 body rates through the PX4 rate loop); geometric-rates: the geometric controller's CTBR form through the
-same rate loop (the rates actor's teacher).
+same rate loop (the rates actor's teacher).{teacher_note}
 
 Targets (the issue's, then the dissertation's, measured on the means above):
 
