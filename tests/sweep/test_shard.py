@@ -30,8 +30,8 @@ def test_concat_keeps_scenario_order_and_one_shard_runs_here():
     assert map_shards(lambda s: s * 2, [21]) == [42]  # no Ray for one shard
 
 
-@pytest.mark.parametrize("name, model", [("pid", None), ("geometric", None), ("geometric-rates", None)])
-def test_a_tracker_shard_flies_its_rows_of_the_whole_batch_bit_for_bit(name, model):
+@pytest.mark.parametrize("name", ["pid", "geometric", "geometric-rates"])
+def test_a_tracker_shard_flies_its_rows_of_the_whole_batch_bit_for_bit(name):
     """Rows cut from a batch (uav.rollout.fly(part=...)) meet the batch's start offsets, vehicles,
     noise and gusts, and fly exactly as in the whole batch (under mismatch, PID's flights here
     include rotation steps beyond the dynamics' Taylor range in some vehicles only). Float32
@@ -44,8 +44,8 @@ def test_a_tracker_shard_flies_its_rows_of_the_whole_batch_bit_for_bit(name, mod
 
     refs = test_set(0)[np.arange(0, 800, 100)]
     cond = Conditions(mismatch=0.2, noise=True, gust="large")
-    whole = fly(make_controller(name=name, model=model), refs, seed=3, conditions=cond, record=True)
-    parts = [fly(make_controller(name=name, model=model), refs[np.arange(a, b)], seed=3, conditions=cond,
+    whole = fly(make_controller(name=name), refs, seed=3, conditions=cond, record=True)
+    parts = [fly(make_controller(name=name), refs[np.arange(a, b)], seed=3, conditions=cond,
                  record=True, part=(a, len(refs))) for a, b in shard_bounds(len(refs), 3)]
     assert np.array_equal(np.concatenate([p.positions for p in parts]), whole.positions)
     merged = concat([flight_metrics(p) for p in parts])
