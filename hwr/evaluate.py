@@ -205,23 +205,29 @@ def validation_words(model_paths: list[str], n_words: int = 150, seed: int = 11)
     return out
 
 
-def _letter_columns(img: np.ndarray, boxes, files, deslant: bool) -> list[np.ndarray]:
-    """Each letter's own ink (H, W') of a composed word, in the columns of the image recognition
-    segments: sheared as hwr.pens.normalize_ink deslants the word (shear is linear, so a letter's
-    part is (shear(word + e letter) - shear(word)) / e when both keep the same columns; [] when
-    they do not)."""
-    from hwr import letters, pens
+def letter_layers(img: np.ndarray, boxes, files) -> list[np.ndarray]:
+    """Each letter's own ink of a composed word (hwr.letters.compose_word), one image per letter."""
+    from hwr import letters
 
     own = []
     for (a, b), p in zip(boxes, files):
         layer = np.zeros_like(img)
         layer[:, a:b] = letters.fit_height(letters.letter_ink(p), img.shape[0])
         own.append(layer)
+    return own
+
+
+def deslanted_layers(img: np.ndarray, layers: list[np.ndarray], deslant: bool = True) -> list[np.ndarray]:
+    """The letters' own ink in the columns of the image recognition segments: sheared as
+    hwr.pens.normalize_ink deslants the word (shear is linear, so a letter's part is
+    (shear(word + e letter) - shear(word)) / e when both keep the same columns; [] when they do not)."""
+    from hwr import pens
+
     s = pens.estimate_slant(img) if deslant else 0.0
     if abs(s) < pens.MIN_SLANT:
-        return own
+        return layers
     ref = pens.shear(img, -s)
-    out = [pens.shear(img + 1e-3 * layer, -s) for layer in own]
+    out = [pens.shear(img + 1e-3 * layer, -s) for layer in layers]
     return [(o - ref) * 1e3 for o in out] if all(o.shape == ref.shape for o in out) else []
 
 
@@ -280,7 +286,7 @@ def lattice_diagnosis(model_path: str | None = None, n_words: int = 150, seed: i
     for src in ("omniglot_latin", "emnist_sample"):
         rows, skipped = [], 0
         for img, w, boxes, files in composed_with_letters(src, "val", n_words, seed, words):
-            own = _letter_columns(img, boxes, files, wr.normalize)
+            own = deslanted_layers(img, letter_layers(img, boxes, files), wr.normalize)
             norm = normalize_ink(img, deslant=True) if wr.normalize else img
             if not own:
                 skipped += 1
