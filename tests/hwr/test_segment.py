@@ -90,6 +90,9 @@ def test_component_cuts_separate_letters_overlapping_in_x():
     assert {2, 14, 10, 24} <= set(cuts.tolist()) and 12 in cuts  # ends + middle of the overlap
     assert 12 in candidate_cuts(img, char_width_px=60.0, blank_threshold=0.5)
     assert 12 not in candidate_cuts(img, char_width_px=60.0, blank_threshold=0.5, components=False)
+    # T_w 40: an evenly spaced cut falls at 13; component cuts within 2 px of it (12, 14) are not added
+    assert candidate_cuts(img, char_width_px=40.0, blank_threshold=0.5, components=False).tolist() == [2, 13, 24]
+    assert candidate_cuts(img, char_width_px=40.0, blank_threshold=0.5).tolist() == [2, 10, 13, 24]
 
 
 def test_component_cuts_ignore_short_specks():
