@@ -102,3 +102,20 @@ def test_fly_instances_flies_two_vehicles_of_a_fleet_in_one_world(tmp_path):
         assert (tmp_path / "out" / f"vehicle_{i}" / "flight.tlog").stat().st_size > 0
         assert json.loads((tmp_path / "out" / f"vehicle_{i}" / "metrics.json").read_text())["reached"]
     assert "vehicle 1:" in proc.stderr  # progress per vehicle
+
+
+def test_fly_instances_refuses_what_it_cannot_fly_in_one_line(tmp_path):
+    from typer.testing import CliRunner
+
+    from edgeflight_cli.main import app
+
+    world = write_world(_world(), tmp_path / "world.npz")
+    for args, what in ((["--instances", "2", "--connect", "tcp://127.0.0.1:5760"], "UDP"),
+                       (["--instances", "4"], "vehicle 3"),  # its start would be outside the grid
+                       (["--instances", "2", "--instance-spacing", "2.5"], "whole number of cells"),
+                       (["--instances", "0"], "instances")):
+        res = CliRunner().invoke(app, ["fly", "--backend", "geometric", "--planner", "astar", "--scenario-file",
+                                       world, "--out", str(tmp_path / "out"), *args])
+        assert res.exit_code == 2, res.output
+        lines = [line for line in res.output.splitlines() if line.strip()]
+        assert lines[-1].startswith("error:") and what in lines[-1] and "Traceback" not in res.output
