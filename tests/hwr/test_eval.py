@@ -8,9 +8,9 @@ from hwr.evaluate import evaluate, metrics
 # Stated floors for the CI-sized run below (12 test-writer words, seed 0). The 200-word
 # benchmarks (benchmarks/results/hwr_real.md) measure real handwriting; these floors only
 # catch a broken pipeline (a random guess over 58k words scores ~0).
-FLOOR_TOP20 = 0.75  # eq. 2.1 over the lattice (the default) measured 0.833 on these 12 words
-FLOOR_TOP1 = 0.5  # measured 0.583
-FLOOR_GRAMMAR_TOP20 = 0.4  # the grammar graph measured 0.5
+FLOOR_TOP20 = 0.9  # eq. 2.1 over the lattice (the default) measured 0.917 (11 of 12) on these 12 words
+FLOOR_TOP1 = 0.65  # measured 0.667 (8 of 12)
+FLOOR_GRAMMAR_TOP20 = 0.7  # the grammar graph measured 0.75 (9 of 12)
 FLOOR_TOP20_40_WORDS = 0.6  # the slow 40-word run (other words): a guard against a broken pipeline
 
 
