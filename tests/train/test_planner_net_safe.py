@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from test_planner_net_wave import _reference  # the layer-by-layer forward (pytest puts tests/train on the path)
 
 from train.dqn import preset_config
 from train.planner_env import N_ACTIONS
@@ -31,15 +32,6 @@ def _net(cfg: dict) -> QNetwork:
     n = QNetwork(cfg).eval()
     TiedPlanHead().load_into(n)
     return n
-
-
-def _reference(net, fn, *args):
-    net.reference = True
-    try:
-        with torch.no_grad():
-            return fn(*args)
-    finally:
-        net.reference = False
 
 
 @pytest.fixture(scope="module")
