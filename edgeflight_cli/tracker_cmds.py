@@ -8,6 +8,7 @@ side never needs them).
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import typer
@@ -144,9 +145,13 @@ def train_tracker_cmd(
     minutes: float = typer.Option(55.0, min=0.1, help="Wall-clock budget; fine-tuning stops when spent."),
     preset: str = typer.Option("default", help="'default' (the nominal recipe), 'robust' (domain randomization, "
                                                "shaping, curriculum: docs/tracker.md), 'finetune' (TD3 from "
-                                               "--init-from) or 'ci' (about a minute)."),
-    init_from: Path | None = typer.Option(None, help="Start TD3 from this tracker checkpoint's actor (no "
-                                                     "pre-training); needed by --preset finetune."),
+                                               "--init-from), 'polish' (imitation from --init-from, settled "
+                                               "starts weighted up) or 'ci' (about a minute)."),
+    init_from: Path | None = typer.Option(None, help="Start from this tracker checkpoint's actor (no "
+                                                     "pre-training); needed by --preset finetune and polish."),
+    expert_gains: tuple[float, float, float, float, float] | None = typer.Option(
+        None, help="Teacher gains KX KV KR KW FB: k_x/m, k_v/m [1/s^2, 1/s], k_R [N m/rad], k_W [N m s/rad], "
+                   "feedback limit [g] (default: Lee's)."),
     pretrain_rounds: int | None = typer.Option(None, min=1, help="Override: DAgger rounds."),
     td3_steps: int | None = typer.Option(None, min=0, help="Override: TD3 environment steps."),
     action: str = typer.Option("torque", help="Action space: torque (thrust + body torques) or rates (thrust + "
@@ -168,10 +173,12 @@ def train_tracker_cmd(
         raise InputError(f"--mismatch must be a fraction in [0, 0.9), got {mismatch!r}")
     if not (0.0 <= gust_rate <= 1.0):
         raise InputError(f"--gust-rate must be a probability, got {gust_rate!r}")
-    if preset not in ("default", "robust", "finetune", "ci"):
-        raise InputError(f"--preset must be 'default', 'robust', 'finetune' or 'ci', got {preset!r}")
-    if (preset == "finetune") != (init_from is not None):
-        raise InputError("--preset finetune and --init-from go together")
+    if preset not in ("default", "robust", "finetune", "polish", "ci"):
+        raise InputError(f"--preset must be 'default', 'robust', 'finetune', 'polish' or 'ci', got {preset!r}")
+    if (preset in ("finetune", "polish")) != (init_from is not None):
+        raise InputError("--init-from goes with --preset finetune or polish, and they need it")
+    if expert_gains is not None and not all(math.isfinite(g) and g > 0 for g in expert_gains):
+        raise InputError(f"--expert-gains must be five positive numbers, got {expert_gains}")
     if resume is not None:
         input_file(resume, "checkpoint")
     if init_from is not None:
@@ -184,10 +191,10 @@ def train_tracker_cmd(
     from dataclasses import replace
 
     from train.td3 import TrackerConfig, strip_checkpoint, train_tracker
-    from train.tracker_presets import ci_config, finetune_config, robust_config
+    from train.tracker_presets import ci_config, finetune_config, polish_config, robust_config
 
-    if preset == "finetune":
-        cfg = finetune_config(str(init_from))
+    if preset in ("finetune", "polish"):
+        cfg = {"finetune": finetune_config, "polish": polish_config}[preset](str(init_from))
     else:
         cfg = {"ci": ci_config, "robust": robust_config, "default": TrackerConfig}[preset]()
     cfg = replace(cfg, seed=seed, extended=state == "extended", time_budget_s=minutes * 60.0, action=action)
@@ -198,6 +205,8 @@ def train_tracker_cmd(
         cfg = replace(cfg, pretrain_rounds=pretrain_rounds)
     if td3_steps is not None:
         cfg = replace(cfg, td3_steps=td3_steps)
+    if expert_gains is not None:
+        cfg = replace(cfg, expert_gains=tuple(expert_gains))
     with progress(transient=False) as bar:
         t_pre = bar.add_task("pre-training rounds", total=cfg.pretrain_rounds)
         t_td3 = bar.add_task("TD3 steps", total=cfg.td3_steps)

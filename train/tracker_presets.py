@@ -8,7 +8,6 @@ from __future__ import annotations
 from dataclasses import replace
 
 from train.td3 import TrackerConfig
-from uav.errors import InputError
 
 
 def robust_config(action: str = "torque") -> TrackerConfig:
@@ -45,41 +44,3 @@ def polish_config(init_from: str, action: str = "torque") -> TrackerConfig:
                    pretrain_rounds=8, pretrain_steps=400, pretrain_epochs=3, pretrain_lr=3e-4, td3_steps=0,
                    buffer_size=1000)
 
-
-def main(argv=None) -> None:
-    """`python -m train.tracker_presets --init-from CKPT --out PATH [--expert-gains ...]`: the polish
-    recipe (not yet a `--preset` of `edgeflight train tracker`); progress on stderr."""
-    import argparse
-    import json
-    import sys
-
-    import torch
-
-    from train.td3 import strip_checkpoint, train_tracker
-
-    ap = argparse.ArgumentParser(description="Imitation polishing of a trained tracker actor (polish recipe).")
-    ap.add_argument("--init-from", required=True, help="tracker checkpoint to start from")
-    ap.add_argument("--out", required=True, help="resume checkpoint to write")
-    ap.add_argument("--expert-gains", type=float, nargs=5, default=None, metavar=("KX", "KV", "KR", "KW", "FB"),
-                    help="teacher gains: k_x/m, k_v/m [1/s^2, 1/s], k_R [N m/rad], k_W [N m s/rad], feedback limit [g]")
-    ap.add_argument("--rounds", type=int, default=None, help="DAgger rounds (default: the recipe's 8)")
-    ap.add_argument("--strip", default=None, help="also write the small shipped artifact here")
-    args = ap.parse_args(argv)
-    torch.set_num_threads(1)
-    cfg = polish_config(args.init_from)
-    if args.expert_gains:
-        cfg = replace(cfg, expert_gains=tuple(args.expert_gains))
-    if args.rounds:
-        cfg = replace(cfg, pretrain_rounds=args.rounds)
-    try:
-        train_tracker(cfg, out_path=args.out, log=lambda event, info: print(event, json.dumps(info, default=float),
-                                                                            file=sys.stderr, flush=True))
-    except InputError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        raise SystemExit(2) from None
-    if args.strip:
-        strip_checkpoint(args.out, args.strip)
-
-
-if __name__ == "__main__":
-    main()

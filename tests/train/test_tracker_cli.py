@@ -62,6 +62,9 @@ def test_reference_file_eval(tmp_path):
     ("train", "tracker", "--preset", "finetune"),
     ("train", "tracker", "--init-from", "artifacts/tracker.pt"),
     ("train", "tracker", "--preset", "finetune", "--init-from", "/no/such/tracker.pt"),
+    ("train", "tracker", "--preset", "polish"),
+    ("train", "tracker", "--preset", "polish", "--init-from", "artifacts/tracker.pt",
+     "--expert-gains", "25", "7", "-6", "2.54", "0.8"),
 ])
 def test_bad_input_is_one_line_exit_2(args):
     proc = run(*args)
