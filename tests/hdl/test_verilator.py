@@ -1,5 +1,6 @@
-"""Both shipped networks on the generated Verilog under Verilator, in the default test run:
-one 4-lane generic array sized for both (`rtl build` defaults), each bundle loaded over the
+"""Both shipped networks (and the row-parallel convs of a small wave-step network) on the
+generated Verilog under Verilator, in the default test run: one 4-lane generic array sized
+for both (`rtl build` defaults), each bundle loaded over the
 AXI4-Lite slave by the native harness, 0 mismatches against the golden model and measured
 cycles equal to the prediction; plus the Verilator model against Amaranth's simulation on a
 small bundle (skipped where verilator/g++ are not installed)."""
@@ -7,17 +8,19 @@ small bundle (skipped where verilator/g++ are not installed)."""
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from artifacts import shipped
+from export.bundle import write_bundle
 from export.golden import GoldenModel
 from hdl import verilator
 from hdl.compiler import compile_bundle
 from hdl.params import ArrayConfig
 from hdl.sim import simulate
-from hdl.testbundles import random_codes
+from hdl.testbundles import random_codes, random_rows_bundle
 
 pytestmark = pytest.mark.skipif(not verilator.available(), reason="verilator (Debian package) not installed")
 
@@ -33,8 +36,11 @@ def test_shipped_networks_on_one_build(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert json.loads(proc.stdout)["lint_ok"] is True
     env = {"EDGEFLIGHT_VERILATOR_CACHE": str(tmp_path / "cache"), "PATH": "/usr/bin:/bin", "HOME": str(tmp_path)}
-    for name, vectors in (("tracker.ef16", "6"), ("planner.ef16", "1")):
-        proc = _rtl("verify", str(shipped(name)), "--build", str(out), "--sim", "verilator", "--vectors", vectors,
+    # the wave step in small: its convs take (channel, position) pairs at 4 lanes (rows of 2)
+    rows = write_bundle(random_rows_bundle(grid=(2, 2, 2), channels=(2, 5, 2, 2), seed=3), tmp_path / "rows.ef16")
+    for path, vectors in ((shipped("tracker.ef16"), "6"), (shipped("planner.ef16"), "1"), (rows, "4")):
+        name = Path(path).name
+        proc = _rtl("verify", str(path), "--build", str(out), "--sim", "verilator", "--vectors", vectors,
                     "--json", env=env)
         assert proc.returncode == 0, proc.stderr
         rep = json.loads(proc.stdout)
