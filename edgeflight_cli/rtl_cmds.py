@@ -252,12 +252,14 @@ def synth_cmd(bundle: Path = typer.Argument(..., help="The .ef16 bundle."), lane
     if lpf is not None:
         input_file(lpf, "constraint file")
     if board is not None:
-        lpf = _board_lpf(board, device, freq, work_dir)
+        from hdl.board import check_device
+
+        check_device(board, device)  # before the compile: one line, exit 2
     _, prog = _compile(bundle, lanes, weight_depth, act_depth, bias_depth, max_fan_in)
     stderr.print(f"synthesizing {prog.lanes} lanes for {device}, {seeds} placement(s) (minutes)...")
     try:
         res = synthesize(prog, device=device, work_dir=work_dir, freq_mhz=freq, seed=seed, seeds=seeds, jobs=jobs,
-                         lpf=lpf, bitstream=bitstream)
+                         lpf=lpf, bitstream=bitstream, board=board)
     except RuntimeError as exc:  # a tool failure: one line, exit 1 (not the user's input)
         stderr.print(f"error: {exc}")
         raise typer.Exit(code=1) from None
@@ -360,21 +362,6 @@ def _compile_for_build_hw(bundle_path: Path, hw):
     except InputError as exc:
         raise InputError(f"{bundle_path} does not fit the build: {exc}") from None
     return bundle, prog
-
-
-def _board_lpf(board: str, device: str, freq: float, work_dir: Path | None) -> Path:
-    """The board's constraint file, written next to the tool files (or to a temporary folder)."""
-    import tempfile
-
-    from hdl.board import board_device, lpf_text
-
-    if board_device(board) != device:
-        raise InputError(f"board {board!r} carries an {board_device(board)}, not the --device {device}")
-    folder = Path(work_dir) if work_dir is not None else Path(tempfile.mkdtemp(prefix="edgeflight_lpf_"))
-    folder.mkdir(parents=True, exist_ok=True)
-    path = folder / f"{board}.lpf"
-    path.write_text(lpf_text(board, freq))
-    return path
 
 
 def lpf_cmd(board: str = typer.Option(..., "--board", help="ulx3s-25f | ulx3s-45f | ulx3s-85f."),

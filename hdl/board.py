@@ -64,3 +64,9 @@ def board_device(board: str) -> str:
     if board not in BOARDS:
         raise InputError(f"unknown board {board!r}; choose one of {', '.join(BOARDS)}")
     return BOARDS[board][2]
+
+
+def check_device(board: str, device: str) -> None:
+    """InputError (one line) unless `board` carries the part `device`."""
+    if board_device(board) != device:
+        raise InputError(f"board {board!r} carries an {board_device(board)}, not the --device {device}")

@@ -314,11 +314,13 @@ def _place_route(work: Path, device: str, freq_mhz: float, seed: int, timeout_s:
 
 def synthesize(program, device: str = "ecp5-25k", work_dir=None, freq_mhz: float = 100.0,
                seed: int = 1, timeout_s: int = 3000, seeds: int = 1, jobs: int = 2, lpf=None,
-               bitstream=None, cycles_per_inference: int | None = None) -> dict:
+               bitstream=None, cycles_per_inference: int | None = None, board: str | None = None) -> dict:
     """yosys synth_ecp5 once, then nextpnr-ecp5 with `seeds` placement seeds (seed, seed+1, ...;
     at most `jobs` processes at a time). The report is the best seed's (highest Fmax), with
     every seed's Fmax in `seeds`. fits = placed, routed and timing met at `freq_mhz`.
-    lpf: a constraint file (pins, clock) for a board; bitstream: write it with ecppack here
+    lpf: a constraint file (pins, clock) for a board; board: instead of lpf, a board of
+    `hdl.board.BOARDS` (its file is written with the clock at `freq_mhz`, and its part must be
+    `device`); bitstream: write it with ecppack here
     (the best seed's placement). program: a compiled Program (memories initialised with its
     images) or a Hardware (the generic array, memories loaded at run time; give
     cycles_per_inference for the inferences/s figure)."""
@@ -331,7 +333,13 @@ def synthesize(program, device: str = "ecp5-25k", work_dir=None, freq_mhz: float
     work = Path(work_dir) if work_dir else Path(os.environ.get("TMPDIR", "/tmp")) / f"edgeflight_synth_{os.getpid()}"
     work.mkdir(parents=True, exist_ok=True)
     lpf_path = None
-    if lpf is not None:
+    if board is not None:
+        from hdl.board import check_device, lpf_text
+
+        check_device(board, device)
+        lpf_path = work / "board.lpf"
+        lpf_path.write_text(lpf_text(board, freq_mhz))
+    elif lpf is not None:
         lpf_path = work / "board.lpf"
         shutil.copyfile(lpf, lpf_path)
     cycles = cycles_per_inference or getattr(program, "predicted_cycles", None)
