@@ -1,5 +1,5 @@
-"""Both shipped networks (and the row-parallel convs of a small wave-step network) on the
-generated Verilog under Verilator, in the default test run: one 4-lane generic array sized
+"""Both shipped networks (the planner in the slow set) and the row-parallel convs of a small
+wave-step network on the generated Verilog under Verilator: one 4-lane generic array sized
 for both (`rtl build` defaults), each bundle loaded over the
 AXI4-Lite slave by the native harness, 0 mismatches against the golden model and measured
 cycles equal to the prediction; plus the Verilator model against Amaranth's simulation on a
@@ -30,7 +30,10 @@ def _rtl(*args, env=None):
                           text=True, timeout=1800, env=env)
 
 
-def test_shipped_networks_on_one_build(tmp_path):
+@pytest.mark.parametrize("planner", [False, pytest.param(True, marks=pytest.mark.slow)])
+def test_shipped_networks_on_one_build(tmp_path, planner):
+    # the shipped planner (40 wave steps: 5e7 cycles at 4 lanes) runs in the slow set; its
+    # small configuration, the wave step in small, runs by default
     out = tmp_path / "array"
     proc = _rtl("build", "--lanes", "4", "--out", str(out), "--json")
     assert proc.returncode == 0, proc.stderr
@@ -38,7 +41,8 @@ def test_shipped_networks_on_one_build(tmp_path):
     env = {"EDGEFLIGHT_VERILATOR_CACHE": str(tmp_path / "cache"), "PATH": "/usr/bin:/bin", "HOME": str(tmp_path)}
     # the wave step in small: its convs take (channel, position) pairs at 4 lanes (rows of 2)
     rows = write_bundle(random_rows_bundle(grid=(2, 2, 2), channels=(2, 5, 2, 2), seed=3), tmp_path / "rows.ef16")
-    for path, vectors in ((shipped("tracker.ef16"), "6"), (shipped("planner.ef16"), "1"), (rows, "4")):
+    runs = [(shipped("tracker.ef16"), "6"), (rows, "4")] + ([(shipped("planner.ef16"), "1")] if planner else [])
+    for path, vectors in runs:
         name = Path(path).name
         proc = _rtl("verify", str(path), "--build", str(out), "--sim", "verilator", "--vectors", vectors,
                     "--json", env=env)
