@@ -111,3 +111,19 @@ def test_wave_far_fast_path_equals_the_layers(worlds):
     with torch.no_grad():
         assert torch.equal(net.features(grid), _reference(net, net.features, grid))
         assert torch.equal(net(grid, state), _reference(net, net, grid, state))
+
+
+def test_numpy_head_equals_the_torch_head():
+    """The head of up to SMALL_BATCH rows (no autograd) runs in numpy: the torch layers' Q values
+    to float rounding and the same greedy move, on random features and states."""
+    from train.planner_net import SMALL_BATCH
+
+    net = _net(network_config("wave_far", 10))
+    gen = torch.Generator().manual_seed(1)
+    for rows in (1, SMALL_BATCH):
+        for _ in range(50):
+            feat, state = torch.rand(rows, 53, generator=gen) * 3, torch.randn(rows, 9, generator=gen)
+            with torch.no_grad():
+                q = net.head(feat, state)
+                ref = _reference(net, net.head, feat, state)
+            assert torch.allclose(q, ref, rtol=1e-5, atol=1e-5) and torch.equal(q.argmax(1), ref.argmax(1))

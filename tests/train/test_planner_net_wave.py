@@ -59,7 +59,9 @@ def test_fast_path_equals_the_layers(worlds, net):
     with torch.no_grad():
         assert torch.equal(net.features(grid), _reference(net, net.features, grid))
         assert torch.equal(net.plan_field(grid), _reference(net, net.plan_field, grid))
-        assert torch.equal(net(grid[:1], state[:1]), _reference(net, net, grid[:1], state[:1]))
+        # the head of one row runs in numpy on the same weights: only the products' rounding differs
+        q, ref = net(grid[:1], state[:1]), _reference(net, net, grid[:1], state[:1])
+        assert torch.allclose(q, ref, rtol=1e-5, atol=1e-5) and torch.equal(q.argmax(1), ref.argmax(1))
         # the cached fields of the trainer give the same features
         assert np.array_equal(gather_features(plan_fields(net, grid.numpy()), worlds.start),
                               net.features(grid).numpy())
