@@ -492,14 +492,10 @@ class QNetwork(nn.Module):
             if q is not None:
                 return torch.from_numpy(q)
         x = torch.cat([features, state if self.state_scale == 1.0 else state * self.state_scale], dim=1)
+        # module calls, not their functional forms: structured pruning (Torch-Pruning) traces the
+        # modules' calls to link the grid features to the first linear layer's input columns
         for k in range(self.split + 1, len(self.layers)):  # (slicing the ModuleList would build a new module per call)
-            layer = self.layers[k]
-            if type(layer) is nn.Linear:  # its forward without the module call's overhead (the same kernel)
-                x = torch.nn.functional.linear(x, layer.weight, layer.bias)
-            elif type(layer) is nn.ReLU:
-                x = torch.relu(x)
-            else:
-                x = layer(x)
+            x = self.layers[k](x)
         return x
 
     def _numpy_head(self, features: np.ndarray, state: np.ndarray) -> np.ndarray | None:
