@@ -7,7 +7,11 @@ behaviour: the same "rkmk4" or "lie_euler" integrator, thrust and torque clipped
 parameter limits, the optional world-frame force and body torque added), so the two agree
 to rounding (tests/firmware_sim/test_sitl_scalar.py checks 1e-9 over long flights). Use it where
 one vehicle is stepped at a time (a simulated MAVLink vehicle in lockstep): a batch-1
-`Quadrotor.step` spends ~100-200 us in numpy call overhead, this path ~10-20 us.
+`Quadrotor.step` spends ~100-200 us in numpy call overhead. The integrator itself
+(`integrate`, plain functions of floats and tuples, `INTEGRATE_HELPERS` the functions it
+calls) can be given compiled (the simulated vehicle compiles this same source with numba
+where numba is installed, firmware_sim.compiled); as Python it is the reference, and
+tests/firmware_sim/test_sitl_scalar.py checks both against the batched path.
 
 The state is a `ScalarState`: four small lists, position (3,) [m] and velocity (3,) [m/s]
 in the world frame (z down), rotation (9,) body -> world row-major, body rate (3,)
@@ -28,7 +32,7 @@ from uav.constants import GRAVITY
 from uav.dynamics import INTEGRATORS, QuadrotorParams, QuadState
 from uav.errors import InputError
 
-__all__ = ["ScalarQuadrotor", "ScalarState"]
+__all__ = ["ScalarQuadrotor", "ScalarState", "integrate", "INTEGRATE_HELPERS"]
 
 # sin(t)/t and (1 - cos t)/t^2 as polynomials in t2 = t^2 (highest power first): the
 # coefficients of uav.dynamics._SINC_TAYLOR, evaluated in the same Horner order.
@@ -86,13 +90,19 @@ class ScalarState:
 
 class ScalarQuadrotor:
     """`uav.dynamics.Quadrotor` for one vehicle on floats. After each step
-    `last_saturated` is True when the thrust or torque command was clipped."""
+    `last_saturated` is True when the thrust or torque command was clipped.
+    kernel: a replacement for `integrate` with the same signature and results, e.g. the same
+    function compiled by numba (`firmware_sim.compiled.compiled_integrate`); None runs
+    `integrate` as Python (the reference)."""
 
-    def __init__(self, params: QuadrotorParams | None = None, integrator: str = "rkmk4"):
+    def __init__(self, params: QuadrotorParams | None = None, integrator: str = "rkmk4", kernel=None):
         if integrator not in INTEGRATORS:
             raise InputError(f"unknown integrator {integrator!r}; choose one of {INTEGRATORS}")
         self.params = p = params or QuadrotorParams()
         self.integrator = integrator
+        self._rk4 = integrator == "rkmk4"
+        self.compiled = kernel is not None
+        self._integrate = kernel or integrate
         jx, jy, jz = (float(v) for v in p.inertia)
         self._inv_j = (1.0 / jx, 1.0 / jy, 1.0 / jz)
         self._gyro = ((jz - jy) / jx, (jx - jz) / jy, (jy - jx) / jz)
@@ -131,96 +141,49 @@ class ScalarQuadrotor:
             if not math.isfinite(c0 + c1 + c2):
                 raise InputError("force contains NaN or inf")
         ij = self._inv_j
-        tau = (s0 * ij[0], s1 * ij[1], s2 * ij[2])
-        if self.integrator == "rkmk4":
-            self._rkmk4(state, fs / m, tau, c0, c1, c2, float(dt))
-        else:
-            self._lie_euler(state, fs / m, tau, c0, c1, c2, float(dt))
+        tau = (float(s0 * ij[0]), float(s1 * ij[1]), float(s2 * ij[2]))
+        p, v, r, w = state.position, state.velocity, state.rotation, state.body_rate
+        f_ = float  # the compiled kernel is typed for floats: an int slipped into the state would recompile it
+        out = self._integrate(self._rk4, (f_(p[0]), f_(p[1]), f_(p[2])), (f_(v[0]), f_(v[1]), f_(v[2])),
+                              tuple(map(f_, r)), (f_(w[0]), f_(w[1]), f_(w[2])), fs / m, tau,
+                              (f_(c0), f_(c1), f_(c2)), float(dt), self._gyro)
+        p[:], v[:], r[:], w[:] = out[0:3], out[3:6], out[6:15], out[15:18]
         return state
 
-    # ------------------------------------------------------------------ internals
-    def _alpha(self, w0, w1, w2, tau):
-        g = self._gyro
-        return tau[0] - g[0] * w1 * w2, tau[1] - g[1] * w2 * w0, tau[2] - g[2] * w0 * w1
 
-    @staticmethod
-    def _rot_exp(r, x, y, z):
-        """R exp(hat((x, y, z))) for R a row-major 9-list; returns a new 9-list."""
-        t2 = x * x + y * y + z * z
-        a, b = _coeffs(t2)
-        d = 1.0 - b * t2
-        bx, by, bz = b * x, b * y, b * z
-        ax, ay, az = a * x, a * y, a * z
-        e00, e01, e02 = bx * x + d, bx * y - az, bx * z + ay
-        e10, e11, e12 = by * x + az, by * y + d, by * z - ax
-        e20, e21, e22 = bz * x - ay, bz * y + ax, bz * z + d
-        out = []
-        for i in (0, 3, 6):
-            r0, r1, r2 = r[i], r[i + 1], r[i + 2]
-            out += (r0 * e00 + r1 * e10 + r2 * e20, r0 * e01 + r1 * e11 + r2 * e21, r0 * e02 + r1 * e12 + r2 * e22)
-        return out
+# ---------------------------------------------------------------------- the integrators on floats
+# Plain functions of floats and tuples (no lists, no objects): `integrate` runs as Python (the
+# reference) or compiled by numba (firmware_sim.compiled) from this same source.
+def _alpha(w0, w1, w2, tau, g):
+    return tau[0] - g[0] * w1 * w2, tau[1] - g[1] * w2 * w0, tau[2] - g[2] * w0 * w1
 
-    @staticmethod
-    def _b3(r, x, y, z):
-        """R exp(hat((x, y, z))) e3 (3-tuple)."""
-        t2 = x * x + y * y + z * z
-        a, b = _coeffs(t2)
-        bz = b * z
-        e0, e1, e2 = bz * x + a * y, bz * y - a * x, bz * z + (1.0 - b * t2)
-        return (r[0] * e0 + r[1] * e1 + r[2] * e2, r[3] * e0 + r[4] * e1 + r[5] * e2,
-                r[6] * e0 + r[7] * e1 + r[8] * e2)
 
-    def _lie_euler(self, s, fm, tau, c0, c1, c2, h):
-        r, p, v, w = s.rotation, s.position, s.velocity, s.body_rate
-        w0, w1, w2 = w
-        a0, a1, a2 = self._alpha(w0, w1, w2, tau)
-        v0, v1, v2 = v
-        p[0], p[1], p[2] = p[0] + h * v0, p[1] + h * v1, p[2] + h * v2
-        v[0], v[1], v[2] = v0 + h * (c0 - fm * r[2]), v1 + h * (c1 - fm * r[5]), v2 + h * (c2 - fm * r[8])
-        w[0], w[1], w[2] = w0 + h * a0, w1 + h * a1, w2 + h * a2
-        r[:] = self._rot_exp(r, h * w0, h * w1, h * w2)
+def _rot_exp(r, x, y, z):
+    """R exp(hat((x, y, z))) for R a row-major 9-tuple; returns a 9-tuple."""
+    t2 = x * x + y * y + z * z
+    a, b = _coeffs(t2)
+    d = 1.0 - b * t2
+    bx, by, bz = b * x, b * y, b * z
+    ax, ay, az = a * x, a * y, a * z
+    e00, e01, e02 = bx * x + d, bx * y - az, bx * z + ay
+    e10, e11, e12 = by * x + az, by * y + d, by * z - ax
+    e20, e21, e22 = bz * x - ay, bz * y + ax, bz * z + d
+    return (r[0] * e00 + r[1] * e10 + r[2] * e20, r[0] * e01 + r[1] * e11 + r[2] * e21,
+            r[0] * e02 + r[1] * e12 + r[2] * e22,
+            r[3] * e00 + r[4] * e10 + r[5] * e20, r[3] * e01 + r[4] * e11 + r[5] * e21,
+            r[3] * e02 + r[4] * e12 + r[5] * e22,
+            r[6] * e00 + r[7] * e10 + r[8] * e20, r[6] * e01 + r[7] * e11 + r[8] * e21,
+            r[6] * e02 + r[7] * e12 + r[8] * e22)
 
-    def _rkmk4(self, s, fm, tau, c0, c1, c2, h):
-        # The RK4 stages of uav.dynamics._step_rkmk4 on (theta, Omega), then the closed
-        # form of the translational stages (v' = c - (f/m) b3(t), c constant over the step).
-        r, w = s.rotation, s.body_rate
-        alpha = self._alpha
-        hh = 0.5 * h
-        w0, w1, w2 = w
-        a1 = alpha(w0, w1, w2, tau)
-        # stage 2: theta = hh k1 (k1 = w0)
-        x1, y1, z1 = hh * w0, hh * w1, hh * w2
-        u0, u1, u2 = w0 + hh * a1[0], w1 + hh * a1[1], w2 + hh * a1[2]
-        k2 = _dexpinv(x1, y1, z1, u0, u1, u2)
-        a2 = alpha(u0, u1, u2, tau)
-        # stage 3
-        x2, y2, z2 = hh * k2[0], hh * k2[1], hh * k2[2]
-        u0, u1, u2 = w0 + hh * a2[0], w1 + hh * a2[1], w2 + hh * a2[2]
-        k3 = _dexpinv(x2, y2, z2, u0, u1, u2)
-        a3 = alpha(u0, u1, u2, tau)
-        # stage 4
-        x3, y3, z3 = h * k3[0], h * k3[1], h * k3[2]
-        u0, u1, u2 = w0 + h * a3[0], w1 + h * a3[1], w2 + h * a3[2]
-        k4 = _dexpinv(x3, y3, z3, u0, u1, u2)
-        a4 = alpha(u0, u1, u2, tau)
-        b31 = self._b3(r, x1, y1, z1)
-        b32 = self._b3(r, x2, y2, z2)
-        b33 = self._b3(r, x3, y3, z3)
-        h6 = h / 6.0
-        hh6 = h * h6
-        fh6 = h6 * fm
-        p, v = s.position, s.velocity
-        c = (c0, c1, c2)
-        r0e3 = (r[2], r[5], r[8])
-        for i in range(3):
-            s123 = r0e3[i] + b31[i] + b32[i]
-            vi = v[i]
-            p[i] = (p[i] + h * vi) + (3.0 * c[i] - fm * s123) * hh6
-            v[i] = (vi + h * c[i]) - (((s123 + b32[i]) + b31[i]) + b33[i]) * fh6
-        th = [((2.0 * (k2[i] + k3[i]) + w[i]) + k4[i]) * h6 for i in range(3)]
-        for i in range(3):
-            w[i] = ((2.0 * (a2[i] + a3[i]) + a1[i]) + a4[i]) * h6 + w[i]
-        r[:] = self._rot_exp(r, th[0], th[1], th[2])
+
+def _b3(r, x, y, z):
+    """R exp(hat((x, y, z))) e3 (3-tuple)."""
+    t2 = x * x + y * y + z * z
+    a, b = _coeffs(t2)
+    bz = b * z
+    e0, e1, e2 = bz * x + a * y, bz * y - a * x, bz * z + (1.0 - b * t2)
+    return (r[0] * e0 + r[1] * e1 + r[2] * e2, r[3] * e0 + r[4] * e1 + r[5] * e2,
+            r[6] * e0 + r[7] * e1 + r[8] * e2)
 
 
 def _dexpinv(x, y, z, u0, u1, u2):
@@ -229,3 +192,75 @@ def _dexpinv(x, y, z, u0, u1, u2):
     d0, d1, d2 = y * c2 - z * c1, z * c0 - x * c2, x * c1 - y * c0
     return ((d0 * (1.0 / 12.0) + c0 * 0.5) + u0, (d1 * (1.0 / 12.0) + c1 * 0.5) + u1,
             (d2 * (1.0 / 12.0) + c2 * 0.5) + u2)
+
+
+def _lie_euler(p, v, r, w, fm, tau, c, h, g):
+    w0, w1, w2 = w
+    a0, a1, a2 = _alpha(w0, w1, w2, tau, g)
+    v0, v1, v2 = v
+    rn = _rot_exp(r, h * w0, h * w1, h * w2)
+    return ((p[0] + h * v0, p[1] + h * v1, p[2] + h * v2),
+            (v0 + h * (c[0] - fm * r[2]), v1 + h * (c[1] - fm * r[5]), v2 + h * (c[2] - fm * r[8])),
+            rn, (w0 + h * a0, w1 + h * a1, w2 + h * a2))
+
+
+def _rkmk4(p, v, r, w, fm, tau, c, h, g):
+    # The RK4 stages of uav.dynamics._step_rkmk4 on (theta, Omega), then the closed
+    # form of the translational stages (v' = c - (f/m) b3(t), c constant over the step).
+    hh = 0.5 * h
+    w0, w1, w2 = w
+    a1 = _alpha(w0, w1, w2, tau, g)
+    # stage 2: theta = hh k1 (k1 = w0)
+    x1, y1, z1 = hh * w0, hh * w1, hh * w2
+    u0, u1, u2 = w0 + hh * a1[0], w1 + hh * a1[1], w2 + hh * a1[2]
+    k2 = _dexpinv(x1, y1, z1, u0, u1, u2)
+    a2 = _alpha(u0, u1, u2, tau, g)
+    # stage 3
+    x2, y2, z2 = hh * k2[0], hh * k2[1], hh * k2[2]
+    u0, u1, u2 = w0 + hh * a2[0], w1 + hh * a2[1], w2 + hh * a2[2]
+    k3 = _dexpinv(x2, y2, z2, u0, u1, u2)
+    a3 = _alpha(u0, u1, u2, tau, g)
+    # stage 4
+    x3, y3, z3 = h * k3[0], h * k3[1], h * k3[2]
+    u0, u1, u2 = w0 + h * a3[0], w1 + h * a3[1], w2 + h * a3[2]
+    k4 = _dexpinv(x3, y3, z3, u0, u1, u2)
+    a4 = _alpha(u0, u1, u2, tau, g)
+    b31 = _b3(r, x1, y1, z1)
+    b32 = _b3(r, x2, y2, z2)
+    b33 = _b3(r, x3, y3, z3)
+    h6 = h / 6.0
+    hh6 = h * h6
+    fh6 = h6 * fm
+    s0 = r[2] + b31[0] + b32[0]
+    s1 = r[5] + b31[1] + b32[1]
+    s2 = r[8] + b31[2] + b32[2]
+    pn = ((p[0] + h * v[0]) + (3.0 * c[0] - fm * s0) * hh6, (p[1] + h * v[1]) + (3.0 * c[1] - fm * s1) * hh6,
+          (p[2] + h * v[2]) + (3.0 * c[2] - fm * s2) * hh6)
+    vn = ((v[0] + h * c[0]) - (((s0 + b32[0]) + b31[0]) + b33[0]) * fh6,
+          (v[1] + h * c[1]) - (((s1 + b32[1]) + b31[1]) + b33[1]) * fh6,
+          (v[2] + h * c[2]) - (((s2 + b32[2]) + b31[2]) + b33[2]) * fh6)
+    th0 = ((2.0 * (k2[0] + k3[0]) + w0) + k4[0]) * h6
+    th1 = ((2.0 * (k2[1] + k3[1]) + w1) + k4[1]) * h6
+    th2 = ((2.0 * (k2[2] + k3[2]) + w2) + k4[2]) * h6
+    wn = (((2.0 * (a2[0] + a3[0]) + a1[0]) + a4[0]) * h6 + w0, ((2.0 * (a2[1] + a3[1]) + a1[1]) + a4[1]) * h6 + w1,
+          ((2.0 * (a2[2] + a3[2]) + a1[2]) + a4[2]) * h6 + w2)
+    return pn, vn, _rot_exp(r, th0, th1, th2), wn
+
+
+def integrate(rk4, p, v, r, w, fm, tau, c, h, g):
+    """One step of one vehicle: position, velocity (3-tuples), rotation (row-major 9-tuple),
+    body rate (3-tuple); fm = saturated thrust / mass, tau = J^-1 (torque + external), c = the
+    world acceleration besides thrust (force / m + g e3), h = dt, g = the gyroscopic
+    coefficients. rk4: "rkmk4" (True) or "lie_euler". Returns the new state as 18 floats
+    [p, v, R, Omega]."""
+    if rk4:
+        pn, vn, rn, wn = _rkmk4(p, v, r, w, fm, tau, c, h, g)
+    else:
+        pn, vn, rn, wn = _lie_euler(p, v, r, w, fm, tau, c, h, g)
+    return (pn[0], pn[1], pn[2], vn[0], vn[1], vn[2], rn[0], rn[1], rn[2], rn[3], rn[4], rn[5], rn[6], rn[7], rn[8],
+            wn[0], wn[1], wn[2])
+
+
+
+INTEGRATE_HELPERS = (_coeffs, _alpha, _rot_exp, _b3, _dexpinv, _lie_euler, _rkmk4)
+"""The functions `integrate` calls (what a compiler of `integrate` must compile with it)."""

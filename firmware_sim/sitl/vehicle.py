@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from firmware_sim.compiled import compiled_integrate, unavailable_reason
 from firmware_sim.sitl.params import ParamStore
 from firmware_sim.sitl.sensors import SensorNoise, Sensors
 from uav.constants import GRAVITY
@@ -108,12 +109,14 @@ class Vehicle:
     batched: step the physics with the batched `uav.dynamics.Quadrotor` (B = 1) instead of
     its scalar twin `uav.quad_scalar.ScalarQuadrotor` (the default: same results to
     rounding, ~10x less CPU per step); kept so the two can be compared.
+    compiled: run the scalar integrator compiled by numba (`firmware_sim.compiled`, the same
+    results); None (default) where numba is installed, else as Python; False: as Python.
     """
 
     def __init__(self, quad: QuadrotorParams | None = None, params: ParamStore | None = None, rate_hz: float = 250.0,
                  integrator: str = "rkmk4", seed: int = 0, wind: WindConfig | None = None,
                  noise: SensorNoise | None = None, home_altitude: float = 488.0, crash_speed: float = 3.0,
-                 batched: bool = False, start_position=(0.0, 0.0, 0.0)):
+                 batched: bool = False, start_position=(0.0, 0.0, 0.0), compiled: bool | None = None):
         if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and rate_hz >= MIN_RATE_HZ):
             raise InputError(f"physics rate must be >= {MIN_RATE_HZ:g} Hz, got {rate_hz!r}")
         if rate_hz > 5000:
@@ -130,7 +133,10 @@ class Vehicle:
         self.wind_config = wind or WindConfig()
         self.crash_speed = float(crash_speed)
         self.batched = bool(batched)
-        self.dynamics = ScalarQuadrotor(self.quad, integrator)
+        kernel = None if compiled is False else compiled_integrate()
+        if compiled and kernel is None:
+            raise InputError(f"compiled physics not available: {unavailable_reason()}")
+        self.dynamics = ScalarQuadrotor(self.quad, integrator, kernel=kernel)
         self._batched_dynamics = Quadrotor(self.quad, integrator) if self.batched else None
         self.physics = ScalarState(position=start_position)
         self.physics.position[2] = 0.0  # on the ground

@@ -6,9 +6,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from firmware_sim import compiled as jit
 from uav.dynamics import INTEGRATORS, Quadrotor, QuadrotorParams, QuadState
 from uav.errors import InputError
 from uav.quad_scalar import ScalarQuadrotor, ScalarState
+
+# the integrator as Python (the reference) and compiled by numba (where numba is installed)
+PATHS = [False, pytest.param(True, marks=pytest.mark.skipif(not jit.available(), reason="no numba"))]
 
 
 def _tumbling_state(rng) -> QuadState:
@@ -22,12 +26,15 @@ def _tumbling_state(rng) -> QuadState:
     return QuadState(pos, vel, rot[None], 3 * rng.standard_normal((1, 3)))
 
 
+@pytest.mark.parametrize("compiled", PATHS)
 @pytest.mark.parametrize("integrator", INTEGRATORS)
 @pytest.mark.parametrize("dt", [1 / 250, 1 / 50])  # 1/50 with fast rates exercises the trig branch
-def test_scalar_step_matches_batched(integrator, dt):
+def test_scalar_step_matches_batched(integrator, dt, compiled):
     rng = np.random.default_rng(7)
     params = QuadrotorParams()
-    batched, scalar = Quadrotor(params, integrator), ScalarQuadrotor(params, integrator)
+    kernel = jit.compiled_integrate() if compiled else None
+    batched, scalar = Quadrotor(params, integrator), ScalarQuadrotor(params, integrator, kernel=kernel)
+    assert scalar.compiled == compiled
     state = _tumbling_state(rng)
     s = ScalarState.from_quad_state(state)
     worst = 0.0
@@ -57,7 +64,7 @@ def test_scalar_state_round_trip_and_checks():
         ScalarQuadrotor(integrator="euler")
 
 
-def _flight(batched: bool, integrator: str) -> np.ndarray:
+def _flight(batched: bool, integrator: str, compiled: bool | None = None) -> np.ndarray:
     """A whole flight of the simulated vehicle (autopilot, sensors, drag, gusts, ground contact):
     takeoff, hold, an offboard move, landing; the true state after every step."""
     from test_sitl_common import offline_server
@@ -72,6 +79,9 @@ def _flight(batched: bool, integrator: str) -> np.ndarray:
         cfg = server.config
         server.vehicle = Vehicle(cfg.quad, server.params, cfg.rate_hz, integrator, cfg.seed, cfg.wind, cfg.noise,
                                  server.home.altitude_m, batched=batched)
+        if compiled is not None:
+            server.vehicle.dynamics = ScalarQuadrotor(cfg.quad, integrator,
+                                                      kernel=jit.compiled_integrate() if compiled else None)
         ap = server.autopilot
         ap.observe(server.vehicle.sensors.estimate)
         trace = []
@@ -93,8 +103,21 @@ def _flight(batched: bool, integrator: str) -> np.ndarray:
         server.close()
 
 
+@pytest.mark.parametrize("compiled", PATHS)
 @pytest.mark.parametrize("integrator", INTEGRATORS)
-def test_vehicle_scalar_physics_flies_as_the_batched_physics(integrator):
-    scalar, batched = _flight(False, integrator), _flight(True, integrator)
+def test_vehicle_scalar_physics_flies_as_the_batched_physics(integrator, compiled):
+    scalar, batched = _flight(False, integrator, compiled), _flight(True, integrator)
     assert scalar[1500, 2] < -2.0 and np.hypot(*(scalar[1790, :2] - (3.0, 1.0))) < 1.0  # it flew the plan (10 N gusts)
     assert np.abs(scalar - batched).max() < 1e-9
+
+
+
+def test_compiled_integrator_off_falls_back_to_python(monkeypatch):
+    from firmware_sim.sitl.vehicle import Vehicle
+
+    monkeypatch.setenv("EDGEFLIGHT_JIT", "0")
+    monkeypatch.setattr(jit, "_KERNELS", {})
+    assert jit.compiled_integrate() is None and "EDGEFLIGHT_JIT" in jit.unavailable_reason()
+    assert Vehicle().dynamics.compiled is False
+    with pytest.raises(InputError, match="not available"):
+        Vehicle(compiled=True)
