@@ -237,6 +237,8 @@ class LatticeNetwork:
         self.ln_pred_node[trie.prediction.indices] = trie.prediction.data
         self._slot = np.zeros(trie.n_nodes, np.int32)  # scratch: node -> one of its rows in a scatter-add
         self._row_ids = np.arange(0, dtype=np.int32)
+        self._n_kids: dict[int, np.ndarray] = {}  # max_len -> extensions per node no deeper (see _counts)
+        self._pred_w: tuple[float, np.ndarray] | None = None  # (B, e^{2B} P(node | parent) per node)
         self.width_mean = None if width_mean is None else np.asarray(width_mean, np.float64)
         self.width_var = None if width_var is None else np.asarray(width_var, np.float64) + 4.0
 
@@ -256,33 +258,54 @@ class LatticeNetwork:
             lu = lu - p.geometry * 0.5 * (widths[:, None] - self.width_mean[None, :]) ** 2 / self.width_var[None, :]
         return lu
 
-    def _links(self, idx: np.ndarray, val: np.ndarray, max_len: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-        """The links out of one cut's active prefixes, before any span's evidence.
+    def _counts(self, max_len: int) -> np.ndarray:
+        """Per node, how many of its extensions are no deeper than max_len (cached per max_len)."""
+        c = self._n_kids.get(max_len)
+        if c is None:
+            c = self._n_kids[max_len] = np.where(self.depth < max_len, self.child_end - self.child_start, 0)
+        return c
 
-        Returns (target nodes, ln level the link carries without the input link, target letters,
-        number of prediction links: they come first and have distinct targets):
-        prediction links prefix -> every extension no deeper than max_len (ln level + ln P(t | s)
-        + 2B) and memory links prefix -> itself (ln level + ln(1 - alpha); not the root). A span
-        adds its input link ln u(letter) to each; computed once per cut for all spans leaving it.
+    def _pred_weights(self) -> np.ndarray:
+        """Per node, e^{2B} P(node | parent): the prediction link's factor in the linear domain (cached per B)."""
+        b = self.params.bandgap
+        if self._pred_w is None or self._pred_w[0] != b:
+            self._pred_w = b, np.exp(self.ln_pred_node + 2.0 * b)
+        return self._pred_w[1]
+
+    def _links(self, idx: np.ndarray, e: np.ndarray, counts: np.ndarray, memory: bool
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The links out of one cut's active prefixes idx with linear levels e, before any span's evidence.
+
+        Returns (target nodes, linear level each link carries without its input link, target
+        letters): prediction links prefix -> every extension counted in counts (e x e^{2B}
+        P(t | s)), with distinct targets, then, with memory, the memory links prefix -> itself
+        (e x (1 - alpha)). Computed once per cut for all spans leaving it.
         """
-        p = self.params
-        ok = self.depth.take(idx) < max_len  # a prefix's extensions are one level deeper
-        par, pval = (idx, val) if ok.all() else (idx[ok], val[ok])
-        first = self.child_start.take(par)  # breadth-first numbering: a node's children are one range
-        counts = self.child_end.take(par) - first
-        owner = np.repeat(np.arange(par.size), counts)
-        tgt = np.arange(owner.size) + (first - (np.cumsum(counts) - counts)).take(owner)
-        base = pval.take(owner) + self.ln_pred_node.take(tgt) + 2.0 * p.bandgap
-        n_pred = int(tgt.size)
-        if p.alpha < 1:  # memory link: the prefix stays on its letter over the next span too
-            nz = idx > 0
-            tgt = np.concatenate([tgt, idx[nz]])
-            base = np.concatenate([base, val[nz] + np.log(1.0 - p.alpha)])
-        return tgt, base, self.letter[tgt], n_pred
+        c = counts.take(idx)
+        ends = np.cumsum(c)
+        total = int(ends[-1])
+        n = total + (idx.size if memory else 0)
+        tgt = np.empty(n, np.int64)
+        w = np.empty(n)
+        # breadth-first numbering: a node's children are one range child_start .. child_end - 1
+        np.add(self._rows(total), np.repeat(self.child_start.take(idx) - (ends - c), c), out=tgt[:total])
+        np.multiply(np.repeat(e, c), self._pred_weights().take(tgt[:total]), out=w[:total])
+        if memory:
+            tgt[total:] = idx
+            np.multiply(e, 1.0 - self.params.alpha, out=w[total:])
+        return tgt, w, self.letter.take(tgt)
 
     def run(self, cuts: np.ndarray, spans: np.ndarray, probs: np.ndarray, max_len: int | None = None,
             min_len: int = 1) -> tuple[np.ndarray, np.ndarray]:
-        """Ranked (word ids, ln scores) of the words reaching the last cut."""
+        """Ranked (word ids, ln scores) of the words reaching the last cut.
+
+        Cut by cut, left to right, in the linear domain: a cut's state (ln levels val of its
+        active prefixes) leaves as e = exp(val - m), m = max(val); a span (i, j) carries the
+        links of cut i times its input links exp(lu_ij(letter) - g_ij), g_ij = max over letters,
+        on the reference m_i + g_ij; at cut j the parts are brought to their largest reference r
+        and summed per target: ln E = ln(sum) + r. The same sums as adding ln levels and taking
+        exp at cut j, with one exp per active prefix instead of one per link.
+        """
         p = self.params
         probs = np.asarray(probs, dtype=np.float64)
         spans = np.asarray(spans, dtype=np.int64).reshape(-1, 2)
@@ -290,52 +313,68 @@ class LatticeNetwork:
             raise InputError(f"span probabilities must have shape (S>0, 26), got {probs.shape}")
         if not np.all(np.isfinite(probs)) or np.any(probs < 0):
             raise InputError("span probabilities must be finite and non-negative")
-        widths = (cuts[spans[:, 1]] - cuts[spans[:, 0]]).astype(np.float64)
-        lu = self.evidence(probs, widths)
-        max_len = int(max_len) if max_len is not None else int(self.depth.max())
         n_cuts = int(cuts.size)
         if np.any(spans[:, 1] <= spans[:, 0]) or spans.min() < 0 or spans.max() >= n_cuts:
             raise InputError("spans must run forward between cuts")
-        # cut by cut, left to right: the links into cut j are complete once every cut before it is
-        # done, so each cut's state is computed once and pushed along every span leaving it
-        order = np.argsort(spans[:, 0], kind="stable")
+        widths = (cuts[spans[:, 1]] - cuts[spans[:, 0]]).astype(np.float64)
+        lu = self.evidence(probs, widths)
+        g = lu.max(axis=1)  # per span: its input links relative to its best letter
+        with np.errstate(invalid="ignore"):
+            u = np.exp(lu - g[:, None])
+        max_len = int(max_len) if max_len is not None else int(self.depth.max())
+        counts = self._counts(max_len)
+        memory = p.alpha < 1
+        # the links into cut j are complete once every cut before it is done, so each cut's state is
+        # computed once and pushed along every span leaving it (a span with no finite input link carries nothing)
+        live = np.isfinite(g)
+        order = np.flatnonzero(live)[np.argsort(spans[live, 0], kind="stable")]
         leave = np.searchsorted(spans[order, 0], np.arange(n_cuts + 1))
-        into_t: list[list[np.ndarray]] = [[] for _ in range(n_cuts)]  # links into each cut: targets
-        into_v: list[list[np.ndarray]] = [[] for _ in range(n_cuts)]  # ... and their ln levels
+        into: list[list[tuple]] = [[] for _ in range(n_cuts)]  # per cut: (targets, linear weights, ln reference)
         min_rel = np.exp(-p.beam)
         last = None
         for j in range(n_cuts):
             if j == 0:
                 idx, val = np.array([0]), np.array([0.0])
             else:
-                if not into_t[j]:
+                parts = into[j]
+                if not parts:
                     continue
-                tgt, v = into_t[j], into_v[j]
-                into_t[j] = into_v[j] = []
-                tgt, v = (tgt[0], v[0]) if len(tgt) == 1 else (np.concatenate(tgt), np.concatenate(v))
-                top = float(v.max())
-                if not np.isfinite(top):
+                into[j] = []
+                r = max(q[2] for q in parts)
+                if len(parts) == 1:
+                    tgt, w = parts[0][0], parts[0][1]
+                else:
+                    tgt = np.concatenate([q[0] for q in parts])
+                    w = np.empty(tgt.size)
+                    at = 0
+                    for t, x, ref in parts:
+                        np.multiply(x, np.exp(ref - r), out=w[at: at + t.size])
+                        at += t.size
+                # the links into one neuron add: one compact scatter-add over the distinct targets
+                # (slot maps a node to one of its rows; the other rows of a node sum to 0)
+                self._slot[tgt] = self._rows(tgt.size)
+                acc = np.bincount(self._slot.take(tgt), weights=w, minlength=tgt.size)
+                top = acc.max()
+                if not top > 0:
                     continue
-                # the links into one neuron add in the linear domain: one compact scatter-add over the
-                # distinct targets (slot maps a node to one of its rows; the other rows of a node sum to 0)
-                rows = self._rows(tgt.size)
-                self._slot[tgt] = rows
-                acc = np.bincount(self._slot.take(tgt), weights=np.exp(v - top), minlength=tgt.size)
-                keep = np.flatnonzero(acc >= min_rel * acc.max())  # the beam
+                keep = np.flatnonzero(acc >= min_rel * top)  # the beam
                 if keep.size > p.max_active:  # the max_active most excited
                     keep = keep.take(np.argpartition(-acc.take(keep), p.max_active - 1)[: p.max_active])
-                idx, val = tgt.take(keep), np.log(acc.take(keep)) + top
+                idx, val = tgt.take(keep), np.log(acc.take(keep)) + r
             if j == n_cuts - 1:
                 last = idx, val
                 break
             out = order[leave[j]: leave[j + 1]]  # the spans leaving cut j
             if out.size == 0:
                 continue
-            tgt, base, letters, _ = self._links(idx, val, max_len)
-            v = base + lu.take(out, axis=0).take(letters, axis=1)  # + the input link of each span's evidence
-            for k, s in enumerate(spans[out, 1].tolist()):
-                into_t[s].append(tgt)
-                into_v[s].append(v[k])
+            m = float(val.max())
+            tgt, w, letters = self._links(idx, np.exp(val - m), counts, memory and j > 0)
+            if tgt.size == 0:
+                continue
+            x = u.take(out, axis=0).take(letters, axis=1)
+            x *= w  # x the input link of each span's evidence
+            for k, (s, gs) in enumerate(zip(spans[out, 1].tolist(), g.take(out).tolist())):
+                into[s].append((tgt, x[k], m + gs))
         if last is None:
             return np.zeros(0, np.int64), np.zeros(0)
         idx, val = last
