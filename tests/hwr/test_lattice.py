@@ -148,3 +148,26 @@ def test_recognize_many_gives_what_recognize_gives():
     for img, c in zip(images, many):
         one = wr.recognize(img)
         assert one.words == c.words and np.allclose(one.scores, c.scores, rtol=0, atol=1e-9)
+
+
+def test_the_shipped_recognizer_gives_the_plain_sums_on_validation_words():
+    """The fast run (linear domain, one exp per active prefix) against the plain per-link sums, on
+    words composed from validation writers of both letter sets, with the shipped model and dictionary."""
+    from hwr import letters
+    from hwr.postprocess import length_bounds
+    from hwr.recognize import WordRecognizer
+
+    wr = WordRecognizer.load()
+    nw = wr.lattice_net
+    for k, src in enumerate(("omniglot_latin", "emnist_sample")):
+        pool = letters.split_files(src, "val")
+        img, _, _ = letters.compose_word(("nothing", "weather")[k], pool, np.random.default_rng(k))
+        o = wr.observe_lattice(img)
+        ink = np.flatnonzero(o.profile > 0.5)
+        min_len, max_len = length_bounds(float(ink[-1] - ink[0] + 1), wr.char_width)
+        lat = o.lattice
+        ids, el = nw.run(lat.cuts, lat.spans, o.probs, max_len=max_len, min_len=min_len)
+        ref = _reference_run(nw, lat.cuts, lat.spans, o.probs, max_len=max_len, min_len=min_len)
+        assert len(ids) == len(ref) > 20
+        assert np.allclose(el, [v for v, _ in ref], rtol=0, atol=1e-9)
+        assert ids[:20].tolist() == [int(i) for _, i in ref[:20]]
