@@ -13,6 +13,8 @@ Must not: import any UAV package or torch. Images are (H, W) float32 arrays in [
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from PIL import Image
 from scipy import ndimage
@@ -90,10 +92,43 @@ def thin(mask: np.ndarray) -> np.ndarray:
     return img[1:-1, 1:-1].astype(bool)
 
 
+DISC_MAX_REACH = 4.5  # px: a constant pen up to this reach (radius + 0.5) is drawn from its disc of offsets
+
+
+@functools.lru_cache(maxsize=16)
+def _disc(reach: float) -> tuple[tuple[float, tuple[tuple[int, int], ...]], ...]:
+    """The pixel offsets nearer than `reach` px, grouped by distance: ((reach - d clipped to 1, offsets), ...)."""
+    k = int(np.ceil(reach))
+    groups: dict[float, list[tuple[int, int]]] = {}
+    for dy in range(-k, k + 1):
+        for dx in range(-k, k + 1):
+            d = float(np.sqrt(np.float64(dy * dy + dx * dx)))
+            if d < reach:
+                groups.setdefault(d, []).append((dy, dx))
+    return tuple((min(reach - d, 1.0), tuple(v)) for d, v in sorted(groups.items()))
+
+
+def _restroke_disc(skeleton: np.ndarray, reach: float) -> np.ndarray:
+    """clip(reach - d, 0, 1), d = distance to the nearest skeleton pixel, from the offsets nearer than
+    reach: each pixel takes the largest value over the skeleton pixels around it (the nearest one)."""
+    h, w = skeleton.shape
+    k = int(np.ceil(reach))
+    pad = np.pad(skeleton, k)
+    out = np.zeros((h, w))
+    for value, offsets in _disc(reach):
+        hit = np.zeros((h, w), bool)
+        for dy, dx in offsets:
+            hit |= pad[k + dy: k + dy + h, k + dx: k + dx + w]
+        np.maximum(out, np.where(hit, value, 0.0), out=out)
+    return out.astype(np.float32)
+
+
 def restroke(skeleton: np.ndarray, radius: float | np.ndarray) -> np.ndarray:
     """Draw a skeleton with a round pen of `radius` px (a number or a per-pixel field), anti-aliased."""
     if not skeleton.any():
         return np.zeros(skeleton.shape, np.float32)
+    if np.ndim(radius) == 0 and 0 < radius + 0.5 <= DISC_MAX_REACH:  # the same values as below, faster
+        return _restroke_disc(np.asarray(skeleton, bool), float(radius) + 0.5)
     d, (iy, ix) = ndimage.distance_transform_edt(~skeleton, return_indices=True)
     r = radius[iy, ix] if np.ndim(radius) == 2 else radius  # the pen width at the nearest skeleton pixel
     return np.clip(r + 0.5 - d, 0.0, 1.0).astype(np.float32)

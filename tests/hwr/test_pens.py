@@ -98,3 +98,17 @@ def test_thin_is_textbook_zhang_suen():
                 masks.append(big > 0.35 * big.max())
     for m in masks:
         assert np.array_equal(pens.thin(m), _textbook_thin(m))
+
+
+def test_restroke_of_a_constant_pen_equals_the_distance_transform():
+    from scipy import ndimage
+
+    rng = np.random.default_rng(3)
+    for _ in range(40):
+        h, w = (int(v) for v in rng.integers(3, 70, 2))
+        skel = rng.random((h, w)) < rng.uniform(0.002, 0.3)
+        skel[int(rng.integers(h)), int(rng.integers(w))] = True
+        d = ndimage.distance_transform_edt(~skel)
+        for radius in (0.3, 1.2, pens.CANONICAL_PEN, 2.5, 3.7, 4.0, 6.0):  # 6.0: past the disc, the transform itself
+            want = np.clip(radius + 0.5 - d, 0.0, 1.0).astype(np.float32)
+            assert np.array_equal(pens.restroke(skel, radius), want)
