@@ -234,6 +234,43 @@ def _yosys_stat(log: str) -> dict:
     return cells
 
 
+CELL_KINDS = ("LUT4", "CCU2C", "TRELLIS_FF", "TRELLIS_DPR16X4", "PFUMX", "L6MUX21", "MULT18X18D", "DP16KD")
+
+
+def _block_of(cell_name: str) -> str:
+    """The design block a flattened cell belongs to, with instance numbers folded:
+    'core.array.post3.u_TRELLIS_FF_Q_18_DI_LUT4_Z' -> 'core.array.post#',
+    'core.seq.desc.0.127' -> 'core.seq.desc'. yosys names a mapped cell after the
+    hierarchy of the signal it drives, so a register's input logic counts in its block."""
+    parts = []
+    for comp in cell_name.lstrip("\\").removeprefix("$flatten\\").split("."):
+        if not comp or comp.isdigit() or "$" in comp or "_" in comp:
+            break
+        parts.append(comp)
+    return re.sub(r"\d+$", "#", ".".join(parts)) if parts else "(top)"
+
+
+def cells_by_block(netlist) -> dict:
+    """Mapped cells per design block of a synth_ecp5 JSON netlist (top.json): for each block
+    (instances of one kind summed: 'core.array.post#' is every post-processor) the count of
+    each cell kind of CELL_KINDS and the number of instances. What eats the LUTs, per block."""
+    data = json.loads(Path(netlist).read_text())
+    cells = data["modules"][TOP]["cells"]
+    out: dict = {}
+    seen: dict = {}
+    for name, cell in cells.items():
+        if cell["type"] not in CELL_KINDS:
+            continue
+        block = _block_of(name)
+        inst = name.lstrip("\\").removeprefix("$flatten\\").split(".")[:block.count(".") + 1]
+        seen.setdefault(block, set()).add(".".join(inst))
+        row = out.setdefault(block, dict.fromkeys(CELL_KINDS, 0))
+        row[cell["type"]] += 1
+    for block, row in out.items():
+        row["instances"] = len(seen[block]) if block != "(top)" else 1
+    return dict(sorted(out.items(), key=lambda kv: -(kv[1]["LUT4"] + 2 * kv[1]["CCU2C"])))
+
+
 RESOURCES = {"lut4": "TRELLIS_COMB", "ff": "TRELLIS_FF", "dsp": "MULT18X18D", "bram": "DP16KD", "io": "TRELLIS_IO"}
 # nextpnr messages that mean "the design is larger than the part", not a tool failure
 _TOO_BIG = re.compile(r"(design uses more|not enough|unable to place|failed to place|than available|"

@@ -102,3 +102,25 @@ def test_slow_seed_is_that_seeds_result(program, tmp_path, monkeypatch):
     res = synth.synthesize(program, work_dir=tmp_path, seeds=2, timeout_s=5)
     assert res["seed"] == 1 and res["fits"] and res["fmax_distribution"]["of"] == 2
     assert "did not finish within 5 s" in res["seeds"][1]["error"]
+
+
+def test_cells_by_block_folds_instances(tmp_path):
+    cells = {
+        "core.array.post0.u_TRELLIS_FF_Q_1_DI_LUT4_Z": "LUT4",
+        "core.array.post1.u_TRELLIS_FF_Q_2_DI_LUT4_Z": "LUT4",
+        "core.array.post1.v_TRELLIS_FF_Q_3": "TRELLIS_FF",
+        "core.seq.e_TRELLIS_FF_Q_9_DI_CCU2C": "CCU2C",
+        "core.seq.desc.0.127": "TRELLIS_DPR16X4",
+        "core.array.lane2.acc$21_TRELLIS_FF_Q_1": "TRELLIS_FF",
+        "$auto$alumacc.cc:1$2": "LUT4",
+        "core.seq.$scopeinfo": "$scopeinfo",
+    }
+    net = tmp_path / "top.json"
+    net.write_text(json.dumps({"modules": {synth.TOP: {"cells": {k: {"type": t} for k, t in cells.items()}}}}))
+    got = synth.cells_by_block(net)
+    assert got["core.array.post#"]["LUT4"] == 2 and got["core.array.post#"]["TRELLIS_FF"] == 1
+    assert got["core.array.post#"]["instances"] == 2
+    assert got["core.seq"]["CCU2C"] == 1 and got["core.seq.desc"]["TRELLIS_DPR16X4"] == 1
+    assert got["core.array.lane#"]["TRELLIS_FF"] == 1 and got["(top)"]["LUT4"] == 1
+    assert sum(r[k] for r in got.values() for k in synth.CELL_KINDS) == 7  # $scopeinfo is not a cell kind
+    assert list(got)[0] == "core.array.post#"  # most LUTs first
