@@ -36,7 +36,9 @@ import _results  # noqa: E402
 from _results import write  # noqa: E402
 
 os.environ.setdefault("MAVLINK20", "1")
+from firmware_sim import compiled as jit_kernels  # noqa: E402
 from firmware_sim.sitl import SitlConfig, SitlServer  # noqa: E402
+from uav.quad_scalar import ScalarQuadrotor  # noqa: E402
 
 LOCKSTEP_TARGET = 20.0  # x real time
 ROOT = Path(__file__).resolve().parents[1]
@@ -119,12 +121,16 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def bench_physics_only(integrator: str, sim_seconds: float, batched: bool = False) -> dict:
+def bench_physics_only(integrator: str, sim_seconds: float, batched: bool = False, compiled: bool = True) -> dict:
     server = SitlServer(SitlConfig(offboard_port=_free_port(), offboard_local_port=0, gcs_port=None,
                                    integrator=integrator))
     try:
         if batched:  # the batched uav.dynamics path (B = 1) instead of uav.quad_scalar
             _use_batched_physics(server)
+        elif not compiled:  # the scalar integrator as Python (the reference), not compiled by numba
+            server.vehicle.dynamics = ScalarQuadrotor(server.config.quad, integrator)
+        elif not server.vehicle.dynamics.compiled:
+            return None  # numba not installed: no compiled row
         server.autopilot.arm()
         server.autopilot.takeoff()
         steps = int(sim_seconds * server.vehicle.rate_hz)
@@ -134,7 +140,8 @@ def bench_physics_only(integrator: str, sim_seconds: float, batched: bool = Fals
         wall, cpu = time.perf_counter() - t0, time.thread_time() - c0
     finally:
         server.close()
-    path = "batched uav.dynamics (B = 1)" if batched else "scalar uav.quad_scalar"
+    path = "batched uav.dynamics (B = 1)" if batched else (
+        "scalar uav.quad_scalar, integrator compiled (numba)" if compiled else "scalar uav.quad_scalar, as Python")
     return {"what": f"physics + autopilot, no MAVLink, {path}", "integrator": integrator, "sim_s": sim_seconds,
             "wall_s": wall, "x_real_time": sim_seconds / wall, "steps_per_s": steps / wall,
             "cpu_s": cpu, "x_per_cpu": sim_seconds / cpu}
@@ -178,22 +185,36 @@ def bench_lockstep(integrator: str, sim_seconds: float, lockstep_hz: float = 125
             "controller_cpu_s": controller_cpu, "x_per_cpu": sim / (status["cpu_time_s"] + controller_cpu)}
 
 
-def bench_lockstep_fly(integrator: str, timeout_s: float = 570.0) -> dict:
+def bench_lockstep_fly(integrator: str, timeout_s: float = 570.0, jit: bool = True) -> dict:
     """Lockstep with `edgeflight fly --lockstep` (the int16 tracker actor, golden backend, the
-    shipped bundles) flying its default mission, in its own process."""
+    shipped bundles) flying its default mission, in its own process. jit False: the numba
+    kernels switched off on both sides (EDGEFLIGHT_JIT=0), the pure-Python/numpy reference."""
     import resource
     import tempfile
 
+    env = dict(os.environ, EDGEFLIGHT_JIT="1" if jit else "0")
+    old, os.environ["EDGEFLIGHT_JIT"] = os.environ.get("EDGEFLIGHT_JIT"), env["EDGEFLIGHT_JIT"]
+    kernels, jit_kernels._KERNELS = jit_kernels._KERNELS, {}  # this process's vehicle follows the switch too
     port = _free_port()
-    server = SitlServer(SitlConfig(offboard_port=port, offboard_local_port=0, gcs_port=None, lockstep=True,
-                                   integrator=integrator)).start()
+    try:
+        server = SitlServer(SitlConfig(offboard_port=port, offboard_local_port=0, gcs_port=None, lockstep=True,
+                                       integrator=integrator)).start()
+    finally:
+        jit_kernels._KERNELS = kernels
+        if old is None:
+            os.environ.pop("EDGEFLIGHT_JIT")
+        else:
+            os.environ["EDGEFLIGHT_JIT"] = old
+    if jit and not server.vehicle.dynamics.compiled:
+        server.stop()
+        return None
     try:
         with tempfile.TemporaryDirectory() as out:
             before = resource.getrusage(resource.RUSAGE_CHILDREN)
             fly = str(Path(sys.executable).with_name("edgeflight"))
             proc = subprocess.run([fly, "fly", "--lockstep", "--backend", "golden", "--connect",
                                    f"udpin://127.0.0.1:{port}", "--out", out, "--no-plots", "--json"],
-                                  capture_output=True, text=True, timeout=timeout_s)
+                                  capture_output=True, text=True, timeout=timeout_s, env=env)
             after = resource.getrusage(resource.RUSAGE_CHILDREN)
         if proc.returncode != 0:
             raise RuntimeError(f"edgeflight fly failed: {proc.stderr.strip()[-300:]}")
@@ -207,7 +228,9 @@ def bench_lockstep_fly(integrator: str, timeout_s: float = 570.0) -> dict:
     sim, wall = flight["duration_s"], flight["wall_s"]
     loop_cpu = flight["loop_cpu_s"]  # the flight loop's thread over the flight: no start-up, no files
     vehicle_cpu = status["cpu_time_s"]
-    return {"what": "lockstep, edgeflight fly --lockstep (int16 actor, golden)", "integrator": integrator,
+    what = "lockstep, edgeflight fly --lockstep (int16 actor, golden)" + (
+        ", numba kernels" if jit else ", no numba (EDGEFLIGHT_JIT=0)")
+    return {"what": what, "integrator": integrator, "jit": jit,
             "sim_s": sim, "wall_s": wall, "x_real_time": sim / wall, "outcome": flight["outcome"],
             "cpu_s": vehicle_cpu + loop_cpu, "vehicle_cpu_s": vehicle_cpu, "controller_cpu_s": loop_cpu,
             "controller_process_cpu_s": controller_cpu, "x_per_cpu": sim / (vehicle_cpu + loop_cpu),
@@ -495,16 +518,21 @@ def main() -> None:
     load_before = os.getloadavg()
     if "lockstep" in parts:
         for integrator in ("rkmk4", "lie_euler"):
-            for batched in (True, False):
-                rows.append(bench_physics_only(integrator, sim / 2, batched))
-                print(f"{rows[-1]['what']} {integrator}: {rows[-1]['x_per_cpu']:.1f}x per CPU s", file=sys.stderr)
+            for batched, compiled in ((True, False), (False, False), (False, True)):
+                row = bench_physics_only(integrator, sim / 2, batched, compiled)
+                if row is not None:
+                    rows.append(row)
+                    print(f"{row['what']} {integrator}: {row['x_per_cpu']:.1f}x per CPU s", file=sys.stderr)
             for lean, batched in ((False, True), (False, False), (True, False)):
                 rows.append(bench_lockstep(integrator, sim, lean=lean, batched=batched))
                 print(f"{rows[-1]['what']} {integrator}: {rows[-1]['x_real_time']:.1f}x real time", file=sys.stderr)
     if "fly" in parts:
-        rows.append(bench_lockstep_fly("rkmk4"))
-        print(f"{rows[-1]['what']}: {rows[-1]['x_real_time']:.1f}x real time, {rows[-1]['x_per_cpu']:.1f}x per CPU s",
-              file=sys.stderr)
+        for jit in (False, True):
+            row = bench_lockstep_fly("rkmk4", jit=jit)
+            if row is not None:
+                rows.append(row)
+                print(f"{row['what']}: {row['x_real_time']:.1f}x real time, {row['x_per_cpu']:.1f}x per CPU s",
+                      file=sys.stderr)
     if rows:
         _write_lockstep(rows, load_before)
     if "fastpaths" in parts:
@@ -517,11 +545,16 @@ def main() -> None:
         _write_fly_ab(bench_fly_ab(args.baseline, 1 if args.quick else args.pairs), os.getloadavg())
 
 
+def _compile_note() -> str:
+    secs = jit_kernels.compile_seconds
+    return ", ".join(f"{k} {v:.2f} s" for k, v in secs.items()) if secs else "none compiled"
+
+
 def _write_lockstep(rows: list, start_load) -> None:
     lock = [r for r in rows if r["what"].startswith("lockstep")]
     best = max((r["x_real_time"] for r in lock), default=float("nan"))
     best_cpu = max((r["x_per_cpu"] for r in lock), default=float("nan"))
-    fly = [r for r in lock if "int16" in r["what"]]
+    fly = [r for r in lock if "int16" in r["what"]][::-1]  # the last: with the numba kernels where installed
     load = os.getloadavg()
     fly_note = (f"With the int16 actor (edgeflight fly --lockstep --no-plots, its own process; CPU s = the vehicle's "
                 f"thread + the flight loop's thread, start-up and files excluded): {fly[0]['x_real_time']:.2f}x wall, "
@@ -538,11 +571,15 @@ def _write_lockstep(rows: list, start_load) -> None:
                 f"Target >= {LOCKSTEP_TARGET:g}x wall on an idle machine, >= 40x sim s per CPU s; "
                 f"best lockstep measured {best:.1f}x wall-clock, {best_cpu:.1f}x sim s per CPU s (vehicle thread + "
                 f"controller process). {fly_note}"
+                f"numba kernels (firmware_sim.compiled: the vehicle's rigid-body integrator; the flight loop's Kalman "
+                f"steps): compiled or loaded from numba's cache at start-up, outside every timed span (in this "
+                f"process {_compile_note()}); 'as Python' / EDGEFLIGHT_JIT=0 rows run the same functions uncompiled. "
                 f"Load average at the start {start_load[0]:.1f}, when done: {load[0]:.1f} / {load[1]:.1f} / "
                 f"{load[2]:.1f} (1/5/15 min) on "
                 f"{os.cpu_count()} cores: the machine was shared with other work, which slows every wall-clock "
                 f"number here; the CPU-time columns are the load-independent cost.",
-          extra={"target_x_real_time": LOCKSTEP_TARGET, "target_x_per_cpu": 40.0, "best_lockstep_x": best,
+          extra={"numba_compile_s": dict(jit_kernels.compile_seconds),
+                 "target_x_real_time": LOCKSTEP_TARGET, "target_x_per_cpu": 40.0, "best_lockstep_x": best,
                  "best_lockstep_x_per_cpu": best_cpu, "load_average": load,
                  "load_average_at_start": start_load})
 

@@ -21,6 +21,7 @@ import os
 import socket
 import subprocess
 import sys
+import tempfile
 import textwrap
 import time
 from pathlib import Path
@@ -101,25 +102,57 @@ def _port_run(n: int) -> int:
 
 
 def bench_physics(n: int, steps: int) -> dict:
+    from firmware_sim.compiled import compiled_integrate
     from uav.dynamics import Quadrotor, QuadState
     from uav.quad_scalar import ScalarQuadrotor, ScalarState
 
-    batched, scalar = Quadrotor(), ScalarQuadrotor()
+    batched = Quadrotor()
     state = QuadState.hover(n)
     thrust, torque, force = np.full(n, 43.0), np.full((n, 3), 0.01), np.full((n, 3), 0.1)
     c0 = time.thread_time()
     for _ in range(steps):
         batched.step(state, thrust, torque, 0.004, force=force, out=state)
     cb = time.thread_time() - c0
-    states = [ScalarState() for _ in range(n)]
-    c0 = time.thread_time()
-    for _ in range(steps):
-        for s in states:
-            scalar.step(s, 43.0, (0.01, 0.01, 0.01), 0.004, force=(0.1, 0.1, 0.1))
-    cs = time.thread_time() - c0
-    return {"what": f"physics alone, {n} vehicles", "vehicles": n,
-            "batched_us_per_vehicle_step": 1e6 * cb / (n * steps),
-            "scalar_us_per_vehicle_step": 1e6 * cs / (n * steps)}
+    row = {"what": f"physics alone, {n} vehicles", "vehicles": n, "batched_us_per_vehicle_step": 1e6 * cb / (n * steps)}
+    kernel = compiled_integrate()
+    for key, scalar in (("scalar_us_per_vehicle_step", ScalarQuadrotor()),
+                        ("compiled_us_per_vehicle_step", ScalarQuadrotor(kernel=kernel) if kernel else None)):
+        if scalar is None:
+            continue
+        states = [ScalarState() for _ in range(n)]
+        c0 = time.thread_time()
+        for _ in range(steps):
+            for s in states:
+                scalar.step(s, 43.0, (0.01, 0.01, 0.01), 0.004, force=(0.1, 0.1, 0.1))
+        row[key] = 1e6 * (time.thread_time() - c0) / (n * steps)
+    return row
+
+
+def bench_fly_instances(n: int, timeout_s: float = 900.0) -> dict:
+    """`edgeflight fly --instances n --lockstep` (int16 actor, golden, the default mission
+    moved 3 m east per vehicle) against a lockstep fleet of n in this process."""
+    import json
+
+    base = _port_run(n)
+    fleet = Fleet(SitlConfig(offboard_port=base, offboard_local_port=0, gcs_port=None, lockstep=True), n).start()
+    try:
+        with tempfile.TemporaryDirectory() as out:
+            fly = str(Path(sys.executable).with_name("edgeflight"))
+            proc = subprocess.run([fly, "fly", "--lockstep", "--backend", "golden", "--connect",
+                                   f"udpin://127.0.0.1:{base}", "--instances", str(n), "--out", out, "--no-plots",
+                                   "--json"], capture_output=True, text=True, timeout=timeout_s)
+        cpu = _thread_cpu(fleet)
+    finally:
+        fleet.stop()
+    if proc.returncode != 0:
+        raise RuntimeError(f"edgeflight fly --instances failed: {proc.stderr.strip()[-300:]}")
+    m = json.loads(proc.stdout)
+    sim, wall = m["duration_s"], m["wall_s"]
+    return {"what": f"edgeflight fly --instances {n} --lockstep (int16 actor, golden), {n} vehicles", "vehicles": n,
+            "sim_s": sim, "wall_s": wall, "x_real_time": sim / wall, "vehicle_cpu_s": cpu,
+            "controller_cpu_s": m["loop_cpu_s"], "cpu_s": cpu + m["loop_cpu_s"],
+            "x_per_cpu": sim / (cpu + m["loop_cpu_s"]), "outcome": m["outcome"], "collided": m["collided"],
+            "min_separation_m": m["min_separation_m"], "collisions": len(fleet.collisions)}
 
 
 def bench_fleet_step(n: int, steps: int, batched: bool) -> dict:
@@ -224,14 +257,18 @@ def main() -> None:
     for n, sim in ((10, 4.0), (100, 2.0)):
         rows.append(bench_lockstep(n, 1.0 if args.quick else sim))
         print(rows[-1], file=sys.stderr)
+    rows.append(bench_fly_instances(2))
+    print(rows[-1], file=sys.stderr)
     load = os.getloadavg()
     write("sitl_fleet", "SITL: several vehicles in one process", rows,
           [("what", "what"), ("batched_us_per_vehicle_step", "batched physics us/vehicle-step"),
-           ("scalar_us_per_vehicle_step", "scalar physics us/vehicle-step"),
+           ("scalar_us_per_vehicle_step", "scalar physics (Python) us/vehicle-step"),
+           ("compiled_us_per_vehicle_step", "scalar physics (numba) us/vehicle-step"),
            ("us_per_vehicle_step", "fleet step us/vehicle-step"), ("sim_s", "sim s"),
            ("wall_s", "wall s"), ("x_real_time", "x real time (wall)"), ("cpu_s", "CPU s"),
            ("x_per_cpu", "sim s per CPU s"), ("realtime_overruns", "overruns"),
-           ("tx_messages_per_vehicle_per_sim_s", "msgs per sim s per vehicle")],
+           ("tx_messages_per_vehicle_per_sim_s", "msgs per sim s per vehicle"), ("outcome", "outcome"),
+           ("min_separation_m", "least separation [m]")],
           notes="Physics 250 Hz. Fleet step: every vehicle's autopilot, sensors and rigid body, stepped by hand "
                 "while flying (the fleet batches the rigid body from 32 vehicles on). Real time: every vehicle at "
                 "the default stream rates (ATTITUDE, "
@@ -241,7 +278,10 @@ def main() -> None:
                 "sim s). Lockstep: frames at 125 Hz, the world advances "
                 "when every vehicle's frame is answered (the controller process decodes each frame datagram with "
                 "firmware_sim.mavlink_datagram.decode_datagram and packs its answer with encode_message); CPU s = "
-                "vehicles' thread + controller process. Targets: "
+                "vehicles' thread + controller process. fly --instances: two flight loops (threads of one "
+                "`edgeflight fly` process) against a lockstep fleet, CPU s = vehicles' thread + both flight loops' "
+                "threads (start-up and files excluded). Scalar physics: the same integrator as Python and compiled "
+                "by numba (firmware_sim.compiled, the vehicles' default where numba is installed). Targets: "
                 "10 vehicles at 1x real time, 100 vehicles in lockstep at >= 1x. "
                 f"Load average when done: {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (1/5/15 min) on "
                 f"{os.cpu_count()} cores: the machine was shared with other work, which slows every wall-clock "

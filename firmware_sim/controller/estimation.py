@@ -39,7 +39,8 @@ import numpy as np
 from uav.constants import GRAVITY
 from uav.errors import InputError
 
-__all__ = ["NavigationFilter", "world_acceleration", "kf_predict", "kf_update"]
+__all__ = ["NavigationFilter", "world_acceleration", "kf_predict", "kf_update", "kf_update_eye", "kf_update_h",
+           "compiled_steps"]
 
 _EYE6 = np.eye(6)
 
@@ -53,17 +54,41 @@ def kf_update(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray, H: np.
     """filterpy.kalman.update for a 1-d state and measurement: K = P H^T (H P H^T + R)^-1,
     x' = x + K (z - H x), Joseph form P' = (I - K H) P (I - K H)^T + K R K^T."""
     if H is _EYE6 or (H.shape == (6, 6) and np.array_equal(H, _EYE6)):
-        # H = I: H x = x, P H^T = H P H^T = P and K H = K exactly, so the same numbers without 4 products
-        K = P @ np.linalg.inv(P + R)
-        x = x + K @ (z - x)
-        i_kh = _EYE6 - K
-        return x, (i_kh @ P) @ i_kh.T + (K @ R) @ K.T
+        return kf_update_eye(x, P, z, R)
+    return kf_update_h(x, P, z, R, H)
+
+
+def kf_update_eye(x, P, z, R):
+    """`kf_update` for H = I: H x = x, P H^T = H P H^T = P and K H = K exactly, so the same
+    numbers without 4 products."""
+    K = P @ np.linalg.inv(P + R)
+    x = x + K @ (z - x)
+    i_kh = _EYE6 - K
+    return x, (i_kh @ P) @ i_kh.T + (K @ R) @ K.T
+
+
+def kf_update_h(x, P, z, R, H):
+    """`kf_update` for a general H (m x 6)."""
     ht = H.T
     y = z - H @ x
     K = (P @ ht) @ np.linalg.inv((H @ P) @ ht + R)
     x = x + K @ y
     i_kh = _EYE6 - K @ H
     return x, (i_kh @ P) @ i_kh.T + (K @ R) @ K.T
+
+
+def compiled_steps():
+    """(kf_predict, kf_update_eye, kf_update_h) compiled by numba (firmware_sim.compiled; the
+    same numpy expressions, BLAS / LAPACK underneath: equal to rounding), or None without
+    numba. Arguments must be C-contiguous float64 arrays."""
+    from firmware_sim.compiled import compiled
+
+    x, P, h = np.zeros(6), np.eye(6), np.ascontiguousarray(_EYE6[:3])
+    f = np.eye(6)
+    steps = (compiled(kf_predict, (), (x, P, f, P, np.zeros(3), np.zeros((6, 3)))),
+             compiled(kf_update_eye, (), (x, P, x, P)),
+             compiled(kf_update_h, (), (x, P, np.zeros(3), np.eye(3), h)))
+    return None if any(k is None for k in steps) else steps
 
 _E3G = np.array([0.0, 0.0, GRAVITY])
 
@@ -85,10 +110,13 @@ class NavigationFilter:
     measurement noise of the vehicle's position report; fuse_velocity: also fuse its velocity;
     max_dt: a prediction gap longer than this [s] is split (a stalled stream) -- gaps longer
     than `reset_after` [s] re-initialize at the next measurement instead.
+    compiled: run the Kalman steps compiled by numba (`compiled_steps`); None (default) where
+    numba is installed, False: as numpy (the reference).
     """
 
     def __init__(self, accel_std: float = 0.3, position_std: float = 0.05, velocity_std: float = 0.05,
-                 fuse_velocity: bool = True, max_dt: float = 0.05, reset_after: float = 1.0):
+                 fuse_velocity: bool = True, max_dt: float = 0.05, reset_after: float = 1.0,
+                 compiled: bool | None = None):
         for name, v in (("accel_std", accel_std), ("position_std", position_std), ("velocity_std", velocity_std),
                         ("max_dt", max_dt), ("reset_after", reset_after)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -101,6 +129,12 @@ class NavigationFilter:
         self.reset_after = float(reset_after)
         self._h_full, self._h_pos = _EYE6, np.eye(6)[:3].copy()
         self._r = np.diag([self.position_std**2] * 3 + [self.velocity_std**2] * 3)
+        self._r_pos = self._r[:3, :3].copy()
+        got = None if compiled is False else compiled_steps()
+        if compiled and got is None:
+            raise InputError("compiled Kalman steps not available (numba missing or switched off)")
+        self.compiled = got is not None
+        self._predict, self._update_eye, self._update_h = got or (kf_predict, kf_update_eye, kf_update_h)
         self._cache: dict[float, tuple] = {}
         self.reset()
 
@@ -155,7 +189,7 @@ class NavigationFilter:
         h = round(dt / steps, 9)
         f, b, q = self._matrices(h)
         for _ in range(steps):
-            self.x, self.P = kf_predict(self.x, self.P, F=f, Q=q, u=self.acceleration, B=b)
+            self.x, self.P = self._predict(self.x, self.P, f, q, self.acceleration, b)
             self.predictions += 1
         self.t = t
 
@@ -184,8 +218,8 @@ class NavigationFilter:
             return
         self._advance(t)
         if self.fuse_velocity and v is not None:
-            self.x, self.P = kf_update(self.x, self.P, np.concatenate([p, v]), self._r, self._h_full)
+            self.x, self.P = self._update_eye(self.x, self.P, np.concatenate([p, v]), self._r)
         else:
-            self.x, self.P = kf_update(self.x, self.P, p, self._r[:3, :3], self._h_pos)
+            self.x, self.P = self._update_h(self.x, self.P, p, self._r_pos, self._h_pos)
         self.t_measured = t
         self.updates += 1

@@ -18,8 +18,9 @@ from filterpy.kalman import predict as filterpy_predict  # noqa: E402
 from filterpy.kalman import update as filterpy_update  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
+from firmware_sim import compiled as jit  # noqa: E402
 from firmware_sim.controller.backends import load_tracker_model, make_backend  # noqa: E402
-from firmware_sim.controller.estimation import kf_predict, kf_update  # noqa: E402
+from firmware_sim.controller.estimation import NavigationFilter, compiled_steps, kf_predict, kf_update  # noqa: E402
 from firmware_sim.mavlink_datagram import decode_datagram, encode_message  # noqa: E402
 from uav.controllers import ReferenceSample, TrackerObservation, command_from_output  # noqa: E402
 from uav.dynamics import QuadState  # noqa: E402
@@ -55,6 +56,29 @@ def test_kalman_steps_equal_filterpy():
         np.testing.assert_allclose(got[0], want[0], rtol=0, atol=1e-12)
         np.testing.assert_allclose(got[1], want[1], rtol=0, atol=1e-12)
         x, P = got
+
+
+@pytest.mark.skipif(not jit.available(), reason="no numba")
+def test_compiled_kalman_filter_equals_the_numpy_one():
+    steps = compiled_steps()
+    assert steps is not None
+    rng = np.random.default_rng(4)
+    fast, ref = NavigationFilter(), NavigationFilter(compiled=False)
+    assert fast.compiled and not ref.compiled
+    pos_only = NavigationFilter(fuse_velocity=False), NavigationFilter(fuse_velocity=False, compiled=False)
+    rot = np.eye(3)
+    for k in range(600):
+        t = 0.008 * k
+        for f in (fast, ref, *pos_only):
+            f.predict_imu(t, rot, (0.1 * np.sin(t), 0.0, -9.81 + 0.2 * np.cos(t)))
+        if k % 2 == 0:
+            p, v = rng.normal(0, 0.05, 3) + [t, 0, -1], rng.normal(0, 0.05, 3) + [1, 0, 0]
+            for f in (fast, ref, *pos_only):
+                f.update_position(t + 0.004, p, v)
+        for a, b in ((fast, ref), pos_only):
+            np.testing.assert_allclose(a.x, b.x, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(a.P, b.P, rtol=0, atol=1e-12)
+    assert fast.updates == 299 and fast.predictions > 600  # the first report initializes the filter
 
 
 @pytest.mark.skipif(not SHIPPED_TRACKER.is_file(), reason="no shipped tracker bundle")
