@@ -108,10 +108,12 @@ def evaluate(n_words: int, images_per_word: int, seed: int, recognizer: WordReco
 
 
 def evaluate_images(items: list[tuple], recognizer: WordRecognizer, ablation: bool = False, progress=None,
-                    systems: tuple[str, ...] = SYSTEMS) -> dict:
+                    systems: tuple[str, ...] = SYSTEMS, mask: bool | None = None) -> dict:
     """Run the systems on (ink image, true word) pairs; returns a JSON-able dict (see the module docstring).
 
     'rbp' is the recognizer's default belief network (eq. 2.1), 'rbp_recursion' the recursion variant.
+    mask: None, eq. 2.1 reads WordRecognizer.observe_lattice; True / False, it reads observe_lattice
+    of this module with the spans cropped with / without the neighbours' components masked.
     """
     unknown = set(systems) - set(SYSTEMS)
     if unknown:
@@ -128,7 +130,8 @@ def evaluate_images(items: list[tuple], recognizer: WordRecognizer, ablation: bo
     sequence = any(s in systems for s in ("rbp_recursion", "grammar_graph", "lexicon_search"))
     for image, word in items:
         t0, c0 = time.perf_counter(), time.process_time()
-        lat = wr.observe_lattice(image)  # eq. 2.1's observations: the over-segmentation lattice
+        # eq. 2.1's observations: the over-segmentation lattice
+        lat = wr.observe_lattice(image) if mask is None else observe_lattice(wr, image, mask)
         t_lat, c_lat = time.perf_counter() - t0, time.process_time() - c0
         seg, t_seg, c_seg = None, 0.0, 0.0
         if sequence:  # the recursion variant's and the baselines' observations: segments and windows
@@ -184,10 +187,42 @@ def evaluate_images(items: list[tuple], recognizer: WordRecognizer, ablation: bo
     return out
 
 
-def validation_words(model_paths: list[str], n_words: int = 150, seed: int = 11) -> dict:
+def observe_lattice(wr: WordRecognizer, img: np.ndarray, mask: bool | None = None):
+    """WordRecognizer.observe_lattice with the spans cropped by hwr.segment.span_glyphs (mask:
+    neighbours' ink components masked out of each span; None: span_glyphs' default). Unmasked,
+    the same observations as WordRecognizer.observe_lattice."""
+    from hwr.pens import normalize_ink
+    from hwr.segment import build_lattice
+
+    lp = wr.lattice_params
+    img = wr._checked(img)
+    if wr.normalize:
+        img = normalize_ink(img, deslant=True)
+    lat = build_lattice(img, wr.char_width, span_min=lp.span_min, span_max=lp.span_max,
+                        max_pieces=lp.max_pieces, delta_ratio=lp.delta_ratio, max_piece=lp.max_piece)
+    return observed_on(wr, img, lat, mask)
+
+
+def observed_on(wr: WordRecognizer, img: np.ndarray, lat, mask: bool | None):
+    """The recognizer's outputs on every span of a lattice of a normalized image (hwr.segment.span_glyphs)."""
+    from hwr.recognize import Observed
+    from hwr.segment import Lattice, column_profile, span_glyphs
+
+    glyphs, inverse, kept = span_glyphs(img, lat, mask)
+    if not kept.any():
+        raise InputError("image is blank (no ink found)")
+    lat = Lattice(lat.cuts, lat.spans[kept])
+    probs = wr.recognizer.probabilities(glyphs)[inverse]
+    return Observed(lat.observations(), probs, column_profile(img), lattice=lat)
+
+
+def validation_words(model_paths: list[str], n_words: int = 150, seed: int = 11,
+                     masks: tuple[bool | None, ...] = (None,)) -> dict:
     """Word-level eq. 2.1 metrics of checkpoints on composed words of the VALIDATION writers of both
     real letter sets (hwr.evaluate.composed_words, split 'val'): the model-selection check of
-    docs/hwr-training.md. Returns {path: {letter set: metrics}}."""
+    docs/hwr-training.md. masks: how the spans are cropped (evaluate_images; None: as
+    WordRecognizer recognizes). Returns {path: {letter set: metrics}}, the key of a mask other
+    than None being 'path (masked)' or 'path (unmasked)'."""
     from hwr import data as hd
     from hwr.trainset import SOURCES
 
@@ -197,11 +232,13 @@ def validation_words(model_paths: list[str], n_words: int = 150, seed: int = 11)
     out = {}
     for path in model_paths:
         wr = WordRecognizer.load(path)
-        out[path] = {}
-        for src, its in items.items():
-            m = evaluate_images(its, wr, ablation=False, systems=("rbp",))["systems"]["rbp"]
-            out[path][src] = {k: m[k] for k in ("top1", "top5", "top20", "expected_rank", "mean_candidates",
-                                                "cpu_ms_per_word", "n_images")}
+        for mask in masks:
+            key = path if mask is None else f"{path} ({'masked' if mask else 'unmasked'})"
+            out[key] = {}
+            for src, its in items.items():
+                m = evaluate_images(its, wr, ablation=False, systems=("rbp",), mask=mask)["systems"]["rbp"]
+                out[key][src] = {k: m[k] for k in ("top1", "top5", "top20", "expected_rank", "mean_candidates",
+                                                   "cpu_ms_per_word", "n_images")}
     return out
 
 
@@ -232,20 +269,18 @@ def deslanted_layers(img: np.ndarray, layers: list[np.ndarray], deslant: bool = 
 
 
 def _ranks_on_cuts(wr: WordRecognizer, img: np.ndarray, cuts: np.ndarray, word: str,
-                   true_spans: list[tuple[int, int]] | None = None) -> tuple:
+                   true_spans: list[tuple[int, int]] | None = None, mask: bool = False) -> tuple:
     """Rank of word by eq. 2.1 over the lattice of the given cuts of a normalized image; with
     true_spans ((x0, x1) column pairs, one per letter), also the true letter's rank on each true
     span and the word's rank when those spans are read right (0.9 on the true letter)."""
     from hwr import ALPHABET
     from hwr.recognize import Observed
-    from hwr.segment import column_profile, crop_glyphs, lattice_from_cuts
+    from hwr.segment import lattice_from_cuts
 
     lp = wr.lattice_params
-    lat = lattice_from_cuts(img, cuts, wr.char_width, lp.span_min, lp.span_max, lp.max_pieces)
-    glyphs, kept = crop_glyphs(img, lat.observations())
-    lat = type(lat)(lat.cuts, lat.spans[kept])
-    probs = wr.recognizer.probabilities(glyphs)
-    observed = Observed(lat.observations(), probs, column_profile(img), lattice=lat)
+    observed = observed_on(wr, img, lattice_from_cuts(img, cuts, wr.char_width, lp.span_min, lp.span_max,
+                                                      lp.max_pieces), mask)
+    lat, probs = observed.lattice, observed.probs
     rank = wr.recognize(observed=observed).rank_of(word)
     if true_spans is None:
         return rank, None, None
@@ -262,7 +297,8 @@ def _ranks_on_cuts(wr: WordRecognizer, img: np.ndarray, cuts: np.ndarray, word: 
     return rank, letter_ranks, rank_read
 
 
-def lattice_diagnosis(model_path: str | None = None, n_words: int = 150, seed: int = 11, tol: int = 2) -> dict:
+def lattice_diagnosis(model_path: str | None = None, n_words: int = 150, seed: int = 11, tol: int = 2,
+                      mask: bool = False) -> dict:
     """Where eq. 2.1 over the lattice loses VALIDATION-writer words (the words of validation_words).
 
     For each composed word the letters' own columns are known. A letter boundary is the column
@@ -272,7 +308,9 @@ def lattice_diagnosis(model_path: str | None = None, n_words: int = 150, seed: i
     components=False), over the lattice with the true boundaries (the middle of each range) added
     as cuts (oracle cuts), and over the oracle lattice with the true spans read right (oracle
     reading). A top-20 miss is put down to the segmentation when the oracle cuts find the word,
-    else to the letter reading when the oracle reading does, else to the scoring.
+    else to the letter reading when the oracle reading does, else to the scoring. mask: every span
+    cropped with the neighbours' components masked out (hwr.segment.span_glyphs); False: as
+    WordRecognizer crops them.
     """
     from hwr import data as hd
     from hwr.pens import normalize_ink
@@ -304,9 +342,10 @@ def lattice_diagnosis(model_path: str | None = None, n_words: int = 150, seed: i
                      for k, c in (("new", new), ("old", old))}
             oracle = np.unique(np.concatenate([new, np.clip(ideal, new[0], new[-1])]))
             edges = [int(new[0])] + ideal + [int(new[-1])]
-            rank_o, letter_ranks, rank_r = _ranks_on_cuts(wr, norm, oracle, w, list(zip(edges[:-1], edges[1:])))
-            rows.append({"word": w, "rank": wr.recognize(img).rank_of(w),
-                         "rank_without_components": _ranks_on_cuts(wr, norm, old, w)[0],
+            rank_o, letter_ranks, rank_r = _ranks_on_cuts(wr, norm, oracle, w, list(zip(edges[:-1], edges[1:])),
+                                                          mask)
+            rows.append({"word": w, "rank": wr.recognize(observed=observe_lattice(wr, img, mask)).rank_of(w),
+                         "rank_without_components": _ranks_on_cuts(wr, norm, old, w, mask=mask)[0],
                          "rank_oracle_cuts": rank_o, "rank_oracle_reading": rank_r, "letter_ranks": letter_ranks,
                          "boundaries": len(bounds), "found": found["new"], "found_without_components": found["old"],
                          "overlapping": sum(ends[i + 1][0] < ends[i][1] for i in range(len(bounds))),
@@ -398,13 +437,16 @@ if __name__ == "__main__":  # pragma: no cover - the model-selection check of do
     ap.add_argument("--out", default="")
     ap.add_argument("--diagnose", action="store_true", help="lattice_diagnosis of the first model")
     ap.add_argument("--sweep", action="store_true", help="component_sweep of the first model over SWEEP")
+    ap.add_argument("--mask", choices=["no", "yes", "both"], default="no",
+                    help="spans cropped with the neighbours' ink components masked out (hwr.segment.span_glyphs)")
     a = ap.parse_args()
     if a.diagnose:
-        results = lattice_diagnosis(a.models[0], a.words, a.seed)
+        results = lattice_diagnosis(a.models[0], a.words, a.seed, mask=a.mask == "yes")
     elif a.sweep:
         results = component_sweep(a.models[0], SWEEP, a.words, a.seed)
     else:
-        results = validation_words(a.models, a.words, a.seed)
+        results = validation_words(a.models, a.words, a.seed,
+                                   {"no": (None,), "yes": (True,), "both": (None, True)}[a.mask])
     res = {"measured": time.strftime("%Y-%m-%dT%H:%MZ", time.gmtime()), "python": platform.python_version(),
            "words_per_letter_set": a.words, "seed": a.seed, "split": "val", "results": results}
     text = json.dumps(res, indent=1)

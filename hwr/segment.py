@@ -292,3 +292,87 @@ def lattice_from_cuts(img: np.ndarray, cuts: np.ndarray, char_width_px: float, s
                 continue
             spans.append((i, j))
     return Lattice(cuts, np.asarray(spans, dtype=np.int64).reshape(-1, 2))
+
+
+# --- Masking neighbours' ink in a span's crop ---
+
+MASK_LEVEL = 0.3  # ink above this level forms the components whose share inside a span decides
+MASK_INSIDE = 0.5  # a component with less than this share of its ink inside a span is masked out of it
+MASK_COMPONENTS = True  # span_glyphs masks by default (what recognition and training do)
+
+
+def ink_components(img: np.ndarray, level: float = MASK_LEVEL, everywhere: bool = False) -> tuple[np.ndarray, int]:
+    """Every inked pixel (> 0.05) labelled with its 8-connected component of ink > level (the
+    nearest one for faint fringe pixels; with everywhere, every pixel gets its nearest
+    component); returns (labels (H, W) int, 0 = no ink; count)."""
+    img = np.asarray(img, dtype=np.float32)
+    lab, n = ndimage.label(img > level, structure=np.ones((3, 3), bool))
+    if n == 0:
+        return lab, 0
+    idx = ndimage.distance_transform_edt(lab == 0, return_distances=False, return_indices=True)
+    near = lab[idx[0], idx[1]]
+    return (near if everywhere else np.where(img > 0.05, near, 0)), n
+
+
+def span_masks(img: np.ndarray, x0: np.ndarray, x1: np.ndarray,
+               inside: float = MASK_INSIDE) -> tuple[np.ndarray, np.ndarray]:
+    """Which ink components each column range x0[k] .. x1[k]-1 keeps: those with at least
+    `inside` of their ink (summed pixel values) in the range, and always the one with the most
+    ink in the range (letters touching their neighbours form one component: it stays). Returns
+    (labels (H, W) of ink_components, keep (K, n + 1) bool; column 0, the background, False)."""
+    img = np.asarray(img, dtype=np.float32)
+    lab, n = ink_components(img)
+    x0, x1 = np.asarray(x0, np.int64), np.asarray(x1, np.int64)
+    keep = np.zeros((x0.size, n + 1), bool)
+    if n == 0 or x0.size == 0:
+        return lab, keep
+    h, w = img.shape
+    per_col = np.bincount((lab * w + np.arange(w)[None, :]).ravel(), weights=img.ravel().astype(np.float64),
+                          minlength=(n + 1) * w).reshape(n + 1, w)
+    per_col[0] = 0.0
+    cum = np.concatenate([np.zeros((n + 1, 1)), np.cumsum(per_col, axis=1)], axis=1)
+    total = np.maximum(cum[:, -1], 1e-9)
+    inside_ink = (cum[:, np.clip(x1, 0, w)] - cum[:, np.clip(x0, 0, w)]).T  # (K, n + 1)
+    keep[:] = inside_ink / total[None, :] >= inside
+    keep[np.arange(x0.size), inside_ink.argmax(axis=1)] = True
+    keep[:, 0] = False
+    return lab, keep
+
+
+def span_glyphs(img: np.ndarray, lattice: Lattice, mask: bool | None = None) -> tuple[np.ndarray, np.ndarray,
+                                                                                      np.ndarray]:
+    """The 28 x 28 recognizer inputs of a lattice's spans, as recognition and training crop them.
+
+    With mask (default MASK_COMPONENTS), a span's crop holds only the ink components
+    (ink_components) kept by span_masks: a stroke of a neighbour reaching into the span (letters
+    overlapping in x, a cut a few px off) is left out, the span's own letter is kept whole.
+    Spans that give the same crop (same kept components, same ink columns) are normalized once,
+    all in one hwr.data.normalize_spans call. Returns (glyphs (G, 28, 28): the distinct crops,
+    inverse (K,): the crop of each kept span, kept (S,) bool: the spans that hold ink, in
+    lattice order); without mask, the crops of hwr.data.normalize_spans over the image itself.
+    """
+    from hwr.data import ink_columns
+
+    img = np.asarray(img, dtype=np.float32)
+    mask = MASK_COMPONENTS if mask is None else mask
+    x0, x1 = lattice.cuts[lattice.spans[:, 0]], lattice.cuts[lattice.spans[:, 1]]
+    if mask and x0.size:
+        lab, keep = span_masks(img, x0, x1)
+        groups, gid = np.unique(keep, axis=0, return_inverse=True)
+        gid = gid.ravel()
+        pieces, offset = [], np.zeros(x0.size, np.int64)
+        at = 0
+        for g in range(len(groups)):  # each group's masked columns side by side on one canvas
+            rows = np.flatnonzero(gid == g)
+            lo, hi = int(x0[rows].min()), int(x1[rows].max())
+            pieces.append(np.where(groups[g][lab[:, lo:hi]], img[:, lo:hi], 0.0).astype(np.float32))
+            offset[rows] = at - lo
+            at += hi - lo
+        canvas, x0, x1 = np.concatenate(pieces, axis=1), x0 + offset, x1 + offset
+    else:
+        canvas = img
+    c0, c1, kept = ink_columns(canvas, x0, x1)
+    boxes, inverse = np.unique(np.stack([c0[kept], c1[kept]], axis=1).reshape(-1, 2), axis=0,
+                               return_inverse=True)
+    glyphs, _ = normalize_spans(canvas, boxes[:, 0], boxes[:, 1] + 1)
+    return glyphs, inverse.ravel(), kept

@@ -15,6 +15,7 @@ Must not: import any UAV package.
 
 from __future__ import annotations
 
+import copy
 import time
 from dataclasses import asdict, dataclass
 
@@ -63,6 +64,10 @@ class TrainConfig:
     lattice_components: bool = False
     """lattice views over the lattice with the component cuts (hwr.segment.component_cuts, which
     recognition uses); False: without them, as the shipped model was trained"""
+    lattice_mask_p: float = 0.0
+    """share of the lattice-view words whose spans are cropped with the neighbours' ink components
+    masked out (hwr.segment.span_glyphs with mask); the others unmasked, so the model reads both
+    crops; 0: never, as the shipped model was trained"""
     seed: int = 0
     """seed of augmentation, initialisation and shuffling"""
     threads: int = 1
@@ -150,7 +155,8 @@ def train_recognizer(cfg: TrainConfig | None = None, model_config: LeNetConfig |
                 wt = np.concatenate([wt, np.ones(len(yw), np.float32)])
             if cfg.lattice_words:
                 xl, yl, wl = ts.lattice_views(source_pools, cfg.lattice_words, char_width, rng, words,
-                                              cfg.spans_per_word, components=cfg.lattice_components)
+                                              cfg.spans_per_word, components=cfg.lattice_components,
+                                              mask_p=cfg.lattice_mask_p)
                 x, y, wt = np.concatenate([x, xl]), np.concatenate([y, yl]), np.concatenate([wt, wl])
             order = rng.permutation(len(y))
             xt, yt = torch.from_numpy(x[order])[:, None], torch.from_numpy(y[order])
@@ -167,7 +173,8 @@ def train_recognizer(cfg: TrainConfig | None = None, model_config: LeNetConfig |
                 opt.step()
                 sched.step()
                 total += float(loss.detach()) * len(yt[s: s + cfg.batch_size])
-            rec = Recognizer(model, np.eye(26), 0.0, {})
+            # a copy: Recognizer.probabilities converts its model's parameters inside inference mode
+            rec = Recognizer(copy.deepcopy(model), np.eye(26), 0.0, {})
             val_acc = float((rec.probabilities(val_x).argmax(1) == val_y).mean())
             history.append({"epoch": epoch + 1, "loss": total / len(yt), "val_top1": val_acc,
                             "n_images": int(len(yt)), "seconds": time.perf_counter() - t0})

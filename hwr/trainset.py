@@ -149,17 +149,45 @@ def span_labels(spans: np.ndarray, cuts: np.ndarray, letter_ink: list[np.ndarray
         x0 = np.clip(cuts[spans[:, 0]] - a, 0, b - a)
         x1 = np.clip(cuts[spans[:, 1]] - a, 0, b - a)
         ink[:, k] = cum[x1] - cum[x0]
+    return ink_labels(ink, totals, coverage_full)
+
+
+def ink_labels(ink: np.ndarray, totals: np.ndarray, coverage_full: float = 0.7) -> tuple[np.ndarray, np.ndarray]:
+    """span_labels from ink (S, n): the ink of each of the word's n letters inside each span, and
+    totals (n,): each letter's whole ink."""
     lab = ink.argmax(axis=1)
     span_ink = np.maximum(ink.sum(axis=1), 1e-9)
-    best = ink[np.arange(len(spans)), lab]
+    best = ink[np.arange(len(ink)), lab]
     share = best / span_ink
     coverage = best / totals[lab]
     return lab, share * np.minimum(1.0, coverage / coverage_full)
 
 
+def masked_span_ink(img: np.ndarray, lattice, layers: list[np.ndarray]) -> np.ndarray:
+    """(S, n): the ink of each letter layer (its own ink in the word's columns) that each span's
+    masked crop holds (the span's columns, the components hwr.segment.span_masks keeps; a layer
+    pixel belongs to the nearest component of the word's ink)."""
+    from hwr.segment import ink_components, span_masks
+
+    x0, x1 = lattice.cuts[lattice.spans[:, 0]], lattice.cuts[lattice.spans[:, 1]]
+    _, keep = span_masks(img, x0, x1)
+    lab, _ = ink_components(img, everywhere=True)  # a layer's pixels off the word's strokes: nearest component
+    groups, gid = np.unique(keep, axis=0, return_inverse=True)
+    gid = gid.ravel()
+    stack = np.stack(layers).astype(np.float64)  # (n, H, W)
+    ink = np.zeros((x0.size, len(layers)))
+    for g in range(len(groups)):
+        rows = np.flatnonzero(gid == g)
+        cols = (stack * groups[g][lab][None]).sum(axis=1)  # (n, W)
+        cum = np.concatenate([np.zeros((len(layers), 1)), np.cumsum(cols, axis=1)], axis=1)
+        ink[rows] = (cum[:, x1[rows]] - cum[:, x0[rows]]).T
+    return ink
+
+
 def lattice_views(pools: dict | list[dict], n_words: int, char_width: float, rng: np.random.Generator,
                   words: list[str], spans_per_word: int = 40, plain_p: float = 0.5,
-                  min_weight: float = 0.15, components: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                  min_weight: float = 0.15, components: bool = True,
+                  mask_p: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The recognizer's inputs at recognition time, labelled: the over-segmentation lattice's spans
     (hwr.segment.build_lattice with the default lattice parameters of hwr.eq21) of dictionary
     words composed from training letters, each span cropped as recognition crops it.
@@ -170,11 +198,14 @@ def lattice_views(pools: dict | list[dict], n_words: int, char_width: float, rng
     probability plain_p, otherwise all by one random pen; neighbours touch (gaps -3..+3 px).
     Labels and weights: span_labels; spans weighing less than min_weight are left out, and at
     most spans_per_word are kept per word (drawn at random). components: the lattice with the
-    component cuts (hwr.segment.candidate_cuts), as recognition builds it. Returns (glyphs (N, 28, 28),
+    component cuts (hwr.segment.candidate_cuts), as recognition builds it. mask_p: the share of
+    words whose spans are cropped with the neighbours' components masked out
+    (hwr.segment.span_glyphs with mask) and labelled by the letters' ink left in the masked
+    crop (masked_span_ink); the others are cropped unmasked. Returns (glyphs (N, 28, 28),
     labels (N,), weights (N,)).
     """
     from hwr.eq21 import LatticeParams
-    from hwr.segment import build_lattice, crop_glyphs
+    from hwr.segment import Lattice, build_lattice, crop_glyphs, span_glyphs
 
     lp = LatticeParams()
     pools = [pools] if isinstance(pools, dict) else list(pools)
@@ -197,14 +228,29 @@ def lattice_views(pools: dict | list[dict], n_words: int, char_width: float, rng
         lat = build_lattice(img, char_width, span_min=lp.span_min, span_max=lp.span_max,
                             max_pieces=lp.max_pieces, delta_ratio=lp.delta_ratio, max_piece=lp.max_piece,
                             components=components)
-        lab, wt = span_labels(lat.spans, lat.cuts, [g.sum(axis=0) for g in glyphs], boxes)
+        masked = mask_p > 0 and rng.random() < mask_p
+        if masked:
+            layers = []
+            for (a, b), g in zip(boxes, glyphs):
+                layer = np.zeros_like(img)
+                layer[:, a:b] = g
+                layers.append(layer)
+            totals = np.array([max(float(g.sum()), 1e-9) for g in glyphs])
+            lab, wt = ink_labels(masked_span_ink(img, lat, layers), totals)
+        else:
+            lab, wt = span_labels(lat.spans, lat.cuts, [g.sum(axis=0) for g in glyphs], boxes)
         keep = np.flatnonzero(wt >= min_weight)
         if keep.size > spans_per_word:
             keep = rng.choice(keep, spans_per_word, replace=False)
         if keep.size == 0:
             continue
-        obs = lat.observations()
-        g, kept = crop_glyphs(img, [obs[i] for i in keep])
+        if masked:
+            sub = Lattice(lat.cuts, lat.spans[keep])
+            gl, inv, kept = span_glyphs(img, sub, mask=True)
+            g = gl[inv]
+        else:
+            obs = lat.observations()
+            g, kept = crop_glyphs(img, [obs[i] for i in keep])
         xs += list(g)
         ys += [word[lab[i]] for i, k in zip(keep, kept) if k]
         ws += [float(wt[i]) for i, k in zip(keep, kept) if k]

@@ -58,3 +58,37 @@ def test_lattice_views_take_each_word_from_one_source():
     assert len(x) > 0 and set(y.tolist()) <= {ALPHABET.index(c) for c in "abno"}
     x1, _, _ = ts.lattice_views([other], 3, 10.0, np.random.default_rng(4), ["banana"])
     assert len(x1) == 0  # no word can be composed from that source alone
+
+
+def test_masked_span_ink_counts_only_the_kept_components():
+    from hwr.segment import Lattice
+
+    img = np.zeros((28, 26), np.float32)
+    left = np.zeros_like(img)
+    left[6:24, 2:4] = 1.0
+    left[6:8, 2:12] = 1.0  # reaches over the right letter's start
+    right = np.zeros_like(img)
+    right[14:24, 19:21] = 1.0
+    right[2:4, 9:21] = 1.0  # its top stroke over the left letter's end, not touching it
+    right[2:16, 19:21] = 1.0
+    img = np.maximum(left, right)
+    lat = Lattice(np.array([2, 13, 21]), np.array([[0, 1], [1, 2], [0, 2]]))
+    ink = ts.masked_span_ink(img, lat, [left, right])
+    # span [2, 13): only the left letter's component is kept (the right one lies mostly outside)
+    assert ink[0, 0] == pytest.approx(left.sum()) and ink[0, 1] == 0.0
+    # span [13, 21): the left letter has no ink there; the right keeps its part inside the columns
+    assert ink[1, 0] == 0.0 and ink[1, 1] == pytest.approx(right[:, 13:21].sum())
+    assert ink[2].tolist() == pytest.approx([left.sum(), right.sum()])
+    lab, wt = ts.ink_labels(ink, np.array([left.sum(), right.sum()]))
+    assert lab.tolist() == [0, 1, 1] and wt[0] == pytest.approx(1.0)
+
+
+def test_masked_lattice_views_are_seeded_and_labelled():
+    pool = _small_pool()
+    words = ["banana", "noon", "bob"]
+    x, y, w = ts.lattice_views(pool, 5, 10.0, np.random.default_rng(5), words, spans_per_word=20, mask_p=1.0)
+    assert x.shape[1:] == (28, 28) and len(x) == len(y) == len(w) > 0
+    assert set(y.tolist()) <= {ALPHABET.index(c) for c in "abno"}
+    assert np.all((w >= 0.15) & (w <= 1.0 + 1e-6)) and np.all(x.reshape(len(x), -1).max(axis=1) > 0.05)
+    x2, y2, w2 = ts.lattice_views(pool, 5, 10.0, np.random.default_rng(5), words, spans_per_word=20, mask_p=1.0)
+    assert np.array_equal(x, x2) and np.array_equal(y, y2) and np.array_equal(w, w2)
