@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 
 from uav.constants import GRAVITY
 from uav.dynamics import QuadrotorParams
+from uav.errors import InputError
 from uav.rate_control import derivative_alpha, rate_control
 
 __all__ = ["Controller", "NavTarget", "OffboardSetpoint", "GROUND_IDLE", "wrap_angle"]
@@ -76,9 +77,10 @@ class NavTarget:
 class Controller:
     """The cascaded controller of one quadrotor. quad: the physical parameters (mass, thrust
     and torque limits); params: the live parameter values dict (updated in place by
-    ParamStore.set, read once per step)."""
+    ParamStore.set, read once per step); compiled: run `thrust_attitude` compiled by numba
+    (None: where installed; False: as Python, the reference)."""
 
-    def __init__(self, quad: QuadrotorParams, params: dict):
+    def __init__(self, quad: QuadrotorParams, params: dict, compiled: bool | None = None):
         self.params = params
         self.mass = quad.mass
         self.thrust_max = quad.thrust_max
@@ -87,6 +89,11 @@ class Controller:
         self.yaw_initialized = False
         self._last_thrust_norm = 0.5
         self.reset_integrators()
+        self._kernel = _compiled_thrust_attitude() if compiled is not False else None
+        if compiled and self._kernel is None:
+            raise InputError("compiled controller not available (numba missing or switched off)")
+        self.compiled = self._kernel is not None
+        self._kernel = self._kernel or thrust_attitude
         self._gyro_prev = (0.0, 0.0, 0.0)
         self._dgyro = [0.0, 0.0, 0.0]
         self._vel_prev = (0.0, 0.0, 0.0)
@@ -115,7 +122,7 @@ class Controller:
     def fly_target(self, tgt: NavTarget, est, dt: float, landed: bool) -> tuple[float, tuple]:
         """Position/velocity/acceleration target -> thrust, torque (with the ground idle rule)."""
         p = self.params
-        pos, vel = est.position, est.velocity
+        pos = est.position
         # yaw setpoint
         if tgt.yaw is not None:
             self.yaw_sp = wrap_angle(tgt.yaw)
@@ -143,74 +150,44 @@ class Controller:
             self.target_position = tuple(math.nan if x is None else x for x in tgt.position)
             self.target_velocity = tuple(math.nan if x is None else x for x in vs)
             return GROUND_IDLE * self.thrust_max, (0.0, 0.0, 0.0)
-        # acceleration setpoint
-        kv = (p["MPC_XY_VEL_P_ACC"], p["MPC_XY_VEL_P_ACC"], p["MPC_Z_VEL_P_ACC"])
-        ki = (p["MPC_XY_VEL_I_ACC"], p["MPC_XY_VEL_I_ACC"], p["MPC_Z_VEL_I_ACC"])
-        kd = (p["MPC_XY_VEL_D_ACC"], p["MPC_XY_VEL_D_ACC"], p["MPC_Z_VEL_D_ACC"])
-        acc = [0.0, 0.0, 0.0]
-        int_lim = (3.0, 3.0, 0.6 * GRAVITY)
-        for i in range(3):
-            a_ff = tgt.acceleration[i] or 0.0
-            if vs[i] is None:
-                acc[i] = a_ff
-                continue
-            err = vs[i] - vel[i]
-            self._vel_int[i] = max(-int_lim[i], min(int_lim[i], self._vel_int[i] + ki[i] * err * dt))
-            acc[i] = kv[i] * err + self._vel_int[i] - kd[i] * self._dvel[i] + a_ff
-        a_max = p["MPC_ACC_HOR_MAX"]
-        h = math.hypot(acc[0], acc[1])
-        if h > a_max:
-            acc[0] *= a_max / h
-            acc[1] *= a_max / h
+        # acceleration setpoint -> thrust vector -> attitude -> rate setpoint: `thrust_attitude`
+        # (plain floats; compiled by numba where installed, the same function as Python otherwise)
         self.target_position = tuple(math.nan if x is None else x for x in tgt.position)
         self.target_velocity = tuple(math.nan if x is None else x for x in vs)
-        # thrust vector T = m (g e3 - a), tilt-limited
-        m = self.mass
-        tx, ty, tz = -m * acc[0], -m * acc[1], m * (GRAVITY - acc[2])
-        tz = max(tz, 0.1 * m * GRAVITY)
-        hmax = tz * math.tan(p["MPC_TILTMAX_AIR"] * _DEG)
-        h = math.hypot(tx, ty)
-        if h > hmax:
-            tx, ty = tx * hmax / h, ty * hmax / h
-        norm = math.sqrt(tx * tx + ty * ty + tz * tz)
-        b3d = (tx / norm, ty / norm, tz / norm)
+        nan = math.nan
         r = est.rotation
-        f = tx * r[0][2] + ty * r[1][2] + tz * r[2][2]  # project on the current body z axis
-        f = max(p["MPC_THR_MIN"] * self.thrust_max, min(p["MPC_THR_MAX"] * self.thrust_max, f))
-        rd = self.rotation_from_b3(b3d, self.yaw_sp)
-        rate_sp = self.attitude_control(rd, r, tgt.yaw_rate if tgt.yaw is None else 0.0)
-        torque = self.rate_control(rate_sp, est.body_rate, dt, landed)
+        vi = self._vel_int
+        out = self._kernel(
+            nan if vs[0] is None else float(vs[0]), nan if vs[1] is None else float(vs[1]),
+            nan if vs[2] is None else float(vs[2]), float(tgt.acceleration[0] or 0.0),
+            float(tgt.acceleration[1] or 0.0), float(tgt.acceleration[2] or 0.0), tuple(map(float, est.velocity)),
+            (self._dvel[0], self._dvel[1], self._dvel[2]), (vi[0], vi[1], vi[2]),
+            tuple(map(float, (p["MPC_XY_VEL_P_ACC"], p["MPC_Z_VEL_P_ACC"], p["MPC_XY_VEL_I_ACC"],
+                              p["MPC_Z_VEL_I_ACC"], p["MPC_XY_VEL_D_ACC"], p["MPC_Z_VEL_D_ACC"], p["MPC_ACC_HOR_MAX"],
+                              p["MPC_TILTMAX_AIR"], p["MPC_THR_MIN"], p["MPC_THR_MAX"], p["MC_ROLL_P"],
+                              p["MC_PITCH_P"], p["MC_YAW_P"], p["MC_ROLLRATE_MAX"], p["MC_YAWRATE_MAX"]))),
+            float(dt), float(self.mass), float(self.thrust_max),
+            tuple(map(float, (r[0][0], r[0][1], r[0][2], r[1][0], r[1][1], r[1][2], r[2][0], r[2][1], r[2][2]))),
+            float(self.yaw_sp), float(tgt.yaw_rate if tgt.yaw is None else 0.0))
+        f = out[0]
+        vi[0], vi[1], vi[2] = out[1], out[2], out[3]
+        self.target_rotation = ((out[4], out[5], out[6]), (out[7], out[8], out[9]), (out[10], out[11], out[12]))
+        torque = self.rate_control((out[13], out[14], out[15]), est.body_rate, dt, landed)
         return f, torque
 
     @staticmethod
     def rotation_from_b3(b3, yaw: float) -> tuple:
         """Desired rotation (rows) with body z along b3 and heading yaw."""
-        c, s = math.cos(yaw), math.sin(yaw)
-        # b2 = b3 x (c, s, 0)
-        b2 = (-b3[2] * s, b3[2] * c, b3[0] * s - b3[1] * c)
-        n = math.sqrt(b2[0] ** 2 + b2[1] ** 2 + b2[2] ** 2)
-        if n < 1e-9:  # b3 horizontal and along the heading: cannot happen under the tilt limit
-            b2 = (0.0, 1.0, 0.0)
-            n = 1.0
-        b2 = (b2[0] / n, b2[1] / n, b2[2] / n)
-        b1 = (b2[1] * b3[2] - b2[2] * b3[1], b2[2] * b3[0] - b2[0] * b3[2], b2[0] * b3[1] - b2[1] * b3[0])
-        return ((b1[0], b2[0], b3[0]), (b1[1], b2[1], b3[1]), (b1[2], b2[2], b3[2]))
+        d = rotation_from_b3(b3[0], b3[1], b3[2], yaw)
+        return ((d[0], d[1], d[2]), (d[3], d[4], d[5]), (d[6], d[7], d[8]))
 
     def attitude_control(self, rd, r, yaw_rate_ff: float) -> tuple:
         """Geometric attitude error e_R = vee(R_d^T R - R^T R_d) / 2 -> body rate setpoint."""
         p = self.params
         self.target_rotation = rd
-
-        def m(i, j):  # (R_d^T R)_ij = column i of R_d . column j of R
-            return rd[0][i] * r[0][j] + rd[1][i] * r[1][j] + rd[2][i] * r[2][j]
-
-        e = (0.5 * (m(2, 1) - m(1, 2)), 0.5 * (m(0, 2) - m(2, 0)), 0.5 * (m(1, 0) - m(0, 1)))
-        rp_max = p["MC_ROLLRATE_MAX"] * _DEG
-        y_max = p["MC_YAWRATE_MAX"] * _DEG
-        w = (max(-rp_max, min(rp_max, -p["MC_ROLL_P"] * e[0])),
-             max(-rp_max, min(rp_max, -p["MC_PITCH_P"] * e[1])),
-             max(-y_max, min(y_max, -p["MC_YAW_P"] * e[2] + yaw_rate_ff)))
-        return w
+        return attitude_rate_setpoint(tuple(x for row in rd for x in row), tuple(x for row in r for x in row),
+                                      yaw_rate_ff, p["MC_ROLL_P"], p["MC_PITCH_P"], p["MC_YAW_P"],
+                                      p["MC_ROLLRATE_MAX"], p["MC_YAWRATE_MAX"])
 
     def rate_control(self, rate_sp, gyro, dt: float, landed: bool) -> tuple:
         """PX4 rate loop (`uav.rate_control.rate_control`, its one home): normalized torque =
@@ -235,3 +212,86 @@ class Controller:
             rate_sp = ff
         torque = self.rate_control(rate_sp, est.body_rate, dt, landed)
         return thrust * self.thrust_max, torque
+
+
+# ---------------------------------------------------------------------- the cascade on floats
+# Plain functions of floats and tuples: run as Python (the reference) or compiled by numba
+# (firmware_sim.compiled) from this same source.
+def rotation_from_b3(b30, b31, b32, yaw):
+    """Desired rotation, row-major 9-tuple, with body z along b3 and heading yaw."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    # b2 = b3 x (c, s, 0)
+    b20, b21, b22 = -b32 * s, b32 * c, b30 * s - b31 * c
+    n = math.sqrt(b20 ** 2 + b21 ** 2 + b22 ** 2)
+    if n < 1e-9:  # b3 horizontal and along the heading: cannot happen under the tilt limit
+        b20, b21, b22 = 0.0, 1.0, 0.0
+        n = 1.0
+    b20, b21, b22 = b20 / n, b21 / n, b22 / n
+    b10, b11, b12 = b21 * b32 - b22 * b31, b22 * b30 - b20 * b32, b20 * b31 - b21 * b30
+    return (b10, b20, b30, b11, b21, b31, b12, b22, b32)
+
+
+def attitude_rate_setpoint(rd, r, yaw_rate_ff, roll_p, pitch_p, yaw_p, rollrate_max, yawrate_max):
+    """e_R = vee(R_d^T R - R^T R_d) / 2 (rd, r row-major 9-tuples) -> body rate setpoint (3,)."""
+    # (R_d^T R)_ij = column i of R_d . column j of R
+    m21 = rd[2] * r[1] + rd[5] * r[4] + rd[8] * r[7]
+    m12 = rd[1] * r[2] + rd[4] * r[5] + rd[7] * r[8]
+    m02 = rd[0] * r[2] + rd[3] * r[5] + rd[6] * r[8]
+    m20 = rd[2] * r[0] + rd[5] * r[3] + rd[8] * r[6]
+    m10 = rd[1] * r[0] + rd[4] * r[3] + rd[7] * r[6]
+    m01 = rd[0] * r[1] + rd[3] * r[4] + rd[6] * r[7]
+    e0, e1, e2 = 0.5 * (m21 - m12), 0.5 * (m02 - m20), 0.5 * (m10 - m01)
+    rp_max = rollrate_max * _DEG
+    y_max = yawrate_max * _DEG
+    return (max(-rp_max, min(rp_max, -roll_p * e0)), max(-rp_max, min(rp_max, -pitch_p * e1)),
+            max(-y_max, min(y_max, -yaw_p * e2 + yaw_rate_ff)))
+
+
+def _axis(vs, a_ff, vel, dvel, vint, kv, ki, kd, lim, dt):
+    """One axis of the velocity PID: (acceleration setpoint, integrator); vs NaN = not controlled."""
+    if vs != vs:
+        return a_ff, vint
+    err = vs - vel
+    vint = max(-lim, min(lim, vint + ki * err * dt))
+    return kv * err + vint - kd * dvel + a_ff, vint
+
+
+def thrust_attitude(vs0, vs1, vs2, af0, af1, af2, vel, dvel, vint, g, dt, mass, thrust_max, r, yaw_sp, yaw_ff):
+    """Velocity setpoint (NaN = axis not controlled), feed-forward acceleration, velocity (3,),
+    its filtered derivative (3,), the velocity integrators (3,), the gains g (MPC_XY/Z_VEL_P,
+    I, D _ACC, MPC_ACC_HOR_MAX, MPC_TILTMAX_AIR, MPC_THR_MIN/MAX, MC_ROLL/PITCH/YAW_P,
+    MC_ROLLRATE_MAX, MC_YAWRATE_MAX), the attitude r (row-major 9-tuple), the yaw setpoint and
+    yaw-rate feed-forward -> (collective thrust [N], the 3 new integrators, the desired
+    rotation (9, row-major), the body rate setpoint (3)) as 16 floats."""
+    lim_xy, lim_z = 3.0, 0.6 * GRAVITY
+    a0, i0 = _axis(vs0, af0, vel[0], dvel[0], vint[0], g[0], g[2], g[4], lim_xy, dt)
+    a1, i1 = _axis(vs1, af1, vel[1], dvel[1], vint[1], g[0], g[2], g[4], lim_xy, dt)
+    a2, i2 = _axis(vs2, af2, vel[2], dvel[2], vint[2], g[1], g[3], g[5], lim_z, dt)
+    a_max = g[6]
+    h = math.hypot(a0, a1)
+    if h > a_max:
+        a0 *= a_max / h
+        a1 *= a_max / h
+    # thrust vector T = m (g e3 - a), tilt-limited
+    tx, ty, tz = -mass * a0, -mass * a1, mass * (GRAVITY - a2)
+    tz = max(tz, 0.1 * mass * GRAVITY)
+    hmax = tz * math.tan(g[7] * _DEG)
+    h = math.hypot(tx, ty)
+    if h > hmax:
+        tx, ty = tx * hmax / h, ty * hmax / h
+    norm = math.sqrt(tx * tx + ty * ty + tz * tz)
+    f = tx * r[2] + ty * r[5] + tz * r[8]  # project on the current body z axis
+    f = max(g[8] * thrust_max, min(g[9] * thrust_max, f))
+    rd = rotation_from_b3(tx / norm, ty / norm, tz / norm, yaw_sp)
+    w = attitude_rate_setpoint(rd, r, yaw_ff, g[10], g[11], g[12], g[13], g[14])
+    return (f, i0, i1, i2, rd[0], rd[1], rd[2], rd[3], rd[4], rd[5], rd[6], rd[7], rd[8], w[0], w[1], w[2])
+
+
+def _compiled_thrust_attitude():
+    """`thrust_attitude` compiled (None without numba): firmware_sim.compiled."""
+    from firmware_sim.compiled import compiled
+
+    z3 = (0.0, 0.0, 0.0)
+    eye = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+    return compiled(thrust_attitude, (rotation_from_b3, attitude_rate_setpoint, _axis),
+                    (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, z3, z3, z3, (1.0,) * 15, 0.004, 3.0, 85.0, eye, 0.0, 0.0))

@@ -70,7 +70,7 @@ def _flight(batched: bool, integrator: str, compiled: bool | None = None) -> np.
     from test_sitl_common import offline_server
 
     from firmware_sim.sitl import FlightMode, WindConfig
-    from firmware_sim.sitl.control import OffboardSetpoint
+    from firmware_sim.sitl.control import Controller, OffboardSetpoint
     from firmware_sim.sitl.vehicle import Vehicle
 
     server = offline_server(seed=5, integrator=integrator, wind=WindConfig(mean_wind=(2.0, -1.0, 0.0), gusts="small",
@@ -79,10 +79,12 @@ def _flight(batched: bool, integrator: str, compiled: bool | None = None) -> np.
         cfg = server.config
         server.vehicle = Vehicle(cfg.quad, server.params, cfg.rate_hz, integrator, cfg.seed, cfg.wind, cfg.noise,
                                  server.home.altitude_m, batched=batched)
-        if compiled is not None:
+        ap = server.autopilot
+        if compiled is not None:  # the integrator and the autopilot's cascade compiled or as Python
             server.vehicle.dynamics = ScalarQuadrotor(cfg.quad, integrator,
                                                       kernel=jit.compiled_integrate() if compiled else None)
-        ap = server.autopilot
+            ap.control = Controller(cfg.quad, ap.control.params, compiled=compiled)
+            assert ap.control.compiled == compiled
         ap.observe(server.vehicle.sensors.estimate)
         trace = []
         for k in range(2500):
@@ -106,7 +108,7 @@ def _flight(batched: bool, integrator: str, compiled: bool | None = None) -> np.
 @pytest.mark.parametrize("compiled", PATHS)
 @pytest.mark.parametrize("integrator", INTEGRATORS)
 def test_vehicle_scalar_physics_flies_as_the_batched_physics(integrator, compiled):
-    scalar, batched = _flight(False, integrator, compiled), _flight(True, integrator)
+    scalar, batched = _flight(False, integrator, compiled), _flight(True, integrator, False)
     assert scalar[1500, 2] < -2.0 and np.hypot(*(scalar[1790, :2] - (3.0, 1.0))) < 1.0  # it flew the plan (10 N gusts)
     assert np.abs(scalar - batched).max() < 1e-9
 
