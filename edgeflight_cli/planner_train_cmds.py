@@ -21,8 +21,9 @@ def train_planner(
                                help="Network/budget preset: 'default' (2 CPU cores), 'thesis' (Table 5.1), "
                                     "'plan' (value propagation + learned Q head, world families), 'wave' "
                                     "(the same on the cheaper max-pool wave), 'wave_safe' (a wave over the "
-                                    "legal moves only: no corner cutting) or 'wave_far' (the same with 40 "
-                                    "wave steps: the longest paths in reach)."),
+                                    "legal moves only: no corner cutting), 'wave_far' (the same with 40 "
+                                    "wave steps: the longest paths in reach) or 'wave_dist' ('wave_far' "
+                                    "whose head reads the moves left from each destination)."),
     episodes: int | None = typer.Option(None, min=1, help="Training episodes (default: the preset's)."),
     minutes: float = typer.Option(0.0, min=0.0, help="Stop after this wall time with a checkpoint (0 = no limit)."),
     seed: int | None = typer.Option(None, help="Seed of init, exploration and training worlds."),

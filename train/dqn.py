@@ -532,6 +532,8 @@ PRESETS["wave"] = {**PRESETS["plan"], "preset": "wave"}
 PRESETS["wave_safe"] = {**PRESETS["plan"], "preset": "wave_safe"}
 # 'wave_far': 'wave_safe' with 40 wave steps (the families' legal paths to the target in reach)
 PRESETS["wave_far"] = {**PRESETS["plan"], "preset": "wave_far"}
+# 'wave_dist': 'wave_far' whose Q head reads the moves left from each destination (K-independent)
+PRESETS["wave_dist"] = {**PRESETS["plan"], "preset": "wave_dist"}
 DEMO_STAGE = {"demo_episodes": 500, "demo_updates": 2_000}  # the demonstration stage of --demos
 
 

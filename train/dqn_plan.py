@@ -32,6 +32,7 @@ Choices (and why)
 from __future__ import annotations
 
 import json
+import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, replace
@@ -45,6 +46,7 @@ from train.checkpoint import load_checkpoint, save_checkpoint
 from train.dqn import KIND, TRAIN_STREAM, DQNConfig, curriculum, epsilon, plot_curves
 from train.dqn import train as train_dqn
 from train.planner_env import N_ACTIONS, RECOVERED, RUNNING, STATE_DIM, SUCCESS, BatchedPlannerEnv, PlannerEnvConfig
+from train.planner_head import head_reach
 from train.planner_net import (
     PLAN_FEATURE_SCALE,
     PLAN_PRESETS,
@@ -64,6 +66,9 @@ from uav.world_families import FAMILIES, family_scenarios
 VAL_STREAM = 0x5A11_D7  # spawn key of the validation worlds (apart from training and integer test seeds)
 VAL_W_MAX = 100
 VAL_MAX_FAILURES = 5
+# presets whose best.pt breaks a tie of the validation score by fewer raw waypoints (the older
+# presets keep the first checkpoint of the best score, as they were trained)
+WAYPOINT_TIEBREAK = ("wave_dist",)
 
 
 def train_planner(cfg: DQNConfig, run_dir, resume: bool = True, on_progress=None,
@@ -194,6 +199,13 @@ def validate(net: QNetwork, head: TiedPlanHead, sets: dict, env_cfg: PlannerEnvC
                 row["raw_waypoints"] = float(moves[ok].mean()) if ok.any() else None
         out[fam] = row
     return out
+
+
+def validation_waypoints(val: dict, families: list) -> float:
+    """Mean over the training families of the raw rule's waypoints on its successes (inf if a
+    family has none): the tie-break of the checkpoint choice for WAYPOINT_TIEBREAK presets."""
+    w = [val[f]["raw_waypoints"] for f in families]
+    return math.inf if any(v is None for v in w) else float(np.mean(w))
 
 
 def validation_score(val: dict, families: list) -> float:
@@ -364,7 +376,7 @@ def _train(cfg: DQNConfig, run_dir: Path, resume: bool, on_progress, stop_after)
     torch.manual_seed(cfg.seed)
     net_cfg = network_config(cfg.preset, cfg.size)
     q_net = QNetwork(net_cfg)  # the frozen layers (fields) and, at saves, the head's dense form
-    head, target = TiedPlanHead(), TiedPlanHead()
+    head, target = TiedPlanHead(head_reach(net_cfg)), TiedPlanHead(head_reach(net_cfg))
     params = list(head.parameters())
     optimizer = torch.optim.Adam(params, lr=cfg.lr)
     scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=cfg.lr_decay_every, gamma=cfg.lr_decay)
@@ -543,8 +555,10 @@ def _train(cfg: DQNConfig, run_dir: Path, resume: bool, on_progress, stop_after)
             score = validation_score(val, families)
             validations.append({"episode": state["episode"], "updates": state["updates"], "score": score,
                                 "wall_s": round(t_base + time.perf_counter() - t_start, 2), "families": val})
-            if score > state["best_score"]:
-                state["best_score"] = score
+            waypoints = validation_waypoints(val, families)
+            if score > state["best_score"] or (cfg.preset in WAYPOINT_TIEBREAK and score == state["best_score"]
+                                               and waypoints < state.get("best_waypoints", math.inf)):
+                state["best_score"], state["best_waypoints"] = score, waypoints
                 head.load_into(q_net)
                 save_checkpoint(run_dir / "best.pt", KIND, net_with_gains, q_net.state_dict(), meta=meta())
             if on_progress:

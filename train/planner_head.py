@@ -25,9 +25,10 @@ PLAN_MOVE_INPUTS = 9  # per-move inputs of the head, see `TiedPlanHead`
 PLAN_FEATURES = 2 * N_ACTIONS + 1
 
 
-def _move_inputs() -> tuple[torch.Tensor, torch.Tensor]:
+def _move_inputs(reach: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Per move a: P (26, M, F + 9) and C (26, M) with g_a = P_a [features, state] + C_a (see
-    `TiedPlanHead`; M = PLAN_MOVE_INPUTS)."""
+    `TiedPlanHead`; M = PLAN_MOVE_INPUTS). reach (the wave's K + 1, or None): the second input is
+    D(a) - reach instead of D(a), minus the moves left from the destination (see `TiedPlanHead`)."""
     from uav.moves import MOVE_BOXES
 
     width = PLAN_FEATURES + STATE_DIM
@@ -39,6 +40,8 @@ def _move_inputs() -> tuple[torch.Tensor, torch.Tensor]:
         unit = torch.tensor(a, dtype=torch.float64) / float(np.linalg.norm(a))
         P[j, 0, j], P[j, 0, N_ACTIONS] = 1.0, -1.0  # D(destination) - D(here)
         P[j, 1, j] = 1.0  # D(destination)
+        if reach is not None:  # ... minus reach: -(moves left from it), -reach on obstacles and beyond the reach
+            C[j, 1] = -float(reach) * PLAN_FEATURE_SCALE
         for box in MOVE_BOXES[j]:  # blocked cells of the move's box: box size - free cells
             P[j, 2, N_ACTIONS + 1 + index[box]] = -1.0
         C[j, 2] = len(MOVE_BOXES[j]) * PLAN_FEATURE_SCALE
@@ -52,6 +55,12 @@ def _move_inputs() -> tuple[torch.Tensor, torch.Tensor]:
     return P.float(), C.float()
 
 
+def head_reach(net_config: dict) -> int | None:
+    """The head's `reach` of a network config: K + 1 where the config asks for the distance
+    inputs ('head_inputs': 'distance'), else None."""
+    return int(net_config["steps"]) + 1 if net_config.get("head_inputs") == "distance" else None
+
+
 class TiedPlanHead(nn.Module):
     """The 'plan' Q head in training form: Q_a = w2 . relu(W g_a + b) + c_a for every move a,
     with the same W, b, w2 for all 26 moves. g_a (PLAN_MOVE_INPUTS): the arrival-time gain of
@@ -59,11 +68,19 @@ class TiedPlanHead(nn.Module):
     the position relative to the target, velocity and acceleration along the move, a constant
     and the kind of move (edge or corner diagonal). Every g_a is affine in [features, state], so
     the head is two dense layers (`dense_weights`), which the network config holds as plain
-    'linear' layers; the shared form lets what one move learns serve all 26."""
+    'linear' layers; the shared form lets what one move learns serve all 26.
 
-    def __init__(self):
+    reach = K + 1 (`head_reach`, the 'wave_dist' preset): the second input is D(a) - (K + 1)
+    instead, minus the legal moves left from a free destination within the wave's reach, and
+    -(K + 1) on obstacles and beyond the reach: the same numbers for any K where a route exists,
+    the worst value where none does. With D(a) itself every free cell's input carries the
+    offset K + 1, which grows with K while the one-move differences between neighbours stay 1;
+    trained so at K = 40 the head often took a move that keeps the distance rather than one that
+    shortens it. A constant shift of one input, so the dense form keeps its shape."""
+
+    def __init__(self, reach: int | None = None):
         super().__init__()
-        P, C = _move_inputs()
+        P, C = _move_inputs(reach)
         self.register_buffer("P", P)
         self.register_buffer("C", C)
         self.W = nn.Parameter(torch.randn(PLAN_HIDDEN, PLAN_MOVE_INPUTS) * math.sqrt(2.0 / PLAN_MOVE_INPUTS))

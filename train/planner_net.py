@@ -52,13 +52,15 @@ def network_config(preset: str, size: int) -> dict:
         return wave_config(size, safe=True)
     if preset == "wave_far":
         return wave_config(size, steps=FAR_STEPS, safe=True)
+    if preset == "wave_dist":  # 'wave_far' whose head reads the moves left, not arrival times
+        return {**wave_config(size, steps=FAR_STEPS, safe=True), "preset": "wave_dist", "head_inputs": "distance"}
     if preset == "default":
         c1, c2, c3, fc = 16, 32, 64, (128, 128)
     elif preset == "thesis":
         c1, c2, c3, fc = 128, 256, 256, (512,)
     else:
-        raise InputError(f"unknown preset {preset!r}; choose 'default', 'thesis', 'plan', 'wave', 'wave_safe' or "
-                         "'wave_far'")
+        raise InputError(f"unknown preset {preset!r}; choose 'default', 'thesis', 'plan', 'wave', 'wave_safe', "
+                         "'wave_far' or 'wave_dist'")
     if size < 3:
         raise InputError(f"the Q-network needs grids of at least 3 cells per axis, got {size}")
     layers = []
@@ -177,9 +179,10 @@ def _with_tied_head(preset: str, size: int, steps: int, layers: list) -> dict:
 WAVE_STEPS = 20  # wave steps K of the 'wave' preset: arrival times exact up to K moves
 WAVE_BLOCK = 32.0  # cost of entering an obstacle cell: more than any arrival time (K + 1 < 32)
 FAR_STEPS = 40  # wave steps of 'wave_far': 6 K + 12 RTL passes (at most 256); the families' legal paths to the target
-PLAN_PRESETS = ("plan", "wave", "wave_safe", "wave_far")  # frozen value-propagation features and the tied Q head
-WAVE_PRESETS = ("wave", "wave_safe", "wave_far")  # the presets of `wave_config`
-SAFE_PRESETS = ("wave_safe", "wave_far")  # waves over the legal moves only
+# frozen value-propagation features and the tied Q head
+PLAN_PRESETS = ("plan", "wave", "wave_safe", "wave_far", "wave_dist")
+WAVE_PRESETS = ("wave", "wave_safe", "wave_far", "wave_dist")  # the presets of `wave_config`
+SAFE_PRESETS = ("wave_safe", "wave_far", "wave_dist")  # waves over the legal moves only
 
 
 def wave_limits(steps: int) -> tuple[float, float]:

@@ -23,7 +23,7 @@ from train.planner_net import (
 )
 from train.planning_baselines import distance_field
 from uav.errors import InputError
-from uav.world import Scenarios, encode
+from uav.world import ACTIONS, Scenarios, encode
 from uav.world_families import family_scenarios
 
 
@@ -127,3 +127,38 @@ def test_numpy_head_equals_the_torch_head():
                 q = net.head(feat, state)
                 ref = _reference(net, net.head, feat, state)
             assert torch.allclose(q, ref, rtol=1e-5, atol=1e-5) and torch.equal(q.argmax(1), ref.argmax(1))
+
+
+def test_wave_dist_head_reads_the_moves_left_from_each_destination():
+    """'wave_dist' is the 'wave_far' network whose tied head's second input is D(a) - (K + 1):
+    minus the legal moves left from a free destination (the breadth-first distance), -(K + 1) on
+    an obstacle or outside the grid; the other inputs and the layers are 'wave_far''s, and the
+    dense form computes it."""
+    from train.planner_head import head_reach
+
+    far, dist = network_config("wave_far", 10), network_config("wave_dist", 10)
+    assert dist["preset"] == "wave_dist" and preset_config("wave_dist").preset == "wave_dist"
+    assert dist["layers"] == far["layers"] and head_reach(far) is None and head_reach(dist) == FAR_STEPS + 1
+    torch.manual_seed(0)
+    head, old = TiedPlanHead(head_reach(dist)), TiedPlanHead()
+    net = QNetwork(dist).eval()
+    head.load_into(net)
+    sc = family_scenarios("rooms", 3, 4)
+    grid = torch.from_numpy(encode(sc.occupancy, sc.target, sc.start))
+    state = torch.randn(3, 9)
+    with torch.no_grad():
+        feat = net.features(grid)
+        x = torch.cat([feat, state], dim=1)
+        g = torch.einsum("amk,bk->bam", head.P, x) + head.C[None]
+        g_old = torch.einsum("amk,bk->bam", old.P, x) + old.C[None]
+        assert torch.allclose(net(grid, state), head(feat, state), atol=1e-5)
+    scale = float(feat[0, N_ACTIONS + 1:].max())  # PLAN_FEATURE_SCALE: the free flag of a free neighbour
+    for i in range(3):
+        exact = distance_field(sc.occupancy[i], sc.target[i])
+        for j, a in enumerate(ACTIONS):
+            c = sc.start[i] + a
+            inside = bool(np.all((c >= 0) & (c < 10)))
+            want = -exact[tuple(c)] if inside and not sc.occupancy[i][tuple(c)] else -(FAR_STEPS + 1.0)
+            assert float(g[i, j, 1]) / scale == pytest.approx(want, abs=1e-4)
+    keep = [m for m in range(g.shape[2]) if m != 1]
+    assert torch.equal(g[..., keep], g_old[..., keep])
