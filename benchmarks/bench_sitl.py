@@ -38,6 +38,7 @@ from _results import write  # noqa: E402
 os.environ.setdefault("MAVLINK20", "1")
 from firmware_sim import compiled as jit_kernels  # noqa: E402
 from firmware_sim.sitl import SitlConfig, SitlServer  # noqa: E402
+from firmware_sim.sitl.control import Controller  # noqa: E402
 from uav.quad_scalar import ScalarQuadrotor  # noqa: E402
 
 LOCKSTEP_TARGET = 20.0  # x real time
@@ -127,8 +128,10 @@ def bench_physics_only(integrator: str, sim_seconds: float, batched: bool = Fals
     try:
         if batched:  # the batched uav.dynamics path (B = 1) instead of uav.quad_scalar
             _use_batched_physics(server)
-        elif not compiled:  # the scalar integrator as Python (the reference), not compiled by numba
+        elif not compiled:  # the scalar integrator and the autopilot's cascade as Python (the reference)
             server.vehicle.dynamics = ScalarQuadrotor(server.config.quad, integrator)
+            ap = server.autopilot
+            ap.control = Controller(server.config.quad, ap.control.params, compiled=False)
         elif not server.vehicle.dynamics.compiled:
             return None  # numba not installed: no compiled row
         server.autopilot.arm()
@@ -141,7 +144,8 @@ def bench_physics_only(integrator: str, sim_seconds: float, batched: bool = Fals
     finally:
         server.close()
     path = "batched uav.dynamics (B = 1)" if batched else (
-        "scalar uav.quad_scalar, integrator compiled (numba)" if compiled else "scalar uav.quad_scalar, as Python")
+        "scalar uav.quad_scalar, integrator + cascade compiled (numba)" if compiled else
+        "scalar uav.quad_scalar, as Python")
     return {"what": f"physics + autopilot, no MAVLink, {path}", "integrator": integrator, "sim_s": sim_seconds,
             "wall_s": wall, "x_real_time": sim_seconds / wall, "steps_per_s": steps / wall,
             "cpu_s": cpu, "x_per_cpu": sim_seconds / cpu}
@@ -154,6 +158,7 @@ def _use_batched_physics(server) -> None:
     cfg = server.config
     server.vehicle = Vehicle(cfg.quad, server.params, cfg.rate_hz, cfg.integrator, cfg.seed, cfg.wind, cfg.noise,
                              server.home.altitude_m, batched=True)
+    server.autopilot.control = Controller(cfg.quad, server.autopilot.control.params, compiled=False)
     server.autopilot.observe(server.vehicle.sensors.estimate)
 
 
@@ -571,9 +576,11 @@ def _write_lockstep(rows: list, start_load) -> None:
                 f"Target >= {LOCKSTEP_TARGET:g}x wall on an idle machine, >= 40x sim s per CPU s; "
                 f"best lockstep measured {best:.1f}x wall-clock, {best_cpu:.1f}x sim s per CPU s (vehicle thread + "
                 f"controller process). {fly_note}"
-                f"numba kernels (firmware_sim.compiled: the vehicle's rigid-body integrator; the flight loop's Kalman "
-                f"steps): compiled or loaded from numba's cache at start-up, outside every timed span (in this "
-                f"process {_compile_note()}); 'as Python' / EDGEFLIGHT_JIT=0 rows run the same functions uncompiled. "
+                f"numba kernels (firmware_sim.compiled: the vehicle's rigid-body integrator and autopilot cascade; "
+                f"the flight loop's Kalman steps) run wherever a row does not say otherwise; they are compiled or "
+                f"loaded from numba's cache at start-up, outside every timed span (in this process "
+                f"{_compile_note()}); 'as Python', batched and EDGEFLIGHT_JIT=0 rows run the same functions "
+                f"uncompiled. "
                 f"Load average at the start {start_load[0]:.1f}, when done: {load[0]:.1f} / {load[1]:.1f} / "
                 f"{load[2]:.1f} (1/5/15 min) on "
                 f"{os.cpu_count()} cores: the machine was shared with other work, which slows every wall-clock "
