@@ -19,7 +19,7 @@ def test_artifact_is_a_small_plain_checkpoint():
     from train.planner_net import build_network
 
     data = torch.load(MODEL, weights_only=True)
-    assert data["kind"] == "planner_dqn" and data["config"]["preset"] == "wave_far"  # the shipped preset
+    assert data["kind"] == "planner_dqn" and data["config"]["preset"] == "wave_dist"  # the shipped preset
     assert data["extra"] == {}  # no resume state in the shipped file
     assert MODEL.stat().st_size < 3 * 2**20
     net = build_network(data["config"])  # the plain config alone rebuilds it: exactly these tensors
