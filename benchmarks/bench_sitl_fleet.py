@@ -129,8 +129,9 @@ def bench_physics(n: int, steps: int) -> dict:
 
 
 def bench_fly_instances(n: int, timeout_s: float = 900.0) -> dict:
-    """`edgeflight fly --instances n --lockstep` (int16 actor, golden, the default mission
-    moved 3 m east per vehicle) against a lockstep fleet of n in this process."""
+    """`edgeflight fly --instances n --lockstep` (int16 actor, golden; the generated world of
+    --world-seed 2, the first seed from 0 whose start and target, moved 3 m east for vehicle 1,
+    stay in the grid) against a lockstep fleet of n in this process."""
     import json
 
     base = _port_run(n)
@@ -139,8 +140,9 @@ def bench_fly_instances(n: int, timeout_s: float = 900.0) -> dict:
         with tempfile.TemporaryDirectory() as out:
             fly = str(Path(sys.executable).with_name("edgeflight"))
             proc = subprocess.run([fly, "fly", "--lockstep", "--backend", "golden", "--connect",
-                                   f"udpin://127.0.0.1:{base}", "--instances", str(n), "--out", out, "--no-plots",
-                                   "--json"], capture_output=True, text=True, timeout=timeout_s)
+                                   f"udpin://127.0.0.1:{base}", "--instances", str(n), "--world-seed", "2",
+                                   "--out", out, "--no-plots", "--json"], capture_output=True, text=True,
+                                  timeout=timeout_s)
         cpu = _thread_cpu(fleet)
     finally:
         fleet.stop()
@@ -279,8 +281,9 @@ def main() -> None:
                 "when every vehicle's frame is answered (the controller process decodes each frame datagram with "
                 "firmware_sim.mavlink_datagram.decode_datagram and packs its answer with encode_message); CPU s = "
                 "vehicles' thread + controller process. fly --instances: two flight loops (threads of one "
-                "`edgeflight fly` process) against a lockstep fleet, CPU s = vehicles' thread + both flight loops' "
-                "threads (start-up and files excluded). Scalar physics: the same integrator as Python and compiled "
+                "`edgeflight fly` process, generated world of seed 2) against a lockstep fleet, CPU s = vehicles' "
+                "thread + both flight loops' threads (start-up and files excluded). Scalar physics: the same "
+                "integrator as Python and compiled "
                 "by numba (firmware_sim.compiled, the vehicles' default where numba is installed). Targets: "
                 "10 vehicles at 1x real time, 100 vehicles in lockstep at >= 1x. "
                 f"Load average when done: {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (1/5/15 min) on "
