@@ -225,6 +225,31 @@ def tune(n_words: int, seed: int) -> None:
     print(json.dumps({"chosen": best}))
 
 
+PROFILE_STAGES = ("normalize_ink", "lattice", "glyphs", "lenet", "eq21")
+PROFILE_SIZES = ("columns", "cuts", "spans", "glyphs_scored")
+
+
+def profile_words(items: list[tuple], wr: WordRecognizer) -> dict:
+    """Where eq. 2.1's CPU time per word goes, stage by stage (WordRecognizer.observe_lattices timings, then
+    the network over the lattice), and the sizes that drive it: mean CPU ms per word and mean sizes."""
+    import torch
+
+    torch.set_num_threads(1)
+    per = []
+    for img, _ in items:
+        t: dict = {}
+        o = wr.observe_lattices([img], timings=t)[0]
+        c0 = time.process_time()
+        wr.recognize(observed=o)
+        t["eq21"] = time.process_time() - c0
+        per.append(t)
+    out = {f"{s}_cpu_ms": 1000 * float(np.mean([t[s] for t in per])) for s in PROFILE_STAGES}
+    out["total_cpu_ms_mean"] = float(sum(out[f"{s}_cpu_ms"] for s in PROFILE_STAGES))
+    out["total_cpu_ms_median"] = 1000 * float(np.median([sum(t[s] for s in PROFILE_STAGES) for t in per]))
+    out.update({s: float(np.mean([t[s] for t in per])) for s in PROFILE_SIZES})
+    return out
+
+
 def run_set(name: str, flags: list[str], n_words: int, seed: int, wr: WordRecognizer, tmp: Path) -> dict:
     folder = tmp / name
     subprocess.run(hwr_cmd() + ["compose", str(data_dir() / "letters" / name), "--out", str(folder), "--words",
@@ -233,6 +258,7 @@ def run_set(name: str, flags: list[str], n_words: int, seed: int, wr: WordRecogn
     rows = list(csv.DictReader(open(folder / "labels.csv")))
     items = [(read_word_image(folder / r["file"]), r["word"]) for r in rows]
     ev = evaluate_images(items, wr, systems=tuple(SYSTEM_NAMES))
+    prof = profile_words(items, wr)
     files = [str(folder / r["file"]) for r in rows]
     t0, c0 = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
     res = subprocess.run(hwr_cmd() + ["recognize", *files, "--json", "--top", "20"], capture_output=True, text=True)
@@ -245,7 +271,7 @@ def run_set(name: str, flags: list[str], n_words: int, seed: int, wr: WordRecogn
         got = json.loads(res.stdout)["results"]
         top1 = float(np.mean([bool(g["candidates"]) and g["candidates"][0]["word"] == r["word"]
                               for g, r in zip(got, rows)]))
-    return {"eval": ev, "recognize_seconds": wall, "recognize_cpu_seconds": cpu, "recognize_ok": ok,
+    return {"eval": ev, "profile": prof, "recognize_seconds": wall, "recognize_cpu_seconds": cpu, "recognize_ok": ok,
             "recognize_top1": top1, "compose_flags": " ".join(flags), "words": len(rows)}
 
 
@@ -315,6 +341,18 @@ def main() -> None:
                                    for n, r in sets.items()},
                           "model": {k: meta.get(k) for k in ("test_top1_by_source", "val_top1", "train_seconds",
                                                              "n_train_letters", "train_config")}})
+    prof_rows = [{"letters": n, "words": r["words"], **r["profile"]} for n, r in sets.items()]
+    _results.write("hwr_profile", "hwr: where the CPU time of one word goes (eq. 2.1, the default)", prof_rows,
+                   [("letters", "letters"), ("words", "words"), ("columns", "width px"), ("cuts", "cuts"),
+                    ("spans", "spans"), ("glyphs_scored", "glyphs"),
+                    *[(f"{s}_cpu_ms", f"{s} ms") for s in PROFILE_STAGES],
+                    ("total_cpu_ms_mean", "total ms (mean)"), ("total_cpu_ms_median", "total ms (median)")],
+                   notes="The same composed test words as hwr_real, one at a time as its CPU ms/word column "
+                         "measures them (one torch thread, model loading excluded): mean process CPU ms per word in "
+                         "each stage (normalize_ink: slant and pen normalization; lattice: candidate cuts and spans; "
+                         "glyphs: the 28 x 28 glyph of every distinct span; lenet: the character recognizer on "
+                         "them; eq21: eq. 2.1 over the lattice and the candidate set) and the mean sizes per word "
+                         "(image width, candidate cuts, spans, distinct glyphs).")
     print(json.dumps({"checks": checks}))
 
 

@@ -11,6 +11,7 @@ Must not: import any UAV package.
 from __future__ import annotations
 
 import functools
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -91,6 +92,25 @@ class Candidates:
             return None
 
 
+class _StageClock:
+    """Process CPU seconds between laps, added into a dict by stage name (nothing when the dict is None)."""
+
+    def __init__(self, into: dict | None):
+        self.into = into
+        self.t = time.process_time() if into is not None else 0.0
+
+    def lap(self, stage: str) -> None:
+        if self.into is not None:
+            now = time.process_time()
+            self.into[stage] = self.into.get(stage, 0.0) + now - self.t
+            self.t = now
+
+    def count(self, **sizes: int) -> None:
+        if self.into is not None:
+            for k, v in sizes.items():
+                self.into[k] = self.into.get(k, 0) + int(v)
+
+
 @functools.lru_cache(maxsize=2)
 def default_trie(path: str | None = None) -> Trie:
     """The trie of the full corncob dictionary (cached)."""
@@ -166,20 +186,26 @@ class WordRecognizer:
         and run LeNet once, batched, on every letter hypothesis (span) of the lattice."""
         return self.observe_lattices([img])[0]
 
-    def observe_lattices(self, images: list[np.ndarray], batch: int = LENET_BATCH) -> list[Observed]:
+    def observe_lattices(self, images: list[np.ndarray], batch: int = LENET_BATCH,
+                         timings: dict | None = None) -> list[Observed]:
         """observe_lattice of several images, with LeNet batched over the spans of all of them.
 
         Spans whose ink boxes are the same columns give the same glyph; each distinct glyph is
-        normalized (hwr.data.normalize_spans) and scored once.
+        normalized (hwr.data.normalize_spans) and scored once. timings, when given, gains the
+        process CPU seconds of each stage ('normalize_ink', 'lattice', 'glyphs', 'lenet') and the
+        sizes ('columns', 'cuts', 'spans', 'glyphs_scored'), added over the images.
         """
         lp = self.lattice_net.params
+        clock = _StageClock(timings)
         pending = []
         for img in images:
             img = self._checked(img)
             if self.normalize:
                 img = normalize_ink(img, deslant=True)
+            clock.lap("normalize_ink")
             lat = build_lattice(img, self.char_width, span_min=lp.span_min, span_max=lp.span_max,
                                 max_pieces=lp.max_pieces, delta_ratio=lp.delta_ratio, max_piece=lp.max_piece)
+            clock.lap("lattice")
             x0, x1 = lat.cuts[lat.spans[:, 0]], lat.cuts[lat.spans[:, 1]]
             c0, c1, kept = hd.ink_columns(img, x0, x1)
             if not kept.any():
@@ -187,10 +213,13 @@ class WordRecognizer:
             lat = Lattice(lat.cuts, lat.spans[kept])
             boxes, inverse = np.unique(np.stack([c0[kept], c1[kept]], axis=1), axis=0, return_inverse=True)
             glyphs, _ = hd.normalize_spans(img, boxes[:, 0], boxes[:, 1] + 1)
+            clock.lap("glyphs")
+            clock.count(columns=img.shape[1], cuts=lat.cuts.size, spans=len(lat.spans), glyphs_scored=len(glyphs))
             pending.append((img, lat, glyphs, inverse.ravel()))
         allg = np.concatenate([g for _, _, g, _ in pending]) if pending else np.zeros((0, 28, 28), np.float32)
         probs = np.concatenate([self.recognizer.probabilities(allg[k: k + batch])
                                 for k in range(0, max(len(allg), 1), batch)])
+        clock.lap("lenet")
         out, at = [], 0
         for img, lat, glyphs, inverse in pending:
             p = probs[at: at + len(glyphs)][inverse]
