@@ -1,13 +1,13 @@
-"""Training record of the shipped planner ('wave_far' preset; the other 'plan' presets train alike): the command,
+"""Training record of the shipped planner ('wave_dist' preset; the other 'plan' presets train alike): the command,
 wall time, episodes, updates, the validation curves (raw and masked rule, per world family,
 validation seeds) and the chosen checkpoint, from the run folders `edgeflight train planner
---preset wave_far` writes; plus the network's size and its decision latency (batch 1, one torch thread).
+--preset wave_dist` writes; plus the network's size and its decision latency (batch 1, one torch thread).
 
 Writes results/planner_train.json, planner_train.md and planner_train.png (training success and
 reward per curve point, validation success per family against episodes).
 
-    python benchmarks/bench_planner_train.py [--run runs/planner_wave_far]
-                                             [--nodemo-run runs/planner_wave_far_nodemos]
+    python benchmarks/bench_planner_train.py [--run runs/planner_wave_dist]
+                                             [--nodemo-run runs/planner_wave_dist_nodemos]
 """
 
 from __future__ import annotations
@@ -121,8 +121,8 @@ def plot(runs: dict, families: list, path: Path) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--run", type=Path, default=Path("runs/planner_wave_far"))
-    ap.add_argument("--nodemo-run", type=Path, default=Path("runs/planner_wave_far_nodemos"))
+    ap.add_argument("--run", type=Path, default=Path("runs/planner_wave_dist"))
+    ap.add_argument("--nodemo-run", type=Path, default=Path("runs/planner_wave_dist_nodemos"))
     ap.add_argument("--repeats", type=int, default=200, help="latency repeats")
     ap.add_argument("--confirm", type=int, default=200,
                     help="worlds per family of the confirmation set (validation seed + 1, not used for any choice)")

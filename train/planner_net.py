@@ -506,16 +506,36 @@ class QNetwork(nn.Module):
         dense products may differ from torch's, tests/train bound it) for a few rows, where
         torch's per-op overhead costs more than the arithmetic; None when a layer after the
         state join is neither linear nor ReLU."""
-        x = np.concatenate([features, state * np.float32(self.state_scale)], axis=1)
-        for k in range(self.split + 1, len(self.layers)):
-            layer = self.layers[k]
-            if type(layer) is nn.Linear:
-                x = x @ layer.weight.detach().numpy().T + layer.bias.detach().numpy()
-            elif type(layer) is nn.ReLU:
-                x = np.maximum(x, np.float32(0.0))
-            else:
-                return None
+        program = self._head_program()
+        if program is None:
+            return None
+        x = np.concatenate([features, state if self.state_scale == 1.0 else state * np.float32(self.state_scale)],
+                           axis=1)
+        for op in program:
+            x = np.maximum(x, np.float32(0.0)) if op is None else np.add(x @ op[0], op[1])
         return x
+
+    def _head_program(self) -> list | None:
+        """The head's layers as numpy operands, [(W^T contiguous, b) per linear layer, None per
+        ReLU], rebuilt whenever a weight tensor is replaced or changed in place (its identity
+        and version counter are the cache key); None when another layer type follows the join."""
+        layers = list(self.layers._modules.values())[self.split + 1:]
+        key = []
+        for layer in layers:
+            if type(layer) is nn.Linear:
+                w, b = layer._parameters["weight"], layer._parameters["bias"]
+                if b is None:
+                    return None
+                key += (id(w), w._version, id(b), b._version)
+            elif type(layer) is not nn.ReLU:
+                return None
+            key.append(type(layer))
+        key = tuple(key)
+        if getattr(self, "_head_key", None) != key:
+            self._head_np = [(np.ascontiguousarray(layer.weight.detach().numpy().T), layer.bias.detach().numpy().copy())
+                             if type(layer) is nn.Linear else None for layer in layers]
+            self._head_key = key
+        return self._head_np
 
     def forward(self, grid: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
         """grid (B, N, N, N) §3.2.1 encoding, state (B, 9) -> Q (B, 26)."""
