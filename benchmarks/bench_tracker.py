@@ -224,8 +224,12 @@ GAIN_VARIANTS = (("geometric, Lee's gains", {}),
                   {"kx": 36.0, "kv": 9.0, "max_feedback_acc": 1.5 * 9.81}),
                  ("geometric, softer attitude (k_R 4.4)", {"kr": 4.4}),
                  ("geometric, more attitude damping (k_W 5.0)", {"kw": 5.0}),
-                 ("geometric, the polish teacher (k_x 25 m, k_v 7 m, k_R 6)", {"kx": 25.0, "kv": 7.0, "kr": 6.0}))
-"""Gain variants of the geometric law flown in the diagnosis (k_x, k_v per unit mass)."""
+                 ("geometric, the polish teacher (k_x 25 m, k_v 7 m, k_R 6)", {"kx": 25.0, "kv": 7.0, "kr": 6.0}),
+                 ("geometric, polish teacher with stiffer attitude (k_R 12)", {"kx": 25.0, "kv": 7.0, "kr": 12.0}),
+                 ("geometric, the joining teacher (polish teacher, k_R 6 -> 15 from 0.3 to 0.5 m away)",
+                  {"kx": 25.0, "kv": 7.0, "kr": 6.0, "kr_far": 15.0, "near": 0.3, "far": 0.5}))
+"""Gain variants of the geometric law flown in the diagnosis (k_x, k_v per unit mass; with kr_far:
+`uav.joining.JoiningGeometric`, k_R scheduled on the distance to the reference)."""
 
 
 class _TeacherGap:
@@ -258,6 +262,7 @@ def diagnose(models: dict, seed: int) -> None:
     geometric law (with gain variants) and the given actors. Writes tracker_diagnosis.{json,md}."""
     from train.tracker_validation import ROBUST, split_references
     from uav.controllers import GeometricController
+    from uav.joining import JoiningGeometric
     from uav.rollout import fly
 
     _, val = split_references(seed, 8)
@@ -266,7 +271,7 @@ def diagnose(models: dict, seed: int) -> None:
     ctrls = {"pid": ev.make_controller(name="pid")}
     for label, gains in GAIN_VARIANTS:
         g = {k: v * mass if k in ("kx", "kv") else v for k, v in gains.items()}
-        ctrls[label] = GeometricController(**g)
+        ctrls[label] = (JoiningGeometric if "kr_far" in g else GeometricController)(**g)
     ctrls.update({name: ev.make_controller(model=path) for name, path in models.items()})
     rows = []
     for cond_name, cond in (("nominal", None), ("robust", ROBUST)):

@@ -146,9 +146,10 @@ def train_tracker_cmd(
     preset: str = typer.Option("default", help="'default' (the nominal recipe), 'robust' (domain randomization, "
                                                "shaping, curriculum: docs/tracker.md), 'finetune' (TD3 from "
                                                "--init-from), 'polish' (imitation from --init-from, settled "
-                                               "starts weighted up) or 'ci' (about a minute)."),
+                                               "starts weighted up), 'join' (polish towards the joining "
+                                               "teacher) or 'ci' (about a minute)."),
     init_from: Path | None = typer.Option(None, help="Start from this tracker checkpoint's actor (no "
-                                                     "pre-training); needed by --preset finetune and polish."),
+                                                     "pre-training); needed by --preset finetune, polish, join."),
     expert_gains: tuple[float, float, float, float, float] | None = typer.Option(
         None, help="Teacher gains KX KV KR KW FB: k_x/m, k_v/m [1/s^2, 1/s], k_R [N m/rad], k_W [N m s/rad], "
                    "feedback limit [g] (default: Lee's)."),
@@ -173,10 +174,10 @@ def train_tracker_cmd(
         raise InputError(f"--mismatch must be a fraction in [0, 0.9), got {mismatch!r}")
     if not (0.0 <= gust_rate <= 1.0):
         raise InputError(f"--gust-rate must be a probability, got {gust_rate!r}")
-    if preset not in ("default", "robust", "finetune", "polish", "ci"):
-        raise InputError(f"--preset must be 'default', 'robust', 'finetune', 'polish' or 'ci', got {preset!r}")
-    if (preset in ("finetune", "polish")) != (init_from is not None):
-        raise InputError("--init-from goes with --preset finetune or polish, and they need it")
+    if preset not in ("default", "robust", "finetune", "polish", "join", "ci"):
+        raise InputError(f"--preset must be 'default', 'robust', 'finetune', 'polish', 'join' or 'ci', got {preset!r}")
+    if (preset in ("finetune", "polish", "join")) != (init_from is not None):
+        raise InputError("--init-from goes with --preset finetune, polish or join, and they need it")
     if expert_gains is not None and not all(math.isfinite(g) and g > 0 for g in expert_gains):
         raise InputError(f"--expert-gains must be five positive numbers, got {expert_gains}")
     if resume is not None:
@@ -191,10 +192,10 @@ def train_tracker_cmd(
     from dataclasses import replace
 
     from train.td3 import TrackerConfig, strip_checkpoint, train_tracker
-    from train.tracker_presets import ci_config, finetune_config, polish_config, robust_config
+    from train.tracker_presets import ci_config, finetune_config, join_config, polish_config, robust_config
 
-    if preset in ("finetune", "polish"):
-        cfg = {"finetune": finetune_config, "polish": polish_config}[preset](str(init_from))
+    if preset in ("finetune", "polish", "join"):
+        cfg = {"finetune": finetune_config, "polish": polish_config, "join": join_config}[preset](str(init_from))
     else:
         cfg = {"ci": ci_config, "robust": robust_config, "default": TrackerConfig}[preset]()
     cfg = replace(cfg, seed=seed, extended=state == "extended", time_budget_s=minutes * 60.0, action=action)

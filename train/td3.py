@@ -49,7 +49,6 @@ import torch.nn.functional as F
 from train.checkpoint import load_checkpoint, save_checkpoint
 from train.tracker_env import EnvConfig, Randomization, TrackerEnv
 from train.tracker_validation import _score, baseline_scores, plot_curves, split_references, validate_controller
-from uav.constants import GRAVITY
 from uav.controllers import (
     OBSERVATION_LAYOUT,
     OUTPUT_NEGATIVE_SLOPE,
@@ -60,6 +59,7 @@ from uav.controllers import (
 )
 from uav.dynamics import QuadrotorParams
 from uav.errors import InputError
+from uav.joining import joining_teacher
 from uav.rate_control import RATE_DEFAULTS, rate_limits, rates_output_scaling
 from uav.references import References
 
@@ -153,7 +153,8 @@ class TrackerConfig(Randomization):
     """Extra weight of pairs near the reference in the imitation loss: each pair counts
     1 + settled_weight exp(-d / 5 cm), d its distance to the reference (weights of mean 1)."""
     expert_gains: tuple = ()
-    """The geometric teacher's gains (k_x/m, k_v/m, k_R, k_W, feedback limit in g); () Lee's."""
+    """The geometric teacher's gains (k_x/m, k_v/m, k_R, k_W, feedback limit in g[, k_R far, ramp
+    near, far in m: uav.joining]); () Lee's."""
     init_from: str | None = None
     """Start fine-tuning from this tracker checkpoint's actor instead of pre-training (same
     observation, widths and action); its normalisation and the label scales are measured on
@@ -553,12 +554,9 @@ def settled_weights(obs: torch.Tensor, extra: float) -> torch.Tensor:
 
 
 def expert_controller(cfg: TrackerConfig, params: QuadrotorParams) -> GeometricController:
-    """The labelling geometric controller: Lee's gains, or `cfg.expert_gains`."""
-    if not cfg.expert_gains:
-        return GeometricController(params)
-    kx, kv, kr, kw, fb = (float(v) for v in cfg.expert_gains)
-    m = params.mass
-    return GeometricController(params, kx=kx * m, kv=kv * m, kr=kr, kw=kw, max_feedback_acc=fb * GRAVITY)
+    """The labelling geometric controller: Lee's gains, or `cfg.expert_gains` (5 gains, or 8 with
+    the joining schedule of `uav.joining`)."""
+    return joining_teacher(params, cfg.expert_gains)
 
 
 def _init_from_checkpoint(actor: Actor, cfg: TrackerConfig, env: TrackerEnv, expert, rng) -> torch.Tensor:

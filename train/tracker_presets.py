@@ -44,3 +44,16 @@ def polish_config(init_from: str, action: str = "torque") -> TrackerConfig:
                    pretrain_rounds=8, pretrain_steps=400, pretrain_epochs=3, pretrain_lr=3e-4, td3_steps=0,
                    buffer_size=1000)
 
+
+
+JOIN_TEACHER = (25.0, 7.0, 6.0, 2.54, 0.8, 15.0, 0.3, 0.5)
+"""The `join` recipe's teacher (`uav.joining.joining_teacher` gains): the polish teacher with k_R
+ramped from 6 (within 0.3 m of the reference) to 15 N m/rad (beyond 0.5 m), chosen on the
+validation flights (docs/tracker.md)."""
+
+
+def join_config(init_from: str, action: str = "torque") -> TrackerConfig:
+    """`--preset join --init-from CKPT`: the polish recipe with the joining teacher (JOIN_TEACHER),
+    whose stiff attitude loop far from the reference joins the trajectory faster while the soft
+    loop near it keeps the lagged, delayed vehicle stable (docs/tracker.md)."""
+    return replace(polish_config(init_from, action), expert_gains=JOIN_TEACHER)

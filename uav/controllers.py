@@ -222,8 +222,12 @@ class GeometricController(Controller):
 
     def _control(self, t, state, ref):
         thrust, er, ew, w, jw, ff, _ = self._terms(state, ref)
-        torque = -self.kr * er - self.kw * ew + np.cross(w, jw) - self._j * ff
+        torque = -self._attitude_gain(state, ref) * er - self.kw * ew + np.cross(w, jw) - self._j * ff
         return thrust, torque
+
+    def _attitude_gain(self, state: QuadState, ref: ReferenceSample):
+        """k_R of this step: the constant gain (`uav.joining` schedules it per vehicle)."""
+        return self.kr
 
     def rates_command(self, state: QuadState, ref: ReferenceSample, attitude_gain: float | None = None):
         """The same law as collective thrust + body rates (the CTBR teacher): thrust (B,) [N]
