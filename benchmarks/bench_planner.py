@@ -338,9 +338,17 @@ def bench_families(args, loaded, thesis: dict | None = None) -> None:
     print((_results.results_dir() / "planner_families.md").read_text())
 
 
-def _rollout_per(roll: dict) -> dict:
-    """A rollout's per-scenario arrays under the names `ratio_vs_astar` and the tables read."""
-    return {"outcome": roll["outcome"], "waypoints": roll["waypoints"], "thrust": roll["thrust_cost"]}
+def _rollout_per(roll: dict, exact: np.ndarray | None = None) -> dict:
+    """A rollout's per-scenario arrays under the names `ratio_vs_astar` and the tables read;
+    with the exact distance fields (K, N, N, N), also the shares of its flown moves that shorten
+    the exact distance by one (the most a legal move can) and that keep it ('sidesteps')."""
+    out = {"outcome": roll["outcome"], "waypoints": roll["waypoints"], "thrust": roll["thrust_cost"]}
+    if exact is not None:
+        steps = np.array([(exact[(i, *a)], exact[(i, *b)]) for i, path in enumerate(roll["paths"])
+                          for a, b in zip(path[:-1], path[1:])]).reshape(-1, 2)
+        out["shortening_moves"] = float(np.mean(steps[:, 1] == steps[:, 0] - 1)) if len(steps) else None
+        out["sidestep_moves"] = float(np.mean(steps[:, 1] == steps[:, 0])) if len(steps) else None
+    return out
 
 
 def _field_q(dist: np.ndarray):
@@ -384,9 +392,9 @@ def bench_field(args, loaded) -> None:
         wave = np.where(d > 0, k + 1 - d, -1).astype(np.int64)
         astar = run_baselines(sc, planners=("astar",))["astar"]
         per = {"astar": astar,
-               "exact_field": _rollout_per(rollout(_field_q(exact), sc, env_cfg, seed=seed)),
-               "wave_field": _rollout_per(rollout(_field_q(wave), sc, env_cfg, seed=seed)),
-               "dqn": _rollout_per(rollout_dqn(net, sc, env_cfg, seed=seed))}
+               "exact_field": _rollout_per(rollout(_field_q(exact), sc, env_cfg, seed=seed), exact),
+               "wave_field": _rollout_per(rollout(_field_q(wave), sc, env_cfg, seed=seed), exact),
+               "dqn": _rollout_per(rollout_dqn(net, sc, env_cfg, seed=seed), exact)}
         ratios = ratio_vs_astar(per)
         e, c, w = (f[np.arange(len(sc)), sc.start[:, 0], sc.start[:, 1], sc.start[:, 2]] for f in (exact, cut, wave))
         ok = (e >= 0) & (c >= 0)
@@ -395,7 +403,8 @@ def bench_field(args, loaded) -> None:
                            np.asarray(per[name]["thrust"]), sc.distance)
             rows.append({"family": family, "scenarios": len(sc), "rule": FIELD_RULES[name],
                          "success_rate": sm["success_rate"], "avg_waypoints": sm["avg_waypoints"],
-                         **ratios[name],
+                         **ratios[name], "shortening_moves": per[name].get("shortening_moves"),
+                         "sidestep_moves": per[name].get("sidestep_moves"),
                          "start_moves_exact": float(e[ok].mean()), "start_moves_corner_cutting": float(c[ok].mean()),
                          "wave_equals_corner_cutting": float(np.mean(w[ok] == c[ok])),
                          "wave_equals_exact": float(np.mean(w[ok] == e[ok]))})
@@ -408,10 +417,13 @@ def bench_field(args, loaded) -> None:
         "exact field: fewest moves without corner cutting (the legal-move rule; what A* minimizes); wave field: "
         "the shipped network's arrival times (K + 1 - D); start moves: the mean of both distances at the start "
         "cells; 'wave = corner cutting': share of start cells where the wave's arrival time equals the fewest "
-        "moves when diagonals may cut corners.",
+        "moves when diagonals may cut corners. Moves shortening / keeping the distance: shares of the flown moves "
+        "whose destination is one legal move nearer the target than their origin (the most a move can gain) / "
+        "as far (exact field); A*'s paths are not recorded per move here.",
     ])
     cols = [("family", "family"), ("rule", "rule"), ("success_rate", "success"), ("avg_waypoints", "waypoints"),
             ("waypoint_ratio_vs_astar", "waypoints / A*"), ("both_reached", "n"),
+            ("shortening_moves", "moves shortening the distance"), ("sidestep_moves", "moves keeping it"),
             ("start_moves_exact", "start moves, exact"), ("start_moves_corner_cutting", "start moves, corner cutting"),
             ("wave_equals_corner_cutting", "wave = corner cutting"), ("wave_equals_exact", "wave = exact")]
     write(args.field_name, "Planner diagnosis: the wave's arrival times vs the legal moves' distances", rows, cols,
@@ -496,7 +508,7 @@ def main() -> None:
     p.add_argument("--field", action="store_true",
                    help="only the wave-field diagnosis (planner_field), on validation worlds")
     p.add_argument("--field-seed", type=int, default=11, help="validation seed of the field diagnosis")
-    p.add_argument("--field-families", default="rooms,dense,maze")
+    p.add_argument("--field-families", default="thesis,rooms,dense,maze")
     p.add_argument("--field-name", default="planner_field", help="results name of the field diagnosis")
     args = p.parse_args()
     args.families = [f.strip() for f in args.families.split(",") if f.strip()]
