@@ -272,7 +272,9 @@ def main() -> None:
            ("tx_messages_per_vehicle_per_sim_s", "msgs per sim s per vehicle"), ("outcome", "outcome"),
            ("min_separation_m", "least separation [m]")],
           notes="Physics 250 Hz. Fleet step: every vehicle's autopilot, sensors and rigid body, stepped by hand "
-                "while flying (the fleet batches the rigid body from 32 vehicles on). Real time: every vehicle at "
+                "while flying (the fleet batches the rigid body from 32 vehicles on only when the integrator runs as "
+                "Python; with numba, as in the lockstep and real-time rows, every vehicle takes its compiled scalar "
+                "step). Real time: every vehicle at "
                 "the default stream rates (ATTITUDE, "
                 "LOCAL_POSITION_NED ... at 50 Hz on the offboard link); CPU s is the vehicles' thread only "
                 "(MAVSDK's servers run in their own processes); msgs per sim s counts what each vehicle sent (a pass "

@@ -17,8 +17,10 @@ they separate (a new contact is a new collision). Collisions are reported, not r
 
 Physics: the autopilots run per vehicle; the rigid bodies are integrated either each on
 its scalar path (`uav.quad_scalar`) or all in one batched `uav.dynamics.Quadrotor.step`
-(`step_all`): batched from BATCH_FROM vehicles on, where one batched step beats N scalar
-ones (benchmarks/bench_sitl_fleet.py measures both, `sitl_fleet`). Both give the same
+(`step_all`): batched from BATCH_FROM vehicles on when the scalar integrator runs as
+Python, where one batched step beats N scalar ones; never by default when it runs compiled
+(numba), which beats the batched step with its gather and scatter at 100 vehicles
+(benchmarks/bench_sitl_fleet.py measures both, `sitl_fleet`). Both give the same
 states to rounding (tests/firmware_sim/test_sitl_fleet.py).
 Loops (one thread, the same rules as `loop.py` per vehicle): real time, every vehicle
 stepped to the wall clock each pass; lockstep, every vehicle's frame sent, the world
@@ -59,7 +61,7 @@ from uav.errors import InputError
 __all__ = ["Fleet", "instance_config", "MAX_INSTANCES"]
 
 MAX_INSTANCES = 250  # MAVLink system ids 1..250
-BATCH_FROM = 32  # vehicles from which the rigid-body step is batched (measured: sitl_fleet)
+BATCH_FROM = 32  # vehicles from which the rigid-body step is batched, integrator as Python (sitl_fleet)
 _BATCH = 50
 
 
@@ -110,7 +112,9 @@ class Fleet(ThreadedRunner):
         self._touching: set[tuple[int, int]] = set()
         self._link_owner = {link: s for s in self.servers for link in s.links}
         # the rigid body of all vehicles in one uav.dynamics step, or each on its scalar path
-        self.batched_physics = instances >= BATCH_FROM if batched_physics is None else bool(batched_physics)
+        if batched_physics is None:  # the compiled scalar step beats the batched one at 100 vehicles (sitl_fleet)
+            batched_physics = instances >= BATCH_FROM and not self.servers[0].vehicle.dynamics.compiled
+        self.batched_physics = bool(batched_physics)
         self._dynamics = Quadrotor(base.quad, base.integrator)
         self._state = QuadState.hover(instances)
         self.stopping = threading.Event()
