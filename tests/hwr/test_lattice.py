@@ -171,3 +171,18 @@ def test_the_shipped_recognizer_gives_the_plain_sums_on_validation_words():
         assert len(ids) == len(ref) > 20
         assert np.allclose(el, [v for v, _ in ref], rtol=0, atol=1e-9)
         assert ids[:20].tolist() == [int(i) for _, i in ref[:20]]
+
+
+def test_observe_lattices_timings_count_the_stages_and_sizes():
+    from hwr import synth
+    from hwr.recognize import WordRecognizer
+
+    wr = WordRecognizer.load()
+    img = synth.synth_word("garden", np.random.default_rng(5), "val").image
+    t: dict = {}
+    o = wr.observe_lattices([img], timings=t)[0]
+    assert {"normalize_ink", "lattice", "glyphs", "lenet"} <= set(t) and all(t[k] >= 0 for k in ("lattice", "lenet"))
+    assert t["spans"] == len(o.lattice.spans) and t["cuts"] == o.lattice.cuts.size
+    assert 0 < t["glyphs_scored"] <= t["spans"] and t["columns"] > 0
+    plain = wr.observe_lattices([img])[0]
+    assert np.array_equal(plain.probs, o.probs)
