@@ -123,3 +123,28 @@ def test_compiled_integrator_off_falls_back_to_python(monkeypatch):
     assert Vehicle().dynamics.compiled is False
     with pytest.raises(InputError, match="not available"):
         Vehicle(compiled=True)
+
+
+@pytest.mark.skipif(not jit.available(), reason="no numba")
+def test_compiled_kernel_is_built_in_memory_when_no_cache_folder_is_writable(monkeypatch):
+    import numba
+
+    from uav.quad_scalar import integrate
+
+    real = numba.njit
+
+    def njit(*args, cache=False, **kw):  # what numba raises when no cache locator can write
+        if cache:
+            raise RuntimeError("cannot cache function 'integrate': no locator available for file 'quad_scalar.py'")
+        return real(*args, cache=cache, **kw)
+
+    monkeypatch.setattr(numba, "njit", njit)
+    monkeypatch.setattr(jit, "_KERNELS", {})
+    kernel = jit.compiled_integrate()
+    assert kernel is not None and jit.unavailable_reason() == ""
+    rng = np.random.default_rng(2)
+    eye = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+    for rk4 in (True, False):
+        z = [tuple(rng.normal(size=3)) for _ in range(4)]
+        args = (rk4, z[0], z[1], eye, z[2], 9.0, z[3], (0.0, 0.0, 9.81), 0.004, (0.1, -0.2, 0.05))
+        np.testing.assert_allclose(kernel(*args), integrate(*args), rtol=0, atol=1e-12)
