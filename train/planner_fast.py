@@ -202,7 +202,10 @@ def _safe_tables(n: int) -> tuple:
     """For the flattened n^3 grid (C order): per move (ACTIONS order) its shift, the bit set of
     the cells from which it stays in the grid (then so does every cell of its box) and the
     indices (into the moves) of its box cells (`uav.moves.MOVE_BOXES`, the destination
-    included); and per cell its 3^3 neighbourhood in kernel order (-1 outside the grid)."""
+    included); per cell its 3^3 neighbourhood in kernel order (-1 outside the grid); and the
+    order and parts in which `_safe_wave_row` builds the moves' legality: per move (smaller
+    boxes first) the moves whose boxes, all inside its own, cover its box but its destination
+    (a corner diagonal: its three edge diagonals; an edge diagonal: its two faces; a face: none)."""
     from uav.moves import MOVE_BOXES
 
     flat = lambda o: int(o[0]) * n * n + int(o[1]) * n + int(o[2])  # noqa: E731
@@ -213,7 +216,16 @@ def _safe_tables(n: int) -> tuple:
     kernel = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)])
     nb = cells[:, None, :] + kernel[None]
     hood = np.where(((nb >= 0) & (nb < n)).all(axis=2), (nb * [n * n, n, 1]).sum(axis=2), -1)
-    return moves, inside, boxes, hood
+    order = sorted(range(len(boxes)), key=lambda j: len(boxes[j]))
+    parts = []
+    for j in order:
+        rest = set(boxes[j]) - {j}
+        subs = [i for i in rest if set(boxes[i]) <= set(boxes[j])]
+        cover = [i for i in subs if not any(i != k and set(boxes[i]) < set(boxes[k]) for k in subs)]
+        if set().union(*(set(boxes[i]) for i in cover)) != rest:  # no cover by smaller boxes: the cells one by one
+            cover = []
+        parts.append((j, tuple(cover)))
+    return moves, inside, boxes, hood, tuple(parts)
 
 
 def _to_bits(mask: np.ndarray) -> int:
@@ -234,14 +246,21 @@ def _safe_wave_row(free_bits: int, target_bits: int, n: int, steps: int, want: l
     every free cell, up to K steps -> {t: bit set of the cells joining at step t}; want (the
     cells the readout reads): stop once each of them has joined or is not free, or after K
     steps -> {cell: t} for those that joined (targets: 0)."""
-    moves, inside, boxes, _ = _safe_tables(n)
-    near = [free_bits >> o if o >= 0 else free_bits << -o for o in moves]  # bit c: cell c + o free (c + o inside)
-    up, down = [], []  # (shift, cells from which the move is legal)
-    for o, ins, box in zip(moves, inside, boxes):
-        m = free_bits & ins
-        for i in box:
-            m &= near[i]
-        (up if o >= 0 else down).append((o if o >= 0 else -o, m))
+    moves, inside, boxes, _, parts = _safe_tables(n)
+    legal = [0] * len(moves)  # per move: the cells from which it is legal (in the grid, its box free)
+    for j, cover in parts:
+        o = moves[j]
+        m = inside[j] & (free_bits >> o if o >= 0 else free_bits << -o)  # bit c: cell c + o free (c + o inside)
+        if not cover:  # a face (or no cover): 'free here' and the box's cells one by one
+            m &= free_bits
+            for i in boxes[j]:
+                m &= free_bits >> moves[i] if moves[i] >= 0 else free_bits << -moves[i]
+        else:  # the legal sets of smaller boxes covering the rest of the box (each includes 'free here')
+            for i in cover:
+                m &= legal[i]
+        legal[j] = m
+    up = [(o, m) for o, m in zip(moves, legal) if o >= 0]  # (shift, cells from which the move is legal)
+    down = [(-o, m) for o, m in zip(moves, legal) if o < 0]
     reached = target_bits
     joined = {0: reached} if want is None else {c: 0 for c in want if (reached >> c) & 1}
     pending = -1 if want is None else sum(1 << c for c in want if (free_bits >> c) & 1 and c not in joined)
