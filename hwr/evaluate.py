@@ -268,6 +268,20 @@ def deslanted_layers(img: np.ndarray, layers: list[np.ndarray], deslant: bool = 
     return [(o - ref) * 1e3 for o in out] if all(o.shape == ref.shape for o in out) else []
 
 
+def letter_components(img: np.ndarray, layers: list[np.ndarray]) -> list[set]:
+    """The ink components (hwr.segment.ink_components of the normalized word) each letter's own
+    ink lies in: those holding at least 10 % of the letter's inked pixels. Two neighbours
+    sharing a component touch: no column cut and no mask separates them."""
+    from hwr.segment import ink_components
+
+    lab, _ = ink_components(img, everywhere=True)
+    out = []
+    for layer in layers:
+        ids, cnt = np.unique(lab[(layer > 0.3) & (img > 0.3)], return_counts=True)
+        out.append(set(ids[cnt >= 0.1 * max(int(cnt.sum()), 1)].tolist()))
+    return out
+
+
 def _ranks_on_cuts(wr: WordRecognizer, img: np.ndarray, cuts: np.ndarray, word: str,
                    true_spans: list[tuple[int, int]] | None = None, mask: bool = False) -> tuple:
     """Rank of word by eq. 2.1 over the lattice of the given cuts of a normalized image; with
@@ -334,6 +348,7 @@ def lattice_diagnosis(model_path: str | None = None, n_words: int = 150, seed: i
                 c = np.flatnonzero(layer.max(axis=0) > 0.05)
                 ends.append((int(c[0]), int(c[-1]) + 1))
             bounds = [tuple(sorted((ends[i][1], ends[i + 1][0]))) for i in range(len(w) - 1)]
+            comps = letter_components(norm, own)
             ideal = [(lo + hi) // 2 for lo, hi in bounds]
             kw = dict(delta_ratio=lp.delta_ratio, max_piece=lp.max_piece)
             new = candidate_cuts(norm, wr.char_width, **kw)
@@ -349,6 +364,8 @@ def lattice_diagnosis(model_path: str | None = None, n_words: int = 150, seed: i
                          "rank_oracle_cuts": rank_o, "rank_oracle_reading": rank_r, "letter_ranks": letter_ranks,
                          "boundaries": len(bounds), "found": found["new"], "found_without_components": found["old"],
                          "overlapping": sum(ends[i + 1][0] < ends[i][1] for i in range(len(bounds))),
+                         "touching_overlaps": sum(ends[i + 1][0] < ends[i][1] and bool(comps[i] & comps[i + 1])
+                                                  for i in range(len(bounds))),
                          "cuts": int(new.size), "cuts_without_components": int(old.size)})
         out[src] = _diagnosis_summary(rows, skipped)
         out[src]["words_detail"] = rows
@@ -361,11 +378,13 @@ def _diagnosis_summary(rows: list[dict], skipped: int) -> dict:
     nb = max(sum(r["boundaries"] for r in rows), 1)
     lr = [x for r in rows for x in r["letter_ranks"]]
     causes = {"segmentation": 0, "letter reading": 0, "scoring": 0}
+    seg_miss = []
     for r in rows:
         if r["rank"] is not None and r["rank"] <= 20:
             continue
         if r["rank_oracle_cuts"] is not None and r["rank_oracle_cuts"] <= 20:
             causes["segmentation"] += 1
+            seg_miss.append(r)
         elif r["rank_oracle_reading"] is not None and r["rank_oracle_reading"] <= 20:
             causes["letter reading"] += 1
         else:
@@ -378,6 +397,10 @@ def _diagnosis_summary(rows: list[dict], skipped: int) -> dict:
         "top1_oracle_cuts": top("rank_oracle_cuts", 1), "top20_oracle_cuts": top("rank_oracle_cuts", 20),
         "top1_oracle_reading": top("rank_oracle_reading", 1), "top20_oracle_reading": top("rank_oracle_reading", 20),
         "boundaries": nb, "overlapping_boundaries": sum(r["overlapping"] for r in rows) / nb,
+        "touching_overlapping_boundaries": sum(r["touching_overlaps"] for r in rows) / nb,
+        "segmentation_misses_touching_overlaps": float(np.mean([r["touching_overlaps"] for r in seg_miss]))
+        if seg_miss else None,
+        "segmentation_misses_overlaps": float(np.mean([r["overlapping"] for r in seg_miss])) if seg_miss else None,
         "boundaries_found": sum(r["found"] for r in rows) / nb,
         "boundaries_found_without_components": sum(r["found_without_components"] for r in rows) / nb,
         "true_span_in_lattice": float(np.mean([x is not None for x in lr])),
