@@ -192,6 +192,19 @@ def test_settled_weights_and_teacher_gains():
     assert stiff.kx == pytest.approx(25.0 * PARAMS.mass) and stiff.max_feedback_acc == pytest.approx(1.2 * GRAVITY)
 
 
+def test_join_preset_is_the_polish_recipe_with_the_joining_teacher():
+    from dataclasses import replace
+
+    from train.td3 import expert_controller
+    from train.tracker_presets import JOIN_TEACHER, join_config, polish_config
+    from uav.joining import JoiningGeometric
+
+    cfg = join_config("some.pt")
+    assert cfg.expert_gains == JOIN_TEACHER and replace(cfg, expert_gains=()) == polish_config("some.pt")
+    teacher = expert_controller(cfg, PARAMS)
+    assert isinstance(teacher, JoiningGeometric) and (teacher.kr, teacher.kr_far) == (6.0, 15.0)
+
+
 def test_polish_preset_imitates_from_the_checkpoint(short_run, tmp_path):
     """`init_imitation`: DAgger rounds start from the checkpoint's actor (no untrained phase, no
     TD3 with td3_steps 0); the saved actor is never worse on validation than the start."""
