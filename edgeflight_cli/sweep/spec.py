@@ -138,10 +138,17 @@ def _flag_args(param, name: str, value) -> list[str]:
     return [param.opts[0], str(value).lower() if isinstance(value, bool) else str(value)]
 
 
+def _with_seed(value, seed: int | None):
+    """A string setting's `{seed}` replaced by the trial's seed (one run folder per seed)."""
+    if isinstance(value, str) and seed is not None:
+        return value.replace("{seed}", str(seed))
+    return value
+
+
 def _argv(cmd, options: dict, settings: dict, seed: int | None) -> list[str]:
     argv = []
     for name, value in settings.items():
-        argv += _flag_args(options[name], name, value)
+        argv += _flag_args(options[name], name, _with_seed(value, seed))
     if seed is not None:
         argv += ["--seed", str(seed)]
     try:  # the command's own parser checks types and ranges; nothing runs

@@ -34,6 +34,15 @@ def test_booleans_become_flag_or_no_flag():
     assert spec.seeds == [None]  # no seeds: one trial per setting, no --seed
 
 
+def test_seed_placeholder_gives_each_seed_its_own_string_setting():
+    spec = parse_spec({"command": "train planner", "args": {"preset": "wave_dist", "out": "runs/s{seed}"},
+                       "seeds": [3, 4]}, ROOT)
+    assert [t.argv[2:] for t in spec.trials] == [
+        ("--preset", "wave_dist", "--out", "runs/s3", "--seed", "3", "--json"),
+        ("--preset", "wave_dist", "--out", "runs/s4", "--seed", "4", "--json")]
+    assert spec.trials[0].trial_id != spec.trials[1].trial_id
+
+
 def test_trials_list_instead_of_a_grid_and_dashed_names():
     spec = parse_spec({"command": ["eval", "planner"], "trials": [{"planner": "astar"}, {"planner": "maze",
                                                                                       "w-max": 30}]}, ROOT)
