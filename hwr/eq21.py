@@ -50,6 +50,7 @@ from hwr.rbp import BeliefNetwork, RBPParams, input_excitation, interpretation_e
 from hwr.trie import Trie
 
 VARIANTS = ("as_written", "gated", "log_domain")
+RESCALE_LN = 300.0  # eq. 2.1 over a lattice: a cut's incoming weights stay within e^RESCALE_LN of 1
 
 
 @dataclass(frozen=True)
@@ -299,12 +300,14 @@ class LatticeNetwork:
             min_len: int = 1) -> tuple[np.ndarray, np.ndarray]:
         """Ranked (word ids, ln scores) of the words reaching the last cut.
 
-        Cut by cut, left to right, in the linear domain: a cut's state (ln levels val of its
-        active prefixes) leaves as e = exp(val - m), m = max(val); a span (i, j) carries the
-        links of cut i times its input links exp(lu_ij(letter) - g_ij), g_ij = max over letters,
-        on the reference m_i + g_ij; at cut j the parts are brought to their largest reference r
-        and summed per target: ln E = ln(sum) + r. The same sums as adding ln levels and taking
-        exp at cut j, with one exp per active prefix instead of one per link.
+        Cut by cut, left to right, in the linear domain: a cut's state leaves as linear levels e
+        of its active prefixes on a reference m (ln E = ln e + m, the most excited at e = 1); a
+        span (i, j) carries the links of cut i times its input links exp(lu_ij(letter) - g_ij),
+        g_ij = max over letters, on the reference m_i + g_ij, brought on arrival to the reference
+        of cut j (the first arriving span's, moved up when a later one lies more than e^RESCALE_LN
+        above it: the weights stay finite); at cut j the parts are summed per target,
+        ln E = ln(sum) + ref. The same sums as adding ln levels and taking
+exp at cut j, with one exp per active prefix instead of one per link.
         """
         p = self.params
         probs = np.asarray(probs, dtype=np.float64)
@@ -329,27 +332,24 @@ class LatticeNetwork:
         live = np.isfinite(g)
         order = np.flatnonzero(live)[np.argsort(spans[live, 0], kind="stable")]
         leave = np.searchsorted(spans[order, 0], np.arange(n_cuts + 1))
-        into: list[list[tuple]] = [[] for _ in range(n_cuts)]  # per cut: (targets, linear weights, ln reference)
+        into: list[list[tuple]] = [[] for _ in range(n_cuts)]  # per cut: (targets, linear weights)
+        ref_of: list[float | None] = [None] * n_cuts  # per cut: the ln reference of its incoming weights
         min_rel = np.exp(-p.beam)
         last = None
         for j in range(n_cuts):
             if j == 0:
-                idx, val = np.array([0]), np.array([0.0])
+                idx, e, m = np.zeros(1, np.int64), np.ones(1), 0.0
             else:
                 parts = into[j]
                 if not parts:
                     continue
                 into[j] = []
-                r = max(q[2] for q in parts)
+                r = ref_of[j]
                 if len(parts) == 1:
-                    tgt, w = parts[0][0], parts[0][1]
+                    tgt, w = parts[0]
                 else:
                     tgt = np.concatenate([q[0] for q in parts])
-                    w = np.empty(tgt.size)
-                    at = 0
-                    for t, x, ref in parts:
-                        np.multiply(x, np.exp(ref - r), out=w[at: at + t.size])
-                        at += t.size
+                    w = np.concatenate([q[1] for q in parts])
                 # the links into one neuron add: one compact scatter-add over the distinct targets
                 # (slot maps a node to one of its rows; the other rows of a node sum to 0)
                 self._slot[tgt] = self._rows(tgt.size)
@@ -360,21 +360,34 @@ class LatticeNetwork:
                 keep = np.flatnonzero(acc >= min_rel * top)  # the beam
                 if keep.size > p.max_active:  # the max_active most excited
                     keep = keep.take(np.argpartition(-acc.take(keep), p.max_active - 1)[: p.max_active])
-                idx, val = tgt.take(keep), np.log(acc.take(keep)) + r
-            if j == n_cuts - 1:
-                last = idx, val
-                break
+                idx, kept = tgt.take(keep), acc.take(keep)
+                if j == n_cuts - 1:
+                    last = idx, np.log(kept) + r
+                    break
+                e, m = kept / top, float(np.log(top)) + r  # the most excited prefix has e = 1
             out = order[leave[j]: leave[j + 1]]  # the spans leaving cut j
             if out.size == 0:
                 continue
-            m = float(val.max())
-            tgt, w, letters = self._links(idx, np.exp(val - m), counts, memory and j > 0)
+            tgt, w, letters = self._links(idx, e, counts, memory and j > 0)
             if tgt.size == 0:
                 continue
-            x = u.take(out, axis=0).take(letters, axis=1)
+            # each span's input links exp(lu - g) on the reference m + g, brought to its target's reference
+            ends, scale = spans[out, 1].tolist(), []
+            for s, gs in zip(ends, g.take(out).tolist()):
+                ref = m + gs
+                if ref_of[s] is None:
+                    ref_of[s] = ref
+                elif ref - ref_of[s] > RESCALE_LN:  # keep the weights finite: move the target's reference up
+                    for q in into[s]:
+                        np.multiply(q[1], np.exp(ref_of[s] - ref), out=q[1])
+                    ref_of[s] = ref
+                scale.append(ref - ref_of[s])
+            uu = u.take(out, axis=0)
+            uu *= np.exp(scale)[:, None]
+            x = uu.take(letters, axis=1)
             x *= w  # x the input link of each span's evidence
-            for k, (s, gs) in enumerate(zip(spans[out, 1].tolist(), g.take(out).tolist())):
-                into[s].append((tgt, x[k], m + gs))
+            for k, s in enumerate(ends):
+                into[s].append((tgt, x[k]))
         if last is None:
             return np.zeros(0, np.int64), np.zeros(0)
         idx, val = last

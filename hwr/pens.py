@@ -1,6 +1,6 @@
 """Pens: how ink looks on a page, and the normalization that makes every pen look alike.
 
-Owns: a table-driven numpy Zhang-Suen thinning (ink -> one-pixel skeleton), re-stroking a skeleton with a
+Owns: a bit-parallel Zhang-Suen thinning (ink -> one-pixel skeleton), re-stroking a skeleton with a
 pen of a chosen width (constant, or pressure-like: a smooth random width field), the random
 pen of training (width from hairline to about 20 % of the letter height, pressure, blur, ink
 bleed, binarization, elastic distortion, slant), the slant estimate (the shear that makes
@@ -25,71 +25,57 @@ SLANT_STEPS = 13  # shears tried between -MAX_SLANT and +MAX_SLANT
 MIN_SLANT = 0.1  # a smaller estimated shear is left alone
 
 
-def _zhang_suen_tables() -> tuple[np.ndarray, np.ndarray]:
-    """For each 8-neighbourhood code (bit i = neighbour p2..p9, clockwise from north), whether
-    Zhang-Suen's first / second sub-iteration deletes the centre pixel."""
-    tables = []
-    for step in (0, 1):
-        t = np.zeros(256, bool)
-        for code in range(256):
-            p = [(code >> i) & 1 for i in range(8)]  # p2, p3, p4, p5, p6, p7, p8, p9
-            b = sum(p)
-            a = sum(p[i] == 0 and p[(i + 1) % 8] == 1 for i in range(8))
-            p2, p4, p6, p8 = p[0], p[2], p[4], p[6]
-            cond = (p2 * p4 * p6 == 0 and p4 * p6 * p8 == 0) if step == 0 else \
-                (p2 * p4 * p8 == 0 and p2 * p6 * p8 == 0)
-            t[code] = 2 <= b <= 6 and a == 1 and cond
-        tables.append(t)
-    return tables[0], tables[1]
-
-
-_ZS_TABLES = _zhang_suen_tables()
-
-
-def _zhang_suen_tables9() -> tuple[np.ndarray, np.ndarray]:
-    """The deletion tables indexed by the whole 3 x 3 window, centre included: bits 0-2 are the
-    left column top to bottom, 3-5 the middle one, 6-8 the right one; true where the centre is
-    ink and Zhang-Suen's sub-iteration deletes it."""
-    i = np.arange(512)
-    b = [(i >> k) & 1 for k in range(9)]
-    # p2..p9 clockwise from north: top-middle, top-right, right, bottom-right, bottom, bottom-left, left, top-left
-    code = b[3] | b[6] << 1 | b[7] << 2 | b[8] << 3 | b[5] << 4 | b[2] << 5 | b[1] << 6 | b[0] << 7
-    return tuple(t[code] & (b[4] == 1) for t in _ZS_TABLES)
-
-
-_ZS_TABLES9 = _zhang_suen_tables9()
+def _add3(x: int, y: int, z: int) -> tuple[int, int]:
+    """A full adder on bit planes: (sum, carry) of three one-bit numbers per bit position."""
+    t = x ^ y
+    return t ^ z, (x & y) | (z & t)
 
 
 def thin(mask: np.ndarray) -> np.ndarray:
     """Zhang-Suen thinning of a boolean mask (H, W) to a one-pixel-wide skeleton (bool).
 
-    Each sub-iteration looks up every pixel's 3 x 3 window (built from 3-bit column codes) in a
-    512-entry table, over the rows and columns where a pixel's window can have changed since the
-    same sub-iteration last ran (around the deletions of the last two): elsewhere the decision
-    would repeat. The same skeleton as the textbook full-image sub-iterations (tested).
+    Bit-parallel: the padded image is one Python integer, column after column (H + 2 bits per
+    column), so a pixel's eight neighbours are the image shifted by 1 and H + 2 bits, and each
+    sub-iteration decides every pixel at once with a few dozen integer operations: the
+    neighbour count B (2 <= B <= 6) from bit-plane adders, exactly one 0 -> 1 transition around
+    the ring, and the sub-iteration's two products. Sub-iterations alternate until two in a row
+    delete nothing. The same skeleton as the textbook sub-iterations over the whole image (tested).
     """
-    img = np.pad(np.asarray(mask, dtype=np.uint8), 1)
-    h, w = img.shape[0] - 2, img.shape[1] - 2
-    none = (h, 0, w, 0)
-    recent = [(0, h, 0, w), (0, h, 0, w)]  # boxes (rows, columns) around the last two sub-iterations' deletions
-    step, idle = 0, 0
+    mask = np.asarray(mask, dtype=bool)
+    h, w = mask.shape
+    col = h + 2
+    pad = np.zeros((w + 2, col), np.uint8)
+    pad[1:-1, 1:-1] = mask.T
+    a = int.from_bytes(np.packbits(pad.reshape(-1), bitorder="little").tobytes(), "little")
+    idle, step = 0, 0
     while idle < 2:  # until a whole iteration (both sub-iterations) deletes nothing
-        r0, r1 = min(recent[0][0], recent[1][0]), max(recent[0][1], recent[1][1])
-        c0, c1 = min(recent[0][2], recent[1][2]), max(recent[0][3], recent[1][3])
-        changed = none
-        if r1 > r0 and c1 > c0:
-            sub = img[r0: r1 + 2, c0: c1 + 2]
-            col = (sub[:-2] | (sub[1:-1] << 1) | (sub[2:] << 2)).astype(np.uint16)
-            kill = _ZS_TABLES9[step][col[:, :-2] | (col[:, 1:-1] << 3) | (col[:, 2:] << 6)]
-            if kill.any():
-                sub[1:-1, 1:-1][kill] = 0
-                rr, cc = np.flatnonzero(kill.any(axis=1)), np.flatnonzero(kill.any(axis=0))
-                changed = (max(r0 + rr[0] - 1, 0), min(r0 + rr[-1] + 2, h),
-                           max(c0 + cc[0] - 1, 0), min(c0 + cc[-1] + 2, w))
-        recent = [recent[1], changed]
-        idle = 0 if changed is not none else idle + 1
+        p2, p6 = a << 1, a >> 1  # north, south (bit r + 1 of a column is row r)
+        p4, p8 = a >> col, a << col  # east, west
+        p3, p5, p9, p7 = p4 << 1, p4 >> 1, p8 << 1, p8 >> 1  # north-east, south-east, north-west, south-west
+        s1, c1 = _add3(p2, p3, p4)
+        s2, c2 = _add3(p5, p6, p7)
+        b0, c4 = _add3(s1, s2, p8 ^ p9)
+        t, c5 = _add3(c1, c2, p8 & p9)
+        b1, c6 = t ^ c4, t & c4
+        b2, b3 = c5 ^ c6, c5 & c6  # B = b0 + 2 b1 + 4 b2 + 8 b3
+        count_ok = (b1 | b2 | b3) & ~(b3 | (b2 & b1 & b0))
+        ring = (p2, p3, p4, p5, p6, p7, p8, p9, p2)
+        once = twice = 0
+        for k in range(8):  # 0 -> 1 transitions p2 -> p3 -> ... -> p9 -> p2
+            up = ring[k + 1] & ~ring[k]
+            twice |= once & up
+            once |= up
+        products = (p4 & p6 & (p2 | p8)) if step == 0 else (p2 & p8 & (p4 | p6))
+        kill = a & count_ok & once & ~twice & ~products
+        if kill:
+            a &= ~kill
+            idle = 0
+        else:
+            idle += 1
         step ^= 1
-    return img[1:-1, 1:-1].astype(bool)
+    n_bits = pad.size
+    bits = np.unpackbits(np.frombuffer(a.to_bytes((n_bits + 7) // 8, "little"), np.uint8), bitorder="little")
+    return bits[:n_bits].reshape(w + 2, col)[1:-1, 1:-1].T.astype(bool)
 
 
 DISC_MAX_REACH = 4.5  # px: a constant pen up to this reach (radius + 0.5) is drawn from its disc of offsets

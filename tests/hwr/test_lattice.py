@@ -186,3 +186,19 @@ def test_observe_lattices_timings_count_the_stages_and_sizes():
     assert 0 < t["glyphs_scored"] <= t["spans"] and t["columns"] > 0
     plain = wr.observe_lattices([img])[0]
     assert np.array_equal(plain.probs, o.probs)
+
+
+def test_moving_a_cuts_reference_up_gives_the_same_sums(monkeypatch):
+    """With RESCALE_LN below 0 every later span into a cut whose reference lies above the first one's
+    moves that cut's reference (the path that keeps the weights finite): the same plain sums."""
+    import hwr.eq21 as eq21
+    from hwr.data import load_words
+
+    monkeypatch.setattr(eq21, "RESCALE_LN", -1.0)
+    nw = LatticeNetwork(build_trie(load_words()[::20]), np.eye(26) + 0.05, LatticeParams(geometry=0.0))
+    cuts, spans, _ = lattice_for(list("abcdefg"))
+    probs = np.random.default_rng(5).dirichlet(np.full(26, 0.3), size=len(spans))
+    ids, el = nw.run(cuts, spans, probs, max_len=9)
+    ref = _reference_run(nw, cuts, spans, probs, max_len=9)
+    assert len(ids) == len(ref) > 0
+    assert np.allclose(el, [v for v, _ in ref], rtol=0, atol=1e-9)

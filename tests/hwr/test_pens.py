@@ -83,10 +83,11 @@ def _textbook_thin(mask: np.ndarray) -> np.ndarray:
 
 
 def test_thin_is_textbook_zhang_suen():
-    """The table-driven thinning (only where windows changed) gives the textbook skeleton exactly, on
-    composed validation-writer words at the 2x resolution normalize_ink thins them, thick pens and noise."""
+    """The bit-parallel thinning gives the textbook skeleton exactly, on composed validation-writer
+    words at the 2x resolution normalize_ink thins them, thick pens, noise and images taller than 64 px."""
     rng = np.random.default_rng(7)
     masks = [rng.random((40, 70)) > q for q in (0.2, 0.5, 0.8)]
+    masks += [rng.random((90, 23)) > 0.3, rng.random((2, 50)) > 0.2]
     masks += [np.ones((12, 9), bool), np.zeros((6, 5), bool), np.ones((1, 9), bool), np.ones((9, 1), bool)]
     for src in ("omniglot_latin", "emnist_sample"):
         pool = letters.split_files(src, "val")
