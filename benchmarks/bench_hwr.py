@@ -1,6 +1,6 @@
 """Benchmark of the handwriting recognizer (hwr) on real handwriting of writers outside training.
 
-Two parts, each writing a JSON file and a markdown table with benchmarks/_results.py:
+Three parts, each writing a JSON file and a markdown table with benchmarks/_results.py:
 
 - `--tune` (hwr_tuning): eq. 2.1's parameters on validation writers only (omniglot_latin
   writers 13-16, emnist_sample's validation files, Chars74K samples 32-41), composed into
@@ -15,9 +15,12 @@ Two parts, each writing a JSON file and a markdown table with benchmarks/_result
   default network), the recursion variant, the grammar graph and the lexicon search run on the
   same observations: top-1/5/10/20, expected rank, mean candidates, ms/word (median, one torch
   thread, model loading excluded); then one `hwr recognize` call on each set's 300 PNGs
-  (wall time, model loading included).
+  (wall time, model loading included); and hwr_profile, where eq. 2.1's CPU time per word goes.
+- `--profile` (hwr_profile alone): the same held-out words one at a time, stage by stage
+  (normalize_ink, lattice, glyphs, LeNet, eq. 2.1) with the sizes that drive them, one
+  `hwr recognize` call on them, and the same profile on validation-writer words.
 
-Usage: python benchmarks/bench_hwr.py [--tune] [--words 300] [--seed 0] [--quick]
+Usage: python benchmarks/bench_hwr.py [--tune | --profile] [--words 300] [--seed 0] [--quick]
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -250,18 +254,23 @@ def profile_words(items: list[tuple], wr: WordRecognizer) -> dict:
     return out
 
 
-def run_set(name: str, flags: list[str], n_words: int, seed: int, wr: WordRecognizer, tmp: Path) -> dict:
+def compose_set(name: str, flags: list[str], n_words: int, seed: int, tmp: Path) -> tuple[list[dict], list[tuple]]:
+    """`hwr compose` n_words held-out words of a letter set into tmp/name; (label rows, (image, word) items)."""
     folder = tmp / name
     subprocess.run(hwr_cmd() + ["compose", str(data_dir() / "letters" / name), "--out", str(folder), "--words",
                                 str(n_words), "--seed", str(seed), "--height", "28", *flags],
                    check=True, capture_output=True, text=True)
     rows = list(csv.DictReader(open(folder / "labels.csv")))
-    items = [(read_word_image(folder / r["file"]), r["word"]) for r in rows]
-    ev = evaluate_images(items, wr, systems=tuple(SYSTEM_NAMES))
-    prof = profile_words(items, wr)
-    files = [str(folder / r["file"]) for r in rows]
+    for r in rows:
+        r["path"] = str(folder / r["file"])
+    return rows, [(read_word_image(r["path"]), r["word"]) for r in rows]
+
+
+def recognize_call(rows: list[dict]) -> dict:
+    """One `hwr recognize` call on all the PNGs (model loading included): wall and CPU seconds, its top-1."""
     t0, c0 = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
-    res = subprocess.run(hwr_cmd() + ["recognize", *files, "--json", "--top", "20"], capture_output=True, text=True)
+    res = subprocess.run(hwr_cmd() + ["recognize", *[r["path"] for r in rows], "--json", "--top", "20"],
+                         capture_output=True, text=True)
     wall = time.perf_counter() - t0
     c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (c1.ru_utime + c1.ru_stime) - (c0.ru_utime + c0.ru_stime)
@@ -271,8 +280,58 @@ def run_set(name: str, flags: list[str], n_words: int, seed: int, wr: WordRecogn
         got = json.loads(res.stdout)["results"]
         top1 = float(np.mean([bool(g["candidates"]) and g["candidates"][0]["word"] == r["word"]
                               for g, r in zip(got, rows)]))
-    return {"eval": ev, "profile": prof, "recognize_seconds": wall, "recognize_cpu_seconds": cpu, "recognize_ok": ok,
-            "recognize_top1": top1, "compose_flags": " ".join(flags), "words": len(rows)}
+    return {"recognize_seconds": wall, "recognize_cpu_seconds": cpu, "recognize_ok": ok, "recognize_top1": top1}
+
+
+def run_set(name: str, flags: list[str], n_words: int, seed: int, wr: WordRecognizer, tmp: Path) -> dict:
+    rows, items = compose_set(name, flags, n_words, seed, tmp)
+    ev = evaluate_images(items, wr, systems=tuple(SYSTEM_NAMES))
+    prof = profile_words(items, wr)
+    return {"eval": ev, "profile": prof, **recognize_call(rows), "compose_flags": " ".join(flags), "words": len(rows)}
+
+
+PROFILE_COLUMNS = [("letters", "letters"), ("split", "words of"), ("words", "words"), ("columns", "width px"),
+                   ("cuts", "cuts"), ("spans", "spans"), ("glyphs_scored", "glyphs"),
+                   *[(f"{s}_cpu_ms", f"{s} ms") for s in PROFILE_STAGES],
+                   ("total_cpu_ms_mean", "total ms (mean)"), ("total_cpu_ms_median", "total ms (median)"),
+                   ("recognize_seconds", "one call: wall s"), ("recognize_cpu_seconds", "one call: CPU s")]
+PROFILE_NOTES = ("Composed words of each letter set, one at a time as hwr_real's CPU ms/word column measures them (one "
+                 "torch thread, model loading excluded): mean process CPU ms per word in each stage (normalize_ink: "
+                 "slant and pen normalization; lattice: candidate cuts and spans; glyphs: the 28 x 28 glyph of every "
+                 "distinct span; lenet: the character recognizer on them; eq21: eq. 2.1 over the lattice and the "
+                 "candidate set), the median of the per-word totals and the mean sizes per word (image width, "
+                 "candidate cuts, spans, distinct glyphs). Held-out words: the words hwr_real measures (`hwr compose`, "
+                 "seed as given); one call: `hwr recognize` on all of them at once (model loading included). "
+                 "Validation words (--profile only): composed in memory from the validation writers, the words "
+                 "the speed work was profiled on. Targets: median CPU per word <= 50 ms; one call on 300 words "
+                 "<= 25 s wall.")
+
+
+def profile(n_words: int, seed: int, n_val: int) -> None:
+    """--profile: the profile part alone (held-out words with the one-call timing, then validation words)."""
+    from hwr.evaluate import composed_words
+
+    load_start = round(os.getloadavg()[0], 2)
+    wr = WordRecognizer.load()
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, flags in TEST_SETS.items():
+            labels, items = compose_set(name, flags, n_words, seed, Path(tmp))
+            rows.append({"letters": name, "split": "held-out", "words": len(items), **profile_words(items, wr),
+                         **recognize_call(labels)})
+            print(f"{name}: held-out done", file=sys.stderr)
+    for k, name in enumerate(TEST_SETS):
+        items = composed_words(name, "val", n_val, seed + 11 + k, wr.trie.words)
+        rows.append({"letters": name, "split": "validation", "words": len(items), **profile_words(items, wr)})
+    checks = {f"{r['letters']} {r['split']}": {
+        "cpu_ms_per_word_met": r["total_cpu_ms_median"] <= TARGETS["ms_per_word"],
+        **({"recognize_met": r["recognize_ok"] and r["recognize_seconds"] <= TARGETS["recognize_300_seconds"]}
+           if "recognize_seconds" in r else {})} for r in rows}
+    _results.write("hwr_profile", "hwr: where the CPU time of one word goes (eq. 2.1, the default)", rows,
+                   PROFILE_COLUMNS, notes=PROFILE_NOTES + f" 1-min load average at the start: {load_start}.",
+                   extra={"targets": TARGETS, "checks": checks, "load_avg_1min_start": load_start,
+                          "seed": seed, "torch_threads": 1})
+    print(json.dumps({"checks": checks}))
 
 
 def main() -> None:
@@ -281,10 +340,15 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--tune", action="store_true", help="tune eq. 2.1 on validation writers (hwr_tuning)")
     ap.add_argument("--quick", action="store_true", help="20 words per set, into results/quick/")
+    ap.add_argument("--profile", action="store_true",
+                    help="only the profile part (hwr_profile): held-out words, one recognize call, validation words")
     args = ap.parse_args()
     if args.quick:
         _results.use_quick()
         args.words = 20
+    if args.profile:
+        profile(args.words, args.seed, 20 if args.quick else 100)
+        return
     if args.tune:
         tune(10 if args.quick else 40, args.seed + 100)
         return
@@ -341,18 +405,10 @@ def main() -> None:
                                    for n, r in sets.items()},
                           "model": {k: meta.get(k) for k in ("test_top1_by_source", "val_top1", "train_seconds",
                                                              "n_train_letters", "train_config")}})
-    prof_rows = [{"letters": n, "words": r["words"], **r["profile"]} for n, r in sets.items()]
+    prof_rows = [{"letters": n, "split": "held-out", "words": r["words"], **r["profile"],
+                  **{k: r[k] for k in ("recognize_seconds", "recognize_cpu_seconds")}} for n, r in sets.items()]
     _results.write("hwr_profile", "hwr: where the CPU time of one word goes (eq. 2.1, the default)", prof_rows,
-                   [("letters", "letters"), ("words", "words"), ("columns", "width px"), ("cuts", "cuts"),
-                    ("spans", "spans"), ("glyphs_scored", "glyphs"),
-                    *[(f"{s}_cpu_ms", f"{s} ms") for s in PROFILE_STAGES],
-                    ("total_cpu_ms_mean", "total ms (mean)"), ("total_cpu_ms_median", "total ms (median)")],
-                   notes="The same composed test words as hwr_real, one at a time as its CPU ms/word column "
-                         "measures them (one torch thread, model loading excluded): mean process CPU ms per word in "
-                         "each stage (normalize_ink: slant and pen normalization; lattice: candidate cuts and spans; "
-                         "glyphs: the 28 x 28 glyph of every distinct span; lenet: the character recognizer on "
-                         "them; eq21: eq. 2.1 over the lattice and the candidate set) and the mean sizes per word "
-                         "(image width, candidate cuts, spans, distinct glyphs).")
+                   PROFILE_COLUMNS, notes=PROFILE_NOTES)
     print(json.dumps({"checks": checks}))
 
 
