@@ -93,13 +93,14 @@ class Recognizer:
 
 
 def _max_pool2_nhwc(h: torch.Tensor) -> torch.Tensor:
-    """nn.MaxPool2d(2) of a channels-last (N, C, H, W) tensor (even H, W) as maxima of its four
-    strided views: the same values, without max_pool2d's slow channels-last path on one thread."""
+    """nn.MaxPool2d(2) of a channels-last (N, C, H, W) tensor (even H, W): the maximum of each pair
+    of columns (the two halves of a row of 2C values), then of each pair of rows (the two halves of
+    a row pair): the same values, without max_pool2d's slow channels-last path on one thread."""
     n, c, hh, ww = h.shape
-    v = h.permute(0, 2, 3, 1).reshape(n, hh // 2, 2, ww // 2, 2, c)
-    v = torch.maximum(torch.maximum(v[:, :, 0, :, 0], v[:, :, 0, :, 1]),
-                      torch.maximum(v[:, :, 1, :, 0], v[:, :, 1, :, 1]))
-    return v.permute(0, 3, 1, 2)  # channels-last again
+    v = h.permute(0, 2, 3, 1).reshape(n * hh, ww // 2, 2 * c)
+    v = torch.maximum(v[:, :, :c], v[:, :, c:]).reshape(n * hh // 2, 2 * (ww // 2) * c)
+    k = (ww // 2) * c
+    return torch.maximum(v[:, :k], v[:, k:]).reshape(n, hh // 2, ww // 2, c).permute(0, 3, 1, 2)  # channels-last
 
 
 def tensor_digest(config: dict, state_dict: dict, confusion: torch.Tensor, char_width_px: float) -> str:
