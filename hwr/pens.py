@@ -42,11 +42,7 @@ def thin(mask: np.ndarray) -> np.ndarray:
     delete nothing. The same skeleton as the textbook sub-iterations over the whole image (tested).
     """
     mask = np.asarray(mask, dtype=bool)
-    h, w = mask.shape
-    col = h + 2
-    pad = np.zeros((w + 2, col), np.uint8)
-    pad[1:-1, 1:-1] = mask.T
-    a = int.from_bytes(np.packbits(pad.reshape(-1), bitorder="little").tobytes(), "little")
+    a, col = _to_bits(mask, 1)
     idle, step = 0, 0
     while idle < 2:  # until a whole iteration (both sub-iterations) deletes nothing
         p2, p6 = a << 1, a >> 1  # north, south (bit r + 1 of a column is row r)
@@ -73,9 +69,7 @@ def thin(mask: np.ndarray) -> np.ndarray:
         else:
             idle += 1
         step ^= 1
-    n_bits = pad.size
-    bits = np.unpackbits(np.frombuffer(a.to_bytes((n_bits + 7) // 8, "little"), np.uint8), bitorder="little")
-    return bits[:n_bits].reshape(w + 2, col)[1:-1, 1:-1].T.astype(bool)
+    return _from_bits(a, mask.shape, 1)
 
 
 DISC_MAX_REACH = 4.5  # px: a constant pen up to this reach (radius + 0.5) is drawn from its disc of offsets
@@ -94,18 +88,46 @@ def _disc(reach: float) -> tuple[tuple[float, tuple[tuple[int, int], ...]], ...]
     return tuple((min(reach - d, 1.0), tuple(v)) for d, v in sorted(groups.items()))
 
 
+def _to_bits(img: np.ndarray, pad: int) -> tuple[int, int]:
+    """A boolean image (H, W) as one Python integer, column after column, with `pad` zero rows and
+    columns around it: bit (x + pad) * (H + 2 pad) + y + pad is pixel (y, x). Returns (bits, column length)."""
+    h, w = img.shape
+    col = h + 2 * pad
+    buf = np.zeros((w + 2 * pad, col), np.uint8)
+    buf[pad: pad + w, pad: pad + h] = img.T
+    return int.from_bytes(np.packbits(buf.reshape(-1), bitorder="little").tobytes(), "little"), col
+
+
+def _from_bits(bits: int, shape: tuple[int, int], pad: int) -> np.ndarray:
+    """The inverse of _to_bits: the boolean image (H, W)."""
+    h, w = shape
+    col = h + 2 * pad
+    n = (w + 2 * pad) * col
+    flat = np.unpackbits(np.frombuffer(bits.to_bytes((n + 7) // 8, "little"), np.uint8), bitorder="little")[:n]
+    return flat.reshape(w + 2 * pad, col)[pad: pad + w, pad: pad + h].T.astype(bool)
+
+
 def _restroke_disc(skeleton: np.ndarray, reach: float) -> np.ndarray:
     """clip(reach - d, 0, 1), d = distance to the nearest skeleton pixel, from the offsets nearer than
-    reach: each pixel takes the largest value over the skeleton pixels around it (the nearest one)."""
-    h, w = skeleton.shape
+    reach: each pixel takes the value of the nearest offset group that holds a skeleton pixel. The
+    skeleton is one integer (_to_bits), so an offset is a shift and a group the OR of its shifts."""
     k = int(np.ceil(reach))
-    pad = np.pad(skeleton, k)
-    out = np.zeros((h, w))
-    for value, offsets in _disc(reach):
-        hit = np.zeros((h, w), bool)
+    a, col = _to_bits(skeleton, k)
+    out = np.zeros(skeleton.shape)
+    covered, level, value = 0, 0, None
+    for v, offsets in _disc(reach):  # nearest first; the values do not increase
+        if v != value:
+            if level:
+                out[_from_bits(level, skeleton.shape, k)] = value
+            value, level = v, 0
+        hit = 0
         for dy, dx in offsets:
-            hit |= pad[k + dy: k + dy + h, k + dx: k + dx + w]
-        np.maximum(out, np.where(hit, value, 0.0), out=out)
+            off = dy + dx * col  # pixel (y, x) reads the skeleton at (y + dy, x + dx)
+            hit |= a >> off if off >= 0 else a << -off
+        level |= hit & ~covered
+        covered |= hit
+    if level:
+        out[_from_bits(level, skeleton.shape, k)] = value
     return out.astype(np.float32)
 
 
