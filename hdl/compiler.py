@@ -64,8 +64,9 @@ HW_ACTIVATIONS = ("none", "relu", "leaky_relu")  # what the post-processors impl
 
 
 class _Builder:
-    def __init__(self, bundle: Bundle, config: ArrayConfig):
+    def __init__(self, bundle: Bundle, config: ArrayConfig, remainders: bool = True):
         self.b = bundle
+        self.remainders = remainders  # hdl.rows may give a conv's partial channel group a pass of its own
         self.cfg = config
         self.n = config.lanes
         self.shapes = validate(bundle)
@@ -463,14 +464,8 @@ class _Builder:
                                   activation="none", bias_en=False)))
 
 
-def compile_bundle(bundle: Bundle, config: ArrayConfig | None = None) -> Program:
-    """Map `bundle` onto `config`; InputError (one line, naming the limit) if it does not fit."""
-    config = config or ArrayConfig()
-    if not isinstance(bundle, Bundle):
-        raise ValueError("compile_bundle needs an export.bundle.Bundle")
-    bld = _Builder(bundle, config)
-    n = config.lanes
-    check_work(bundle, bld.shapes, n)  # before any layout array is built
+def _build(bundle: Bundle, config: ArrayConfig, remainders: bool) -> _Builder:
+    bld = _Builder(bundle, config, remainders)
     for it in bundle.inputs:
         shape = tuple(bld.shapes[it["name"]])
         if len(shape) == 4:
@@ -486,6 +481,19 @@ def compile_bundle(bundle: Bundle, config: ArrayConfig | None = None) -> Program
         if op not in SUPPORTED_OPS:
             raise InputError(f"layer {layer['name']!r}: op {op!r} is not supported by the MAC array")
         getattr(bld, op)(layer)
+    return bld
+
+
+def compile_bundle(bundle: Bundle, config: ArrayConfig | None = None) -> Program:
+    """Map `bundle` onto `config`; InputError (one line, naming the limit) if it does not fit."""
+    config = config or ArrayConfig()
+    if not isinstance(bundle, Bundle):
+        raise ValueError("compile_bundle needs an export.bundle.Bundle")
+    n = config.lanes
+    check_work(bundle, validate(bundle), n)  # before any layout array is built
+    bld = _build(bundle, config, True)
+    if config.max_passes and len(bld.ops) > config.max_passes:  # a build's descriptor slots: fewer passes
+        bld = _build(bundle, config, False)
     act_used, live = allocate(bld.values, bld.ops, [it["name"] for it in bundle.inputs],
                         [it["name"] for it in bundle.outputs])
     act_depth = config.act_depth or max(_pow2_ceil(act_used), n)

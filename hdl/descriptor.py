@@ -11,7 +11,7 @@ Must not: import amaranth or torch.
 from __future__ import annotations
 
 from hdl.params import COUNT_BITS, DIM_BITS, HOST_DATA_BITS, Hardware
-from hdl.program import CHANNELS, LEVELS, layer_drain
+from hdl.program import CHANNELS, LEVELS, lane_offsets, layer_drain
 from uav.errors import InputError
 
 ACTIVATIONS = {"none": 0, "relu": 1, "leaky_relu": 2}
@@ -29,9 +29,15 @@ def wcount_bits(hw: Hardware) -> int:
     return hw.lanes.bit_length()
 
 
+def offset_bits(hw: Hardware) -> int:
+    """Width of a lane's offset from the read slot (0..N-1)."""
+    return max(1, hw.log2_lanes)
+
+
 def layout(hw: Hardware) -> list:
     """[(field, width, signed)] in bit order (field names: last_idx<k>, jump_<ch><k>,
-    init_<ch>, dim_<d|h|w>, then the static fields)."""
+    init_<ch>, dim_<d|h|w>, then the static fields, then off<l>: lane l's offset from the
+    read slot and, in a slide pass, from the w coordinate)."""
     w = hw.channel_bits()
     out = [(f"last_idx{k}", COUNT_BITS, False) for k in range(LEVELS)]
     out += [(f"jump_{ch}{k}", w[ch], True) for ch in CHANNELS for k in range(LEVELS)]
@@ -41,7 +47,8 @@ def layout(hw: Hardware) -> list:
     out += [("pad_check", 1, False), ("drain", DRAIN_BITS, False), ("max_mode", 1, False), ("split_log2", lg, False),
             ("reduce_log2", lg, False), ("shift", SHIFT_BITS, False), ("leaky_shift", LEAKY_BITS, False),
             ("activation", 2, False), ("bias_en", 1, False), ("last_pass", 1, False), ("slide", 1, False),
-            ("rot_write", 1, False), ("wcount", wcount_bits(hw), False), ("seg", wcount_bits(hw), False)]
+            ("rot_write", 1, False), ("wcount", wcount_bits(hw), False)]
+    out += [(f"off{lane}", offset_bits(hw), False) for lane in range(hw.lanes)]
     return out
 
 
@@ -58,7 +65,7 @@ def stride(hw: Hardware) -> int:
     return 1 << max(0, (words(hw) - 1).bit_length())
 
 
-def field_values(op, last: bool) -> dict:
+def field_values(op, last: bool, lanes: int) -> dict:
     vals = {f"last_idx{k}": op.counts[k] - 1 for k in range(LEVELS)}
     vals.update({f"jump_{ch}{k}": op.jumps[ch][k] for ch in CHANNELS for k in range(LEVELS)})
     vals.update({f"init_{ch}": op.init[ch] for ch in CHANNELS})
@@ -66,7 +73,8 @@ def field_values(op, last: bool) -> dict:
     vals.update(pad_check=int(op.pad_check), drain=layer_drain(op.reduce_log2) - 1, max_mode=int(op.max_mode),
                 split_log2=op.split_log2, reduce_log2=op.reduce_log2, shift=op.shift, leaky_shift=op.leaky_shift,
                 activation=ACTIVATIONS[op.activation], bias_en=int(op.bias_en), last_pass=int(last),
-                slide=int(op.slide), rot_write=int(op.rot_write), wcount=op.wcount, seg=op.seg)
+                slide=int(op.slide), rot_write=int(op.rot_write), wcount=op.wcount)
+    vals.update({f"off{lane}": int(v) for lane, v in enumerate(lane_offsets(op, lanes))})
     return vals
 
 
@@ -74,7 +82,7 @@ def pack(op, hw: Hardware, last: bool) -> list:
     """The descriptor words of pass `op` (a hdl.program.LayerOp); `last`: the program ends
     after this pass."""
     value, pos = 0, 0
-    vals = field_values(op, last)
+    vals = field_values(op, last, hw.lanes)
     for name, width, sgn in layout(hw):
         v = int(vals[name])
         lo, hi = (-(1 << (width - 1)), (1 << (width - 1)) - 1) if sgn else (0, (1 << width) - 1)

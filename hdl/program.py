@@ -76,12 +76,17 @@ class LayerOp:
     rot_write: bool = False  # lane l writes slot o + l, lanes l < wcount only (else: the aligned block of o)
     wcount: int = 0  # lanes that write when rot_write
     seg: int = 0  # slide pass: lane l takes position l mod seg (0: position l)
+    lane_off: list | None = None  # lane l's offset, where it is not the rule of `lane_offsets`
 
 
 def lane_offsets(op: LayerOp, n: int):
-    """Lane l's offset from `e` (and from the w coordinate in a slide pass): l mod seg in a
-    slide pass (l when seg is 0), else l mod 2^split_log2 (the split read)."""
+    """Lane l's offset from `e` (and from the w coordinate in a slide pass), a descriptor
+    field per lane: the pass's own `lane_off` where it has one (a remainder pass of
+    `hdl.rows`), else l mod seg in a slide pass (l when seg is 0), else l mod 2^split_log2
+    (the split read)."""
     lanes = np.arange(n)
+    if op.lane_off is not None:
+        return np.asarray(op.lane_off, dtype=np.int64)
     if op.slide:
         return lanes % op.seg if op.seg else lanes
     return lanes % (1 << op.split_log2)

@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from export.ndops import pads
-from hdl.program import ValueLayout
+from hdl.program import ValueLayout, op_cycles
 from uav.errors import InputError
 
 POOLS = ("maxpool3d", "avgpool3d")
@@ -120,6 +120,33 @@ def rows_layout(bld, name: str, shape: tuple):
                        st=(h * cp * w, cp * w, 1, w), rows=True)
 
 
+def remainder_plan(n: int, m_out: int, ow: int, kernel: tuple, c_in: int, st_c: int, padded: bool):
+    """The schedule of a conv's last, partial channel group (rem = M mod G channels), or None:
+    rem*OW outputs times s = 2^k lanes each (the largest s with rem*OW*s <= N, s >= 2), the
+    tree adding each output's s lanes. Lane l = (i*OW + j)*s + q takes channel i, position j
+    and part q: the kernel's w offsets q, q + s, ... ('kw': it reads slot e + j + q, its w
+    coordinate is w + j + q) or, in a conv without padding, the input channels q, q + s, ...
+    ('ci': it reads slot e + j + q*st_c). Returns (mode, k, steps per output row) for the
+    mode with fewer steps."""
+    g_ch = n // ow
+    rem = m_out % g_ch
+    if rem == 0 or 2 * rem * ow > n:
+        return None
+    k = 1
+    while rem * ow << (k + 1) <= n:
+        k += 1
+    s = 1 << k
+    kd, kh, kw = kernel
+    best = None
+    if kw > 1:
+        best = ("kw", k, kd * kh * -(-kw // s) * c_in)
+    if not padded and c_in > 1 and (s - 1) * st_c + ow <= n:
+        steps = kd * kh * kw * -(-c_in // s)
+        if best is None or steps < best[2]:
+            best = ("ci", k, steps)
+    return best
+
+
 def conv3d_rows(bld, layer, src, w, bias):
     """The rows schedule of one conv3d (see the module docstring)."""
     n = bld.n
@@ -135,34 +162,97 @@ def conv3d_rows(bld, layer, src, w, bias):
     g_ch = n // ow
     groups = -(-m_out // g_ch)
     taps = kd * kh * kw * c_in
-    wt = np.transpose(w, (0, 2, 3, 4, 1)).reshape(m_out, taps)  # (m, (i, j, l', c))
-    wpad = np.zeros((groups * g_ch, taps), dtype=np.int64)
-    wpad[:m_out] = wt
-    per_ch = wpad.reshape(groups, g_ch, taps)
-    stream = np.zeros((n, groups * taps), dtype=np.int64)
-    for lane in range(g_ch * ow):
-        stream[lane] = per_ch[:, lane // ow, :].reshape(-1)
-    wb = bld.add_weights(stream)
+    padded = bool(pd or ph or pw or any(end))
+    plan = remainder_plan(n, m_out, ow, (kd, kh, kw), c_in, st_c, padded) if bld.remainders else None
+    if plan is not None:  # the remainder pass only where it saves cycles, its own setup and drain included
+        full = m_out // g_ch
+        with_rem = (op_cycles(full * od * oh * taps, 0) if full else 0) + op_cycles(od * oh * plan[2], plan[1])
+        if with_rem < op_cycles(groups * od * oh * taps, 0):
+            groups = full
+        else:
+            plan = None
     out = rows_layout(bld, layer["output"], (m_out, od, oh, ow))
     bld.place(out)
     cp = _roundup(m_out, g_ch)
-    bslots = np.zeros((groups, n), dtype=np.int64)
-    lanes = np.arange(g_ch * ow)
-    for g in range(groups):
-        ch = g * g_ch + lanes // ow
-        bslots[g, :lanes.size] = np.where(ch < m_out, bias[np.minimum(ch, m_out - 1)], 0)
-    bb = bld.add_bias(bslots.reshape(-1))
-    counts = [groups, od, oh, 1, kd, kh, kw, c_in]
+    geom = dict(src=src, out=out, cp=cp, pads=(pd, ph, pw), strides=(sd, sh), dims=[d_in, h_in, w_in],
+                padded=padded, post=bld.post_fields(layer))
+    if groups:
+        wt = np.transpose(w, (0, 2, 3, 4, 1)).reshape(m_out, taps)  # (m, (i, j, l', c))
+        wpad = np.zeros((-(-m_out // g_ch) * g_ch, taps), dtype=np.int64)
+        wpad[:m_out] = wt
+        per_ch = wpad[:groups * g_ch].reshape(groups, g_ch, taps)
+        stream = np.zeros((n, groups * taps), dtype=np.int64)
+        for lane in range(g_ch * ow):
+            stream[lane] = per_ch[:, lane // ow, :].reshape(-1)
+        bslots = np.zeros((groups, n), dtype=np.int64)
+        lanes = np.arange(g_ch * ow)
+        for g in range(groups):
+            ch = g * g_ch + lanes // ow
+            bslots[g, :lanes.size] = np.where(ch < m_out, bias[np.minimum(ch, m_out - 1)], 0)
+        _rows_pass(bld, layer["name"], geom, [groups, od, oh, 1, kd, kh, kw, c_in], (1, 1), stream,
+                   bslots.reshape(-1), 0, dict(macs=groups * g_ch * od * oh * ow * taps if plan else
+                                               m_out * od * oh * ow * taps, wcount=g_ch * ow))
+    if plan is not None:
+        _remainder_pass(bld, layer, geom, w[groups * g_ch:], bias[groups * g_ch:], groups * g_ch, plan)
+
+
+def _rows_pass(bld, name, geom, counts, steps_wc, stream, bslots, ch0, extra, k=0, lane_off=None):
+    """One slide pass of the rows schedule: loop nest (groups, od, oh, 1, kd, kh, kw', c'),
+    the kernel's w offsets advancing by steps_wc[0] positions and the input channels by
+    steps_wc[1]; its first output channel ch0; tree levels k."""
+    n = bld.n
+    src, out, cp = geom["src"], geom["out"], geom["cp"]
+    st_d, st_h, st_w, st_c = src.st
+    pd, ph, pw = geom["pads"]
+    sd, sh = geom["strides"]
+    groups, od, oh, _, kd, kh, kw, c_in = counts
+    ow = bld.shapes[out.name][3]
+    g_ch = n // ow
+    wb = bld.add_weights(stream)
+    bb = bld.add_bias(bslots)
     strides = {
-        "e": [0, sd * st_d, sh * st_h, 0, st_d, st_h, st_w, st_c],
-        "wa": [taps, 0, 0, 0, kh * kw * c_in, kw * c_in, c_in, 1],
+        "e": [0, sd * st_d, sh * st_h, 0, st_d, st_h, st_w * steps_wc[0], st_c * steps_wc[1]],
+        "wa": [kd * kh * kw * c_in, 0, 0, 0, kh * kw * c_in, kw * c_in, c_in, 1],
         "o": [g_ch * ow, oh * cp * ow, cp * ow, 0, 0, 0, 0, 0],
         "b": [n, 0, 0, 0, 0, 0, 0, 0],
-        "d": [0, sd, 0, 0, 1, 0, 0, 0], "h": [0, 0, sh, 0, 0, 1, 0, 0], "w": [0, 0, 0, 0, 0, 0, 1, 0],
+        "d": [0, sd, 0, 0, 1, 0, 0, 0], "h": [0, 0, sh, 0, 0, 1, 0, 0], "w": [0, 0, 0, 0, 0, 0, steps_wc[0], 0],
     }
-    init = {"e": ("value", src, -(pd * st_d + ph * st_h + pw * st_w)), "wa": wb, "o": ("value", out), "b": bb,
-            "d": -pd, "h": -ph, "w": -pw}
-    bld.ops.append(("conv3d", layer["name"], counts, strides, init,
-                    dict(max_mode=False, split_log2=bld.cfg.log2_lanes, reduce_log2=0, dims=[d_in, h_in, w_in],
-                         pad_check=bool(pd or ph or pw or any(end)), macs=m_out * od * oh * ow * taps,
-                         slide=True, rot_write=True, wcount=g_ch * ow, seg=ow, **bld.post_fields(layer))))
+    init = {"e": ("value", src, -(pd * st_d + ph * st_h + pw * st_w)), "wa": wb, "o": ("value", out, ch0 * ow),
+            "b": bb, "d": -pd, "h": -ph, "w": -pw}
+    bld.ops.append(("conv3d", name, counts, strides, init,
+                    dict(max_mode=False, split_log2=k if lane_off else bld.cfg.log2_lanes, reduce_log2=k,
+                         dims=geom["dims"], pad_check=geom["padded"], slide=True, rot_write=True, seg=ow,
+                         lane_off=lane_off, **extra, **geom["post"])))
+
+
+def _remainder_pass(bld, layer, geom, w, bias, ch0, plan):
+    """The last rem channels of a conv (`remainder_plan`): rem*OW outputs of 2^k lanes each."""
+    n = bld.n
+    mode, k, _ = plan
+    s = 1 << k
+    rem, c_in, kd, kh, kw = w.shape
+    od, oh, ow = bld.shapes[layer["output"]][1:]
+    st_c = geom["src"].st[3]
+    if mode == "kw":  # part q takes the kernel's w offsets q, q + s, ...
+        kw2, c2 = -(-kw // s), c_in
+        wp = np.zeros((rem, c_in, kd, kh, kw2 * s), dtype=np.int64)
+        wp[..., :kw] = w
+        parts = [np.transpose(wp.reshape(rem, c_in, kd, kh, kw2, s)[..., q], (0, 2, 3, 4, 1)) for q in range(s)]
+    else:  # part q takes the input channels q, q + s, ...
+        kw2, c2 = kw, -(-c_in // s)
+        wp = np.zeros((rem, c2 * s, kd, kh, kw), dtype=np.int64)
+        wp[:, :c_in] = w
+        parts = [np.transpose(wp.reshape(rem, c2, s, kd, kh, kw)[:, :, q], (0, 2, 3, 4, 1)) for q in range(s)]
+    steps = kd * kh * kw2 * c2
+    stream = np.zeros((n, steps), dtype=np.int64)
+    lane_off = [0] * n
+    for lane in range(rem * ow * s):
+        i, j, q = lane // (ow * s), (lane // s) % ow, lane % s
+        stream[lane] = parts[q][i].reshape(-1)
+        lane_off[lane] = j + q * (1 if mode == "kw" else st_c)
+    bslots = np.zeros(n, dtype=np.int64)
+    bslots[:rem * ow] = np.repeat(bias, ow)
+    name = f"{layer['name']}[rem]" if ch0 else layer["name"]  # a pass of its own, or the conv's only one
+    _rows_pass(bld, name, geom, [1, od, oh, 1, kd, kh, kw2, c2],
+               (s, 1) if mode == "kw" else (1, s), stream, bslots, ch0,
+               dict(macs=rem * od * oh * ow * kd * kh * kw * c_in, wcount=rem * ow), k=k, lane_off=lane_off)

@@ -14,7 +14,7 @@ cycle. Register widths come from the `Hardware` sizes, never from a particular b
 
 from __future__ import annotations
 
-from amaranth.hdl import Const, Module, Mux, Signal, signed, unsigned
+from amaranth.hdl import Module, Mux, Signal, signed, unsigned
 from amaranth.lib import wiring
 from amaranth.lib.memory import Memory
 from amaranth.lib.wiring import In, Out
@@ -24,7 +24,7 @@ from hdl.descriptor import CHANNELS, DRAIN_BITS
 from hdl.params import COUNT_BITS, HOST_DATA_BITS, Hardware
 from hdl.postproc import LEAKY_BITS, SHIFT_BITS, Activation
 from hdl.program import KER0, LEVELS, Program, loop_channels
-from hdl.widths import equals, is_zero, select
+from hdl.widths import equals, is_zero
 
 IDLE, SETUP0, SETUP, RUN, DRAIN, FINISH = range(6)  # layer FSM states
 
@@ -46,9 +46,9 @@ class Sequencer(wiring.Component):
     after the last descriptor slot).
     Out, per cycle: `valid` (a step is issued), channel values `e`, `wa`, `o`, `b`, `zero`
     (the step reads padding), `zero_lane` (per lane: in a `slide` pass lane l's w coordinate
-    is w + l), `first`/`last` (reduction boundaries), and the current pass's
+    is w + off_l), `first`/`last` (reduction boundaries), and the current pass's
     static fields (max_mode, split_log2, reduce_log2, shift, leaky_shift, activation,
-    bias_en, slide, rot_write, wcount), stable from SETUP to one cycle after DRAIN. `busy`,
+    bias_en, slide, rot_write, wcount, the lane offsets `lane_off`), stable from SETUP to one cycle after DRAIN. `busy`,
     `done` (sticky until the next start), `cycles` (cycles since the last start, frozen when done), `layer`.
     """
 
@@ -161,17 +161,11 @@ class Sequencer(wiring.Component):
         # per lane: d and h as above; w + l in a slide pass (lane l takes the position w + l)
         inside_dh = Signal()
         m.d.comb += inside_dh.eq(sum_all([(val[c] >= 0) & (val[c] < d) for c, d in zip("dh", dims[:2])]))
-        # lane l's offset from e (and from w in a slide pass), loaded with the loop nest:
-        # l mod seg in a slide pass (l when seg is 0), else l mod 2^split_log2 (the split read)
-        n, lgo = self.hw.lanes, max(1, self.hw.log2_lanes)
-        seg_bits = descriptor.wcount_bits(self.hw)
-        smask = select([Const((1 << k) - 1, lgo) for k in range(self.hw.log2_lanes + 1)], fields["split_log2"])
+        # lane l's offset from e (and from w in a slide pass): a descriptor field per lane (the
+        # compiler's hdl.program.lane_offsets), stable while the pass runs and drains
+        n, lgo = self.hw.lanes, descriptor.offset_bits(self.hw)
         for lane in range(n):
-            off = Signal(lgo, name=f"lane_off{lane}", reset_less=True)
-            mods = [Const(lane if s == 0 or s > n else lane % s, lgo) for s in range(1 << seg_bits)]
-            with m.If(load):
-                m.d.sync += off.eq(Mux(fields["slide"], select(mods, fields["seg"]),
-                                       Const(lane % (1 << lgo), lgo) & smask))
+            off = fields[f"off{lane}"]
             m.d.comb += self.lane_off[lane * lgo:(lane + 1) * lgo].eq(off)
             wl = Signal(signed(len(val["w"]) + 1), name=f"w_lane{lane}")
             in_w = Signal(name=f"in_w{lane}")

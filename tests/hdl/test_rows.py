@@ -23,7 +23,7 @@ ROWS16 = {"enc", "fu", "a", "b", "c", "rd", "rf"}  # d (one channel) slides over
 def test_numpy_model_bit_exact(lanes):
     bundle = random_rows_bundle(seed=1)
     prog = compile_bundle(bundle, ArrayConfig(lanes=lanes))
-    rows = {op.name for op in prog.layers if op.seg}
+    rows = {op.name.split("[")[0] for op in prog.layers if op.seg}
     assert rows == {1: set(), 2: set(), 4: set(), 8: {"enc", "fu"}}.get(lanes, ROWS16)
     for kind in ("random", "max", "min", "calib"):
         x = random_codes(bundle, 4, seed=lanes, kind=kind)
@@ -51,9 +51,28 @@ def test_add_inputs_share_one_layout():
         assert prog.values["rd"].rows == prog.values["rf"].rows == prog.values["sum_relu"].rows == want
 
 
-@pytest.mark.parametrize("lanes", [4, pytest.param(8, marks=pytest.mark.slow)])
-def test_rtl_bit_exact_and_cycles(lanes):
-    bundle = random_rows_bundle(grid=(2, 2, 2), channels=(2, 5, 2, 2), seed=3)
+def test_remainder_passes():
+    # rows of 2 at 4 lanes (G = 2): a (2 -> 9 channels, 3^3, padding 1) gives its 9th channel
+    # a pass of its own whose lane pairs take the kernel's w offsets (0, 1), (2, -), b (9 -> 5,
+    # 1^3) its 5th one whose lane pairs take input channels (0, 1), (2, 3), ...
+    bundle = random_rows_bundle(grid=(2, 2, 2), channels=(2, 9, 5, 2), seed=3)
+    prog = compile_bundle(bundle, ArrayConfig(lanes=4))
+    a, b = (next(op for op in prog.layers if op.name == f"{k}[rem]") for k in "ab")
+    assert (a.reduce_log2, a.wcount, a.counts[6], list(a.lane_off)) == (1, 2, 2, [0, 1, 1, 2])
+    assert (b.reduce_log2, b.wcount, b.counts[7], list(b.lane_off)) == (1, 2, 5, [0, 2, 1, 3])
+    x = random_codes(bundle, 4, seed=2, kind="random")
+    got, want = execute(prog, x), GoldenModel(bundle).run_codes(x)
+    assert all(np.array_equal(got[k], want[k]) for k in want)
+    # a build with fewer descriptor slots gets the program without remainder passes
+    plain = compile_bundle(bundle, ArrayConfig(lanes=4, max_passes=len(prog.layers) - 1))
+    assert not any(op.lane_off for op in plain.layers) and len(plain.layers) < len(prog.layers)
+    assert plain.predicted_cycles > prog.predicted_cycles
+
+
+@pytest.mark.parametrize("lanes,channels", [(4, (2, 5, 2, 2)), (4, (2, 9, 5, 2)),
+                                            pytest.param(8, (2, 5, 2, 2), marks=pytest.mark.slow)])
+def test_rtl_bit_exact_and_cycles(lanes, channels):
+    bundle = random_rows_bundle(grid=(2, 2, 2), channels=channels, seed=3)
     prog = compile_bundle(bundle, ArrayConfig(lanes=lanes))
     assert {"a", "b", "rd", "rf"} <= {op.name for op in prog.layers if op.seg}
     x = {k: np.concatenate([random_codes(bundle, 1, 5, kind)[k] for kind in ("calib", "max", "min")])

@@ -39,9 +39,12 @@ def test_shipped_networks_on_one_build(tmp_path, planner):
     assert proc.returncode == 0, proc.stderr
     assert json.loads(proc.stdout)["lint_ok"] is True
     env = {"EDGEFLIGHT_VERILATOR_CACHE": str(tmp_path / "cache"), "PATH": "/usr/bin:/bin", "HOME": str(tmp_path)}
-    # the wave step in small: its convs take (channel, position) pairs at 4 lanes (rows of 2)
+    # the wave step in small: its convs take (channel, position) pairs at 4 lanes (rows of 2),
+    # the partial channel groups on lane pairs (the kernel's w offsets; input channels in rows_ci)
     rows = write_bundle(random_rows_bundle(grid=(2, 2, 2), channels=(2, 5, 2, 2), seed=3), tmp_path / "rows.ef16")
-    runs = [(shipped("tracker.ef16"), "6"), (rows, "4")] + ([(shipped("planner.ef16"), "1")] if planner else [])
+    rows_ci = write_bundle(random_rows_bundle(grid=(2, 2, 2), channels=(2, 9, 5, 2), seed=3), tmp_path / "ci.ef16")
+    runs = [(shipped("tracker.ef16"), "6"), (rows, "4"), (rows_ci, "3")]
+    runs += [(shipped("planner.ef16"), "1")] if planner else []
     for path, vectors in runs:
         name = Path(path).name
         proc = _rtl("verify", str(path), "--build", str(out), "--sim", "verilator", "--vectors", vectors,
