@@ -163,8 +163,11 @@ def shear(img: np.ndarray, s: float) -> np.ndarray:
     h, w = img.shape
     pad = int(np.ceil(abs(s) * h / 2)) + 1
     src = np.pad(img, ((0, 0), (pad, pad)))
-    yy, xx = np.mgrid[0:h, 0: w + 2 * pad].astype(np.float64)
-    out = ndimage.map_coordinates(src, [yy, xx - s * (h / 2.0 - yy)], order=1, mode="constant")
+    coords = np.empty((2, h, w + 2 * pad))  # the rows, and the columns shifted by each row's s * (centre - y)
+    y = np.arange(h, dtype=np.float64)
+    coords[0] = y[:, None]
+    np.subtract(np.arange(w + 2 * pad, dtype=np.float64)[None, :], (s * (h / 2.0 - y))[:, None], out=coords[1])
+    out = ndimage.map_coordinates(src, coords, order=1, mode="constant")
     cols = np.flatnonzero(out.max(axis=0) > 0.05)
     return out[:, cols[0]: cols[-1] + 1].astype(np.float32) if cols.size else out.astype(np.float32)
 

@@ -211,8 +211,9 @@ class WordRecognizer:
             if not kept.any():
                 raise InputError("image is blank (no ink found)")
             lat = Lattice(lat.cuts, lat.spans[kept])
-            boxes, inverse = np.unique(np.stack([c0[kept], c1[kept]], axis=1), axis=0, return_inverse=True)
-            glyphs, _ = hd.normalize_spans(img, boxes[:, 0], boxes[:, 1] + 1)
+            # distinct ink boxes in (first, last column) order: one key per box, c1 < width
+            keys, inverse = np.unique(c0[kept] * img.shape[1] + c1[kept], return_inverse=True)
+            glyphs, _ = hd.normalize_spans(img, keys // img.shape[1], keys % img.shape[1] + 1)
             clock.lap("glyphs")
             clock.count(columns=img.shape[1], cuts=lat.cuts.size, spans=len(lat.spans), glyphs_scored=len(glyphs))
             pending.append((img, lat, glyphs, inverse.ravel()))
@@ -301,6 +302,9 @@ class WordRecognizer:
         else:
             ids, el = net.run(observed.probs, start_end=stages.constraints,
                               max_len=max_len, min_len=min_len, merged_probs=observed.merged_probs)
+        if not (stages.gmm and post.gmm_weight) and len(el):  # only the candidates need their words
+            n_keep = int(min(np.sum(el >= el[0] - post.theta), post.max_candidates))
+            ids, el = ids[:n_keep], el[:n_keep]
         words = [self.trie.words[i] for i in ids]
         if stages.gmm and words and post.gmm_weight:
             m = min(len(words), post.pre_gmm)
