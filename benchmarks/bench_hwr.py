@@ -15,8 +15,8 @@ Three parts, each writing a JSON file and a markdown table with benchmarks/_resu
   default network), the recursion variant, the grammar graph and the lexicon search run on the
   same observations: top-1/5/10/20, expected rank, mean candidates, ms/word (median, one torch
   thread, model loading excluded); then one `hwr recognize` call on each set's 300 PNGs
-  (wall time, model loading included); and hwr_profile, where eq. 2.1's CPU time per word goes.
-- `--profile` (hwr_profile alone): the same held-out words one at a time, stage by stage
+  (wall time, model loading included); hwr_real.json keeps each set's stage profile too.
+- `--profile` (hwr_profile): the same held-out words one at a time, stage by stage
   (normalize_ink, lattice, glyphs, LeNet, eq. 2.1) with the sizes that drive them, one
   `hwr recognize` call on them, and the same profile on validation-writer words.
 
@@ -302,13 +302,13 @@ PROFILE_NOTES = ("Composed words of each letter set, one at a time as hwr_real's
                  "candidate set), the median of the per-word totals and the mean sizes per word (image width, "
                  "candidate cuts, spans, distinct glyphs). Held-out words: the words hwr_real measures (`hwr compose`, "
                  "seed as given); one call: `hwr recognize` on all of them at once (model loading included). "
-                 "Validation words (--profile only): composed in memory from the validation writers, the words "
+                 "Validation words: composed in memory from the validation writers, the words "
                  "the speed work was profiled on. Targets: median CPU per word <= 50 ms; one call on 300 words "
                  "<= 25 s wall.")
 
 
 def profile(n_words: int, seed: int, n_val: int) -> None:
-    """--profile: the profile part alone (held-out words with the one-call timing, then validation words)."""
+    """--profile: where the CPU time per word goes (held-out words with the one-call timing, then validation words)."""
     from hwr.evaluate import composed_words
 
     load_start = round(os.getloadavg()[0], 2)
@@ -341,7 +341,7 @@ def main() -> None:
     ap.add_argument("--tune", action="store_true", help="tune eq. 2.1 on validation writers (hwr_tuning)")
     ap.add_argument("--quick", action="store_true", help="20 words per set, into results/quick/")
     ap.add_argument("--profile", action="store_true",
-                    help="only the profile part (hwr_profile): held-out words, one recognize call, validation words")
+                    help="the profile part (hwr_profile): held-out words, one recognize call, validation words")
     args = ap.parse_args()
     if args.quick:
         _results.use_quick()
@@ -405,10 +405,6 @@ def main() -> None:
                                    for n, r in sets.items()},
                           "model": {k: meta.get(k) for k in ("test_top1_by_source", "val_top1", "train_seconds",
                                                              "n_train_letters", "train_config")}})
-    prof_rows = [{"letters": n, "split": "held-out", "words": r["words"], **r["profile"],
-                  **{k: r[k] for k in ("recognize_seconds", "recognize_cpu_seconds")}} for n, r in sets.items()]
-    _results.write("hwr_profile", "hwr: where the CPU time of one word goes (eq. 2.1, the default)", prof_rows,
-                   PROFILE_COLUMNS, notes=PROFILE_NOTES)
     print(json.dumps({"checks": checks}))
 
 
