@@ -71,19 +71,24 @@ def choose_seed(scores: dict, higher_is_better: bool = True) -> int:
     return min(scores.items(), key=key)[0]
 
 
-def fmt_stat(st: dict, digits: int = 3) -> str:
+def fmt_num(v: float, digits: int = 4) -> str:
+    """A table number: thousands as integers with separators, else `digits` significant digits."""
+    return f"{v:,.0f}" if abs(v) >= 1000 else f"{v:.{digits}g}"
+
+
+def fmt_stat(st: dict, digits: int = 4) -> str:
     """'IQM [low, high]' of a seed_stats result ('-' when empty)."""
     if st["iqm"] is None:
         return "-"
     if st["ci95"] is None:
-        return f"{st['iqm']:.{digits}g}"
+        return fmt_num(st["iqm"], digits)
     lo, hi = st["ci95"]
-    return f"{st['iqm']:.{digits}g} [{lo:.{digits}g}, {hi:.{digits}g}]"
+    return f"{fmt_num(st['iqm'], digits)} [{fmt_num(lo, digits)}, {fmt_num(hi, digits)}]"
 
 
-def fmt_values(st: dict, digits: int = 3) -> str:
+def fmt_values(st: dict, digits: int = 4) -> str:
     """The per-seed values as 'seed: value' pairs."""
-    return ", ".join(f"{s}: {v:.{digits}g}" for s, v in zip(st["seeds"], st["values"], strict=True)) or "-"
+    return ", ".join(f"{s}: {fmt_num(v, digits)}" for s, v in zip(st["seeds"], st["values"], strict=True)) or "-"
 
 
 def metric_rows(results: dict, keys: tuple, metrics: tuple) -> list[dict]:
@@ -198,6 +203,7 @@ def bench_planner(args) -> None:
         row["scenarios"] = next(iter(results[(row["tier"], row["policy"])].values()))["scenarios"]
     chosen = choose_seed({s: (v["score"], v["raw_waypoints"]) for s, v in val.items()})
     shipped = ROOT / "artifacts" / "planner.pt"
+    add_shipped_reference(rows, shipped, args)
     reproduced = {s: same_weights(ROOT / models[s], shipped) for s in models}
     shipped_ck = _shipped_planner_meta(shipped)
     same_command = shipped_ck["preset"] == "wave_dist" and shipped_ck["seed"] in models
@@ -207,6 +213,30 @@ def bench_planner(args) -> None:
                  "train_wall_min": (train["trials"][seeds.index(s)].get("wall_s") or 0) / 60,
                  "chosen": s == chosen, "equals_shipped": reproduced[s]} for s, v in sorted(val.items())]
     write_planner(args, rows, val_rows, chosen, reproduced, shipped_ck, same_command, train, ev, models)
+
+
+def add_shipped_reference(rows: list[dict], shipped: Path, args) -> None:
+    """The shipped planner's and A*'s numbers on the same test scenarios, from bench_planner.py's
+    planner_families.json, when that file measured this artifacts/planner.pt with the same counts."""
+    import hashlib
+
+    path = _results.COMMITTED / "planner_families.json"
+    try:
+        ref = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return
+    same = (ref.get("model_sha256") == hashlib.sha256(shipped.read_bytes()).hexdigest()
+            and ref.get("seed") == PLANNER_TEST_SEED and ref.get("thesis_scenarios") == args.thesis_scenarios
+            and ref.get("family_scenarios") == args.family_scenarios)
+    if not same:
+        return
+    for row in rows:
+        summ = ref["families"].get(row["tier"], {}).get("summaries", {})
+        dqn = summ.get("dqn_raw" if row["policy"] == "raw" else "dqn")
+        if dqn:
+            row["shipped_success"], row["shipped_waypoints"] = dqn["success_rate"], dqn["avg_waypoints"]
+        if summ.get("astar"):
+            row["astar_waypoints"] = summ["astar"]["avg_waypoints"]
 
 
 def _shipped_planner_meta(path: Path) -> dict:
@@ -234,7 +264,8 @@ def write_planner(args, rows, val_rows, chosen, reproduced, shipped_ck, same_com
     cols = [("tier", "tier"), ("policy", "rule"), ("scenarios", "scenarios"),
             ("success_rate_text", "success IQM [95 % CI]"), ("success_rate_seeds", "success per seed"),
             ("avg_waypoints_text", "waypoints IQM [95 % CI]"), ("avg_waypoints_seeds", "waypoints per seed"),
-            ("avg_thrust_cost_text", "thrust cost (N) IQM [95 % CI]")]
+            ("avg_thrust_cost_text", "thrust cost (N) IQM [95 % CI]"), ("shipped_success", "shipped: success"),
+            ("shipped_waypoints", "shipped: waypoints"), ("astar_waypoints", "A*: waypoints")]
     val_table = ["| seed | best.pt episode | validation score | validation raw waypoints | held-out gaps raw / "
                  "masked (not used) | training wall (min) | ships by validation | = shipped weights |",
                  "|---|---|---|---|---|---|---|---|"]
@@ -253,7 +284,9 @@ def write_planner(args, rows, val_rows, chosen, reproduced, shipped_ck, same_com
         f"training. IQM = interquartile mean over the seeds (rliable's aggregate_iqm); 95 % CI = percentile "
         f"bootstrap over the seeds (2,000 resamples, fixed resampling seed), as `edgeflight sweep` computes them. "
         f"With {n} seeds the interval is coarse; it is [v, v] when every seed gives v. Waypoints and thrust "
-        f"cost are means over each seed's successful flights.",
+        f"cost are means over each seed's successful flights. 'shipped' and 'A*': the shipped artifacts/planner.pt "
+        f"and A* on the same scenarios, from planner_families.json (bench_planner.py), shown only when that file "
+        f"measured this artifact with the same seed and counts.",
         "", "Validation (the seed choice; never the test scenarios): validation score = mean over the trained "
         "families of (raw + masked success) / 2 on 40 validation worlds per family (validation stream 7), ties "
         "broken by fewer raw waypoints on validation (the rule that picks best.pt inside a run), then by the "

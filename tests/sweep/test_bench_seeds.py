@@ -47,3 +47,5 @@ def test_metric_rows_and_text():
     assert row["avg_waypoints"]["iqm"] == pytest.approx(5.5)
     assert row["avg_waypoints_text"].startswith("5.5 [")
     assert bench_seeds.fmt_stat(bench_seeds.seed_stats({})) == "-"
+    assert bench_seeds.fmt_stat(bench_seeds.seed_stats({1: 4890.4, 2: 4890.4})) == "4,890 [4,890, 4,890]"
+    assert bench_seeds.fmt_num(5.4432) == "5.443"
