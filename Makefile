@@ -72,6 +72,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_sitl_fleet.py
 	$(PY) benchmarks/bench_fly.py --rtl
 	$(PY) benchmarks/bench_sweep.py
+	$(PY) benchmarks/bench_seeds.py
 	$(PY) benchmarks/bench_hwr.py --words 300 --tune
 	$(PY) benchmarks/bench_hardening.py
 
@@ -91,6 +92,7 @@ bench-quick: $(STAMP)
 	$(PY) benchmarks/bench_sitl_fleet.py --quick
 	$(PY) benchmarks/bench_fly.py --quick
 	$(PY) benchmarks/bench_sweep.py --quick
+	$(PY) benchmarks/bench_seeds.py --quick
 	$(PY) benchmarks/bench_hwr.py --quick
 	$(PY) benchmarks/bench_hardening.py --quick
 
