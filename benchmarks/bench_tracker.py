@@ -135,7 +135,8 @@ def teacher_controller(model: str):
         return None, ""
     ctrl = expert_controller(TrackerConfig(expert_gains=gains), ev.make_controller(name="geometric").params)
     ctrl.name = "geometric-teacher"
-    return ctrl, hashlib.sha256(json.dumps(gains).encode()).hexdigest()[:12]
+    key = json.dumps(gains).encode() + (ROOT / "uav" / "joining.py").read_bytes()  # the scheduled law's source too
+    return ctrl, hashlib.sha256(key).hexdigest()[:12]
 
 
 def int16_closed_loop(ckpt: str, bundle: str, refs, seed: int) -> dict:
@@ -442,10 +443,12 @@ def main() -> None:
     if "geometric-teacher" in ctrls:
         t = ctrls["geometric-teacher"]
         m = t.params.mass
+        schedule = (f", k_R {t.kr:g} -> {t.kr_far:g} from {t.near:g} to {t.far:g} m away" if hasattr(t, "kr_far")
+                    else "")
         teacher_note = (f" geometric-teacher: the geometric law with the gains the actor was last trained to"
                         f" imitate (k_x {t.kx / m:g} m, k_v {t.kv / m:g} m, k_R {t.kr:g}, k_W {t.kw:g}, feedback <="
-                        f" {t.max_feedback_acc / 9.81:g} g), chosen on validation flights; not a baseline of the"
-                        f" targets, which use Lee's gains.")
+                        f" {t.max_feedback_acc / 9.81:g} g{schedule}), chosen on validation flights; not a baseline"
+                        f" of the targets, which use Lee's gains.")
     notes = f"""
 Protocol: {len(refs)} test trajectories (`uav.references.test_set({args.seed})`, {per} per shape, 10 s at
 100 Hz), each flight starting at rest {INITIAL_OFFSET} m from p_d(0) (seeded direction), RKMK4

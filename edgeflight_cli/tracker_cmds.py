@@ -147,9 +147,11 @@ def train_tracker_cmd(
                                                "shaping, curriculum: docs/tracker.md), 'finetune' (TD3 from "
                                                "--init-from), 'polish' (imitation from --init-from, settled "
                                                "starts weighted up), 'join' (polish towards the joining "
-                                               "teacher) or 'ci' (about a minute)."),
+                                               "teacher), 'refine' (join with smaller steps) or 'ci' (about a "
+                                               "minute)."),
     init_from: Path | None = typer.Option(None, help="Start from this tracker checkpoint's actor (no "
-                                                     "pre-training); needed by --preset finetune, polish, join."),
+                                                     "pre-training); needed by --preset finetune, polish, join, "
+                                                     "refine."),
     expert_gains: tuple[float, float, float, float, float] | None = typer.Option(
         None, help="Teacher gains KX KV KR KW FB: k_x/m, k_v/m [1/s^2, 1/s], k_R [N m/rad], k_W [N m s/rad], "
                    "feedback limit [g] (default: Lee's)."),
@@ -174,10 +176,11 @@ def train_tracker_cmd(
         raise InputError(f"--mismatch must be a fraction in [0, 0.9), got {mismatch!r}")
     if not (0.0 <= gust_rate <= 1.0):
         raise InputError(f"--gust-rate must be a probability, got {gust_rate!r}")
-    if preset not in ("default", "robust", "finetune", "polish", "join", "ci"):
-        raise InputError(f"--preset must be 'default', 'robust', 'finetune', 'polish', 'join' or 'ci', got {preset!r}")
-    if (preset in ("finetune", "polish", "join")) != (init_from is not None):
-        raise InputError("--init-from goes with --preset finetune, polish or join, and they need it")
+    if preset not in ("default", "robust", "finetune", "polish", "join", "refine", "ci"):
+        raise InputError(f"--preset must be 'default', 'robust', 'finetune', 'polish', 'join', 'refine' or 'ci', "
+                         f"got {preset!r}")
+    if (preset in ("finetune", "polish", "join", "refine")) != (init_from is not None):
+        raise InputError("--init-from goes with --preset finetune, polish, join or refine, and they need it")
     if expert_gains is not None and not all(math.isfinite(g) and g > 0 for g in expert_gains):
         raise InputError(f"--expert-gains must be five positive numbers, got {expert_gains}")
     if resume is not None:
@@ -191,13 +194,14 @@ def train_tracker_cmd(
         output_path(strip, "--strip")
     from dataclasses import replace
 
+    from train import tracker_presets as tp
     from train.td3 import TrackerConfig, strip_checkpoint, train_tracker
-    from train.tracker_presets import ci_config, finetune_config, join_config, polish_config, robust_config
 
-    if preset in ("finetune", "polish", "join"):
-        cfg = {"finetune": finetune_config, "polish": polish_config, "join": join_config}[preset](str(init_from))
+    if preset in ("finetune", "polish", "join", "refine"):
+        cfg = {"finetune": tp.finetune_config, "polish": tp.polish_config, "join": tp.join_config,
+               "refine": tp.refine_config}[preset](str(init_from))
     else:
-        cfg = {"ci": ci_config, "robust": robust_config, "default": TrackerConfig}[preset]()
+        cfg = {"ci": tp.ci_config, "robust": tp.robust_config, "default": TrackerConfig}[preset]()
     cfg = replace(cfg, seed=seed, extended=state == "extended", time_budget_s=minutes * 60.0, action=action)
     for name, value in (("mismatch", mismatch), ("noise", noise), ("gust_rate", gust_rate)):
         if value:  # an option left at its default keeps the preset's value

@@ -1,4 +1,4 @@
-"""The named recipes of `edgeflight train tracker --preset`: robust, finetune, polish and ci
+"""The named recipes of `edgeflight train tracker --preset`: robust, finetune, polish, join, refine and ci
 (docs/tracker.md). Owns only these TrackerConfig constructors; the defaults of TrackerConfig
 itself (train.td3) are the thesis-shaped torque actor's.
 """
@@ -45,7 +45,6 @@ def polish_config(init_from: str, action: str = "torque") -> TrackerConfig:
                    buffer_size=1000)
 
 
-
 JOIN_TEACHER = (25.0, 7.0, 6.0, 2.54, 0.8, 15.0, 0.3, 0.5)
 """The `join` recipe's teacher (`uav.joining.joining_teacher` gains): the polish teacher with k_R
 ramped from 6 (within 0.3 m of the reference) to 15 N m/rad (beyond 0.5 m), chosen on the
@@ -57,3 +56,11 @@ def join_config(init_from: str, action: str = "torque") -> TrackerConfig:
     whose stiff attitude loop far from the reference joins the trajectory faster while the soft
     loop near it keeps the lagged, delayed vehicle stable (docs/tracker.md)."""
     return replace(polish_config(init_from, action), expert_gains=JOIN_TEACHER)
+
+
+def refine_config(init_from: str, action: str = "torque") -> TrackerConfig:
+    """`--preset refine --init-from CKPT`: the join recipe with smaller steps and more weight on
+    the settled states (imitation lr 1e-4 decaying to 1e-5, near-reference weight 8, 4 epochs per
+    round), for an actor that already imitates the joining teacher: the join recipe's lr 3e-4 first
+    moved such an actor away from its teacher on the validation flights (docs/tracker.md)."""
+    return replace(join_config(init_from, action), pretrain_lr=1e-4, settled_weight=8.0, pretrain_epochs=4)

@@ -205,6 +205,17 @@ def test_join_preset_is_the_polish_recipe_with_the_joining_teacher():
     assert isinstance(teacher, JoiningGeometric) and (teacher.kr, teacher.kr_far) == (6.0, 15.0)
 
 
+def test_refine_preset_is_the_join_recipe_with_smaller_steps():
+    from dataclasses import replace
+
+    from train.tracker_presets import join_config, refine_config
+
+    cfg, join = refine_config("some.pt"), join_config("some.pt")
+    assert cfg.pretrain_lr < join.pretrain_lr and cfg.settled_weight > join.settled_weight
+    assert replace(cfg, pretrain_lr=join.pretrain_lr, settled_weight=join.settled_weight,
+                   pretrain_epochs=join.pretrain_epochs) == join
+
+
 def test_polish_preset_imitates_from_the_checkpoint(short_run, tmp_path):
     """`init_imitation`: DAgger rounds start from the checkpoint's actor (no untrained phase, no
     TD3 with td3_steps 0); the saved actor is never worse on validation than the start."""
