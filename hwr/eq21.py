@@ -306,8 +306,8 @@ class LatticeNetwork:
         g_ij = max over letters, on the reference m_i + g_ij, brought on arrival to the reference
         of cut j (the first arriving span's, moved up when a later one lies more than e^RESCALE_LN
         above it: the weights stay finite); at cut j the parts are summed per target,
-        ln E = ln(sum) + ref. The same sums as adding ln levels and taking
-exp at cut j, with one exp per active prefix instead of one per link.
+        ln E = ln(sum) + ref. The same sums as adding ln levels and taking exp at cut j, with one
+        exp per span and one log per cut instead of one exp per link.
         """
         p = self.params
         probs = np.asarray(probs, dtype=np.float64)
