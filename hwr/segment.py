@@ -298,7 +298,7 @@ def lattice_from_cuts(img: np.ndarray, cuts: np.ndarray, char_width_px: float, s
 
 MASK_LEVEL = 0.3  # ink above this level forms the components whose share inside a span decides
 MASK_INSIDE = 0.5  # a component with less than this share of its ink inside a span is masked out of it
-MASK_COMPONENTS = True  # span_glyphs masks by default (what recognition and training do)
+MASK_COMPONENTS = True  # span_glyphs masks by default (WordRecognizer itself crops spans unmasked)
 
 
 def ink_components(img: np.ndarray, level: float = MASK_LEVEL, everywhere: bool = False) -> tuple[np.ndarray, int]:

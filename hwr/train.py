@@ -68,6 +68,9 @@ class TrainConfig:
     """share of the lattice-view words whose spans are cropped with the neighbours' ink components
     masked out (hwr.segment.span_glyphs with mask); the others unmasked, so the model reads both
     crops; 0: never, as the shipped model was trained"""
+    init_model: str = ""
+    """a checkpoint whose LeNet weights start the training (fine-tuning; its layer sizes are
+    used); "": random initialisation"""
     seed: int = 0
     """seed of augmentation, initialisation and shuffling"""
     threads: int = 1
@@ -124,7 +127,14 @@ def train_recognizer(cfg: TrainConfig | None = None, model_config: LeNetConfig |
     pool = ts.letter_pool("train")
     pool_by_class = ts.by_class(pool)
     source_pools = [ts.by_class([p for p in pool if p[2] == src]) for src in ts.SOURCES]
-    model = LeNet(model_config)
+    if cfg.init_model:
+        from hwr.model import load_checkpoint
+
+        model = load_checkpoint(cfg.init_model).model
+        model_config = model.config
+    else:
+        model = LeNet(model_config)
+    model.train()
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     char_width = ts.mean_char_width(pool)
     n_real = sum(src != "chars74k" for _, _, src in pool)
