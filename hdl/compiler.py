@@ -45,7 +45,7 @@ from export.ndops import pads
 from hdl.alloc import allocate
 from hdl.concat import concat_items
 from hdl.limits import CYCLES_LIMIT, check_work
-from hdl.params import ArrayConfig
+from hdl.params import MAX_PASSES_LIMIT, ArrayConfig
 from hdl.program import (
     FINISH_CYCLES,
     LEVELS,
@@ -492,7 +492,7 @@ def compile_bundle(bundle: Bundle, config: ArrayConfig | None = None) -> Program
     n = config.lanes
     check_work(bundle, validate(bundle), n)  # before any layout array is built
     bld = _build(bundle, config, True)
-    if config.max_passes and len(bld.ops) > config.max_passes:  # a build's descriptor slots: fewer passes
+    if len(bld.ops) > (config.max_passes or MAX_PASSES_LIMIT):  # too few descriptor slots: fewer passes
         bld = _build(bundle, config, False)
     act_used, live = allocate(bld.values, bld.ops, [it["name"] for it in bundle.inputs],
                         [it["name"] for it in bundle.outputs])

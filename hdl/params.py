@@ -77,7 +77,7 @@ class ArrayConfig:
 
 COUNT_BITS = 16  # loop-nest counters: every loop of a pass runs at most 2^16 times
 DIM_BITS = 10  # padding coordinates (signed): feature maps up to 511 per axis
-MAX_PASSES_LIMIT = 256
+MAX_PASSES_LIMIT = 1024  # descriptor slots: 1024 x a stride of 64 words fit the host program window (2^20)
 WEIGHT_WINDOW_BITS = 23  # host word addresses 0x800000.. hold the weight banks
 
 
