@@ -408,6 +408,7 @@ def bench_tracker(args) -> None:
                        TRACKER_METRICS)
     for row in rows:
         row["start_pos_err_l1"] = start_res.get(row["condition"], {}).get("pos_err_l1")
+        row["start_crashed"] = start_res.get(row["condition"], {}).get("crashed")
         row["trajectories"] = args.trajectories
     chosen = choose_seed({s: (v["score"], None) for s, v in val.items() if v["score"] is not None},
                          higher_is_better=False)
@@ -417,13 +418,17 @@ def bench_tracker(args) -> None:
 def write_tracker(args, rows, val, chosen, start, start_res, train, ev, models) -> None:
     n = len(val)
     rounds = f"{args.rounds} DAgger rounds instead of the preset's 8" if args.rounds else "the preset's 8 DAgger rounds"
-    val_table = ["| seed | validation relative score (selection) | best round | nominal pos_err_l1 (m) | "
+    val_table = ["| seed | validation relative score (selection) | chosen after round | nominal pos_err_l1 (m) | "
                  "robust pos_err_l1 (m) | training wall (min) | ships by validation |", "|---|---|---|---|---|---|---|"]
+    def num(x):
+        return "-" if x is None else fmt_num(x)
+
     for s, v in sorted(val.items()):
-        val_table.append(f"| {s} | {v['score']:.4g} | {v['round']} | {v['pos_err_l1']:.4g} | "
-                         f"{v['robust_pos_err_l1']:.4g} | {(v['trained_for_s'] or 0) / 60:.1f} | "
+        best_round = "0 (the starting actor)" if v["phase"] == "init" else v["round"]
+        val_table.append(f"| {s} | {num(v['score'])} | {best_round} | {num(v['pos_err_l1'])} | "
+                         f"{num(v['robust_pos_err_l1'])} | {(v['trained_for_s'] or 0) / 60:.1f} | "
                          f"{'**yes**' if s == chosen else 'no'} |")
-    start_text = ", ".join(f"{c} {r['pos_err_l1']:.4g} m" for c, r in start_res.items())
+    start_text = ", ".join(f"{c} {fmt_num(r['pos_err_l1'])} m" for c, r in start_res.items())
     notes = "\n".join([
         f"The seeds vary the last training stage only: {n} runs (seeds {', '.join(map(str, sorted(val)))}) of "
         f"`edgeflight train tracker --preset join --init-from A --seed S --out runs/seeds/tracker/seed-S.pt` "
@@ -447,7 +452,8 @@ def write_tracker(args, rows, val, chosen, start, start_res, train, ev, models) 
     cols = [("condition", "condition"), ("trajectories", "trajectories"), ("pos_err_l1_text", "pos_err_l1 (m) IQM "
             "[95 % CI]"), ("pos_err_l1_seeds", "pos_err_l1 per seed"), ("vel_err_l1_text", "vel_err_l1 (m/s) IQM"),
             ("track_time_text", "track_time (s) IQM"), ("power_text", "power (W) IQM"),
-            ("crashed_text", "crashed IQM"), ("start_pos_err_l1", "starting actor pos_err_l1 (m)")]
+            ("crashed_text", "crashed IQM"), ("crashed_seeds", "crashed per seed"), ("start_pos_err_l1", "starting actor pos_err_l1 (m)"),
+            ("start_crashed", "starting actor crashed")]
     extra = {"seeds": sorted(val), "chosen_seed": chosen, "validation": {str(s): v for s, v in val.items()},
              "models": models, "start_actor": {"commit": START_COMMIT, "path": "artifacts/tracker.pt",
                                                "test": start_res},
