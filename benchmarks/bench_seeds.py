@@ -452,8 +452,8 @@ def write_tracker(args, rows, val, chosen, start, start_res, train, ev, models) 
     cols = [("condition", "condition"), ("trajectories", "trajectories"), ("pos_err_l1_text", "pos_err_l1 (m) IQM "
             "[95 % CI]"), ("pos_err_l1_seeds", "pos_err_l1 per seed"), ("vel_err_l1_text", "vel_err_l1 (m/s) IQM"),
             ("track_time_text", "track_time (s) IQM"), ("power_text", "power (W) IQM"),
-            ("crashed_text", "crashed IQM"), ("crashed_seeds", "crashed per seed"), ("start_pos_err_l1", "starting actor pos_err_l1 (m)"),
-            ("start_crashed", "starting actor crashed")]
+            ("crashed_text", "crashed IQM"), ("crashed_seeds", "crashed per seed"),
+            ("start_pos_err_l1", "starting actor pos_err_l1 (m)"), ("start_crashed", "starting actor crashed")]
     extra = {"seeds": sorted(val), "chosen_seed": chosen, "validation": {str(s): v for s, v in val.items()},
              "models": models, "start_actor": {"commit": START_COMMIT, "path": "artifacts/tracker.pt",
                                                "test": start_res},
