@@ -1,6 +1,6 @@
 """Training the LeNet character recognizer on CPU, and its per-class top-i test accuracy.
 
-Owns: the training configuration (one documented dataclass; defaults = the shipped model),
+Owns: the training configuration (one documented dataclass; defaults = the shipped model's first stage),
 the augmented training stream (every training letter of the three sources + optional font
 glyphs, fresh random pens every epoch, word views and lattice-span views of composed words;
 hwr.trainset), the loop (Adam, cosine learning rate, one
@@ -35,7 +35,9 @@ from hwr.synth import GAP_RANGE, MAX_LETTER_WIDTH
 
 @dataclass
 class TrainConfig:
-    """Hyperparameters of `hwr train` (defaults trained the shipped hwr/models/hwr_lenet.pt)."""
+    """Hyperparameters of `hwr train` (defaults: the first stage of the shipped hwr/models/hwr_lenet.pt,
+    which is that model fine-tuned with init_model, epochs=2, lr=5e-4, lattice_components=True,
+    seed=3; docs/hwr-training.md)."""
 
     epochs: int = 3
     """passes over the augmented training stream"""
@@ -63,7 +65,7 @@ class TrainConfig:
     """at most this many lattice spans per composed word"""
     lattice_components: bool = False
     """lattice views over the lattice with the component cuts (hwr.segment.component_cuts, which
-    recognition uses); False: without them, as the shipped model was trained"""
+    recognition uses); False: without them, as the shipped model's first stage was trained"""
     lattice_mask_p: float = 0.0
     """share of the lattice-view words whose spans are cropped with the neighbours' ink components
     masked out (hwr.segment.span_glyphs with mask); the others unmasked, so the model reads both
