@@ -177,8 +177,10 @@ def test_real_time_flight_against_the_real_time_vehicle(tmp_path):
     """No lockstep: the vehicle runs on the wall clock (as PX4 does), the loop runs on each
     fresh IMU sample (>= rate_hz with a wall-clock fallback) and stamps nothing.
 
-    The vehicle runs at a quarter of real time (`speed=0.25`, sim seconds per wall second),
-    so that the loop keeps up with it by a wide margin on a machine shared with other work;
+    The vehicle runs at a tenth of real time (`speed=0.1`, sim seconds per wall second), so
+    that the loop keeps up with it by a wide margin on a machine shared with other work (at a
+    quarter, with a load average of 11 on 2 cores, the starved loop answered 20 ms of sim time
+    late at p99 and the vehicle crashed while taking off);
     the code paths are those of real time (nothing stamped, wall-clock timers). Seed 3: the
     vehicle's own position error is small at the target (final error ~7 cm, against 18-28 cm
     with seed 2), so `reached` (within 0.3 m) holds with a wide margin."""
@@ -188,7 +190,7 @@ def test_real_time_flight_against_the_real_time_vehicle(tmp_path):
 
     port = free_udp_port()
     server = SitlServer(SitlConfig(offboard_port=port, offboard_local_port=0, gcs_port=None, integrator="lie_euler",
-                                   seed=3, speed=0.25)).start()
+                                   seed=3, speed=0.1)).start()
     world = WorldFrame(np.zeros((10, 10, 10), dtype=bool), np.array([3, 3, 9]), np.array([4, 4, 9]))
     try:
         m = fly(FlightConfig(world=world, connect=f"udpin:127.0.0.1:{port}", backend="geometric", max_wall_s=300,
