@@ -310,19 +310,23 @@ def write_planner(args, rows, val_rows, chosen, reproduced, shipped_ck, same_com
 
 
 def plot_seeds(rows: list[dict], metrics: list[tuple[str, str]], path: Path, label, title: str,
-               chosen: int | None) -> None:
-    """One panel per metric: each seed a dot (the chosen seed outlined), the IQM a bar with its CI."""
+               chosen: int | None, separate: bool = False) -> None:
+    """One panel per metric (with `separate`, per metric and row, each on its own scale): each seed
+    a dot (the chosen seed outlined), the IQM a square with its CI."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
-    fig, axes = plt.subplots(len(metrics), 1, figsize=(max(6, 0.6 * len(rows) + 2), 2.8 * len(metrics)),
-                             squeeze=False)
-    x = np.arange(len(rows))
-    for ax, (m, name) in zip(axes[:, 0], metrics, strict=True):
-        for i, r in enumerate(rows):
+    cols = len(rows) if separate else 1
+    width = 4.5 * cols if separate else max(6, 0.6 * len(rows) + 2)
+    fig, axes = plt.subplots(len(metrics), cols, figsize=(width, 2.8 * len(metrics)), squeeze=False)
+    panels = [(axes[k, j], m, name, [rows[j]] if separate else rows) for k, (m, name) in enumerate(metrics)
+              for j in range(cols)]
+    for ax, m, name, part in panels:
+        x = np.arange(len(part))
+        for i, r in enumerate(part):
             st = r[m]
             if st["iqm"] is None:
                 continue
@@ -334,10 +338,11 @@ def plot_seeds(rows: list[dict], metrics: list[tuple[str, str]], path: Path, lab
             ax.errorbar(i + 0.3, st["iqm"], yerr=[[st["iqm"] - lo], [hi - st["iqm"]]], fmt="s", color="tab:blue",
                         capsize=3, ms=5)
         ax.set_ylabel(name)
-        ax.set_xticks(x, [label(r) for r in rows], rotation=45, ha="right", fontsize=8)
+        ax.set_xticks(x, [label(r) for r in part], rotation=0 if separate else 45,
+                      ha="center" if separate else "right", fontsize=8)
         ax.grid(axis="y", alpha=0.3)
-    axes[0, 0].set_title(title + (f" (orange: seed {chosen}, chosen on validation)" if chosen is not None else ""),
-                         fontsize=9)
+    fig.suptitle(title + (f" (orange: seed {chosen}, chosen on validation)" if chosen is not None else ""),
+                 fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -461,9 +466,9 @@ def write_tracker(args, rows, val, chosen, start, start_res, train, ev, models) 
              "train_sweep": _sweep_info(train), "eval_sweep": _sweep_info(ev)}
     _results.write("tracker_seeds", f"Tracker 'join' stage over {n} training seeds: IQM and 95 % bootstrap CI "
                    "(test trajectories)", rows, cols, notes=notes, extra=extra)
-    plot_seeds(rows, [("pos_err_l1", "pos_err_l1 (m)"), ("power", "power (W)")],
+    plot_seeds(rows, [("pos_err_l1", "pos_err_l1 (m)"), ("crashed", "crashed (fraction)")],
                _results.results_dir() / "tracker_seeds.png", lambda r: r["condition"],
-               f"tracker 'join' stage: {n} seeds (dots), IQM with 95 % CI", chosen)
+               f"tracker 'join' stage: {n} seeds (dots), IQM with 95 % CI", chosen, separate=True)
     print((_results.results_dir() / "tracker_seeds.md").read_text())
 
 
