@@ -65,6 +65,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_byo.py
 	$(PY) benchmarks/bench_tracker.py
 	$(PY) benchmarks/bench_planner.py --ablation --ablation-minutes 5 --ablation-episodes 3000
+	$(PY) benchmarks/bench_planner.py --field --field-name planner_field_dist --field-families thesis,rooms,dense,maze,gaps
 	$(PY) benchmarks/bench_gains.py
 	$(PY) benchmarks/bench_prune.py
 	$(PY) benchmarks/bench_rtl.py --vectors 1000 --planner-vectors 2 $(RTL_SYNTH_ARGS)
@@ -74,6 +75,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_sweep.py
 	$(PY) benchmarks/bench_seeds.py
 	$(PY) benchmarks/bench_hwr.py --words 300 --tune
+	$(PY) benchmarks/bench_hwr.py --profile
 	$(PY) benchmarks/bench_hardening.py
 
 # The same scripts at reduced sizes (minutes, not hours), a smoke test of every benchmark.
