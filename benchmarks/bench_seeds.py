@@ -8,9 +8,10 @@ validation, never on the test scenarios.
 Planner: `edgeflight train planner --preset wave_dist --seed S`, each seed's best.pt (the
 checkpoint chosen on validation during training), then `edgeflight eval planner` on the test
 seed of bench_planner.py (tier thesis and every world family, raw and masked rule).
-Tracker: the last training stage only, `edgeflight train tracker --preset join --init-from A
---seed S` from one starting actor A (the actor of commit START_COMMIT), then `edgeflight eval
-tracker` on the test trajectories, nominal and robust (bench_tracker.py's conditions).
+Tracker: the last training stage only, `edgeflight train tracker --preset TRACKER_PRESET --init-from
+A --seed S` from one starting actor A (the actor of commit START_COMMIT), then `edgeflight eval
+tracker` on the test trajectories, nominal and robust (bench_tracker.py's conditions); the seed
+chosen on validation is the one docs/tracker.md ships.
 
 Writes benchmarks/results/planner_seeds.{json,md,png} and tracker_seeds.{json,md,png}. Run folders
 and the sweeps' own tables go to runs/seeds/ (a rerun resumes every finished trial).
@@ -41,7 +42,9 @@ FAMILIES = ("thesis", "dense", "rooms", "maze", "forest", "gaps", "bugtrap")  # 
 POLICIES = ("raw", "masked")
 PLANNER_METRICS = ("success_rate", "achieve_rate", "avg_waypoints", "avg_thrust_cost")
 TRACKER_METRICS = ("pos_err_l1", "vel_err_l1", "track_time", "tracked", "power", "crashed")
-START_COMMIT = "9cf5102"  # its artifacts/tracker.pt: the polished actor the 'join' stage starts from
+TRACKER_PRESET = "shaped"  # the last stage of the shipped torque actor's recipe (docs/tracker.md)
+START_COMMIT = "8bef98d"  # its artifacts/tracker.pt: the refined actor the 'shaped' stage starts from
+START_DESC = "the refined actor of the previous release, which the shaped stage of docs/tracker.md starts from"
 ROBUST = {"mismatch": 0.2, "noise": True, "gust": "large"}  # bench_tracker.py's robust conditions
 
 
@@ -350,7 +353,7 @@ def plot_seeds(rows: list[dict], metrics: list[tuple[str, str]], path: Path, lab
 
 # ---------------------------------------------------------------- tracker
 def tracker_start_actor() -> Path:
-    """The 'previous actor' the join stage starts from: artifacts/tracker.pt of START_COMMIT."""
+    """The 'previous actor' the last stage starts from: artifacts/tracker.pt of START_COMMIT."""
     path = RUNS / f"tracker_start_{START_COMMIT}.pt"
     if not path.is_file():
         RUNS.mkdir(parents=True, exist_ok=True)
@@ -361,7 +364,7 @@ def tracker_start_actor() -> Path:
 
 
 def tracker_train_spec(seeds: list[int], start: Path, rounds: int | None) -> dict:
-    args = {"preset": "join", "init_from": _rel(start), "out": _rel(RUNS / "tracker") + "/seed-{seed}.pt"}
+    args = {"preset": TRACKER_PRESET, "init_from": _rel(start), "out": _rel(RUNS / "tracker") + "/seed-{seed}.pt"}
     if rounds:
         args["pretrain_rounds"] = rounds
     return {"command": "train tracker", "args": args, "seeds": list(seeds), "out": _rel(RUNS / "tracker_train_sweep"),
@@ -436,12 +439,12 @@ def write_tracker(args, rows, val, chosen, start, start_res, train, ev, models) 
     start_text = ", ".join(f"{c} {fmt_num(r['pos_err_l1'])} m" for c, r in start_res.items())
     notes = "\n".join([
         f"The seeds vary the last training stage only: {n} runs (seeds {', '.join(map(str, sorted(val)))}) of "
-        f"`edgeflight train tracker --preset join --init-from A --seed S --out runs/seeds/tracker/seed-S.pt` "
-        f"({rounds}), all from the same starting actor A = artifacts/tracker.pt of commit {START_COMMIT} (the "
-        f"polished actor that docs/tracker.md's join stage starts from), run by `edgeflight sweep` (local Ray, "
+        f"`edgeflight train tracker --preset {TRACKER_PRESET} --init-from A --seed S --out "
+        f"runs/seeds/tracker/seed-S.pt` ({rounds}), all from the same starting actor A = artifacts/tracker.pt of "
+        f"commit {START_COMMIT} ({START_DESC}), run by `edgeflight sweep` (local Ray, "
         f"{args.num_cpus} trials at once on the 2-core machine shared with other jobs). The stages before it "
-        "(robust, finetune, polish) are one run each. Each run's actor is the one its own validation chose "
-        "(relative score: each condition's position error over the better of PID's and geometric's on the same "
+        "(robust, finetune, polish, join, refine) are one run each. Each run's actor is the one its own validation "
+        "chose (relative score: each condition's position error over the better of PID's and geometric's on the same "
         "validation flights, nominal and robust averaged; the starting actor is a candidate).",
         f"Test: `edgeflight eval tracker --model M --trajectories {args.trajectories} --seed {TRACKER_TEST_SEED}` "
         f"(bench_tracker.py uses 800), nominal and robust (`--mismatch 0.2 --noise --gust large`); the metrics are "
@@ -464,11 +467,11 @@ def write_tracker(args, rows, val, chosen, start, start_res, train, ev, models) 
                                                "test": start_res},
              "test_seed": TRACKER_TEST_SEED, "trajectories": args.trajectories, "rounds": args.rounds or 8,
              "train_sweep": _sweep_info(train), "eval_sweep": _sweep_info(ev)}
-    _results.write("tracker_seeds", f"Tracker 'join' stage over {n} training seeds: IQM and 95 % bootstrap CI "
-                   "(test trajectories)", rows, cols, notes=notes, extra=extra)
+    _results.write("tracker_seeds", f"Tracker '{TRACKER_PRESET}' stage over {n} training seeds: IQM and 95 % "
+                   "bootstrap CI (test trajectories)", rows, cols, notes=notes, extra=extra)
     plot_seeds(rows, [("pos_err_l1", "pos_err_l1 (m)"), ("crashed", "crashed (fraction)")],
                _results.results_dir() / "tracker_seeds.png", lambda r: r["condition"],
-               f"tracker 'join' stage: {n} seeds (dots), IQM with 95 % CI", chosen, separate=True)
+               f"tracker '{TRACKER_PRESET}' stage: {n} seeds (dots), IQM with 95 % CI", chosen, separate=True)
     print((_results.results_dir() / "tracker_seeds.md").read_text())
 
 

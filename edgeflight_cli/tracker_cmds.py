@@ -147,11 +147,11 @@ def train_tracker_cmd(
                                                "shaping, curriculum: docs/tracker.md), 'finetune' (TD3 from "
                                                "--init-from), 'polish' (imitation from --init-from, settled "
                                                "starts weighted up), 'join' (polish towards the joining "
-                                               "teacher), 'refine' (join with smaller steps) or 'ci' (about a "
-                                               "minute)."),
+                                               "teacher), 'refine' (join with smaller steps), 'shaped' (join "
+                                               "towards the shaped teacher) or 'ci' (about a minute)."),
     init_from: Path | None = typer.Option(None, help="Start from this tracker checkpoint's actor (no "
                                                      "pre-training); needed by --preset finetune, polish, join, "
-                                                     "refine."),
+                                                     "refine, shaped."),
     expert_gains: tuple[float, float, float, float, float] | None = typer.Option(
         None, help="Teacher gains KX KV KR KW FB: k_x/m, k_v/m [1/s^2, 1/s], k_R [N m/rad], k_W [N m s/rad], "
                    "feedback limit [g] (default: Lee's)."),
@@ -176,11 +176,12 @@ def train_tracker_cmd(
         raise InputError(f"--mismatch must be a fraction in [0, 0.9), got {mismatch!r}")
     if not (0.0 <= gust_rate <= 1.0):
         raise InputError(f"--gust-rate must be a probability, got {gust_rate!r}")
-    if preset not in ("default", "robust", "finetune", "polish", "join", "refine", "ci"):
-        raise InputError(f"--preset must be 'default', 'robust', 'finetune', 'polish', 'join', 'refine' or 'ci', "
-                         f"got {preset!r}")
-    if (preset in ("finetune", "polish", "join", "refine")) != (init_from is not None):
-        raise InputError("--init-from goes with --preset finetune, polish, join or refine, and they need it")
+    from train.tracker_presets import INIT_PRESETS
+
+    if preset not in ("default", "robust", "ci", *INIT_PRESETS):
+        raise InputError(f"--preset must be one of default, robust, ci, {', '.join(INIT_PRESETS)}; got {preset!r}")
+    if (preset in INIT_PRESETS) != (init_from is not None):
+        raise InputError(f"--init-from goes with --preset {', '.join(INIT_PRESETS)}, and they need it")
     if expert_gains is not None and not all(math.isfinite(g) and g > 0 for g in expert_gains):
         raise InputError(f"--expert-gains must be five positive numbers, got {expert_gains}")
     if resume is not None:
@@ -197,9 +198,8 @@ def train_tracker_cmd(
     from train import tracker_presets as tp
     from train.td3 import TrackerConfig, strip_checkpoint, train_tracker
 
-    if preset in ("finetune", "polish", "join", "refine"):
-        cfg = {"finetune": tp.finetune_config, "polish": tp.polish_config, "join": tp.join_config,
-               "refine": tp.refine_config}[preset](str(init_from))
+    if preset in INIT_PRESETS:
+        cfg = INIT_PRESETS[preset](str(init_from))
     else:
         cfg = {"ci": tp.ci_config, "robust": tp.robust_config, "default": TrackerConfig}[preset]()
     cfg = replace(cfg, seed=seed, extended=state == "extended", time_budget_s=minutes * 60.0, action=action)

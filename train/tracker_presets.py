@@ -1,5 +1,5 @@
-"""The named recipes of `edgeflight train tracker --preset`: robust, finetune, polish, join, refine and ci
-(docs/tracker.md). Owns only these TrackerConfig constructors; the defaults of TrackerConfig
+"""The named recipes of `edgeflight train tracker --preset`: robust, finetune, polish, join, refine, shaped
+and ci (docs/tracker.md). Owns only these TrackerConfig constructors; the defaults of TrackerConfig
 itself (train.td3) are the thesis-shaped torque actor's.
 """
 
@@ -64,3 +64,23 @@ def refine_config(init_from: str, action: str = "torque") -> TrackerConfig:
     round), for an actor that already imitates the joining teacher: the join recipe's lr 3e-4 first
     moved such an actor away from its teacher on the validation flights (docs/tracker.md)."""
     return replace(join_config(init_from, action), pretrain_lr=1e-4, settled_weight=8.0, pretrain_epochs=4)
+
+
+SHAPED_TEACHER = (25.0, 7.0, 5.0, 2.54, 1.0, 12.0, 0.3, 0.5, 48.0, 8.0, 6.0, 0.5, 0.05, 0.127)
+"""The `shaped` recipe's teacher (`uav.joining.ShapedJoining` gains): near the reference Lee's law with
+k_x 25 m, k_v 7 m, k_R 5, k_W 2.54; from 0.3 to 0.5 m away k_R ramps to 12 and the position loop to
+k_x 48 m, k_v 8 m with a square-root speed profile of 6 m/s^2, feedback <= 1 g horizontally and
+0.5 g vertically; yaw k_R 0.05, k_W 0.127 without feed-forward. Chosen on validation flights
+(docs/tracker.md)."""
+
+
+def shaped_config(init_from: str, action: str = "torque") -> TrackerConfig:
+    """`--preset shaped --init-from CKPT`: the join recipe with the shaped joining teacher
+    (SHAPED_TEACHER), which joins faster than the joining teacher, stays as stable under the robust
+    conditions and spends less power on the heading (docs/tracker.md)."""
+    return replace(join_config(init_from, action), expert_gains=SHAPED_TEACHER)
+
+
+INIT_PRESETS = {"finetune": finetune_config, "polish": polish_config, "join": join_config, "refine": refine_config,
+                "shaped": shaped_config}
+"""The recipes that start from a trained actor (`--init-from`), by preset name."""

@@ -237,21 +237,25 @@ class GeometricController(Controller):
         k = 6.5 if attitude_gain is None else float(attitude_gain)
         return np.clip(thrust, self.params.thrust_min, self.params.thrust_max), wc_body - k * er
 
+    def _position_feedback(self, ex: np.ndarray, ev: np.ndarray):
+        """fb = (k_x e_x + k_v e_v) / m [m/s^2], rates(e_v, e_a) = m (d fb/dt, k_x e_a / m) for jerk_c, snap_c."""
+        return (self.kx * ex + self.kv * ev) / self.params.mass, lambda v, a: (self.kx * v + self.kv * a, self.kx * a)
+
     def _terms(self, state, ref):
         m = self.params.mass
         r, w = state.rotation, state.body_rate
         ex = state.position - ref.pos
         ev = state.velocity - ref.vel
-        fb = (self.kx * ex + self.kv * ev) / m  # m/s^2
-        norm = np.linalg.norm(fb, axis=1)
-        scale = np.minimum(1.0, self.max_feedback_acc / np.maximum(norm, 1e-12))[:, None]
+        fb, rates = self._position_feedback(ex, ev)  # m/s^2
+        scale = np.minimum(1.0, self.max_feedback_acc / np.maximum(np.linalg.norm(fb, axis=1), 1e-12))[:, None]
         acc_c = _safe_command_acc(ref.acc - scale * fb, self.min_vertical_acc)
         b3 = r[:, :, 2]
         thrust = m * np.einsum("bi,bi->b", GRAVITY * E3 - acc_c, b3)
         thrust = np.clip(thrust, self.params.thrust_min, self.params.thrust_max)
         ea = GRAVITY * E3 - (thrust / m)[:, None] * b3 - ref.acc
-        jerk_c = ref.jerk - scale * (self.kx * ev + self.kv * ea) / m
-        snap_c = ref.snap - scale * (self.kx * ea) / m
+        dfb, ddfb = rates(ev, ea)
+        jerk_c = ref.jerk - scale * dfb / m
+        snap_c = ref.snap - scale * ddfb / m
         flat = differential_flatness(acc_c, jerk_c, snap_c, ref.yaw, ref.yaw_rate, ref.yaw_acc, mass=m)
         rc = flat.rotation
         er = _attitude_error(rc, r)

@@ -65,6 +65,7 @@ def test_reference_file_eval(tmp_path):
     ("train", "tracker", "--preset", "polish"),
     ("train", "tracker", "--preset", "join"),
     ("train", "tracker", "--preset", "refine"),
+    ("train", "tracker", "--preset", "shaped"),
     ("train", "tracker", "--preset", "polish", "--init-from", "artifacts/tracker.pt",
      "--expert-gains", "25", "7", "-6", "2.54", "0.8"),
 ])
