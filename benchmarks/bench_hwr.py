@@ -45,7 +45,6 @@ sys.path.insert(0, str(ROOT))
 from hwr.data import data_dir  # noqa: E402
 from hwr.eq21 import EqParams, LatticeParams  # noqa: E402
 from hwr.evaluate import evaluate_images, metrics  # noqa: E402
-from hwr.pens import normalize_ink  # noqa: E402
 from hwr.recognize import WordRecognizer  # noqa: E402
 from hwr.synth import read_word_image  # noqa: E402
 
@@ -72,7 +71,7 @@ def _diagnose(items: list[tuple], wr: WordRecognizer) -> dict:
     near_lat = near_seg = n_bnd = in1 = in5 = n_let = 0
     for img, w, boxes, lat in items:
         cuts = lat.lattice.cuts
-        norm = normalize_ink(img, deslant=True) if wr.normalize else img
+        norm = wr.normalized(img)
         seg_cuts = np.array(sorted({c for ab in local_peak_cuts(norm) for c in ab}))
         bnd = [(boxes[i][1] + boxes[i + 1][0]) / 2 for i in range(len(boxes) - 1)]
         near_lat += sum(np.min(np.abs(cuts - x)) <= 2 for x in bnd)

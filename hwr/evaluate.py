@@ -191,13 +191,10 @@ def observe_lattice(wr: WordRecognizer, img: np.ndarray, mask: bool | None = Non
     """WordRecognizer.observe_lattice with the spans cropped by hwr.segment.span_glyphs (mask:
     neighbours' ink components masked out of each span; None: span_glyphs' default). Unmasked,
     the same observations as WordRecognizer.observe_lattice."""
-    from hwr.pens import normalize_ink
     from hwr.segment import build_lattice
 
     lp = wr.lattice_params
-    img = wr._checked(img)
-    if wr.normalize:
-        img = normalize_ink(img, deslant=True)
+    img = wr.normalized(wr._checked(img))
     lat = build_lattice(img, wr.char_width, span_min=lp.span_min, span_max=lp.span_max,
                         max_pieces=lp.max_pieces, delta_ratio=lp.delta_ratio, max_piece=lp.max_piece)
     return observed_on(wr, img, lat, mask)
@@ -256,12 +253,13 @@ def letter_layers(img: np.ndarray, boxes, files) -> list[np.ndarray]:
 
 def deslanted_layers(img: np.ndarray, layers: list[np.ndarray], deslant: bool = True) -> list[np.ndarray]:
     """The letters' own ink in the columns of the image recognition segments: sheared as
-    hwr.pens.normalize_ink deslants the word (shear is linear, so a letter's part is
+    hwr.segment.deslant_for_segmentation deslants the word, if it does (shear is linear, so a letter's part is
     (shear(word + e letter) - shear(word)) / e when both keep the same columns; [] when they do not)."""
     from hwr import pens
+    from hwr.segment import deslant_for_segmentation
 
-    s = pens.estimate_slant(img) if deslant else 0.0
-    if abs(s) < pens.MIN_SLANT:
+    s = deslant_for_segmentation(img)[1] if deslant else 0.0
+    if s == 0.0:
         return layers
     ref = pens.shear(img, -s)
     out = [pens.shear(img + 1e-3 * layer, -s) for layer in layers]
@@ -327,7 +325,6 @@ def lattice_diagnosis(model_path: str | None = None, n_words: int = 150, seed: i
     WordRecognizer crops them.
     """
     from hwr import data as hd
-    from hwr.pens import normalize_ink
     from hwr.segment import candidate_cuts
 
     torch.set_num_threads(1)
@@ -339,7 +336,7 @@ def lattice_diagnosis(model_path: str | None = None, n_words: int = 150, seed: i
         rows, skipped = [], 0
         for img, w, boxes, files in composed_with_letters(src, "val", n_words, seed, words):
             own = deslanted_layers(img, letter_layers(img, boxes, files), wr.normalize)
-            norm = normalize_ink(img, deslant=True) if wr.normalize else img
+            norm = wr.normalized(img)
             if not own:
                 skipped += 1
                 continue

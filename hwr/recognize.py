@@ -23,7 +23,15 @@ from hwr.model import Recognizer, default_model_path, load_checkpoint
 from hwr.pens import normalize_ink
 from hwr.postprocess import LetterStats, gmm_log_ratio, length_bounds
 from hwr.rbp import BeliefNetwork, RBPParams
-from hwr.segment import Lattice, Observation, build_lattice, column_profile, crop_glyphs, observations
+from hwr.segment import (
+    Lattice,
+    Observation,
+    build_lattice,
+    column_profile,
+    crop_glyphs,
+    deslant_for_segmentation,
+    observations,
+)
 from hwr.trie import Trie, build_trie
 
 NETWORKS = ("eq21", "recursion")
@@ -168,11 +176,9 @@ class WordRecognizer:
         return self.recognizer.char_width_px
 
     def observe(self, img: np.ndarray, segmentation: bool = True) -> Observed:
-        """Normalize an ink image (28, W) (slant, pen: hwr.pens.normalize_ink, when the model was trained
-        on normalized ink), segment (or window) it and run LeNet on every observation."""
-        img = self._checked(img)
-        if self.normalize:
-            img = normalize_ink(img, deslant=True)
+        """Normalize an ink image (28, W) (see normalized), segment (or window) it and run LeNet on
+        every observation."""
+        img = self.normalized(self._checked(img))
         obs = observations(img, self.char_width, segmentation)
         glyphs, kept = crop_glyphs(img, obs)
         obs = [o for o, k in zip(obs, kept) if k]
@@ -199,9 +205,7 @@ class WordRecognizer:
         clock = _StageClock(timings)
         pending = []
         for img in images:
-            img = self._checked(img)
-            if self.normalize:
-                img = normalize_ink(img, deslant=True)
+            img = self.normalized(self._checked(img))
             clock.lap("normalize_ink")
             lat = build_lattice(img, self.char_width, span_min=lp.span_min, span_max=lp.span_max,
                                 max_pieces=lp.max_pieces, delta_ratio=lp.delta_ratio, max_piece=lp.max_piece)
@@ -227,6 +231,14 @@ class WordRecognizer:
             at += len(glyphs)
             out.append(Observed(lat.observations(), p, column_profile(img), lattice=lat))
         return out
+
+    def normalized(self, img: np.ndarray) -> np.ndarray:
+        """The image recognition segments, when the model was trained on normalized ink: the slant
+        removed where that separates the letters better (hwr.segment.deslant_for_segmentation), then
+        the pen redrawn (hwr.pens.normalize_ink); else the image itself."""
+        if not self.normalize:
+            return img
+        return normalize_ink(deslant_for_segmentation(img)[0], deslant=False)
 
     @staticmethod
     def _checked(img: np.ndarray) -> np.ndarray:

@@ -193,31 +193,73 @@ class Lattice:
         return [Observation(int(self.cuts[i]), int(self.cuts[j]), "span", int(i)) for i, j in self.spans]
 
 
-def component_cuts(img: np.ndarray, level: float | None = None, min_height: float | None = None) -> np.ndarray:
-    """Cuts from the connected ink components (8-connected, ink > level): the left end and one
-    past the right end of every component at least min_height x the word's ink height tall,
-    and the middle of every column overlap of two consecutive such components (by left end).
-
-    Letters drawn apart but overlapping in x (a negative gap, a long crossbar over the
-    neighbour) leave no valley in the column profile; their own components still end where
-    the letters do. Returns sorted unique columns, (K,) int64 (empty without ink). level and
-    min_height default to COMPONENT_LEVEL and COMPONENT_MIN_HEIGHT (read at call time).
-    """
+def component_extents(img: np.ndarray, level: float | None = None,
+                      min_height: float | None = None) -> list[tuple[int, int]]:
+    """Column extents [x0, x1) of the 8-connected ink components (ink > level) at least
+    min_height x the word's ink height tall, sorted by left end (level and min_height default to
+    COMPONENT_LEVEL and COMPONENT_MIN_HEIGHT, read at call time)."""
     level = COMPONENT_LEVEL if level is None else level
     min_height = COMPONENT_MIN_HEIGHT if min_height is None else min_height
     ink = np.asarray(img) > level
     lab, n = ndimage.label(ink, structure=np.ones((3, 3), bool))
     if n == 0:
-        return np.zeros(0, np.int64)
+        return []
     rows = np.flatnonzero(ink.any(axis=1))
     height = rows[-1] - rows[0] + 1
-    ext = sorted((s[1].start, s[1].stop) for s in ndimage.find_objects(lab)
-                 if s[0].stop - s[0].start >= min_height * height)
+    return sorted((s[1].start, s[1].stop) for s in ndimage.find_objects(lab)
+                  if s[0].stop - s[0].start >= min_height * height)
+
+
+def component_cuts(img: np.ndarray, level: float | None = None, min_height: float | None = None) -> np.ndarray:
+    """Cuts from the connected ink components (component_extents): the left end and one past the
+    right end of every component at least min_height x the word's ink height tall, and the middle
+    of every column overlap of two consecutive such components (by left end).
+
+    Letters drawn apart but overlapping in x (a negative gap, a long crossbar over the
+    neighbour) leave no valley in the column profile; their own components still end where
+    the letters do. Returns sorted unique columns, (K,) int64 (empty without ink).
+    """
+    ext = component_extents(img, level, min_height)
+    if not ext:
+        return np.zeros(0, np.int64)
     out = {c for ab in ext for c in ab}
     for (_, b0), (a1, b1) in zip(ext[:-1], ext[1:]):
         if a1 < b0:
             out.add((a1 + min(b0, b1)) // 2)
     return np.array(sorted(out), np.int64)
+
+
+def column_separation(img: np.ndarray) -> tuple[int, int]:
+    """How badly vertical cuts separate the letters of an image, lower is better: (the px by which
+    consecutive tall ink components (component_extents) overlap in x, summed; minus the number of
+    gap columns: columns inside the ink extent with at most BLANK_STROKES pen widths of ink)."""
+    ext = component_extents(img)
+    overlap = sum(max(0, min(b0, b1) - a1) for (_, b0), (a1, b1) in zip(ext[:-1], ext[1:]))
+    s = column_profile(img)
+    cols = np.flatnonzero(s > 0.5)
+    gaps = int(np.sum(s[cols[0]: cols[-1] + 1] <= BLANK_STROKES * stroke_width(img))) if cols.size else 0
+    return int(overlap), -gaps
+
+
+def deslant_for_segmentation(img: np.ndarray) -> tuple[np.ndarray, float]:
+    """The word image recognition segments, and the slant removed from it (0.0: none).
+
+    The word's slant (hwr.pens.estimate_slant) is removed only when the deslanted image separates
+    better under vertical cuts (column_separation: less x-overlap of the ink components, then more
+    gap columns). Letters written slanted meet along slanted lines, which deslanting makes vertical;
+    upright letters set side by side already meet along vertical lines, and shearing them would
+    slide each letter's top over its neighbour (a shear keeps every row's gaps, not the columns').
+    """
+    from hwr import pens
+
+    img = np.asarray(img, dtype=np.float32)
+    s = pens.estimate_slant(img)
+    if abs(s) < pens.MIN_SLANT:
+        return img, 0.0
+    sheared = pens.shear(img, -s)
+    if column_separation(sheared) < column_separation(img):
+        return sheared, s
+    return img, 0.0
 
 
 def candidate_cuts(img: np.ndarray, char_width_px: float, delta_ratio: float = OVERSEG_DELTA,
@@ -280,18 +322,16 @@ def lattice_from_cuts(img: np.ndarray, cuts: np.ndarray, char_width_px: float, s
     """The lattice over given cut columns (increasing): build_lattice's span rules."""
     cuts = np.asarray(cuts, dtype=np.int64)
     ink = np.concatenate([[0.0], np.cumsum(column_profile(img))])
-    spans = []
-    for j in range(1, cuts.size):
-        for i in range(max(0, j - max_pieces), j):
-            w = cuts[j] - cuts[i]
-            if w > span_max * char_width_px and j - i > 1:
-                continue
-            if w < span_min * char_width_px and j - i > 1:
-                continue
-            if ink[cuts[j]] - ink[cuts[i]] <= 0.5 and j - i > 1:
-                continue
-            spans.append((i, j))
-    return Lattice(cuts, np.asarray(spans, dtype=np.int64).reshape(-1, 2))
+    # every (i, j) with 1 <= j - i <= max_pieces, by end cut j, then start cut i (one array op per rule)
+    j = np.repeat(np.arange(1, cuts.size), max_pieces)
+    i = j - np.tile(np.arange(max_pieces, 0, -1), max(cuts.size - 1, 0))
+    ok = i >= 0
+    i, j = i[ok], j[ok]
+    w = cuts[j] - cuts[i]
+    single = j - i == 1  # a span of one piece is always kept
+    ok = single | ((w <= span_max * char_width_px) & (w >= span_min * char_width_px)
+                   & (ink[cuts[j]] - ink[cuts[i]] > 0.5))
+    return Lattice(cuts, np.stack([i[ok], j[ok]], axis=1).astype(np.int64).reshape(-1, 2))
 
 
 # --- Masking neighbours' ink in a span's crop ---

@@ -6,7 +6,6 @@ import pytest
 
 from hwr import letters
 from hwr.data import ink_columns, normalize_glyph
-from hwr.pens import normalize_ink
 from hwr.postprocess import length_bounds
 from hwr.recognize import WordRecognizer
 
@@ -28,7 +27,7 @@ def words():
 def test_each_span_gets_the_letter_scores_of_its_own_glyph(wr, words):
     for img in words:
         o = wr.observe_lattice(img)
-        norm = normalize_ink(wr._checked(img), deslant=True) if wr.normalize else wr._checked(img)
+        norm = wr.normalized(wr._checked(img))  # the image recognition segments
         cuts, spans = o.lattice.cuts, o.lattice.spans
         c0, c1, kept = ink_columns(norm, cuts[spans[:, 0]], cuts[spans[:, 1]])
         assert kept.all()

@@ -202,3 +202,21 @@ def test_moving_a_cuts_reference_up_gives_the_same_sums(monkeypatch):
     ref = _reference_run(nw, cuts, spans, probs, max_len=9)
     assert len(ids) == len(ref) > 0
     assert np.allclose(el, [v for v, _ in ref], rtol=0, atol=1e-9)
+
+
+def test_lattice_spans_follow_the_rules_one_by_one():
+    # lattice_from_cuts builds its spans with array operations: the same spans as the rules read one pair at a time
+    from hwr.segment import column_profile, lattice_from_cuts
+
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        w = int(rng.integers(5, 160))
+        img = (rng.random((28, w)) < 0.2).astype(np.float32)
+        img[:, rng.random(w) < 0.3] = 0.0
+        cuts = np.unique(rng.integers(0, w + 1, size=int(rng.integers(2, 30))))
+        pieces = int(rng.integers(1, 8))
+        ink = np.concatenate([[0.0], np.cumsum(column_profile(img))])
+        want = [(i, j) for j in range(1, cuts.size) for i in range(max(0, j - pieces), j)
+                if j - i == 1 or (6.0 <= cuts[j] - cuts[i] <= 32.0 and ink[cuts[j]] - ink[cuts[i]] > 0.5)]
+        got = lattice_from_cuts(img, cuts, 20.0, span_min=0.3, span_max=1.6, max_pieces=pieces).spans
+        assert [tuple(s) for s in got.tolist()] == want

@@ -4,12 +4,13 @@ import numpy as np
 
 from hwr import pens
 from hwr.evaluate import deslanted_layers
+from hwr.segment import deslant_for_segmentation
 
 
 def slanted_word():
     img = np.zeros((28, 40), np.float32)
     layers = []
-    for x0 in (4, 20):  # two slanted bars, apart (the word is their sum)
+    for x0 in (4, 14):  # two slanted bars, apart but overlapping in x (the word is their sum)
         layer = np.zeros_like(img)
         for y in range(2, 26):
             x = x0 + int(round(0.4 * (14 - y)))
@@ -22,7 +23,7 @@ def slanted_word():
 def test_deslanted_layers_add_up_to_the_deslanted_word():
     img, layers = slanted_word()
     s = pens.estimate_slant(img)
-    assert abs(s) >= pens.MIN_SLANT  # the word is deslanted at recognition
+    assert abs(s) >= pens.MIN_SLANT and deslant_for_segmentation(img)[1] == s  # deslanted at recognition
     parts = deslanted_layers(img, layers)
     ref = pens.shear(img, -s)
     assert len(parts) == 2 and all(p.shape == ref.shape for p in parts)
