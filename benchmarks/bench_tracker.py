@@ -39,7 +39,8 @@ from uav.rollout import INITIAL_OFFSET, evaluate  # noqa: E402
 import _results  # noqa: E402
 from _results import write  # noqa: E402
 
-METRIC_COLS = ("pos_err_l1", "vel_err_l1", "steady_pos_err_l1", "steady_vel_err_l1", "track_time", "power", "crashed")
+METRIC_COLS = ("pos_err_l1", "vel_err_l1", "steady_pos_err_l1", "steady_vel_err_l1", "track_time", "power", "crashed",
+               "yaw_err")
 CONDITIONS = {"nominal": Conditions(), "robust": Conditions(mismatch=0.2, noise=True, gust="large"),
               "small_gust": Conditions(gust="small"), "large_gust": Conditions(gust="large")}
 BASELINES = ("pid", "geometric", "geometric-rates")
@@ -411,7 +412,7 @@ def main() -> None:
         for name in ctrls:
             for shape, row in res[cond_name][name].items():
                 rows.append({"conditions": cond_name, "controller": name, "shape": shape,
-                             **{k: row[k] for k in METRIC_COLS}})
+                             **{k: row[k] for k in METRIC_COLS}, "yaw_err_deg": np.degrees(row["yaw_err"])})
     tg = targets(res)
     gust_lines = ["| gust | controller | peak deviation [m] | recovery time [s] | recovered | pos_err_l1 [m] "
                   "| crashed |",
@@ -445,6 +446,10 @@ def main() -> None:
         m = t.params.mass
         schedule = (f", k_R {t.kr:g} -> {t.kr_far:g} from {t.near:g} to {t.far:g} m away" if hasattr(t, "kr_far")
                     else "")
+        if hasattr(t, "sqrt_acc"):  # uav.joining.ShapedJoining
+            schedule += (f", position loop -> k_x {t.kx_far / m:g} m, k_v {t.kv_far / m:g} m there with a square-root"
+                         f" profile of {t.sqrt_acc:g} m/s^2, vertical feedback <= {t.max_vertical_fb / 9.81:g} g, yaw"
+                         f" k_R {t.kr_yaw:g}, k_W {t.kw_yaw:g} without feed-forward")
         teacher_note = (f" geometric-teacher: the geometric law with the gains the actor was last trained to"
                         f" imitate (k_x {t.kx / m:g} m, k_v {t.kv / m:g} m, k_R {t.kr:g}, k_W {t.kw:g}, feedback <="
                         f" {t.max_feedback_acc / 9.81:g} g{schedule}), chosen on validation flights; not a baseline"
@@ -455,7 +460,8 @@ Protocol: {len(refs)} test trajectories (`uav.references.test_set({args.seed})`,
 dynamics, the same seeds (start offsets, vehicles, noise, gusts) for every controller. pos/vel errors
 are time means of L1 norms; track_time is the time until |p - p_d| stays below {TRACK_THRESHOLD} m;
 power is momentum-theory rotor power of the applied command (`uav.power`); crashed is the fraction of
-flights that crashed (left out of the other means). Conditions: nominal = the §4.3 protocol; robust =
+flights that crashed (left out of the other means); yaw err is the time mean of |psi - psi_d| (the heading,
+which no other column sees). Conditions: nominal = the §4.3 protocol; robust =
 `--mismatch 0.2 --noise --gust large` ({CONDITIONS['robust'].label()}). actor: `{args.model}`
 ({cfg['input_dim']}-dim input, thrust + torques, {cfg['macs_per_decision']:,} MACs per decision,
 {per_decision_us:.0f} us per decision in torch on one core); actor-rates: `{args.rates_model}` (thrust +
@@ -492,7 +498,8 @@ Plots (from {len(few)} of the trajectories): tracker_paths.png (cf. Fig. 4.5), t
           rows, [("conditions", "conditions"), ("controller", "controller"), ("shape", "shape"),
                  ("pos_err_l1", "pos_err_l1 [m]"), ("vel_err_l1", "vel_err_l1 [m/s]"),
                  ("steady_pos_err_l1", "from 3 s: pos [m]"), ("steady_vel_err_l1", "from 3 s: vel [m/s]"),
-                 ("track_time", "track_time [s]"), ("power", "power [W]"), ("crashed", "crashed")], notes=notes,
+                 ("track_time", "track_time [s]"), ("power", "power [W]"), ("crashed", "crashed"),
+                 ("yaw_err_deg", "yaw err [deg]")], notes=notes,
           extra={"results": res, "conditions": {k: c.as_dict() for k, c in CONDITIONS.items()}, "targets": tg,
                  "state_variants": variants, "figure_eights": user, "int16_closed_loop": closed, "training": training,
                  "macs_per_decision": cfg["macs_per_decision"], "actor_us_per_decision": per_decision_us,

@@ -18,6 +18,8 @@ Metrics per flight (means over flights that did not crash):
   "tracking" means the error is no longer distinguishable from estimation error.
   `tracked` is the fraction of flights that reached it.
 - power [W]: time mean of `uav.power.rotor_power` of the applied (saturated) command.
+- yaw_err [rad]: time mean of |psi - psi_d| (ZYX yaw, wrapped to [0, pi]): the heading, which
+  the position metrics do not see, when the flight recorded it.
 - crashed: the fraction of flights that crashed (crash rules: `uav.rollout`).
 - With gusts: peak_deviation [m] = the largest distance to the reference within
   PEAK_WINDOW (3 s) of the onset; recovery_time [s] = time from the onset until the
@@ -60,6 +62,7 @@ class Flight:
     positions: np.ndarray | None = None  # (K, T, 3) m, when record=True
     gust_onset: np.ndarray | None = None  # (K,) int step
     gust_force: np.ndarray | None = None  # (K, 3) N
+    yaw_err: np.ndarray | None = None  # (K, T) rad, |psi - psi_d| wrapped to [0, pi]
 
 
 def flight_metrics(flight: Flight) -> dict[str, np.ndarray]:
@@ -78,6 +81,8 @@ def flight_metrics(flight: Flight) -> dict[str, np.ndarray]:
     res["track_time"] = np.where(ok, np.where(tracked, (last_above + 1) * flight.dt, t_len * flight.dt), np.nan)
     res["tracked"] = np.where(ok, tracked.astype(float), np.nan)
     res["crashed"] = flight.crashed.astype(float)
+    if flight.yaw_err is not None:
+        res["yaw_err"] = np.where(ok, flight.yaw_err.mean(axis=1), np.nan)
     if flight.gust_onset is not None:
         peak = np.full(k, np.nan)
         recovery = np.full(k, np.nan)

@@ -120,7 +120,7 @@ def fly(controller: Controller, refs: References, seed: int = 0, gust: str | flo
         if part is not None:
             rows = slice(first, first + k)
             schedule = GustSchedule(schedule.onset_steps[rows].copy(), schedule.forces[rows].copy(), schedule.duration)
-    out = {name: np.zeros((k, t_len)) for name in ("pos_err_l1", "vel_err_l1", "distance", "power")}
+    out = {name: np.zeros((k, t_len)) for name in ("pos_err_l1", "vel_err_l1", "distance", "power", "yaw_err")}
     positions = np.zeros((k, t_len, 3)) if record else None
     alive = np.ones(k, dtype=bool)
     crash_step = np.full(k, t_len)
@@ -131,6 +131,8 @@ def fly(controller: Controller, refs: References, seed: int = 0, gust: str | flo
         out["pos_err_l1"][:, n] = np.abs(dp).sum(axis=1)
         out["vel_err_l1"][:, n] = np.abs(state.velocity - ref.vel).sum(axis=1)
         out["distance"][:, n] = np.linalg.norm(dp, axis=1)
+        yaw = np.arctan2(state.rotation[:, 1, 0], state.rotation[:, 0, 0])  # ZYX yaw (uav.so3)
+        out["yaw_err"][:, n] = np.abs((yaw - ref.yaw + np.pi) % (2 * np.pi) - np.pi)
         if record:
             positions[:, n] = state.position
         bad = (~state.is_finite()) | (out["distance"][:, n] > CRASH_DISTANCE) | (state.position[:, 2] > 0.0) \

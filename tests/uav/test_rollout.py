@@ -157,3 +157,19 @@ def test_track_time_peak_and_recovery_on_known_traces():
     assert relative_change(0.42, 1.0) == pytest.approx(0.58)
     assert np.isnan(relative_change(1.0, 0.0))
     assert finite_mean(np.array([1.0, np.nan, 3.0])) == 2.0 and np.isnan(finite_mean(np.array([np.nan])))
+
+
+class _YawLess(GeometricController):
+    """Lee's law without any yaw torque: the heading drifts while the position is tracked."""
+
+    def _control(self, t, state, ref):
+        thrust, torque = super()._control(t, state, ref)
+        return thrust, torque * np.array([1.0, 1.0, 0.0])
+
+
+def test_yaw_error_is_recorded_and_sees_a_controller_that_drops_the_heading(refs):
+    good = flight_metrics(fly(GeometricController(), refs, seed=2))
+    bad = flight_metrics(fly(_YawLess(), refs, seed=2))
+    assert np.all(good["yaw_err"] < np.radians(2.0))
+    assert np.all(bad["yaw_err"] > 5 * good["yaw_err"])
+    assert np.all((bad["yaw_err"] >= 0) & (bad["yaw_err"] <= np.pi))
