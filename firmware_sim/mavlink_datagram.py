@@ -43,7 +43,8 @@ def _decoder(msgtype):
     if sum(lengths) != len(lengths):  # arrays: (start index in the unpacked tuple, length) per field
         plan = [(sum(lengths[:o]), lengths[o]) for o in orders]
     strings = any(c in msgtype.unpacker.format for c in "sc")
-    return msgtype.unpacker, msgtype.unpacker.size, bytes((msgtype.crc_extra,)), tuple(orders), plan, strings
+    pick = operator.itemgetter(*orders) if len(orders) > 1 else (lambda t, o=orders[0]: [t[o]])
+    return msgtype.unpacker, msgtype.unpacker.size, bytes((msgtype.crc_extra,)), pick, plan, strings
 
 
 _DECODERS = {msg_id: _decoder(cls) for msg_id, cls in mavlink.mavlink_map.items()}
@@ -76,16 +77,17 @@ def decode_datagram(data: bytes):
         dec = _DECODERS.get(msg_id)
         if dec is None:
             return None
-        unpacker, size, extra, orders, plan, strings = dec
+        unpacker, size, extra, pick, plan, strings = dec
         crc = data[end - 2] | (data[end - 1] << 8)
-        if crc != _crc(data[i + 1:end - 2], extra):
+        if crc != (_MCRF4XX(extra, _MCRF4XX(data[i + 1:end - 2], 0xFFFF)) if _MCRF4XX is not None
+                   else _crc(data[i + 1:end - 2], extra)):
             return None
         payload = data[i + _HEADER:end - 2]
         if len(payload) < size:
             payload = payload + bytes(size - len(payload))
         t = unpacker.unpack(payload if len(payload) == size else payload[:size])
         if plan is None:
-            fields = [t[o] for o in orders]
+            fields = pick(t)  # the unpacked tuple in field order (a C call, not a comprehension)
         else:
             fields = [t[tip] if (size_ == 1 or isinstance(t[tip], bytes)) else list(t[tip:tip + size_])
                       for tip, size_ in plan]
@@ -116,8 +118,9 @@ def _encoder(msgtype):
     types = dict(zip(msgtype.fieldnames, msgtype.fieldtypes))
     names = tuple(f"_{n}_raw" if types[n] == "char" else n for n in msgtype.ordered_fieldnames)
     lengths = tuple(msgtype.lengths)
-    getter = operator.attrgetter(*names) if sum(lengths) == len(lengths) and len(names) > 1 else None
-    return msgtype.unpacker.pack, getter, names, lengths, bytes((msgtype.crc_extra,))
+    getter = operator.attrgetter(*names) if len(names) > 1 else None
+    arrays = tuple((k, size) for k, size in reversed(tuple(enumerate(lengths))) if size != 1)  # last first
+    return msgtype.unpacker.pack, getter, names, lengths, bytes((msgtype.crc_extra,)), arrays
 
 
 _ENCODERS = {msg_id: _encoder(cls) for msg_id, cls in mavlink.mavlink_map.items()}
@@ -133,21 +136,37 @@ def _values(msg, names, lengths) -> list:
     return values
 
 
-def encode_message(mav, msg) -> bytes:
+def _wire_values(msg, getter, names, lengths, arrays):
+    """The values in wire order, arrays spliced in (`_values`, with one C call for the attributes)."""
+    if getter is None:
+        return _values(msg, names, lengths)
+    values = getter(msg)
+    if not arrays:
+        return values
+    values = list(values)
+    for k, size in arrays:  # from the last array back, so that earlier indices stay valid
+        values[k:k + 1] = values[k][:size]
+    return values
+
+
+def encode_message(mav, msg, keep: bool = True) -> bytes:
     """`msg.pack(mav)` for an unsigned MAVLink 2 link (module docstring): the frame's bytes;
     the caller advances `mav.seq` as after pymavlink's pack. Messages pymavlink would pack
-    differently (no CRC module, signing on) go through `msg.pack(mav)`."""
+    differently (no CRC module, signing on) go through `msg.pack(mav)`. keep False: the
+    message's buffer, header and CRC are left as they were (a sender that drops the message
+    right after, as the simulated vehicle's telemetry: the same bytes, less work)."""
     if _MCRF4XX is None or mav.signing.sign_outgoing:
         return msg.pack(mav)
-    header = msg._header
-    msg_id = header.msgId
-    pack, getter, names, lengths, extra = _ENCODERS[msg_id]
-    payload = pack(*getter(msg)) if getter is not None else pack(*_values(msg, names, lengths))
+    msg_id = msg._header.msgId
+    pack, getter, names, lengths, extra, arrays = _ENCODERS[msg_id]
+    payload = pack(*_wire_values(msg, getter, names, lengths, arrays))
     payload = payload.rstrip(b"\x00") or payload[:1]  # MAVLink 2 drops trailing zeros, keeps one byte
     seq, mlen = mav.seq, len(payload)
     head = _HEADER_V2.pack(_STX_V2, mlen, 0, 0, seq, mav.srcSystem, mav.srcComponent, msg_id & 0xFFFF, msg_id >> 16)
     crc = _MCRF4XX(extra, _MCRF4XX(head[1:] + payload, 0xFFFF))
     buf = head + payload + _CRC_BYTES.pack(crc)
+    if not keep:
+        return buf
     msg._header = mavlink.MAVLink_header(msg_id, 0, 0, mlen, seq, mav.srcSystem, mav.srcComponent)
     msg._payload, msg._crc, msg._msgbuf = payload, crc, bytearray(buf)
     return buf

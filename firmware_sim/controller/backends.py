@@ -24,7 +24,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from uav.controllers import CascadedPID, GeometricController, TrackerObservation, command_from_output
+from firmware_sim.controller.actor_kernel import DenseChainKernel
+from uav.controllers import CascadedPID, GeometricController, TrackerObservation, output_scaling
 from uav.dynamics import QuadrotorParams
 from uav.errors import InputError
 from uav.observation_scalar import ScalarTrackerObservation
@@ -121,7 +122,9 @@ class ActorBackend(TrackerBackend):
     scaling in the bundle), and the command is `uav.controllers.command_from_output(y)`, the
     scaling the actor was trained with. The golden model runs on `export.golden_fast` (the
     same codes at batch 1, without the reference interpreter's per-call overhead) when the
-    bundle is a dense chain; any other bundle runs on `export.golden` (`info()` says which).
+    bundle is a dense chain, as one compiled call where numba is installed
+    (`controller.actor_kernel`, the same codes); any other bundle runs on `export.golden`
+    (`info()` says which).
     """
 
     def __init__(self, model, rtl: dict | None = None, params: QuadrotorParams | None = None, dt: float = 0.01):
@@ -134,8 +137,11 @@ class ActorBackend(TrackerBackend):
         self.scalar_observation = ScalarTrackerObservation(extended=size == 42)
         from export.golden_fast import DenseFastPath, unsupported
 
+        self._scaling = None  # (params, output scaling as floats), see _command_from_output
         self.fast_reason = unsupported(model)
         self.fast = DenseFastPath(model) if self.fast_reason is None else None
+        # the same codes as one compiled call (None without numba): controller.actor_kernel
+        self.kernel = DenseChainKernel.build(self.fast) if self.fast is not None and rtl is None else None
         self.name = "golden" if rtl is None else "rtl"
         source = model.bundle.meta.get("source_config", {}) if isinstance(model.bundle.meta, dict) else {}
         self.action = source.get("action", "torque") if isinstance(source, dict) else "torque"
@@ -169,7 +175,7 @@ class ActorBackend(TrackerBackend):
     def infer(self, obs: np.ndarray) -> np.ndarray:
         """Actor outputs y (B, 4) for observations (B, D)."""
         if self.fast is not None and self.rtl is None and obs.shape[0] == 1:
-            return self.fast.predict_raw(obs)
+            return (self.kernel or self.fast).predict_raw(obs)
         codes = self.model.quantize_inputs({self.input: obs})
         golden = self.model.run_codes(codes)[self.output]
         if self.rtl is not None:
@@ -186,8 +192,22 @@ class ActorBackend(TrackerBackend):
         y = self.infer(obs)
         if self.action != "torque":
             raise InputError("this tracker bundle is a rates (CTBR) actor: fly it with --offboard rates")
-        thrust, torque = command_from_output(y, self.params)
-        return float(thrust[0]), torque[0]
+        return self._command_from_output(y)
+
+    def _command_from_output(self, y) -> tuple[float, np.ndarray]:
+        """`uav.controllers.command_from_output` at batch 1 on Python floats: the same
+        products, sums and clips of float64 numbers (numpy's clip is max-then-min), without
+        the numpy calls of the batched form."""
+        p = self.params
+        scaling = self._scaling
+        if scaling is None or scaling[0] is not p:
+            offset, gain = output_scaling(p)
+            scaling = self._scaling = (p, offset.tolist(), gain.tolist(), float(p.thrust_min), float(p.thrust_max),
+                                       [float(t) for t in p.torque_max])
+        _, offset, gain, lo, hi, t = scaling
+        u = [o + g * v for o, g, v in zip(offset, gain, np.asarray(y, dtype=float)[0].tolist())]
+        torque = np.array([min(max(u[i + 1], -t[i]), t[i]) for i in range(3)])
+        return min(max(u[0], lo), hi), torque
 
     def rates_command(self, t, state, ref, acceleration):
         if self.action != "rates":
@@ -201,6 +221,7 @@ class ActorBackend(TrackerBackend):
         out = super().info()
         out["observation"] = self.observation.size
         out["golden_path"] = "export.golden_fast" if self.fast is not None else f"export.golden ({self.fast_reason})"
+        out["golden_compiled"] = self.kernel is not None  # export.golden_fast's arithmetic as one numba call
         if self.rtl is not None:
             cyc = self.rtl_cycles
             out.update(rtl_simulator=self.rtl["simulator"], rtl_lanes=self.rtl["lanes"],

@@ -83,7 +83,7 @@ class _Link:
             sg.allow_unsigned_callback = lambda _mav, msg_id: msg_id in _ALWAYS_UNSIGNED_OK
 
     def pack(self, msg) -> bytes:
-        buf = encode_message(self.mav, msg)  # msg.pack's bytes (pymavlink's own pack when signing)
+        buf = encode_message(self.mav, msg, keep=False)  # msg.pack's bytes (pymavlink's own pack when signing)
         self.mav.seq = (self.mav.seq + 1) % 256
         return buf
 

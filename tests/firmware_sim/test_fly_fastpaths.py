@@ -182,6 +182,8 @@ def test_frame_encoder_gives_pymavlink_s_bytes_for_every_message():
             want = msg.pack(theirs)
             theirs.seq = (theirs.seq + 1) % 256
             state = (bytes(msg.get_msgbuf()), msg._payload, msg._crc, vars(msg.get_header()).copy())
+            assert encode_message(ours, msg, keep=False) == want, cls.msgname  # the same bytes, msg untouched
+            assert (bytes(msg.get_msgbuf()), msg._payload, msg._crc, vars(msg.get_header())) == state
             got = encode_message(ours, msg)
             ours.seq = (ours.seq + 1) % 256
             assert got == want, cls.msgname
