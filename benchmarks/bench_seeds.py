@@ -424,8 +424,12 @@ def bench_tracker(args) -> None:
 
 
 def write_tracker(args, rows, val, chosen, start, start_res, train, ev, models) -> None:
+    from train.tracker_presets import INIT_PRESETS
+
     n = len(val)
-    rounds = f"{args.rounds} DAgger rounds instead of the preset's 8" if args.rounds else "the preset's 8 DAgger rounds"
+    preset_rounds = INIT_PRESETS[TRACKER_PRESET]("A").pretrain_rounds
+    rounds = (f"{args.rounds} DAgger rounds instead of the preset's {preset_rounds}" if args.rounds
+              else f"the preset's {preset_rounds} DAgger rounds")
     val_table = ["| seed | validation relative score (selection) | chosen after round | nominal pos_err_l1 (m) | "
                  "robust pos_err_l1 (m) | training wall (min) | ships by validation |", "|---|---|---|---|---|---|---|"]
     def num(x):
@@ -465,7 +469,7 @@ def write_tracker(args, rows, val, chosen, start, start_res, train, ev, models) 
     extra = {"seeds": sorted(val), "chosen_seed": chosen, "validation": {str(s): v for s, v in val.items()},
              "models": models, "start_actor": {"commit": START_COMMIT, "path": "artifacts/tracker.pt",
                                                "test": start_res},
-             "test_seed": TRACKER_TEST_SEED, "trajectories": args.trajectories, "rounds": args.rounds or 8,
+             "test_seed": TRACKER_TEST_SEED, "trajectories": args.trajectories, "rounds": args.rounds or preset_rounds,
              "train_sweep": _sweep_info(train), "eval_sweep": _sweep_info(ev)}
     _results.write("tracker_seeds", f"Tracker '{TRACKER_PRESET}' stage over {n} training seeds: IQM and 95 % "
                    "bootstrap CI (test trajectories)", rows, cols, notes=notes, extra=extra)
