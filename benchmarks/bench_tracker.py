@@ -31,6 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from train import eval_tracker as ev  # noqa: E402
+from train.tracker_presets import SHAPED_TEACHER  # noqa: E402
 from uav.metrics import TRACK_THRESHOLD  # noqa: E402
 from uav.mismatch import Conditions  # noqa: E402
 from uav.references import SHAPES, from_positions, test_set  # noqa: E402
@@ -229,9 +230,30 @@ GAIN_VARIANTS = (("geometric, Lee's gains", {}),
                  ("geometric, the polish teacher (k_x 25 m, k_v 7 m, k_R 6)", {"kx": 25.0, "kv": 7.0, "kr": 6.0}),
                  ("geometric, polish teacher with stiffer attitude (k_R 12)", {"kx": 25.0, "kv": 7.0, "kr": 12.0}),
                  ("geometric, the joining teacher (polish teacher, k_R 6 -> 15 from 0.3 to 0.5 m away)",
-                  {"kx": 25.0, "kv": 7.0, "kr": 6.0, "kr_far": 15.0, "near": 0.3, "far": 0.5}))
+                  {"kx": 25.0, "kv": 7.0, "kr": 6.0, "kr_far": 15.0, "near": 0.3, "far": 0.5}),
+                 ("geometric, the joining teacher with a soft yaw axis (k_R 0.05, k_W 0.127, no feed-forward)",
+                  {"vector": (25, 7, 6, 2.54, 0.8, 15, 0.3, 0.5, 25, 7, 1e6, 0.8, 0.05, 0.127)}),
+                 ("geometric, the shaped teacher (uav.joining.ShapedJoining, SHAPED_TEACHER)",
+                  {"vector": SHAPED_TEACHER}))
 """Gain variants of the geometric law flown in the diagnosis (k_x, k_v per unit mass; with kr_far:
-`uav.joining.JoiningGeometric`, k_R scheduled on the distance to the reference)."""
+`uav.joining.JoiningGeometric`, k_R scheduled on the distance to the reference; "vector": a teacher
+gain vector of `uav.joining.joining_teacher`, 14 numbers for `ShapedJoining`)."""
+
+
+class _PowerParts:
+    """Accumulates, per control step, the rotor power of the command's thrust alone, of thrust +
+    roll/pitch torque and of the whole command (`uav.power.rotor_power`): where the power goes."""
+
+    def __init__(self):
+        self.sums, self.n = np.zeros(3), 0
+
+    def add(self, f, tau, params):
+        from uav.power import rotor_power
+
+        f = np.clip(f, params.thrust_min, params.thrust_max)
+        parts = (tau * 0.0, tau * np.array([1.0, 1.0, 0.0]), tau)
+        self.sums += [rotor_power(f, t, params).mean() for t in parts]
+        self.n += 1
 
 
 class _TeacherGap:
@@ -244,6 +266,7 @@ class _TeacherGap:
         self.ctrl, self.lee = ctrl, GeometricController(ctrl.params)
         self.params, self.dt, self.name = ctrl.params, ctrl.dt, ctrl.name
         self.sums, self.n = np.zeros(2), 0
+        self.power = _PowerParts()
 
     def reset(self, batch: int) -> None:
         self.ctrl.reset(batch)
@@ -252,6 +275,7 @@ class _TeacherGap:
     def update(self, t, state, ref):
         f, tau = self.ctrl.update(t, state, ref)
         fl, taul = self.lee.update(t, state, ref)
+        self.power.add(f, tau, self.params)
         if t >= 3.0 - 1e-9:
             self.sums += [np.abs(f - fl).mean(), np.abs(tau[:, :2] - taul[:, :2]).mean()]
             self.n += 1
@@ -262,16 +286,25 @@ def diagnose(models: dict, seed: int) -> None:
     """Where the errors come from, on the validation references of training (never the test set):
     per-phase position error and per-axis steady-state error, nominal and robust, for PID, the
     geometric law (with gain variants) and the given actors. Writes tracker_diagnosis.{json,md}."""
+    from dataclasses import replace
+
     from train.tracker_validation import ROBUST, split_references
-    from uav.controllers import GeometricController
-    from uav.joining import JoiningGeometric
+    from uav.controllers import CascadedPID, GeometricController, PIDGains
+    from uav.joining import JoiningGeometric, joining_teacher
+    from uav.metrics import flight_metrics
     from uav.rollout import fly
 
     _, val = split_references(seed, 8)
     seed_val = seed + 12345  # the training run's validation flights
     mass = ev.make_controller(name="geometric").params.mass
     ctrls = {"pid": ev.make_controller(name="pid")}
+    tuned = PIDGains()  # the PID with its yaw gains (att_p, rate_p) at a quarter: what a soft heading saves it
+    ctrls["pid, yaw gains x 0.25"] = CascadedPID(gains=replace(tuned, att_p=(tuned.att_p[0], tuned.att_p[1] / 4),
+                                                                 rate_p=(tuned.rate_p[0], tuned.rate_p[1] / 4)))
     for label, gains in GAIN_VARIANTS:
+        if "vector" in gains:
+            ctrls[label] = joining_teacher(ctrls["pid"].params, gains["vector"])
+            continue
         g = {k: v * mass if k in ("kx", "kv") else v for k, v in gains.items()}
         ctrls[label] = (JoiningGeometric if "kr_far" in g else GeometricController)(**g)
     ctrls.update({name: ev.make_controller(model=path) for name, path in models.items()})
@@ -286,14 +319,20 @@ def diagnose(models: dict, seed: int) -> None:
                    "pos_err_l1": float(f.pos_err_l1[ok].mean())}
             row |= {f"pos_err_l1 {label}": float(f.pos_err_l1[ok, a:b].mean()) for label, a, b in PHASES}
             row |= {f"steady |e_{ax}|": float(v) for ax, v in zip("xyz", e)}
+            m = flight_metrics(f)
+            row |= {"track_time": float(np.nanmean(m["track_time"])),
+                    "yaw_err_deg": float(np.degrees(np.nanmean(m["yaw_err"])))}
             if gap is not None:
                 row |= dict(zip(("steady thrust gap", "steady torque gap"), map(float, gap.sums / gap.n)))
+                row |= dict(zip(("power thrust", "power xy", "power"), map(float, gap.power.sums / gap.power.n)))
             rows.append(row)
             print(f"diagnosis {cond_name} {name}: {row}", file=sys.stderr, flush=True)
     cols = [("conditions", "conditions"), ("controller", "controller"), ("pos_err_l1", "pos_err_l1 [m]")]
     cols += [(f"pos_err_l1 {label}", f"{label} [m]") for label, _, _ in PHASES]
     cols += [(f"steady |e_{ax}|", f"3-10 s |e_{ax}| [m]") for ax in "xyz"] + [("crashed", "crashed")]
     cols += [("steady thrust gap", "3-10 s thrust gap to Lee [N]"), ("steady torque gap", "torque_xy gap [N m]")]
+    cols += [("track_time", "track_time [s]"), ("yaw_err_deg", "yaw err [deg]"), ("power", "power [W]"),
+             ("power thrust", "power of the thrust alone [W]"), ("power xy", "+ roll/pitch torque [W]")]
     notes = f"""
 Validation references: the last 8 per shape of `uav.references.training_set({seed})` (the ones the
 training run holds out; never the test set), flown with the evaluation protocol (seed {seed_val}).
@@ -301,7 +340,9 @@ pos_err_l1 per phase: time mean of |p - p_d|_1 over 0-1 s (joining the trajector
 away), 1-3 s (settling) and 3-10 s (steady state); |e_x| etc.: per-axis mean |p - p_d| (world frame)
 over 3-10 s; thrust / torque_xy gap (nominal only): mean |difference| over 3-10 s between the command
 flown and what Lee's geometric controller commands on the same states (thrust; roll and pitch torque),
-i.e. how precisely a copy of that teacher reproduces it where the errors are small.
+i.e. how precisely a copy of that teacher reproduces it where the errors are small; power (nominal
+only): the mean rotor power of the command flown (`uav.power`), of its thrust alone and of its thrust
+with the roll/pitch torque (the rest is the yaw torque's share); yaw err: time mean of |psi - psi_d|.
 robust = {ROBUST.label()}. Gains per unit mass (k_x = 16 m etc.); the geometric rows with
 other gains are diagnosis only: the comparison tables use Lee's gains.
 Models: {", ".join(f"{k} = `{v}`" for k, v in models.items())}.
