@@ -345,7 +345,10 @@ class Flight(PhaseMachine):
                 wait = 0.05 if cfg.lockstep else max(0.0, min(0.05, last_step + 1.5 * period - time.monotonic()))
                 self.link.wait_readable(wait)
                 for msg in self.link.receive():
-                    t_in, cpu_in = time.perf_counter(), time.thread_time()
+                    # the step's CPU clock starts at the frame's last message, the only one a step
+                    # follows (time.thread_time is a system call: not for every message)
+                    t_in = time.perf_counter()
+                    cpu_in = time.thread_time() if msg.get_type() == "HIGHRES_IMU" else None
                     frame = self._handle(msg)
                     if self.phase in TERMINAL:
                         if not lingering:

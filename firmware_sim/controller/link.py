@@ -104,6 +104,13 @@ class TlogWriter:
         self._f.write(struct.pack(">Q", usec) + bytes(buf))
         self.messages += 1
 
+    def write_many(self, msgs, wall_time: float) -> None:
+        """`write` of each message, all with the same stamp, as one file write."""
+        stamp = struct.pack(">Q", int(wall_time * 1e6))
+        chunks = [stamp + bytes(buf) for buf in (m.get_msgbuf() for m in msgs) if buf]
+        self._f.write(b"".join(chunks))
+        self.messages += len(chunks)
+
     def close(self) -> None:
         if not self._f.closed:
             self._f.close()
@@ -173,15 +180,10 @@ class VehicleLink:
                 parsed.append(msg)
         if not parsed:
             return out
-        now = time.time()  # what came in together is stamped together (one read of the socket)
-        tlog = self.tlog
-        for msg in parsed:
-            if msg.get_type() == "BAD_DATA":
-                self.rx_bad += 1
-                continue
-            if tlog is not None:
-                tlog.write(msg, now)
-            out.append(msg)
+        out = [msg for msg in parsed if msg.get_type() != "BAD_DATA"]
+        self.rx_bad += len(parsed) - len(out)
+        if self.tlog is not None and out:
+            self.tlog.write_many(out, time.time())  # what came in together is stamped together (one read)
         if out:
             self.rx_messages += len(out)
             self.last_rx_wall = time.monotonic()

@@ -134,17 +134,33 @@ class Sensors:
         self._e_att = [init[6 + i] * n.attitude_std for i in range(3)]
         self._e_gps = [init[9] * n.gps_horizontal_std, init[10] * n.gps_horizontal_std,
                        init[11] * n.gps_vertical_std]
+        self._normals: list[float] = []  # variates drawn ahead, in stream order (`_draw`)
+        self._next = 0
         self.imu: ImuSample | None = None
         self.gps: GpsSample | None = None
         self.estimate: Estimate | None = None
         self.gps_fresh = False
+
+    _AHEAD = 4096  # variates drawn per refill
+
+    def _draw(self, n: int) -> list[float]:
+        """The next n standard normal variates of the generator's stream: the numbers
+        `standard_normal(n)` would give here (the generator fills an array one variate after
+        the other, so drawing ahead in blocks changes none of them), one numpy call per
+        refill instead of one per step."""
+        k = self._next
+        if k + n > len(self._normals):
+            self._normals = self._normals[k:] + self._rng.standard_normal(self._AHEAD).tolist()
+            k = 0
+        self._next = k + n
+        return self._normals[k:k + n]
 
     def update(self, position, velocity, rotation, body_rate, accel_world) -> None:
         """New samples from the true state after a step: position, velocity (3,) NED [m, m/s],
         rotation 3x3 (nested sequences, body -> world), body_rate (3,) [rad/s] and the true
         world acceleration over the step (3,) [m/s^2] (gravity included in the motion)."""
         n = self.noise
-        w = self._rng.standard_normal(self._DRAWS).tolist()
+        w = self._draw(self._DRAWS)
         # IMU: specific force = a - g e3, in the body frame
         sf = _mat_t_vec(rotation, (accel_world[0], accel_world[1], accel_world[2] - GRAVITY))
         accel = (sf[0] + n.accel_std * w[0], sf[1] + n.accel_std * w[1], sf[2] + n.accel_std * w[2])
@@ -171,7 +187,7 @@ class Sensors:
         # GPS at its own rate
         self.gps_fresh = self._step % self._gps_every == 0
         if self.gps_fresh:
-            g = self._rng.standard_normal(6).tolist()
+            g = self._draw(6)
             eg = self._e_gps
             sig = (n.gps_horizontal_std, n.gps_horizontal_std, n.gps_vertical_std)
             for i in range(3):

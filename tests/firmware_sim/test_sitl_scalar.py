@@ -148,3 +148,21 @@ def test_compiled_kernel_is_built_in_memory_when_no_cache_folder_is_writable(mon
         z = [tuple(rng.normal(size=3)) for _ in range(4)]
         args = (rk4, z[0], z[1], eye, z[2], 9.0, z[3], (0.0, 0.0, 9.81), 0.004, (0.1, -0.2, 0.05))
         np.testing.assert_allclose(kernel(*args), integrate(*args), rtol=0, atol=1e-12)
+
+
+def test_sensor_noise_drawn_ahead_is_the_generator_s_stream():
+    """Sensors draws its normal variates in blocks; every sample equals the one drawn per step
+    (standard_normal(16) per step, 6 more at each GPS fix), across several block refills."""
+    from firmware_sim.sitl.sensors import Sensors
+
+    class PerStep(Sensors):
+        def _draw(self, n):
+            return self._rng.standard_normal(n).tolist()
+
+    ahead, per_step = Sensors(0.004, seed=7), PerStep(0.004, seed=7)
+    rot = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+    for k in range(700):  # 700 x 16 + 70 x 6 variates: three refills of 4096
+        args = ((0.01 * k, 0.0, -1.0), (0.1, 0.0, 0.0), rot, (0.0, 0.01, 0.0), (0.0, 0.0, 0.0))
+        ahead.update(*args)
+        per_step.update(*args)
+        assert ahead.imu == per_step.imu and ahead.estimate == per_step.estimate and ahead.gps == per_step.gps
