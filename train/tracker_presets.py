@@ -77,9 +77,8 @@ k_x 48 m, k_v 8 m with a square-root speed profile of 6 m/s^2, feedback <= 1 g h
 def shaped_config(init_from: str, action: str = "torque") -> TrackerConfig:
     """`--preset shaped --init-from CKPT`: the join recipe with the shaped joining teacher
     (SHAPED_TEACHER), which joins faster than the joining teacher, stays as stable under the robust
-    conditions and spends less power on the heading, and with 14 DAgger rounds of 4 epochs instead
-    of 8 of 3: in 8 rounds the validation score was still falling (docs/tracker.md)."""
-    return replace(join_config(init_from, action), expert_gains=SHAPED_TEACHER, pretrain_rounds=14, pretrain_epochs=4)
+    conditions and spends less power on the heading (docs/tracker.md)."""
+    return replace(join_config(init_from, action), expert_gains=SHAPED_TEACHER)
 
 
 INIT_PRESETS = {"finetune": finetune_config, "polish": polish_config, "join": join_config, "refine": refine_config,
