@@ -19,8 +19,12 @@ Three parts, each writing a JSON file and a markdown table with benchmarks/_resu
 - `--profile` (hwr_profile): the same held-out words one at a time, stage by stage
   (normalize_ink, lattice, glyphs, LeNet, eq. 2.1) with the sizes that drive them, one
   `hwr recognize` call on them, and the same profile on validation-writer words.
+- `--frames` (hwr_frames): on validation-writer words only, the frame recognition segments in:
+  always deslanted, deslanted only when that separates the letters better under vertical cuts
+  (hwr.segment.deslant_for_segmentation, the default) and never deslanted, on the words as
+  composed and on the same words slanted (a slanted writer): eq. 2.1's top-1 / top-20.
 
-Usage: python benchmarks/bench_hwr.py [--tune | --profile] [--words 300] [--seed 0] [--quick]
+Usage: python benchmarks/bench_hwr.py [--tune | --profile | --frames] [--words 300] [--seed 0] [--quick]
 """
 
 from __future__ import annotations
@@ -333,6 +337,59 @@ def profile(n_words: int, seed: int, n_val: int) -> None:
     print(json.dumps({"checks": checks}))
 
 
+FRAME_SLANT = 0.35  # the shear of the 'slanted' words of --frames (dx per unit of height)
+
+
+def frames(n_words: int) -> None:
+    """--frames: eq. 2.1 on validation-writer words with the word deslanted always, when it separates, never."""
+    from hwr import pens
+    from hwr import segment as hs
+    from hwr.evaluate import composed_words
+    from hwr.segment import deslant_for_segmentation
+
+    load_start = round(os.getloadavg()[0], 2)
+    wr = WordRecognizer.load()
+    modes = {"always deslanted (before)": lambda img: pens.normalize_ink(img, deslant=True),
+             "deslanted when that separates the letters (default)": wr.normalized,
+             "never deslanted": lambda img: pens.normalize_ink(img, deslant=False)}
+    rows = []
+    for name in TEST_SETS:
+        words = composed_words(name, "val", n_words, 11, wr.trie.words)
+        for kind, items in (("as composed", words),
+                            (f"slanted by {FRAME_SLANT}", [(pens.shear(img, FRAME_SLANT), w) for img, w in words])):
+            deslanted = float(np.mean([deslant_for_segmentation(img)[1] != 0.0 for img, _ in items]))
+            for mode, fn in modes.items():
+                wr.normalized = fn  # the instance's normalization for this mode
+                m = evaluate_images(items, wr, systems=("rbp",))["systems"]["rbp"]
+                rows.append({"letters": name, "words": kind, "frame": mode, "n": m["n_images"],
+                             "deslanted_share": deslanted if "default" in mode else None,
+                             **{k: m[k] for k in ("top1", "top5", "top20", "expected_rank", "mean_candidates")}})
+            print(f"{name} {kind}: done", file=sys.stderr)
+        del wr.normalized
+        # the candidate cuts before this change (no touching cuts, extra cuts every 0.45 T_w), default frame
+        default = wr.lattice_params
+        wr.lattice_params = replace(default, max_piece=0.45)
+        hs.TOUCHING_CUTS = False
+        try:
+            m = evaluate_images(words, wr, systems=("rbp",))["systems"]["rbp"]
+        finally:
+            hs.TOUCHING_CUTS, wr.lattice_params = True, default
+        rows.append({"letters": name, "words": "as composed", "frame": "default; cuts as before (no touching "
+                     "cuts, max_piece 0.45)", "n": m["n_images"], "deslanted_share": None,
+                     **{k: m[k] for k in ("top1", "top5", "top20", "expected_rank", "mean_candidates")}})
+    cols = [("letters", "letters"), ("words", "words"), ("frame", "frame"), ("n", "n"),
+            ("deslanted_share", "share deslanted"), ("top1", "top-1"), ("top5", "top-5"), ("top20", "top-20"),
+            ("expected_rank", "E[rank]"), ("mean_candidates", "candidates")]
+    _results.write("hwr_frames", "hwr: the frame recognition segments in, on validation writers", rows, cols,
+                   notes=f"Validation-writer words only ({n_words} per letter set, composed in memory as `hwr compose` "
+                   "composes: omniglot_latin writers 13-16, emnist_sample's validation files; seed 11, the words of "
+                   "the model selection), eq. 2.1 (the default network). 'slanted': the same images sheared by "
+                   f"{FRAME_SLANT} (a writer's slant: the letters meet along slanted lines). share deslanted: the "
+                   "words the default deslants. 1-min load average at the start: "
+                   f"{load_start}.",
+                   extra={"slant": FRAME_SLANT, "validation_seed": 11, "load_avg_1min_start": load_start})
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--words", type=int, default=300, help="composed words per letter set")
@@ -341,7 +398,14 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="20 words per set, into results/quick/")
     ap.add_argument("--profile", action="store_true",
                     help="the profile part (hwr_profile): held-out words, one recognize call, validation words")
+    ap.add_argument("--frames", action="store_true",
+                    help="the frame recognition segments in, on validation writers (hwr_frames)")
     args = ap.parse_args()
+    if args.frames:
+        if args.quick:
+            _results.use_quick()
+        frames(20 if args.quick else 300)
+        return
     if args.quick:
         _results.use_quick()
         args.words = 20

@@ -195,8 +195,8 @@ class LatticeParams:
     """prefixes more than this (ln units) below the best at a cut are dropped"""
     delta_ratio: float = 0.15
     """over-segmentation: a profile valley this deep (x Delta) is a candidate cut (hwr.segment.candidate_cuts)"""
-    max_piece: float = 0.45
-    """over-segmentation: extra cuts keep pieces at most this wide (x T_w)"""
+    max_piece: float = 0.5
+    """over-segmentation: extra cuts keep pieces at most this wide (x T_w; 0.45 before the touching cuts)"""
     span_min: float = 0.3
     """narrowest letter hypothesis (x T_w)"""
     span_max: float = 1.6

@@ -167,13 +167,16 @@ def crop_glyphs(img: np.ndarray, obs: list[Observation]) -> tuple[np.ndarray, np
 # --- Over-segmentation lattice (Algorithm 1 over-segmenting; the belief network merges) ---
 
 OVERSEG_DELTA = 0.15  # a valley this far (x Delta) below both neighbouring peaks is a candidate cut
-MAX_PIECE = 0.45  # x T_w: longer runs between candidate cuts get evenly spaced extra cuts
+MAX_PIECE = 0.5  # x T_w: longer runs between candidate cuts get evenly spaced extra cuts
 SPAN_MIN = 0.3  # x T_w: narrowest letter hypothesis
 SPAN_MAX = 1.6  # x T_w: widest letter hypothesis
 MAX_PIECES = 6  # a letter hypothesis spans at most this many pieces
 COMPONENT_LEVEL = 0.3  # ink above this level forms the connected components of component_cuts
 COMPONENT_MIN_HEIGHT = 0.4  # x ink height: shorter components (dots, specks) give no cuts
 COMPONENT_MERGE_PX = 2  # a component cut this close to another candidate cut is not added
+TOUCH_WIDTH = 1.5  # x T_w: an ink component this wide holds touching letters and gets contour cuts
+CONTOUR_DEPTH = 3.0  # px: a contour valley at least this deep below both neighbouring extremes is a cut
+TOUCHING_CUTS = True  # candidate_cuts adds touching_cuts by default
 
 
 @dataclass(frozen=True)
@@ -262,9 +265,43 @@ def deslant_for_segmentation(img: np.ndarray) -> tuple[np.ndarray, float]:
     return img, 0.0
 
 
+def _contour_extremes(contour: np.ndarray, depth: float) -> list[int]:
+    """Interior maxima of a (3-tap smoothed) contour at least `depth` above both neighbouring minima."""
+    smooth = np.convolve(np.pad(contour, 1, mode="edge"), np.ones(3) / 3, mode="valid")
+    peaks, _ = _peaks_valleys(smooth, depth)
+    return [p for p in peaks if 0 < p < smooth.size - 1]
+
+
+def touching_cuts(img: np.ndarray, char_width_px: float, width: float | None = None,
+                  depth: float | None = None) -> np.ndarray:
+    """Cuts inside ink components wide enough to hold touching letters, (K,) sorted columns.
+
+    An 8-connected component (ink > COMPONENT_LEVEL) wider than width x T_w (default TOUCH_WIDTH)
+    holds letters that touch; where two of them join, the component's own upper contour (its
+    top-most ink row, column by column) dips and its lower contour rises. Every such dip or rise
+    at least depth px (default CONTOUR_DEPTH) below / above both neighbouring extremes is a cut.
+    Narrower components (single letters) give none: a letter's inner valleys (the arches of m, n,
+    u) would only add wrong splits.
+    """
+    width = TOUCH_WIDTH if width is None else width
+    depth = CONTOUR_DEPTH if depth is None else depth
+    lab, _ = ndimage.label(np.asarray(img) > COMPONENT_LEVEL, structure=np.ones((3, 3), bool))
+    out: list[int] = []
+    for k, box in enumerate(ndimage.find_objects(lab), 1):
+        a, b = box[1].start, box[1].stop
+        if b - a <= width * char_width_px:
+            continue
+        own = lab[:, a:b] == k
+        h = own.shape[0]
+        top = np.where(own.any(axis=0), own.argmax(axis=0), h).astype(np.float64)  # row index: down = larger
+        bottom = np.where(own.any(axis=0), h - 1 - own[::-1].argmax(axis=0), -1).astype(np.float64)
+        out += [a + p for p in _contour_extremes(top, depth)] + [a + p for p in _contour_extremes(-bottom, depth)]
+    return np.unique(np.asarray(out, np.int64))
+
+
 def candidate_cuts(img: np.ndarray, char_width_px: float, delta_ratio: float = OVERSEG_DELTA,
                    max_piece: float = MAX_PIECE, blank_threshold: float | None = None,
-                   components: bool = True) -> np.ndarray:
+                   components: bool = True, touching: bool | None = None) -> np.ndarray:
     """Algorithm 1 tuned to over-segment: every cut a letter boundary may lie at, (C,) columns.
 
     Candidate cuts: the ends of the ink; the middle of every run of gap columns (profile <= T,
@@ -273,7 +310,8 @@ def candidate_cuts(img: np.ndarray, char_width_px: float, delta_ratio: float = O
     below both neighbouring peaks; then, between consecutive cuts farther apart than
     max_piece * T_w, evenly spaced extra cuts (touching letters without a valley); with
     components, the cuts of component_cuts (letters overlapping in x) that lie more than
-    COMPONENT_MERGE_PX from every other candidate cut.
+    COMPONENT_MERGE_PX from every other candidate cut; with touching (default TOUCHING_CUTS), the
+    cuts of touching_cuts (letters joined inside one component) more than 1 px from every other.
     """
     img = np.asarray(img, dtype=np.float64)
     s = column_profile(img)
@@ -305,6 +343,12 @@ def candidate_cuts(img: np.ndarray, char_width_px: float, delta_ratio: float = O
         comp = comp[(comp > x0) & (comp < x1)]
         near = np.abs(comp[:, None] - out[None, :]).min(axis=1) <= COMPONENT_MERGE_PX if comp.size else comp
         out = np.unique(np.concatenate([out, comp[~near]]))
+    if TOUCHING_CUTS if touching is None else touching:
+        touch = touching_cuts(img, char_width_px)
+        touch = touch[(touch > out[0]) & (touch < out[-1])]
+        if touch.size:
+            near = np.abs(touch[:, None] - out[None, :]).min(axis=1) <= 1
+            out = np.unique(np.concatenate([out, touch[~near]]))
     return out
 
 

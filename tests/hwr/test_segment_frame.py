@@ -4,7 +4,7 @@ the junction of two touching glyphs."""
 import numpy as np
 
 from hwr import pens
-from hwr.segment import candidate_cuts, column_separation, deslant_for_segmentation
+from hwr.segment import candidate_cuts, column_separation, deslant_for_segmentation, touching_cuts
 
 
 def ring(h=20, w=12, t=3):
@@ -58,3 +58,14 @@ def test_touching_overlapping_glyphs_get_a_cut_near_their_junction():
     assert np.all(img[:, 4:26].sum(axis=0) >= 6)  # every column holds two strokes or more: no valley to speak of
     cuts = candidate_cuts(img, char_width_px=14.0)
     assert np.min(np.abs(cuts - 15)) <= 2  # the merged edges are columns 14 and 15
+
+
+def test_contour_cuts_split_a_wide_component_at_its_dip_and_leave_single_letters_alone():
+    img = side_by_side(ring(), ring(), gap=4)
+    img[20:24, 16:20] = 1.0  # joined along the bottom: one ink component 28 px wide (> 1.5 T_w)
+    cuts = touching_cuts(img, char_width_px=14.0)
+    assert cuts.size >= 1 and np.all((cuts >= 15) & (cuts <= 20))  # where the upper contour dips to the join
+    assert set(cuts.tolist()) & set(candidate_cuts(img, char_width_px=14.0).tolist())  # among the candidates
+    m_like = side_by_side(ring(h=20, w=18))
+    m_like[4:10, 10:12] = 0.0  # a notch in the top bar: a dip inside one letter
+    assert touching_cuts(m_like, char_width_px=14.0).size == 0  # 18 px: one letter (< 1.5 T_w), no cut
