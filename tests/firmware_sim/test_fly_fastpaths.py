@@ -194,6 +194,20 @@ def test_frame_encoder_gives_pymavlink_s_bytes_for_every_message():
     assert encode_message(signed, hb)[2] & 0x01  # a signing link keeps pymavlink's signed pack
 
 
+def test_decoded_messages_equal_pymavlink_s_attribute_for_attribute():
+    """Every message of the dialect, decoded, has exactly the attributes pymavlink's parser gives
+    (the header, buffer, payload and CRC the decoder sets included)."""
+    rng = np.random.default_rng(12)
+    mav = M.MAVLink(None, 3, 1)
+    for cls in M.mavlink_map.values():
+        data = _example_message(cls, rng).pack(mav)
+        got, want = decode_datagram(data), _parse_with_pymavlink(data)
+        assert got is not None and len(got) == len(want) == 1, cls.msgname
+        a, b = vars(got[0]).copy(), vars(want[0]).copy()
+        assert vars(a.pop("_header")) == vars(b.pop("_header")), cls.msgname
+        assert a == b and type(got[0]) is type(want[0]), cls.msgname
+
+
 def test_reference_table_equals_the_trajectory_s_samples():
     from firmware_sim.controller.mission import AStarPlanner, WorldFrame, mission_trajectory
     from firmware_sim.controller.reference_table import ReferenceTable
