@@ -18,9 +18,9 @@ from amaranth.hdl import Module, Signal, signed
 from amaranth.lib import wiring
 from amaranth.lib.wiring import In, Out
 
-from hdl.lane import MacLane
+from hdl.lane import LaneControl, MacLane
 from hdl.params import BIAS_BITS, WORD_BITS
-from hdl.postproc import LEAKY_BITS, SHIFT_BITS, Activation, PostProcess
+from hdl.postproc import LEAKY_BITS, SHIFT_BITS, Activation, PostControl, PostProcess
 from hdl.widths import select
 
 
@@ -52,11 +52,12 @@ class MacArray(wiring.Component):
         m = Module()
         n, a = self.lanes, self.acc_bits
         lanes = []
+        m.submodules.lane_control = ctl = LaneControl()  # one set of pipeline flags for all lanes
+        m.d.comb += [ctl.valid.eq(self.valid), ctl.first.eq(self.first), ctl.last.eq(self.last)]
         for i in range(n):
-            lane = MacLane(a)
+            lane = MacLane(a, control=ctl)
             m.submodules[f"lane{i}"] = lane
-            m.d.comb += [lane.x.eq(self.x[i]), lane.w.eq(self.w[i]), lane.valid.eq(self.valid),
-                         lane.first.eq(self.first), lane.last.eq(self.last), lane.max_mode.eq(self.max_mode)]
+            m.d.comb += [lane.x.eq(self.x[i]), lane.w.eq(self.w[i]), lane.max_mode.eq(self.max_mode)]
             lanes.append(lane)
 
         # reduction tree: level 0 is the lanes' accumulators (valid in the cycle of `done`)
@@ -76,14 +77,13 @@ class MacArray(wiring.Component):
             done.append(d)
         m.d.comb += self.post_valid.eq(select(done, self.reduce_log2))
 
+        m.submodules.post_control = pctl = PostControl()  # one set of stage controls for all units
+        m.d.comb += [pctl.valid.eq(self.post_valid), pctl.shift.eq(self.shift), pctl.leaky_shift.eq(self.leaky_shift),
+                     pctl.activation.eq(self.activation), self.y_valid.eq(pctl.y_valid)]
         for p in range(n):
-            post = PostProcess(a)
+            post = PostProcess(a, control=pctl)
             m.submodules[f"post{p}"] = post
             choice = select([levels[k][p % (n >> k)] for k in range(self.log2 + 1)], self.reduce_log2)
-            m.d.comb += [post.acc.eq(choice), post.bias.eq(self.bias[p]),
-                         post.bias_en.eq(self.bias_en), post.shift.eq(self.shift),
-                         post.leaky_shift.eq(self.leaky_shift), post.activation.eq(self.activation),
+            m.d.comb += [post.acc.eq(choice), post.bias.eq(self.bias[p]), post.bias_en.eq(self.bias_en),
                          post.valid.eq(self.post_valid), self.y[p].eq(post.y)]
-            if p == 0:
-                m.d.comb += self.y_valid.eq(post.y_valid)
         return m

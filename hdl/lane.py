@@ -30,8 +30,9 @@ class MacLane(wiring.Component):
     bits, K <= Kmax products plus an int32 bias never overflow (docs/bundle-format.md 4.3).
     """
 
-    def __init__(self, acc_bits: int):
+    def __init__(self, acc_bits: int, control=None):
         self.acc_bits = acc_bits
+        self.control = control  # a LaneControl shared by the lanes of an array, or None: own flags
         super().__init__({
             "x": In(signed(WORD_BITS)),
             "w": In(signed(WORD_BITS)),
@@ -49,15 +50,18 @@ class MacLane(wiring.Component):
         # matter only where a flag says so, and a reset-free register costs no reset logic
         x_r = Signal(signed(WORD_BITS), reset_less=True)
         w_r = Signal(signed(WORD_BITS), reset_less=True)
-        v1, f1, l1 = Signal(), Signal(), Signal()
-        m.d.sync += [x_r.eq(self.x), w_r.eq(self.w), v1.eq(self.valid), f1.eq(self.first), l1.eq(self.last)]
+        m.d.sync += [x_r.eq(self.x), w_r.eq(self.w)]
+        ctl = self.control
+        if ctl is None:
+            ctl = LaneControl()
+            m.submodules.control = ctl
+            m.d.comb += [ctl.valid.eq(self.valid), ctl.first.eq(self.first), ctl.last.eq(self.last)]
+        v2, f2 = ctl.v2, ctl.f2
 
         term = Signal(signed(2 * WORD_BITS), reset_less=True)  # product, or x itself in max mode
-        v2, f2, l2 = Signal(), Signal(), Signal()
-        m.d.sync += [term.eq(Mux(self.max_mode, x_r, x_r * w_r)), v2.eq(v1), f2.eq(f1), l2.eq(l1)]
+        m.d.sync += term.eq(Mux(self.max_mode, x_r, x_r * w_r))
 
         acc = Signal(signed(self.acc_bits), reset_less=True)
-        done = Signal()
         wide = widen(m, term, self.acc_bits, "term_wide")  # operands of one width in the Verilog
         total = Signal(signed(self.acc_bits))
         m.d.comb += total.eq(acc + wide)  # never wraps: the sum bound is in the class docstring
@@ -68,8 +72,24 @@ class MacLane(wiring.Component):
                 m.d.sync += acc.eq(Mux(wide > acc, wide, acc))
             with m.Else():
                 m.d.sync += acc.eq(total)
-        m.d.sync += done.eq(v2 & l2)
-        m.d.comb += [self.acc.eq(acc), self.done.eq(done)]
+        m.d.comb += [self.acc.eq(acc), self.done.eq(ctl.done)]
+        return m
+
+
+class LaneControl(wiring.Component):
+    """The flags of a lane's pipeline (valid, first, last delayed to the product and the
+    accumulator stages): the same for every lane of an array, which builds one and gives it
+    to all its lanes (a simulator then updates one set of flags, not one per lane)."""
+
+    def __init__(self):
+        super().__init__({"valid": In(1), "first": In(1), "last": In(1),
+                          "v2": Out(1), "f2": Out(1), "done": Out(1)})
+
+    def elaborate(self, platform):
+        m = Module()
+        v1, f1, l1, l2 = Signal(), Signal(), Signal(), Signal()
+        m.d.sync += [v1.eq(self.valid), f1.eq(self.first), l1.eq(self.last),
+                     self.v2.eq(v1), self.f2.eq(f1), l2.eq(l1), self.done.eq(self.v2 & l2)]
         return m
 
 

@@ -37,8 +37,9 @@ class PostProcess(wiring.Component):
     """y = sat16(act(rshift(acc + bias, n))) four cycles after (acc, bias, valid); every
     control input travels with its data, so it may change every cycle."""
 
-    def __init__(self, acc_bits: int):
+    def __init__(self, acc_bits: int, control=None):
         self.acc_bits = acc_bits
+        self.control = control  # a PostControl shared by the units of an array, or None: own
         super().__init__({
             "acc": In(signed(acc_bits)),
             "bias": In(signed(BIAS_BITS)),
@@ -54,46 +55,39 @@ class PostProcess(wiring.Component):
     def elaborate(self, platform):
         m = Module()
         a = self.acc_bits
+        ctl = self.control
+        if ctl is None:
+            ctl = PostControl()
+            m.submodules.control = ctl
+            m.d.comb += [ctl.valid.eq(self.valid), ctl.shift.eq(self.shift), ctl.leaky_shift.eq(self.leaky_shift),
+                         ctl.activation.eq(self.activation)]
         # stage 1: bias add (the sum bound already includes the bias: fits acc_bits); the two
-        # shift amounts (v >= 0 and v < 0 under leaky_relu) are prepared alongside
+        # shift amounts (v >= 0 and v < 0 under leaky_relu) are prepared alongside (PostControl)
         # only the valid flags carry a reset: the data registers matter where a flag says so
         v = Signal(signed(a), reset_less=True)
-        v1 = Signal()
-        shift1 = Signal(SHIFT_BITS, reset_less=True)
-        nneg1 = Signal(SHIFT_BITS + 1, reset_less=True)
-        act1, act2, act3 = (Signal(Activation, reset_less=True) for _ in range(3))
-        leaky = equals(self.activation.as_value(), Activation.LEAKY_RELU.value)
         # registers load only with valid data (fewer toggles in hardware and in simulation)
-        m.d.sync += v1.eq(self.valid)
         bias = widen(m, Mux(self.bias_en, self.bias, 0), a, "bias_wide")
-        leaky_n = widen(m, Mux(leaky, self.leaky_shift, 0), SHIFT_BITS + 1, "leaky_wide")
-        shift_w = widen(m, self.shift, SHIFT_BITS + 1, "shift_wide")
         with m.If(self.valid):
-            m.d.sync += [v.eq(self.acc + bias), shift1.eq(self.shift),
-                         nneg1.eq(shift_w + leaky_n), act1.eq(self.activation)]
+            m.d.sync += v.eq(self.acc + bias)
 
         # stage 2: u = floor(2v / 2^n) (arithmetic shift; n beyond the width leaves 0 or -1)
         n = Signal(SHIFT_BITS + 1)
-        m.d.comb += n.eq(Mux(v[a - 1], nneg1, shift1))
+        m.d.comb += n.eq(Mux(v[a - 1], ctl.nneg1, widen(m, ctl.shift1, SHIFT_BITS + 1, "shift1_wide")))
         u = Signal(signed(a + 1), reset_less=True)
-        v2 = Signal()
-        m.d.sync += v2.eq(v1)
-        with m.If(v1):
-            m.d.sync += [u.eq((v << 1) >> n), act2.eq(act1)]
+        with m.If(ctl.v1):
+            m.d.sync += u.eq((v << 1) >> n)
 
         # stage 3: rshift(v, n) = floor(v / 2^n) + bit n-1 of v = (u >> 1) + u[0]
         # (the same integer as floor((v + 2^(n-1)) / 2^n); for n = 0, u = 2v is even)
         t = Signal(signed(a), reset_less=True)
-        v3 = Signal()
-        m.d.sync += v3.eq(v2)
-        with m.If(v2):
-            m.d.sync += [t.eq((u >> 1) + widen(m, u[0], a + 1, "round_bit", is_signed=False)), act3.eq(act2)]
+        with m.If(ctl.v2):
+            m.d.sync += t.eq((u >> 1) + widen(m, u[0], a + 1, "round_bit", is_signed=False))
 
         # stage 4: ReLU (commutes with the shift) and saturation to int16
         lo, hi = -(1 << (WORD_BITS - 1)), (1 << (WORD_BITS - 1)) - 1
-        relu = equals(act3.as_value(), Activation.RELU.value) & t[a - 1]
+        relu = ctl.relu3 & t[a - 1]
         y = Signal(signed(WORD_BITS), reset_less=True)
-        with m.If(~v3):
+        with m.If(~ctl.v3):
             pass
         with m.Elif(relu):
             m.d.sync += y.eq(0)
@@ -103,8 +97,40 @@ class PostProcess(wiring.Component):
             m.d.sync += y.eq(lo)
         with m.Else():
             m.d.sync += y.eq(t[:WORD_BITS])
-        m.d.sync += self.y_valid.eq(v3)
-        m.d.comb += self.y.eq(y)
+        m.d.comb += [self.y.eq(y), self.y_valid.eq(ctl.y_valid)]
+        return m
+
+
+class PostControl(wiring.Component):
+    """The per-stage controls of the post-processing pipeline (valid flags, the two shift
+    amounts, the activation), which travel with the data but are the same for every unit of
+    an array: it builds one and gives it to all its units (a simulator then updates one set
+    of control registers, not one per unit)."""
+
+    def __init__(self):
+        super().__init__({
+            "valid": In(1), "shift": In(SHIFT_BITS), "leaky_shift": In(LEAKY_BITS), "activation": In(Activation),
+            "v1": Out(1), "v2": Out(1), "v3": Out(1), "y_valid": Out(1),
+            "shift1": Out(SHIFT_BITS), "nneg1": Out(SHIFT_BITS + 1), "relu3": Out(1),
+        })
+
+    def elaborate(self, platform):
+        m = Module()
+        act1, act2, act3 = (Signal(Activation, reset_less=True) for _ in range(3))
+        leaky = equals(self.activation.as_value(), Activation.LEAKY_RELU.value)
+        leaky_n = widen(m, Mux(leaky, self.leaky_shift, 0), SHIFT_BITS + 1, "leaky_wide")
+        shift_w = widen(m, self.shift, SHIFT_BITS + 1, "shift_wide")
+        shift1 = Signal(SHIFT_BITS, reset_less=True)
+        nneg1 = Signal(SHIFT_BITS + 1, reset_less=True)
+        m.d.sync += [self.v1.eq(self.valid), self.v2.eq(self.v1), self.v3.eq(self.v2), self.y_valid.eq(self.v3)]
+        with m.If(self.valid):
+            m.d.sync += [shift1.eq(self.shift), nneg1.eq(shift_w + leaky_n), act1.eq(self.activation)]
+        with m.If(self.v1):
+            m.d.sync += act2.eq(act1)
+        with m.If(self.v2):
+            m.d.sync += act3.eq(act2)
+        m.d.comb += [self.shift1.eq(shift1), self.nneg1.eq(nneg1),
+                     self.relu3.eq(equals(act3.as_value(), Activation.RELU.value))]
         return m
 
 

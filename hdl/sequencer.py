@@ -14,7 +14,7 @@ cycle. Register widths come from the `Hardware` sizes, never from a particular b
 
 from __future__ import annotations
 
-from amaranth.hdl import Module, Mux, Signal, signed, unsigned
+from amaranth.hdl import Const, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import wiring
 from amaranth.lib.memory import Memory
 from amaranth.lib.wiring import In, Out
@@ -108,9 +108,11 @@ class Sequencer(wiring.Component):
         rd = mem.read_port()
         wr = mem.write_port(granularity=HOST_DATA_BITS)
 
-        # --- the descriptor: the memory's read register (address = the pass index, read every
-        # cycle: the new pass's entry appears in SETUP and holds until the next SETUP0) ---------
-        m.d.comb += rd.addr.eq(layer)
+        # --- the descriptor: the memory's read register (address = the pass index, read in
+        # SETUP0 only: the new pass's entry appears in SETUP and holds until the next SETUP0;
+        # a simulator copies the whole row only then, not every cycle) ----------------------
+        state = Signal(3, name="seq_state")  # the layer FSM's state (below)
+        m.d.comb += [rd.addr.eq(layer), rd.en.eq(equals(state, SETUP0))]
         fields, pos = {}, 0
         for name, bits, sgn in self.layout:
             raw = rd.data[pos:pos + bits]
@@ -185,7 +187,6 @@ class Sequencer(wiring.Component):
         m.d.comb += [self.layer.eq(layer), self.cycles.eq(cycles), self.done.eq(done)]
         # states as constants of one register; the last one takes the case's `default`, so
         # every value of the register is covered
-        state = Signal(3, name="seq_state")
         # the combinational outputs decode the state outside the case (a comb signal assigned
         # in some cases only would leave the generated `case` incomplete)
         m.d.comb += [self.busy.eq(~is_zero(state)), load.eq(equals(state, SETUP)), self.valid.eq(equals(state, RUN)),
@@ -219,8 +220,11 @@ class Sequencer(wiring.Component):
         # --- host writes (idle only) -----------------------------------------------------
         idle = is_zero(state)
         m.d.comb += [wr.addr.eq(self.desc_addr), wr.data.eq(self.desc_data.replicate(self.words))]
-        for i in range(self.words):
-            m.d.comb += wr.en[i].eq(idle & self.desc_en & equals(self.desc_word, i))
+        # word enables as one decoder (1 << desc_word; word numbers past the row enable none):
+        # the same bits as desc_word == i for each i, in one shift instead of one compare per word
+        onehot = Signal(self.words, name="desc_word_en")
+        m.d.comb += [onehot.eq((Const(1, 1) << self.desc_word)[:self.words]),
+                     wr.en.eq(Mux(idle & self.desc_en, onehot, 0))]
         return m
 
 

@@ -41,10 +41,30 @@ HARNESS = r"""
 #include <ctime>
 #include "verilated.h"
 #include "V@TOP@.h"
+#include "V@TOP@___024root.h"
+
+// The inference loop evaluates the model once per clock cycle, at the rising edge: the
+// design has posedge logic only, so the falling edge changes nothing, but Verilator finds an
+// edge by comparing the clock with its value at the previous evaluation, kept in a member of
+// the root class (named per Verilator version). Where that member is found it is cleared,
+// so that setting clk = 1 again is a rising edge; elsewhere both edges are evaluated.
+template <typename R> static auto clear_prev_clk(R* r, int) -> decltype(r->__Vtrigrprev__TOP__clk = 0, true) {
+    r->__Vtrigrprev__TOP__clk = 0;  // the name in Verilator 5.006
+    return true;
+}
+template <typename R> static auto clear_prev_clk(R* r, long) -> decltype(r->__Vtrigprevexpr___TOP__clk__0 = 0, true) {
+    r->__Vtrigprevexpr___TOP__clk__0 = 0;  // the name in later 5.x releases
+    return true;
+}
+template <typename R> static bool clear_prev_clk(R*, ...) { return false; }
 
 static V@TOP@* top;
 static uint64_t ticks = 0;
 static inline void tick() { top->clk = 0; top->eval(); top->clk = 1; top->eval(); ticks++; }
+static inline void run_tick() {
+    if (!clear_prev_clk(top->rootp, 0)) { tick(); return; }
+    top->clk = 1; top->eval(); ticks++;
+}
 static void wr(uint32_t a, uint32_t d) {
     top->s_axil_awaddr = a << 2; top->s_axil_wdata = d; top->s_axil_wstrb = 0xF;
     top->s_axil_awvalid = 1; top->s_axil_wvalid = 1; top->s_axil_bready = 1;
@@ -96,7 +116,7 @@ int main(int argc, char** argv) {
         auto r0 = std::chrono::steady_clock::now();
         std::clock_t rc0 = std::clock();
         uint64_t k0 = ticks;
-        while (!top->irq) tick();
+        while (!top->irq) run_tick();
         run_ticks += ticks - k0;
         run_s += std::chrono::duration<double>(std::chrono::steady_clock::now() - r0).count();
         run_cpu += double(std::clock() - rc0) / CLOCKS_PER_SEC;
