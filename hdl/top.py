@@ -138,11 +138,17 @@ class Accelerator(wiring.Component):
             m.d.sync += irq_enable.eq(self.w_data[0])
         wb = hw.weight_bits
         w_lane = self.addr[wb:wb + lg] if lg else Const(0, 1)
+        # the bank enables of a host write as decoders (1 << bank): the same bits as a compare
+        # per bank, which a simulator would evaluate for every bank in every cycle
+        w_sel, b_sel, a_sel = (Signal(n, name=f"host_{k}_banks") for k in "wba")
+        m.d.comb += [w_sel.eq(Mux(write & in_weight, (Const(1, 1) << w_lane)[:n], 0)),
+                     b_sel.eq(Mux(write & in_bias, (Const(1, 1) << host_bank)[:n], 0)),
+                     a_sel.eq(Mux(write & in_act, (Const(1, 1) << host_bank)[:n], 0))]
         for p in range(n):
             m.d.comb += [w_wr[p].addr.eq(self.addr[:wb]), w_wr[p].data.eq(self.w_data[:WORD_BITS]),
-                         w_wr[p].en.eq(write & in_weight & equals(w_lane, p)),
+                         w_wr[p].en.eq(w_sel[p]),
                          b_wr[p].addr.eq(host_word), b_wr[p].data.eq(self.w_data),
-                         b_wr[p].en.eq(write & in_bias & equals(host_bank, p))]
+                         b_wr[p].en.eq(b_sel[p])]
 
         # --- step issue: memory addresses ---------------------------------------------
         # one word for every bank, except in a slide pass (lane l reads slot e + l): the banks
@@ -217,7 +223,7 @@ class Accelerator(wiring.Component):
             wm_d.append(mk)
             rot_d.append(rt)
         for p in range(n):
-            host_we = write & in_act & equals(host_bank, p)
+            host_we = a_sel[p]
             w_addr, w_data, w_mine = wa_d[-1], arr.y[p], wm_d[-1][p]
             if n > 1:
                 # rot_write: lane l's result goes to slot o + l (l < wcount): bank p takes lane
