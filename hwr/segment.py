@@ -5,7 +5,10 @@ blobs; inside a blob, peaks and valleys of the profile are found with hysteresis
 valley is a cut point when it lies at least 0.6 * Delta below both neighbouring peaks,
 Delta = max - min of the blob's profile), the T_w-wide sliding window with 1-pixel steps
 over segments wider than the mean letter width T_w (§2.2.3), and cropping observations to
-the 28 x 28 recognizer input. See docs/hwr.md for the reading of Algorithm 1 used here.
+the 28 x 28 recognizer input; for eq. 2.1, the over-segmentation lattice (candidate cuts,
+touching-letter cuts inside wide ink components, spans) and the frame it is cut in (the word
+deslanted only where that separates its letters better under vertical cuts). See docs/hwr.md
+for the reading of Algorithm 1 used here.
 
 Must not: import any UAV package or torch. Images are (H, W) float arrays, ink = high.
 """
