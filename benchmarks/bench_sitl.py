@@ -6,7 +6,8 @@ Measures (targets in brackets):
   `edgeflight fly` does), for both integrators; plus the physics+autopilot loop alone
   (no MAVLink), the upper bound;
 - the flight loop's batch-1 pieces, reference vs fast path, in CPU microseconds per call
-  (export.golden vs export.golden_fast, TrackerObservation vs uav.observation_scalar,
+  (export.golden vs export.golden_fast vs its compiled form, the output scaling,
+  TrackerObservation vs uav.observation_scalar,
   filterpy vs the estimator's Kalman update, pymavlink's parser vs the datagram decoder);
 - messages/s the vehicle sustains: valid setpoints blasted at it from another process
   as fast as loopback allows, while it flies in real time (reports processed messages/s
@@ -344,6 +345,21 @@ def bench_fastpaths(n: int) -> list[dict]:
     row("int16 actor inference (quantize, 4 dense layers, dequantize)",
         lambda: model.predict_raw({name: x[None]}), lambda: fast.predict_raw(x),
         bool(np.array_equal(model.predict_raw({name: x[None]})[model.output_names[0]], fast.predict_raw(x))))
+    from firmware_sim.controller.actor_kernel import DenseChainKernel
+
+    kernel = DenseChainKernel.build(fast)  # None without numba: no row
+    if kernel is not None:
+        row("int16 actor inference: golden fast path -> one compiled call (numba)", lambda: fast.predict_raw(x),
+            lambda: kernel.predict_raw(x), fast.predict_raw(x).tobytes() == kernel.predict_raw(x).tobytes())
+    from firmware_sim.controller.backends import make_backend
+    from uav.controllers import command_from_output
+
+    backend, y = make_backend("golden", shipped("tracker.ef16")), fast.predict_raw(x)
+    want = command_from_output(y, backend.params)
+    got = backend._command_from_output(y)
+    row("actor output -> thrust, torques (output scaling, saturation)", lambda: command_from_output(y, backend.params),
+        lambda: backend._command_from_output(y),
+        got[0] == float(want[0][0]) and got[1].tobytes() == want[1][0].tobytes())
     z = np.zeros(1)
     state = QuadState(rng.normal(size=(1, 3)), rng.normal(size=(1, 3)), rotation_from_euler(0.1, -0.2, 2.0)[None],
                       rng.normal(size=(1, 3)))
@@ -421,7 +437,9 @@ def _write_fastpaths(rows: list, start_load) -> None:
                 "firmware_sim.controller.estimation.kf_update (filterpy's operations), "
                 "firmware_sim.mavlink_datagram.decode_datagram (the same message objects), encode_message (the same "
                 "bytes), firmware_sim.controller.reference_table (the row computed once per flight, equal to 1e-9). "
-                "Shipped tracker bundle. "
+                "Compiled actor: export.golden_fast as reference, firmware_sim.controller.actor_kernel (one numba "
+                "call, identical codes) as fast path; output scaling: uav.controllers.command_from_output against "
+                "the golden backend's form on Python floats (identical numbers). Shipped tracker bundle. "
                 f"Load average at the start {start_load[0]:.1f}, when done {load[0]:.1f} on {os.cpu_count()} cores.",
           extra={"load_average": load, "load_average_at_start": start_load})
 
