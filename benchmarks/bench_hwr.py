@@ -22,7 +22,9 @@ Three parts, each writing a JSON file and a markdown table with benchmarks/_resu
 - `--frames` (hwr_frames): on validation-writer words only, the frame recognition segments in:
   always deslanted, deslanted only when that separates the letters better under vertical cuts
   (hwr.segment.deslant_for_segmentation, the default) and never deslanted, on the words as
-  composed and on the same words slanted (a slanted writer): eq. 2.1's top-1 / top-20.
+  composed and on the same words slanted (a slanted writer): eq. 2.1's top-1 / top-20; then, on
+  the words as composed, the candidate cuts before the touching cuts and eq. 2.1's letter-width
+  weight (LatticeParams.geometry) over FRAME_GEOMETRIES.
 
 Usage: python benchmarks/bench_hwr.py [--tune | --profile | --frames] [--words 300] [--seed 0] [--quick]
 """
@@ -338,6 +340,7 @@ def profile(n_words: int, seed: int, n_val: int) -> None:
 
 
 FRAME_SLANT = 0.35  # the shear of the 'slanted' words of --frames (dx per unit of height)
+FRAME_GEOMETRIES = (0.0, 0.25, 0.5)  # eq. 2.1's letter-width weights --frames compares (LatticeParams.geometry)
 
 
 def frames(n_words: int) -> None:
@@ -377,6 +380,17 @@ def frames(n_words: int) -> None:
         rows.append({"letters": name, "words": "as composed", "frame": "default; cuts as before (no touching "
                      "cuts, max_piece 0.45)", "n": m["n_images"], "deslanted_share": None,
                      **{k: m[k] for k in ("top1", "top5", "top20", "expected_rank", "mean_candidates")}})
+        for g in FRAME_GEOMETRIES:  # eq. 2.1's letter-width weight, the rest as the default
+            if g == default.geometry:
+                continue
+            wr.lattice_params = replace(default, geometry=g)
+            try:
+                m = evaluate_images(words, wr, systems=("rbp",))["systems"]["rbp"]
+            finally:
+                wr.lattice_params = default
+            rows.append({"letters": name, "words": "as composed", "frame": f"default; geometry {g} (default "
+                         f"{default.geometry})", "n": m["n_images"], "deslanted_share": None,
+                         **{k: m[k] for k in ("top1", "top5", "top20", "expected_rank", "mean_candidates")}})
     cols = [("letters", "letters"), ("words", "words"), ("frame", "frame"), ("n", "n"),
             ("deslanted_share", "share deslanted"), ("top1", "top-1"), ("top5", "top-5"), ("top20", "top-20"),
             ("expected_rank", "E[rank]"), ("mean_candidates", "candidates")]

@@ -185,8 +185,9 @@ class LatticeParams:
     """decay of the memory link: a prefix that stays on its letter over one more span keeps (1 - alpha)"""
     evidence_power: float = 1.0
     """exponent on the interpretation neurons (calibrates the CNN's scores)"""
-    geometry: float = 0.5
-    """weight of the letter-width term: -geometry * (w - width_c)^2 / (2 var_c) on each input link"""
+    geometry: float = 0.25
+    """weight of the letter-width term: -geometry * (w - width_c)^2 / (2 var_c) on each input link
+    (0.5 before the deslant became conditional; benchmarks/results/hwr_frames.md)"""
     top_k: int = 6
     """CNN candidates per span fed to the input neurons"""
     max_active: int = 400

@@ -8,8 +8,8 @@ from hwr.evaluate import evaluate, metrics
 # Stated floors for the CI-sized run below (12 test-writer words, seed 0). The 200-word
 # benchmarks (benchmarks/results/hwr_real.md) measure real handwriting; these floors only
 # catch a broken pipeline (a random guess over 58k words scores ~0).
-FLOOR_TOP20 = 0.9  # eq. 2.1 over the lattice (the default) measured 0.917 (11 of 12) on these 12 words
-FLOOR_TOP1 = 0.65  # measured 0.833 (10 of 12; 0.917 with the lattice before the touching cuts)
+FLOOR_TOP20 = 0.9  # eq. 2.1 over the lattice (the default) measured 1.0 (12 of 12; 0.917 at geometry 0.5)
+FLOOR_TOP1 = 0.65  # measured 0.750 (9 of 12; 0.917 with the lattice before the touching cuts and geometry 0.5)
 FLOOR_GRAMMAR_TOP20 = 0.55  # the grammar graph measured 0.583 (7 of 12; 0.667 before the deslant became
 # conditional on separating the letters: one word; on 60 words of seed 1 it rose 0.717 -> 0.783)
 FLOOR_TOP20_40_WORDS = 0.6  # the slow 40-word run (other words): a guard against a broken pipeline
