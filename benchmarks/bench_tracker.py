@@ -251,7 +251,7 @@ class _PowerParts:
         from uav.power import rotor_power
 
         f = np.clip(f, params.thrust_min, params.thrust_max)
-        parts = (tau * 0.0, tau * np.array([1.0, 1.0, 0.0]), tau)
+        parts = (np.zeros_like(tau), tau * np.array([1.0, 1.0, 0.0]), tau)
         self.sums += [rotor_power(f, t, params).mean() for t in parts]
         self.n += 1
 

@@ -16,6 +16,9 @@ import typer
 from edgeflight_cli.common import InputError, emit_json, input_file, output_path, progress, stderr, user_errors
 
 SHAPE_ORDER = ("line", "zshape", "spiral", "circle")
+INIT_PRESET_NAMES = ("finetune", "polish", "join", "refine", "shaped")
+"""The presets that start from --init-from: the keys of train.tracker_presets.INIT_PRESETS, named here
+so that bad options are refused before torch is imported (a test keeps the two equal)."""
 
 
 def _summary_table(title: str, results: dict) -> None:
@@ -176,12 +179,11 @@ def train_tracker_cmd(
         raise InputError(f"--mismatch must be a fraction in [0, 0.9), got {mismatch!r}")
     if not (0.0 <= gust_rate <= 1.0):
         raise InputError(f"--gust-rate must be a probability, got {gust_rate!r}")
-    from train.tracker_presets import INIT_PRESETS
-
-    if preset not in ("default", "robust", "ci", *INIT_PRESETS):
-        raise InputError(f"--preset must be one of default, robust, ci, {', '.join(INIT_PRESETS)}; got {preset!r}")
-    if (preset in INIT_PRESETS) != (init_from is not None):
-        raise InputError(f"--init-from goes with --preset {', '.join(INIT_PRESETS)}, and they need it")
+    if preset not in ("default", "robust", "ci", *INIT_PRESET_NAMES):
+        raise InputError(f"--preset must be one of default, robust, ci, {', '.join(INIT_PRESET_NAMES)}; "
+                         f"got {preset!r}")
+    if (preset in INIT_PRESET_NAMES) != (init_from is not None):
+        raise InputError(f"--init-from goes with --preset {', '.join(INIT_PRESET_NAMES)}, and they need it")
     if expert_gains is not None and not all(math.isfinite(g) and g > 0 for g in expert_gains):
         raise InputError(f"--expert-gains must be five positive numbers, got {expert_gains}")
     if resume is not None:
@@ -198,8 +200,8 @@ def train_tracker_cmd(
     from train import tracker_presets as tp
     from train.td3 import TrackerConfig, strip_checkpoint, train_tracker
 
-    if preset in INIT_PRESETS:
-        cfg = INIT_PRESETS[preset](str(init_from))
+    if preset in INIT_PRESET_NAMES:
+        cfg = tp.INIT_PRESETS[preset](str(init_from))
     else:
         cfg = {"ci": tp.ci_config, "robust": tp.robust_config, "default": TrackerConfig}[preset]()
     cfg = replace(cfg, seed=seed, extended=state == "extended", time_budget_s=minutes * 60.0, action=action)

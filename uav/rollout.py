@@ -42,6 +42,7 @@ from uav.mismatch import Conditions, Plant
 from uav.power import rotor_power
 from uav.references import References
 from uav.sensor_noise import EstimatorNoise
+from uav.so3 import yaw_from_rotation
 
 __all__ = ["INITIAL_OFFSET", "CRASH_DISTANCE", "GUST_EARLIEST", "initial_state", "control_step", "fly", "evaluate"]
 
@@ -131,8 +132,7 @@ def fly(controller: Controller, refs: References, seed: int = 0, gust: str | flo
         out["pos_err_l1"][:, n] = np.abs(dp).sum(axis=1)
         out["vel_err_l1"][:, n] = np.abs(state.velocity - ref.vel).sum(axis=1)
         out["distance"][:, n] = np.linalg.norm(dp, axis=1)
-        yaw = np.arctan2(state.rotation[:, 1, 0], state.rotation[:, 0, 0])  # ZYX yaw (uav.so3)
-        out["yaw_err"][:, n] = np.abs((yaw - ref.yaw + np.pi) % (2 * np.pi) - np.pi)
+        out["yaw_err"][:, n] = np.abs((yaw_from_rotation(state.rotation) - ref.yaw + np.pi) % (2 * np.pi) - np.pi)
         if record:
             positions[:, n] = state.position
         bad = (~state.is_finite()) | (out["distance"][:, n] > CRASH_DISTANCE) | (state.position[:, 2] > 0.0) \

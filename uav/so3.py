@@ -93,8 +93,13 @@ def euler_from_rotation(r: np.ndarray):
     r = np.asarray(r, dtype=float)
     roll = np.arctan2(r[..., 2, 1], r[..., 2, 2])
     pitch = -np.arcsin(np.clip(r[..., 2, 0], -1.0, 1.0))
-    yaw = np.arctan2(r[..., 1, 0], r[..., 0, 0])
-    return roll, pitch, yaw
+    return roll, pitch, yaw_from_rotation(r)
+
+
+def yaw_from_rotation(r: np.ndarray) -> np.ndarray:
+    """ZYX yaw [rad] of rotations r (..., 3, 3), as euler_from_rotation's, without roll and pitch."""
+    r = np.asarray(r, dtype=float)
+    return np.arctan2(r[..., 1, 0], r[..., 0, 0])
 
 
 # --------------------------------------------------------------------------- quaternions

@@ -106,3 +106,10 @@ def test_robust_conditions_eval_names_its_conditions_and_degrades():
     assert out["mean"]["pos_err_l1"] > 1.5 * base["mean"]["pos_err_l1"]
     bad = run("eval", "tracker", "--controller", "geometric", "--mismatch", "1.5")
     assert bad.returncode == 2 and bad.stderr.strip().startswith("error:") and len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_the_cli_names_every_init_preset():
+    from edgeflight_cli.tracker_cmds import INIT_PRESET_NAMES
+    from train.tracker_presets import INIT_PRESETS
+
+    assert INIT_PRESET_NAMES == tuple(INIT_PRESETS)
